@@ -1,0 +1,40 @@
+"""Weak forms of the normal and area constraints (paper, Sections 4.1, 4.2).
+
+Both constrain the displacement ``v`` of the map ``f = x + v`` from the source
+positions ``x`` (``v = 0`` where the boundary is prescribed).
+"""
+
+import ufl
+
+
+def normal_coupling(v: ufl.core.expr.Expr, psi: ufl.core.expr.Expr, dx: ufl.Measure) -> ufl.Form:
+    """``B(v, psi) = int psi <v, N> dS``: the constraint ``<v, N> = 0`` weakly.
+
+    ``N`` is the cell normal of the source surface (the linearised constraint
+    with ``N = N_old`` of Section 4.1).
+    """
+    domain = ufl.domain.extract_unique_domain(v)
+    return psi * ufl.dot(v, ufl.CellNormal(domain)) * dx
+
+
+def normal_regularisation(
+    rho: ufl.core.expr.Expr, psi: ufl.core.expr.Expr, eps: ufl.core.expr.Expr, dx: ufl.Measure
+) -> ufl.Form:
+    """``-eps int rho psi dS``: the stabilised regularisation of the multiplier.
+
+    The sign makes the saddle point system ``[[K, B^T], [B, -eps M]]`` (see
+    ``discrete-formulation.md``, "Constraints"; the paper's printed ``+eps``
+    gives an indefinite penalty).
+    """
+    return -eps * rho * psi * dx
+
+
+def area_variation(v: ufl.core.expr.Expr, ell: ufl.core.expr.Expr, dx: ufl.Measure) -> ufl.Form:
+    """``ell int <grad x, grad v> dS``: first variation of area at the source.
+
+    ``grad x`` is the tangential projector of the source surface, so the
+    integrand is the surface divergence of ``v`` (paper, Section 4.2).
+    """
+    domain = ufl.domain.extract_unique_domain(v)
+    x = ufl.SpatialCoordinate(domain)
+    return ell * ufl.inner(ufl.grad(x), ufl.grad(v)) * dx

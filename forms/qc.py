@@ -1,0 +1,142 @@
+"""The quasiconformal distortion QC_mu and the Beltrami coefficient in UFL.
+
+Conventions are those of ``../shared/design/discrete-formulation.md``:
+
+* each cell carries a reference shape (its conformal structure) through the
+  DG0 tensor ``kinv``, the inverse of the affine map ``K`` from the dolfinx
+  reference cell to the reference shape, whose first edge lies on the x axis;
+* ``[F_x | F_y] = grad(f) J K^{-1}`` are the derivatives of ``f`` along the
+  orthonormal axes of the reference shape (``J`` the cell Jacobian);
+* ``N`` is the cell normal (``ufl.CellNormal``), oriented by the vertex order;
+* ``mu`` is a DG0 2-vector ``(mu1, mu2)`` meaning the normal-valued
+  quaternion ``mu1 + mu2 N``, measured along the first edge of the cell.
+
+With ``v+ = (F_x - N F_y)/2`` and ``v- = (F_x + N F_y)/2`` the distortion is
+``D = v- - mu v+`` (paper, Section 4.3), and
+``QC_mu(f) = sum_T 2 |D|^2 area(reference shape of T)``; on a mesh this is
+``int 2 |D|^2 det(K) / |J| dx``, which depends on the reference shapes only
+through their conformal class.
+"""
+
+import ufl
+
+from . import quaternion as q
+
+
+def reference_measure_density(kinv: ufl.core.expr.Expr) -> ufl.core.expr.Expr:
+    """Density ``det(K) / |J|`` turning ``dx`` into the reference-shape area.
+
+    ``|J|`` is the pseudo-determinant of the Jacobian of the manifold cell, so
+    ``int_T det(K)/|J| dx = det(K) area(reference cell)``.
+    """
+    domain = ufl.domain.extract_unique_domain(kinv)
+    return 1.0 / (ufl.det(kinv) * ufl.JacobianDeterminant(domain))
+
+
+def frame_derivatives(
+    f: ufl.core.expr.Expr, kinv: ufl.core.expr.Expr
+) -> tuple[ufl.core.expr.Expr, ufl.core.expr.Expr]:
+    """Derivatives ``(F_x, F_y)`` of ``f`` along the reference-shape axes.
+
+    ``grad(f) J`` is the derivative with respect to the dolfinx reference
+    coordinates; composing with ``K^{-1}`` gives the derivative along the
+    axes of the reference shape (x along the cell's first edge).
+    """
+    domain = ufl.domain.extract_unique_domain(kinv)
+    G = ufl.grad(f) * ufl.Jacobian(domain) * kinv
+    return (
+        ufl.as_vector([G[i, 0] for i in range(3)]),
+        ufl.as_vector([G[i, 1] for i in range(3)]),
+    )
+
+
+def conformal_parts(
+    f: ufl.core.expr.Expr, kinv: ufl.core.expr.Expr
+) -> tuple[q.Quaternion, q.Quaternion]:
+    """Conformal and anticonformal parts ``(v+, v-)`` of ``df`` along x.
+
+    ``v+ = (F_x - N F_y)/2`` and ``v- = (F_x + N F_y)/2`` (quaternion
+    products; paper, Section 3.1 and Algorithm 3, line 1).
+    """
+    domain = ufl.domain.extract_unique_domain(kinv)
+    N = ufl.CellNormal(domain)
+    Fx, Fy = frame_derivatives(f, kinv)
+    NFy = q.mul(q.vector(N), q.vector(Fy))
+    v_plus = q.scale(0.5, q.sub(q.vector(Fx), NFy))
+    v_minus = q.scale(0.5, q.add(q.vector(Fx), NFy))
+    return v_plus, v_minus
+
+
+def distortion(
+    f: ufl.core.expr.Expr, mu: ufl.core.expr.Expr, kinv: ufl.core.expr.Expr
+) -> q.Quaternion:
+    """Beltrami residual ``D = v- - mu v+`` of ``f`` for the coefficient ``mu``."""
+    domain = ufl.domain.extract_unique_domain(kinv)
+    N = ufl.CellNormal(domain)
+    v_plus, v_minus = conformal_parts(f, kinv)
+    return q.sub(v_minus, q.mul(q.normal_valued(mu, N), v_plus))
+
+
+def qc_distortion(
+    f: ufl.core.expr.Expr,
+    mu: ufl.core.expr.Expr,
+    kinv: ufl.core.expr.Expr,
+    dx: ufl.Measure,
+) -> ufl.Form:
+    """The functional ``QC_mu(f) = int 2 |D|^2 dS_ref`` (paper, Section 4.3)."""
+    D = distortion(f, mu, kinv)
+    return 2.0 * q.norm2(D) * reference_measure_density(kinv) * dx
+
+
+def qc_bilinear(
+    u: ufl.core.expr.Expr,
+    phi: ufl.core.expr.Expr,
+    mu: ufl.core.expr.Expr,
+    kinv: ufl.core.expr.Expr,
+    dx: ufl.Measure,
+) -> ufl.Form:
+    """Second variation of ``QC_mu``: ``4 int <D(u), D(phi)> dS_ref``.
+
+    ``QC_mu(f) = a(f, f) / 2`` for this symmetric form ``a``; its matrix is the
+    Jacobian of Algorithm 1, line 2.
+    """
+    Du = distortion(u, mu, kinv)
+    Dphi = distortion(phi, mu, kinv)
+    return 4.0 * q.inner(Du, Dphi) * reference_measure_density(kinv) * dx
+
+
+def beltrami_coefficient(f: ufl.core.expr.Expr, kinv: ufl.core.expr.Expr) -> ufl.core.expr.Expr:
+    """Beltrami coefficient ``(mu1, mu2)`` of ``f`` (paper, Algorithm 3).
+
+    ``mu = v- conj(v+) / |v+|^2``; ``mu1`` is its scalar part and ``mu2`` the
+    component of its vector part along ``N``.  The result is relative to the
+    first edge of each cell.
+    """
+    domain = ufl.domain.extract_unique_domain(kinv)
+    N = ufl.CellNormal(domain)
+    v_plus, v_minus = conformal_parts(f, kinv)
+    m = q.mul(v_minus, q.conj(v_plus))
+    r = q.norm2(v_plus)
+    return ufl.as_vector([m[0] / r, ufl.dot(m[1], N) / r])
+
+
+def line_search(
+    f: ufl.core.expr.Expr,
+    mu_k: ufl.core.expr.Expr,
+    mu_new: ufl.core.expr.Expr,
+    kinv: ufl.core.expr.Expr,
+    dx: ufl.Measure,
+) -> tuple[ufl.Form, ufl.Form]:
+    """Numerator and denominator of the optimal step (paper, Section 5.4).
+
+    With ``mu(t) = mu_k + t (mu_new - mu_k)`` and ``f`` fixed, ``QC_mu(t)(f)`` is
+    quadratic in ``t`` with minimiser ``t0 = <P, R> / |P|^2``, where
+    ``P = (mu_new - mu_k) v+`` and ``R = v- - mu_k v+``.
+    """
+    domain = ufl.domain.extract_unique_domain(kinv)
+    N = ufl.CellNormal(domain)
+    v_plus, _ = conformal_parts(f, kinv)
+    R = distortion(f, mu_k, kinv)
+    P = q.mul(q.normal_valued(mu_new - mu_k, N), v_plus)
+    rho = reference_measure_density(kinv)
+    return q.inner(P, R) * rho * dx, q.norm2(P) * rho * dx

@@ -1,0 +1,27 @@
+"""qcfem: quasiconformal and Teichmüller maps of surface meshes with FEniCSx.
+
+The public API works with numpy arrays (points and cells in your order) or
+with dolfinx objects through :class:`qcfem.SurfaceMesh`::
+
+    import qcfem
+    surface = qcfem.load("face.obj")               # validated, distributed
+    result = qcfem.lsqc_map(surface, mu=mu)        # least-squares QC map
+    result.points, result.mu                       # numpy, input order
+"""
+
+try:  # the PyPI wheel sets up PETSc/MPI; a conda-forge dolfinx needs nothing
+    import dolfinx_solver  # noqa: F401
+except ImportError:  # pragma: no cover
+    pass
+
+__version__ = "0.1.0"
+
+from qcfem.errors import InputError, MeshError, QcfemError, SolverError  # noqa: E402
+
+__all__ = [
+    "InputError",
+    "MeshError",
+    "QcfemError",
+    "SolverError",
+    "__version__",
+]

@@ -1,0 +1,182 @@
+"""A linear variational problem that is assembled and solved many times.
+
+Modelled on :class:`dolfinx.fem.petsc.LinearProblem`, with what the QC
+Iteration needs on top: forms are compiled and PETSc objects are created
+once; :meth:`LinearSystem.assemble` and :meth:`LinearSystem.solve` are timed
+separately; the matrix keeps its nonzero pattern between assemblies, so that
+MUMPS reuses its symbolic analysis; a failed solve raises
+:class:`qcfem.errors.SolverError` instead of returning garbage.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import dolfinx.fem
+import dolfinx.fem.petsc
+import numpy as np
+from petsc4py import PETSc
+
+from qcfem.errors import SolverError
+
+#: MUMPS LU, the default direct solver.
+DEFAULT_PETSC_OPTIONS: dict[str, object] = {
+    "ksp_type": "preonly",
+    "pc_type": "lu",
+    "pc_factor_mat_solver_type": "mumps",
+}
+
+_counter = 0
+
+
+def _unique_prefix(base: str) -> str:
+    global _counter
+    _counter += 1
+    return f"{base}{_counter}_"
+
+
+def _ghost_update(x: PETSc.Vec, addv: PETSc.InsertMode, mode: PETSc.ScatterMode) -> None:
+    if x.getType() == PETSc.Vec.Type.NEST:
+        for xi in x.getNestSubVecs():
+            xi.ghostUpdate(addv=addv, mode=mode)
+    else:
+        x.ghostUpdate(addv=addv, mode=mode)
+
+
+class LinearSystem:
+    """``a(u, v) = L(v)``, single or blocked, reassembled and solved on demand.
+
+    Args:
+        a: Bilinear form, or a nested list of forms for a blocked system.
+        L: Linear form, or a list of forms.
+        u: Solution function (or list of functions for a blocked system).
+        bcs: Dirichlet conditions.
+        kind: PETSc matrix kind for blocked systems (``"mpi"`` or ``"nest"``).
+        petsc_options: Options for the KSP; default MUMPS LU.
+        petsc_options_prefix: Options prefix (a unique one is made if
+            ``None``); options already in the PETSc database under this
+            prefix, e.g. from the command line, are honoured.
+        residual_tolerance: A solve whose relative residual
+            ``|A x - b| / |b|`` exceeds this raises :class:`SolverError`.
+    """
+
+    def __init__(
+        self,
+        a,
+        L,
+        u: dolfinx.fem.Function | Sequence[dolfinx.fem.Function],
+        bcs: Sequence[dolfinx.fem.DirichletBC] = (),
+        *,
+        kind: str | None = None,
+        petsc_options: dict | None = None,
+        petsc_options_prefix: str | None = None,
+        residual_tolerance: float = 1e-6,
+    ) -> None:
+        self.a = dolfinx.fem.form(a)
+        self.L = dolfinx.fem.form(L)
+        self.u = u
+        self.bcs = list(bcs)
+        self.blocked = isinstance(self.L, Sequence)
+        self.residual_tolerance = residual_tolerance
+
+        self.A = dolfinx.fem.petsc.create_matrix(self.a, kind=kind)
+        kind_vec = "nest" if self.A.getType() == PETSc.Mat.Type.NEST else kind
+        spaces = dolfinx.fem.extract_function_spaces(self.L)
+        self.b = dolfinx.fem.petsc.create_vector(spaces, kind=kind_vec)
+        self.x = dolfinx.fem.petsc.create_vector(spaces, kind=kind_vec)
+        self.r = self.b.duplicate()
+        if self.blocked:
+            self._bcs0 = dolfinx.fem.bcs_by_block(spaces, self.bcs)
+            self._bcs1 = dolfinx.fem.bcs_by_block(
+                dolfinx.fem.extract_function_spaces(self.a, 1), self.bcs
+            )
+
+        prefix = petsc_options_prefix or _unique_prefix("qcfem_")
+        self.ksp = PETSc.KSP().create(self.A.comm)
+        self.ksp.setOperators(self.A)
+        self.ksp.setOptionsPrefix(prefix)
+        self.A.setOptionsPrefix(f"{prefix}A_")
+        options = dict(DEFAULT_PETSC_OPTIONS if petsc_options is None else petsc_options)
+        opts = PETSc.Options()
+        opts.prefixPush(prefix)
+        for key, value in options.items():
+            if not opts.hasName(key):
+                opts[key] = value
+        self.ksp.setFromOptions()
+        for key in options:
+            if opts.hasName(key):
+                del opts[key]
+        opts.prefixPop()
+
+    def assemble(self) -> None:
+        """Assemble the matrix and the right-hand side with the current coefficients."""
+        A, b = self.A, self.b
+        A.zeroEntries()
+        dolfinx.fem.petsc.assemble_matrix(A, self.a, bcs=self.bcs)
+        A.assemble()
+        if b.getType() == PETSc.Vec.Type.NEST:
+            for bi in b.getNestSubVecs():
+                with bi.localForm() as loc:
+                    loc.set(0.0)
+        else:
+            with b.localForm() as loc:
+                loc.set(0.0)
+        dolfinx.fem.petsc.assemble_vector(b, self.L)
+        if self.blocked:
+            dolfinx.fem.petsc.apply_lifting(b, self.a, bcs=self._bcs1)
+            _ghost_update(b, PETSc.InsertMode.ADD, PETSc.ScatterMode.REVERSE)
+            dolfinx.fem.petsc.set_bc(b, self._bcs0)
+        else:
+            dolfinx.fem.petsc.apply_lifting(b, [self.a], bcs=[self.bcs])
+            _ghost_update(b, PETSc.InsertMode.ADD, PETSc.ScatterMode.REVERSE)
+            dolfinx.fem.petsc.set_bc(b, self.bcs)
+
+    def solve(self) -> None:
+        """Solve with the assembled operator; the solution goes into ``u``.
+
+        Raises:
+            SolverError: When the KSP diverges (e.g. MUMPS finds the matrix
+                singular) or the relative residual exceeds the tolerance.
+        """
+        self.ksp.solve(self.b, self.x)
+        reason = self.ksp.getConvergedReason()
+        if reason < 0:
+            raise SolverError(self._failure_message(reason))
+        self.A.mult(self.x, self.r)
+        self.r.axpy(-1.0, self.b)
+        bnorm = self.b.norm()
+        rel = self.r.norm() / bnorm if bnorm > 0 else self.r.norm()
+        if not np.isfinite(rel) or rel > self.residual_tolerance:
+            raise SolverError(
+                f"the linear solve did not converge: relative residual {rel:.3e} "
+                f"(tolerance {self.residual_tolerance:.1e}); the system is probably singular "
+                "(too few prescribed coordinates, or a constraint is needed)"
+            )
+        _ghost_update(self.x, PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
+        dolfinx.fem.petsc.assign(self.x, self.u)
+        if isinstance(self.u, Sequence):
+            for ui in self.u:
+                ui.x.scatter_forward()
+        else:
+            self.u.x.scatter_forward()
+
+    def _failure_message(self, reason: int) -> str:
+        names = {v: k for k, v in vars(PETSc.KSP.ConvergedReason).items() if isinstance(v, int)}
+        text = names.get(reason, str(reason))
+        pc = self.ksp.getPC()
+        detail = ""
+        try:
+            err = pc.getFactorMatrix().getErrorCode() if pc.getType() == "lu" else 0
+            if err:
+                detail = f" (factorisation error {err})"
+        except PETSc.Error:  # pragma: no cover - no factor matrix
+            pass
+        return (
+            f"the linear solve failed: {text}{detail}; the system is singular or badly "
+            "conditioned (check the prescribed coordinates and the constraint)"
+        )
+
+    def destroy(self) -> None:
+        """Destroy the PETSc objects (collective)."""
+        for obj in (self.ksp, self.A, self.b, self.x, self.r):
+            obj.destroy()

@@ -1,0 +1,313 @@
+"""The least-squares quasiconformal solve (paper, Algorithm 1).
+
+:class:`LSQCProblem` is built once per mesh, reference structure, boundary
+set-up and constraint: the UFL forms are compiled and the PETSc matrix,
+vectors and KSP are created once.  :meth:`LSQCProblem.solve` can then be
+called for many Beltrami coefficients.
+
+The unknown is the displacement ``v`` of the map ``f = x + v`` from the source
+positions ``x``:
+
+* ``constraint="none"``: ``a(v, phi) = -a(x, phi)``;
+* ``constraint="normal"`` (Section 4.1): with a P1 multiplier ``rho``,
+  ``[[K, B^T], [B, -eps M]] [v, rho] = [-K x, 0]``;
+* ``constraint="area"`` (Section 4.2): with one global multiplier ``lambda``
+  in a Real space, ``[[K, c^T], [c, 0]] [v, lambda] = [-K x, 0]``.
+
+Dirichlet data prescribe any subset of the three coordinates of any vertex
+(``fixed``), with target positions ``target``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import basix.ufl
+import dolfinx.fem
+import numpy as np
+import ufl
+from mpi4py import MPI
+
+from qcfem.errors import InputError
+from qcfem.forms import constraints as cforms
+from qcfem.forms import qc as qcforms
+from qcfem.linear import LinearSystem
+from qcfem.mesh import SurfaceMesh, run_on_root
+from qcfem.structure import CellFrames, NativeStructure, ReferenceStructure
+
+CONSTRAINTS = ("none", "normal", "area")
+
+
+@dataclass
+class Timings:
+    """Seconds spent in each phase, summed over calls."""
+
+    assemble: float = 0.0
+    solve: float = 0.0
+    beltrami: float = 0.0
+    smooth: float = 0.0
+    line_search: float = 0.0
+    setup: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, float]:
+        """Phase timings with their total (set-up excluded from the total)."""
+        d = {
+            k: getattr(self, k) for k in ("assemble", "solve", "beltrami", "smooth", "line_search")
+        }
+        d["total"] = sum(d.values())
+        return d
+
+
+def _dirichlet_arrays(
+    surface: SurfaceMesh,
+    fixed: np.ndarray | None,
+    target: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Check and complete the boundary set-up on rank 0.
+
+    Returns:
+        ``fixed`` ``(n, 3)`` bool and ``target`` ``(n, 3)`` float in input order.
+    """
+    n = surface.num_input_vertices
+    source = surface.source.points
+    if fixed is None:
+        fixed = np.repeat(surface.boundary_vertices[:, None], 3, axis=1)
+    fixed = np.asarray(fixed)
+    if fixed.shape == (n,):
+        fixed = np.repeat(fixed[:, None], 3, axis=1)
+    if fixed.shape != (n, 3) or fixed.dtype != bool:
+        raise InputError(
+            f"fixed must be a boolean array of shape ({n}, 3) (or ({n},)) for "
+            f"{surface.name}, got {fixed.dtype} {fixed.shape}"
+        )
+    if target is None:
+        target = source
+    target = np.asarray(target, dtype=np.float64)
+    if target.shape != (n, 3):
+        raise InputError(
+            f"target positions must have shape ({n}, 3) for {surface.name}, got {target.shape}"
+        )
+    bad = np.flatnonzero(np.any(fixed & ~np.isfinite(target), axis=1))
+    if bad.size:
+        from qcfem.errors import format_indices
+
+        raise InputError(
+            f"target positions of prescribed vertices {format_indices(bad)} are not finite"
+        )
+    return fixed, target
+
+
+class LSQCProblem:
+    """Least-squares quasiconformal maps of a surface for many Beltrami coefficients.
+
+    Args:
+        surface: The source surface.
+        structure: Reference conformal structure (default: native).
+        constraint: ``"none"``, ``"normal"`` or ``"area"``.
+        fixed: ``(n, 3)`` bool, prescribed coordinates per input vertex (rank
+            0); default: every coordinate of every boundary vertex.  ``(n,)``
+            prescribes all three coordinates of the marked vertices.
+        target: ``(n, 3)`` positions giving the prescribed values (rank 0);
+            default the source positions.
+        eps: Regularisation of the normal-constraint multiplier.
+        petsc_options: KSP options (default MUMPS LU).
+        petsc_options_prefix: PETSc options prefix for the solver.
+
+    Raises:
+        InputError: When nothing is prescribed and no constraint is chosen (the
+            minimiser is not unique: on a closed surface it collapses to a
+            point), or when arrays have the wrong shape.
+    """
+
+    def __init__(
+        self,
+        surface: SurfaceMesh,
+        structure: ReferenceStructure | None = None,
+        *,
+        constraint: str = "none",
+        fixed: np.ndarray | None = None,
+        target: np.ndarray | None = None,
+        eps: float = 1e-5,
+        petsc_options: dict | None = None,
+        petsc_options_prefix: str | None = None,
+    ) -> None:
+        t0 = time.perf_counter()
+        if constraint not in CONSTRAINTS:
+            raise InputError(
+                f"constraint must be one of {', '.join(CONSTRAINTS)}, got {constraint!r}"
+            )
+        self.surface = surface
+        self.structure = structure or NativeStructure()
+        self.constraint = constraint
+        self.timings = Timings()
+        mesh = surface.mesh
+        comm = surface.comm
+
+        checked = run_on_root(comm, _dirichlet_arrays, surface, fixed, target)
+        fixed, target = checked if comm.rank == 0 else (None, None)
+        num_fixed = comm.bcast(int(fixed.sum()) if comm.rank == 0 else None, root=0)
+        self.pinned = False
+        if num_fixed == 0:
+            if constraint == "none":
+                what = "closed surface" if surface.is_closed else "surface"
+                raise InputError(
+                    f"{surface.name}: nothing is prescribed on this {what}, so the "
+                    "least-squares QC map is not unique (it collapses to a point); prescribe "
+                    "boundary coordinates or choose a constraint (normal or area)"
+                )
+            if constraint == "area" or not surface.is_closed:
+                # Remark 4.2: fix one vertex (the first one referenced by a cell).
+                if comm.rank == 0:
+                    first = int(np.flatnonzero(surface.source.used)[0])
+                    fixed = fixed.copy()
+                    fixed[first] = True
+                self.pinned = True
+        self.fixed_input = fixed  # rank 0
+        self.target_input = target  # rank 0
+
+        # Per-cell data of the structure: DG0 kinv.
+        self.frames: CellFrames = self.structure.frames(surface)
+        self.W = surface.dg0_space((2,))
+        self.kinv = dolfinx.fem.Function(surface.dg0_space((2, 2)), name="kinv")
+        self._set_cell_function(self.kinv, self.frames.kinv.reshape(-1, 4))
+        self.mu = dolfinx.fem.Function(self.W, name="mu")
+
+        # P1 map: source positions x, displacement v, result f = x + v.
+        self.V = surface.p1_space((3,))
+        self.x = dolfinx.fem.Function(self.V, name="x")
+        self.x.interpolate(lambda X: X)
+        self.v = dolfinx.fem.Function(self.V, name="v")
+        self.f = dolfinx.fem.Function(self.V, name="f")
+        self.dof_input = surface.dof_input_index(self.V)
+
+        dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": 1})
+        self.dx = dx
+        u, phi = ufl.TrialFunction(self.V), ufl.TestFunction(self.V)
+        a = qcforms.qc_bilinear(u, phi, self.mu, self.kinv, dx)
+        L = -qcforms.qc_bilinear(self.x, phi, self.mu, self.kinv, dx)
+
+        self._bc_values, bcs = self._create_bcs(fixed, target)
+
+        self.multiplier: dolfinx.fem.Function | None = None
+        if constraint == "none":
+            self.system = LinearSystem(
+                a,
+                L,
+                self.v,
+                bcs,
+                petsc_options=petsc_options,
+                petsc_options_prefix=petsc_options_prefix,
+            )
+        else:
+            if constraint == "normal":
+                Q = surface.p1_space()
+                self.eps = dolfinx.fem.Constant(mesh, float(eps))
+                rho, psi = ufl.TrialFunction(Q), ufl.TestFunction(Q)
+                a01 = cforms.normal_coupling(phi, rho, dx)
+                a10 = cforms.normal_coupling(u, psi, dx)
+                a11 = cforms.normal_regularisation(rho, psi, self.eps, dx)
+                self.multiplier = dolfinx.fem.Function(Q, name="rho")
+            else:
+                R = dolfinx.fem.functionspace(
+                    mesh, basix.ufl.real_element(mesh.basix_cell(), value_shape=())
+                )
+                lam, psi = ufl.TrialFunction(R), ufl.TestFunction(R)
+                a01 = cforms.area_variation(phi, lam, dx)
+                a10 = cforms.area_variation(u, psi, dx)
+                a11 = None
+                self.multiplier = dolfinx.fem.Function(R, name="lambda")
+            zero = dolfinx.fem.Constant(mesh, 0.0)
+            self.system = LinearSystem(
+                [[a, a01], [a10, a11]],
+                [L, zero * psi * dx],
+                [self.v, self.multiplier],
+                bcs,
+                kind="mpi",
+                petsc_options=petsc_options,
+                petsc_options_prefix=petsc_options_prefix,
+            )
+
+        self.qc_form = dolfinx.fem.form(qcforms.qc_distortion(self.f, self.mu, self.kinv, dx))
+        self.timings.setup = time.perf_counter() - t0
+
+    # -- set-up helpers ------------------------------------------------------------------
+    def _set_cell_function(self, u: dolfinx.fem.Function, values: np.ndarray) -> None:
+        """Set a DG0 function from per-local-cell values ``(num_local_cells, bs)``."""
+        bs = u.function_space.dofmap.index_map_bs
+        dofs = u.function_space.dofmap.list[:, 0]
+        arr = u.x.array.reshape(-1, bs)
+        arr[dofs] = values.reshape(dofs.size, bs)
+
+    def cell_values(self, u: dolfinx.fem.Function) -> np.ndarray:
+        """Per-local-cell values ``(num_local_cells, bs)`` of a DG0 function."""
+        bs = u.function_space.dofmap.index_map_bs
+        return u.x.array.reshape(-1, bs)[u.function_space.dofmap.list[:, 0]]
+
+    def _create_bcs(self, fixed, target):
+        """One Dirichlet condition per coordinate, on the displacement ``v``."""
+        comm = self.surface.comm
+        fixed = comm.bcast(fixed if comm.rank == 0 else None, root=0)
+        values = None
+        if comm.rank == 0:
+            values = np.where(fixed, target - self.surface.source.points, 0.0)
+        values = comm.bcast(values, root=0)
+        local_fixed = fixed[self.dof_input]
+        local_values = values[self.dof_input]
+        bcs, gs = [], []
+        for i in range(3):
+            Vi, parent = self.V.sub(i).collapse()
+            parent = np.asarray(parent, dtype=np.int32).reshape(-1)
+            # parent[j] is the unrolled dof (3 * block + i) of collapsed dof j.
+            blocks = parent // 3
+            sel = np.flatnonzero(local_fixed[blocks, i]).astype(np.int32)
+            g = dolfinx.fem.Function(Vi)
+            g.x.array[:] = local_values[blocks, i]
+            dofs = [parent[sel], sel]
+            bcs.append(dolfinx.fem.dirichletbc(g, dofs, self.V.sub(i)))
+            gs.append((g, blocks))
+        return gs, bcs
+
+    # -- public API ----------------------------------------------------------------------
+    def set_mu(self, mu_local: np.ndarray) -> None:
+        """Set the Beltrami coefficient from per-local-cell values.
+
+        Args:
+            mu_local: ``(num_local_cells,)`` complex or ``(num_local_cells, 2)``
+                real values, relative to each cell's first edge in dolfinx's
+                (reoriented) cell frame.
+        """
+        mu_local = np.asarray(mu_local)
+        if np.iscomplexobj(mu_local) or mu_local.ndim == 1:
+            mu_local = np.stack([mu_local.real, mu_local.imag], axis=1)
+        self._set_cell_function(self.mu, mu_local)
+        self.mu.x.scatter_forward()
+
+    def solve(self) -> dolfinx.fem.Function:
+        """Solve for the least-squares QC map with the current ``mu``.
+
+        Returns:
+            The map ``f`` (a P1 vector function; ``f = x + v``).
+
+        Raises:
+            SolverError: When the linear solve fails.
+        """
+        t0 = time.perf_counter()
+        self.system.assemble()
+        t1 = time.perf_counter()
+        self.system.solve()
+        t2 = time.perf_counter()
+        self.f.x.array[:] = self.x.x.array + self.v.x.array
+        self.timings.assemble += t1 - t0
+        self.timings.solve += t2 - t1
+        return self.f
+
+    def qc_distortion(self) -> float:
+        """``QC_mu(f)`` of the current map and coefficient, summed over all ranks."""
+        local = dolfinx.fem.assemble_scalar(self.qc_form)
+        return float(self.surface.comm.allreduce(local, op=MPI.SUM))
+
+    def destroy(self) -> None:
+        """Release the PETSc objects (collective)."""
+        self.system.destroy()

@@ -1,0 +1,161 @@
+"""Reference conformal structures: the target shape of every cell.
+
+A structure gives each cell target interior angles ``(a0, a1, a2)``; the cell
+is compared with the reference triangle ``w0 = 0, w1 = 1,
+w2 = (sin a1 / sin a2) exp(i a0)`` (``discrete-formulation.md``, "The
+conformal structure of a cell").  Only the conformal class matters, so angles
+are all a user gives.
+
+* :class:`NativeStructure`: the cell's own angles (the conformal class of the
+  source surface);
+* :class:`AngleStructure`: per-cell target angles given as an array.
+
+The remeshing builders (equi-angular, valence: paper Algorithm 5) are further
+subclasses of :class:`ReferenceStructure`.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from qcfem.errors import InputError, format_indices
+
+if TYPE_CHECKING:
+    from qcfem.mesh import SurfaceMesh
+
+#: Column permutation applied to per-vertex data of a reoriented cell:
+#: (a, b, c) -> (b, a, c) and (a, b, c, d) -> (b, a, d, c), see qcfem.validate.
+FLIP_PERMUTATION = {3: np.array([1, 0, 2]), 4: np.array([1, 0, 3, 2])}
+
+
+def triangle_angles(points: np.ndarray) -> np.ndarray:
+    """Interior angles of triangles.
+
+    Args:
+        points: ``(m, 3, 3)`` vertex positions of ``m`` triangles.
+
+    Returns:
+        ``(m, 3)`` angles at the three vertices, in radians.
+    """
+    angles = np.empty(points.shape[:2])
+    for i in range(3):
+        a = points[:, (i + 1) % 3] - points[:, i]
+        b = points[:, (i + 2) % 3] - points[:, i]
+        cross = np.linalg.norm(np.cross(a, b), axis=1)
+        angles[:, i] = np.arctan2(cross, np.einsum("ij,ij->i", a, b))
+    return angles
+
+
+@dataclass(frozen=True)
+class CellFrames:
+    """Per-cell data of a structure on the local cells of a mesh.
+
+    Attributes:
+        angles: ``(c, 3)`` target interior angles.
+        w2: ``(c,)`` complex third vertex of the reference triangle.
+        kinv: ``(c, 2, 2)`` inverse of ``K = [[1, Re w2], [0, Im w2]]``.
+        edge_theta: ``(c, 3)`` direction of each local edge in the reference
+            triangle, for dolfinx's local edge numbering (edge ``i`` is opposite
+            vertex ``i``): ``(arg(w2 - 1), arg w2, 0)``.
+    """
+
+    angles: np.ndarray
+    w2: np.ndarray
+    kinv: np.ndarray
+    edge_theta: np.ndarray
+
+    @classmethod
+    def from_angles(cls, angles: np.ndarray) -> CellFrames:
+        """Build the frames of triangles with the given target angles."""
+        a0, a1, a2 = angles.T
+        w2 = np.sin(a1) / np.sin(a2) * np.exp(1j * a0)
+        kinv = np.zeros((angles.shape[0], 2, 2))
+        kinv[:, 0, 0] = 1.0
+        kinv[:, 0, 1] = -w2.real / w2.imag
+        kinv[:, 1, 1] = 1.0 / w2.imag
+        theta = np.stack([np.angle(w2 - 1.0), np.angle(w2), np.zeros_like(a0)], axis=1)
+        return cls(angles=angles, w2=w2, kinv=kinv, edge_theta=theta)
+
+
+class ReferenceStructure(ABC):
+    """A reference conformal structure: target interior angles of every cell."""
+
+    #: Short name used in reports.
+    name: str = "structure"
+
+    @abstractmethod
+    def local_angles(self, surface: SurfaceMesh) -> np.ndarray:
+        """Target angles of the local cells of ``surface``.
+
+        Returns:
+            ``(num_local_cells, 3)`` angles in dolfinx's (reoriented) vertex
+            order of each cell.
+        """
+
+    def frames(self, surface: SurfaceMesh) -> CellFrames:
+        """Per-cell frames of this structure on the local cells of ``surface``."""
+        if surface.cell_type != "triangle":
+            raise InputError(
+                f"{surface.name}: reference structures for {surface.cell_type} cells are "
+                "not implemented yet; qcfem solves on triangle meshes"
+            )
+        return CellFrames.from_angles(self.local_angles(surface))
+
+
+class NativeStructure(ReferenceStructure):
+    """The conformal structure of the source surface: each cell's own angles."""
+
+    name = "native"
+
+    def local_angles(self, surface: SurfaceMesh) -> np.ndarray:
+        """The interior angles of the local cells."""
+        return triangle_angles(surface.local_cell_points())
+
+
+class AngleStructure(ReferenceStructure):
+    """Target interior angles given per cell.
+
+    Args:
+        angles: ``(num_cells, 3)`` angles in radians, one row per input cell
+            and one column per vertex in the cell's listed order; each row sums
+            to pi.  Needed on rank 0 only.
+        name: Name used in reports.
+    """
+
+    def __init__(self, angles: np.ndarray | None, name: str = "angles") -> None:
+        self._angles = None if angles is None else np.asarray(angles, dtype=np.float64)
+        self.name = name
+
+    def _checked(self, surface: SurfaceMesh) -> np.ndarray:
+        a = self._angles
+        if a is None or a.shape != (surface.num_input_cells, 3):
+            shape = None if a is None else a.shape
+            raise InputError(
+                f"target angles must have shape ({surface.num_input_cells}, 3) for "
+                f"{surface.name}, got {shape}"
+            )
+        bad = np.flatnonzero(
+            ~np.all(np.isfinite(a), axis=1)
+            | np.any(a <= 0.0, axis=1)
+            | (np.abs(a.sum(axis=1) - np.pi) > 1e-8)
+        )
+        if bad.size:
+            raise InputError(
+                f"target angles of cells {format_indices(bad)} are not positive angles "
+                "summing to pi"
+            )
+        return a
+
+    def local_angles(self, surface: SurfaceMesh) -> np.ndarray:
+        """The given angles of the local cells, permuted for reoriented cells."""
+        from qcfem.mesh import run_on_root
+
+        angles = run_on_root(surface.comm, self._checked, surface)
+        local = surface.local_cell_values(angles)
+        flip = surface.local_flipped
+        local[flip] = local[flip][:, FLIP_PERMUTATION[3]]
+        return local
