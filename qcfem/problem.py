@@ -29,6 +29,7 @@ import numpy as np
 import ufl
 from mpi4py import MPI
 
+from qcfem.beltrami import set_cell_values
 from qcfem.errors import InputError
 from qcfem.forms import constraints as cforms
 from qcfem.forms import qc as qcforms
@@ -171,7 +172,7 @@ class LSQCProblem:
         self.frames: CellFrames = self.structure.frames(surface)
         self.W = surface.dg0_space((2,))
         self.kinv = dolfinx.fem.Function(surface.dg0_space((2, 2)), name="kinv")
-        self._set_cell_function(self.kinv, self.frames.kinv.reshape(-1, 4))
+        set_cell_values(self.kinv, self.frames.kinv.reshape(-1, 4))
         self.mu = dolfinx.fem.Function(self.W, name="mu")
 
         # P1 map: source positions x, displacement v, result f = x + v.
@@ -233,18 +234,6 @@ class LSQCProblem:
         self.timings.setup = time.perf_counter() - t0
 
     # -- set-up helpers ------------------------------------------------------------------
-    def _set_cell_function(self, u: dolfinx.fem.Function, values: np.ndarray) -> None:
-        """Set a DG0 function from per-local-cell values ``(num_local_cells, bs)``."""
-        bs = u.function_space.dofmap.index_map_bs
-        dofs = u.function_space.dofmap.list[:, 0]
-        arr = u.x.array.reshape(-1, bs)
-        arr[dofs] = values.reshape(dofs.size, bs)
-
-    def cell_values(self, u: dolfinx.fem.Function) -> np.ndarray:
-        """Per-local-cell values ``(num_local_cells, bs)`` of a DG0 function."""
-        bs = u.function_space.dofmap.index_map_bs
-        return u.x.array.reshape(-1, bs)[u.function_space.dofmap.list[:, 0]]
-
     def _create_bcs(self, fixed, target):
         """One Dirichlet condition per coordinate, on the displacement ``v``."""
         comm = self.surface.comm
@@ -281,7 +270,7 @@ class LSQCProblem:
         mu_local = np.asarray(mu_local)
         if np.iscomplexobj(mu_local) or mu_local.ndim == 1:
             mu_local = np.stack([mu_local.real, mu_local.imag], axis=1)
-        self._set_cell_function(self.mu, mu_local)
+        set_cell_values(self.mu, mu_local)
         self.mu.x.scatter_forward()
 
     def solve(self) -> dolfinx.fem.Function:

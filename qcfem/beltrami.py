@@ -1,0 +1,90 @@
+"""Beltrami coefficients: Algorithm 3 into DG0, and moving mu between frames.
+
+Inside qcfem a Beltrami coefficient is a DG0 2-vector ``(mu1, mu2)`` per
+cell, relative to the cell's first edge in the reference structure, in
+dolfinx's (consistently oriented) cell frame.  Users see one complex number
+per cell in *their* cell order and orientation: for a cell that validation
+reoriented (its first edge kept, its normal reversed) the complex number is
+conjugated, which keeps the normal-valued quaternion ``mu1 + mu2 N`` the same.
+"""
+
+from __future__ import annotations
+
+import dolfinx.fem
+import numpy as np
+
+from qcfem.forms import qc as qcforms
+from qcfem.mesh import SurfaceMesh
+
+
+class BeltramiEvaluator:
+    """The Beltrami coefficient of a map, ``mu = v- conj(v+) / |v+|^2`` (Algorithm 3).
+
+    The UFL expression is compiled once; :meth:`compute` interpolates it into a
+    DG0 function at the cell midpoints (exact for P1 maps on triangles).
+
+    Args:
+        f: The map (a P1 vector function).
+        kinv: DG0 ``K^{-1}`` of the reference structure.
+        W: DG0 space of shape ``(2,)`` for the result.
+    """
+
+    def __init__(
+        self, f: dolfinx.fem.Function, kinv: dolfinx.fem.Function, W: dolfinx.fem.FunctionSpace
+    ) -> None:
+        self.expression = dolfinx.fem.Expression(
+            qcforms.beltrami_coefficient(f, kinv), W.element.interpolation_points
+        )
+        self.mu = dolfinx.fem.Function(W, name="mu")
+
+    def compute(self) -> dolfinx.fem.Function:
+        """Evaluate the coefficient of the current ``f`` (ghost cells included)."""
+        self.mu.interpolate(self.expression)
+        self.mu.x.scatter_forward()
+        return self.mu
+
+
+def cell_values(u: dolfinx.fem.Function) -> np.ndarray:
+    """Per-local-cell values ``(num_local_cells, bs)`` of a DG0 function."""
+    bs = u.function_space.dofmap.index_map_bs
+    return u.x.array.reshape(-1, bs)[u.function_space.dofmap.list[:, 0]]
+
+
+def set_cell_values(u: dolfinx.fem.Function, values: np.ndarray) -> None:
+    """Set a DG0 function from per-local-cell values ``(num_local_cells, bs)``."""
+    bs = u.function_space.dofmap.index_map_bs
+    dofs = u.function_space.dofmap.list[:, 0]
+    u.x.array.reshape(-1, bs)[dofs] = np.asarray(values).reshape(dofs.size, bs)
+
+
+def as_complex(values: np.ndarray) -> np.ndarray:
+    """``(c, 2)`` real pairs to ``(c,)`` complex numbers."""
+    return values[:, 0] + 1j * values[:, 1]
+
+
+def as_pairs(values: np.ndarray) -> np.ndarray:
+    """``(c,)`` complex numbers to ``(c, 2)`` real pairs."""
+    values = np.asarray(values)
+    return np.stack([values.real, values.imag], axis=1).astype(np.float64)
+
+
+def mu_from_input(surface: SurfaceMesh, mu: np.ndarray | None) -> np.ndarray:
+    """Local-cell Beltrami coefficients from a user's input-ordered array.
+
+    Args:
+        mu: ``(num_input_cells,)`` complex on rank 0, relative to the edge from
+            each cell's first to its second vertex as listed in the input.
+
+    Returns:
+        ``(num_local_cells,)`` complex in dolfinx's cell frames.
+    """
+    local = surface.local_cell_values(mu).astype(np.complex128)
+    flip = surface.local_flipped
+    local[flip] = np.conj(local[flip])
+    return local
+
+
+def mu_to_input(surface: SurfaceMesh, local: np.ndarray) -> np.ndarray | None:
+    """The inverse of :func:`mu_from_input`: gather to rank 0 in input order."""
+    local = np.where(surface.local_flipped, np.conj(local), local)
+    return surface.gather_cell_values(local)

@@ -1,0 +1,155 @@
+"""Quality figures of a map, on numpy arrays in input order.
+
+Folds, angles, areas, the distance of the image to the source surface and
+statistics of |mu|: everything a report or a plot shows.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def _triangles(cells: np.ndarray) -> np.ndarray:
+    """Triangles of a triangle or quad mesh (quads split along 0-2)."""
+    if cells.shape[1] == 3:
+        return cells
+    return np.concatenate([cells[:, [0, 1, 2]], cells[:, [0, 2, 3]]])
+
+
+def cell_normals(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Unnormalised normals ``(p1 - p0) x (p2 - p0)`` (quads: of the diagonals)."""
+    p = points[cells]
+    if cells.shape[1] == 3:
+        return np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    return np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 1])
+
+
+def folds(source: np.ndarray, image: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Indices of cells whose image orientation disagrees with the source normal.
+
+    A cell folds when ``n_image . n_source <= 0``: it is flipped over, or
+    collapsed to zero area.
+    """
+    dots = np.einsum("ij,ij->i", cell_normals(image, cells), cell_normals(source, cells))
+    return np.flatnonzero(dots <= 0.0)
+
+
+def interior_angles(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Interior angles ``(m, k)`` in radians."""
+    p = points[cells]
+    a = np.roll(p, -1, axis=1) - p
+    b = np.roll(p, 1, axis=1) - p
+    cross = np.linalg.norm(np.cross(a, b), axis=2)
+    dot = np.einsum("ijk,ijk->ij", a, b)
+    return np.arctan2(cross, dot)
+
+
+def surface_area(points: np.ndarray, cells: np.ndarray) -> float:
+    """Total area (quads as two triangles)."""
+    tri = _triangles(cells)
+    return 0.5 * float(np.linalg.norm(cell_normals(points, tri), axis=1).sum())
+
+
+def point_triangle_distance(
+    p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray
+) -> np.ndarray:
+    """Distance from points ``p`` to triangles ``(a, b, c)``, row by row.
+
+    Ericson, *Real-Time Collision Detection*, 5.1.5, vectorised.
+    """
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = np.einsum("ij,ij->i", ab, ap), np.einsum("ij,ij->i", ac, ap)
+    bp = p - b
+    d3, d4 = np.einsum("ij,ij->i", ab, bp), np.einsum("ij,ij->i", ac, bp)
+    cp = p - c
+    d5, d6 = np.einsum("ij,ij->i", ab, cp), np.einsum("ij,ij->i", ac, cp)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = va + vb + vc
+        v = vb / denom
+        w = vc / denom
+        closest = a + ab * v[:, None] + ac * w[:, None]  # interior
+        # edges
+        t_ab = d1 / (d1 - d3)
+        t_ac = d2 / (d2 - d6)
+        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+    cases = [
+        ((d1 <= 0) & (d2 <= 0), a),
+        ((d3 >= 0) & (d4 <= d3), b),
+        ((d6 >= 0) & (d5 <= d6), c),
+        ((vc <= 0) & (d1 >= 0) & (d3 <= 0), a + ab * t_ab[:, None]),
+        ((vb <= 0) & (d2 >= 0) & (d6 <= 0), a + ac * t_ac[:, None]),
+        ((va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0), b + (c - b) * t_bc[:, None]),
+    ]
+    done = np.zeros(p.shape[0], dtype=bool)
+    out = closest.copy()
+    for mask, q in cases:
+        sel = mask & ~done
+        out[sel] = q[sel]
+        done |= sel
+    return np.linalg.norm(p - out, axis=1)
+
+
+def distance_to_surface(
+    points: np.ndarray, surf_points: np.ndarray, surf_cells: np.ndarray, k: int = 24
+) -> np.ndarray:
+    """Distance from each point to a triangulated surface.
+
+    The exact point-triangle distance to the ``k`` triangles with the nearest
+    centroids (a k-d tree); enough for points near the surface, such as the
+    image of a constrained map.
+    """
+    tri = _triangles(surf_cells)
+    centroids = surf_points[tri].mean(axis=1)
+    k = min(k, tri.shape[0])
+    _, near = cKDTree(centroids).query(points, k=k)
+    near = near.reshape(points.shape[0], k)
+    rep = np.repeat(points, k, axis=0)
+    t = tri[near.ravel()]
+    d = point_triangle_distance(
+        rep, surf_points[t[:, 0]], surf_points[t[:, 1]], surf_points[t[:, 2]]
+    )
+    return d.reshape(points.shape[0], k).min(axis=1)
+
+
+def mu_statistics(mu: np.ndarray) -> dict[str, float]:
+    """``mu_abs_mean``, ``mu_abs_max``, ``mu_abs_std`` and ``mu_abs_min`` of a field."""
+    a = np.abs(mu)
+    return {
+        "mu_abs_mean": float(a.mean()),
+        "mu_abs_max": float(a.max()),
+        "mu_abs_min": float(a.min()),
+        "mu_abs_std": float(a.std()),
+    }
+
+
+def map_quality(
+    source: np.ndarray,
+    image: np.ndarray,
+    cells: np.ndarray,
+    used: np.ndarray | None = None,
+) -> dict[str, float | int | list[int]]:
+    """Folds, angles, area ratio and deviation of ``image`` from ``source``.
+
+    Args:
+        source: ``(n, 3)`` input positions.
+        image: ``(n, 3)`` mapped positions (same vertices).
+        cells: ``(m, k)`` consistently oriented cells.
+        used: ``(n,)`` bool, vertices referenced by cells (default: all).
+    """
+    used = np.ones(source.shape[0], dtype=bool) if used is None else used
+    fold_cells = folds(source, image, cells)
+    angles = np.degrees(interior_angles(image, cells))
+    diag = float(np.linalg.norm(np.ptp(source[used], axis=0)))
+    dev = distance_to_surface(image[used], source, cells)
+    return {
+        "folds": int(fold_cells.size),
+        "fold_cells": fold_cells[:100].tolist(),
+        "min_angle_deg": float(angles.min()),
+        "max_angle_deg": float(angles.max()),
+        "area_ratio": surface_area(image, cells) / surface_area(source, cells),
+        "max_deviation": float(dev.max() / diag) if diag > 0 else 0.0,
+    }
