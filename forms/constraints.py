@@ -38,3 +38,9 @@ def area_variation(v: ufl.core.expr.Expr, ell: ufl.core.expr.Expr, dx: ufl.Measu
     domain = ufl.domain.extract_unique_domain(v)
     x = ufl.SpatialCoordinate(domain)
     return ell * ufl.inner(ufl.grad(x), ufl.grad(v)) * dx
+
+
+def normal_residual(v: ufl.core.expr.Expr, dx: ufl.Measure) -> tuple[ufl.Form, ufl.Form]:
+    """``(int <v, N>^2 dS, int |v|^2 dS)``: how far ``v`` leaves the tangent planes."""
+    domain = ufl.domain.extract_unique_domain(v)
+    return ufl.dot(v, ufl.CellNormal(domain)) ** 2 * dx, ufl.dot(v, v) * dx

@@ -16,12 +16,37 @@ except ImportError:  # pragma: no cover
 
 __version__ = "0.1.0"
 
+from qcfem.api import (  # noqa: E402
+    MapResult,
+    as_surface,
+    beltrami_coefficient,
+    lsqc_map,
+    qc_distortion,
+    teichmuller_map,
+)
 from qcfem.errors import InputError, MeshError, QcfemError, SolverError  # noqa: E402
+from qcfem.io import read_surface, write_surface  # noqa: E402
+from qcfem.mesh import SurfaceMesh, create_surface_mesh, load  # noqa: E402
+from qcfem.structure import AngleStructure, NativeStructure, ReferenceStructure  # noqa: E402
 
 __all__ = [
+    "AngleStructure",
     "InputError",
+    "MapResult",
     "MeshError",
+    "NativeStructure",
     "QcfemError",
+    "ReferenceStructure",
     "SolverError",
+    "SurfaceMesh",
     "__version__",
+    "as_surface",
+    "beltrami_coefficient",
+    "create_surface_mesh",
+    "load",
+    "lsqc_map",
+    "qc_distortion",
+    "read_surface",
+    "teichmuller_map",
+    "write_surface",
 ]

@@ -231,6 +231,7 @@ class LSQCProblem:
             )
 
         self.qc_form = dolfinx.fem.form(qcforms.qc_distortion(self.f, self.mu, self.kinv, dx))
+        self._normal_forms = [dolfinx.fem.form(g) for g in cforms.normal_residual(self.v, dx)]
         self.timings.setup = time.perf_counter() - t0
 
     # -- set-up helpers ------------------------------------------------------------------
@@ -296,6 +297,29 @@ class LSQCProblem:
         """``QC_mu(f)`` of the current map and coefficient, summed over all ranks."""
         local = dolfinx.fem.assemble_scalar(self.qc_form)
         return float(self.surface.comm.allreduce(local, op=MPI.SUM))
+
+    def normal_residual(self) -> float:
+        """``|<v, N>|_L2 / |v|_L2`` of the displacement (0 when ``v = 0``)."""
+        comm = self.surface.comm
+        num, den = (
+            comm.allreduce(dolfinx.fem.assemble_scalar(g), op=MPI.SUM) for g in self._normal_forms
+        )
+        return float(np.sqrt(num / den)) if den > 0 else 0.0
+
+    def set_map(self, image: np.ndarray | None) -> dolfinx.fem.Function:
+        """Set ``f`` (and ``v = f - x``) from input-ordered positions on rank 0."""
+        image = self.surface.comm.bcast(image if self.surface.comm.rank == 0 else None, root=0)
+        self.f.x.array[:] = np.asarray(image, dtype=np.float64)[self.dof_input].ravel()
+        self.v.x.array[:] = self.f.x.array - self.x.x.array
+        return self.f
+
+    def image(self) -> np.ndarray | None:
+        """Positions of ``f`` in input vertex order on rank 0 (``None`` elsewhere).
+
+        Vertices no cell references keep their input positions.
+        """
+        fill = self.surface.source.points if self.surface.comm.rank == 0 else None
+        return self.surface.gather_vertex_values(self.V, self.f.x.array, fill=fill)
 
     def destroy(self) -> None:
         """Release the PETSc objects (collective)."""

@@ -1,0 +1,291 @@
+"""The public API: one function per operation, numpy in and out.
+
+Every function takes a surface as a :class:`~qcfem.mesh.SurfaceMesh`, a mesh
+file name, or ``(points, cells)`` numpy arrays, and returns numpy arrays in
+the input's vertex and cell order.  Beltrami coefficients are complex numbers,
+one per cell, relative to the edge from the cell's first to its second vertex
+as listed in the input.  Under MPI, arrays are given and returned on rank 0.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import dolfinx.fem
+import numpy as np
+from mpi4py import MPI
+
+from qcfem.beltrami import BeltramiEvaluator, as_complex, cell_values, mu_from_input, mu_to_input
+from qcfem.iteration import IterationRecord, QCIteration
+from qcfem.mesh import SurfaceMesh, create_surface_mesh, load
+from qcfem.problem import LSQCProblem
+from qcfem.report import map_report
+from qcfem.structure import ReferenceStructure
+
+__all__ = [
+    "MapResult",
+    "as_surface",
+    "beltrami_coefficient",
+    "lsqc_map",
+    "qc_distortion",
+    "teichmuller_map",
+]
+
+Surface = SurfaceMesh | str | os.PathLike | np.ndarray
+
+
+def as_surface(
+    surface: Surface, cells: np.ndarray | None = None, comm: MPI.Comm = MPI.COMM_WORLD
+) -> SurfaceMesh:
+    """A :class:`SurfaceMesh` from a surface mesh, a file name, or arrays.
+
+    Args:
+        surface: A SurfaceMesh (returned as is), a mesh file, or ``(n, 3)``
+            points (with ``cells``) on rank 0.
+        cells: ``(m, 3)`` cells when ``surface`` is an array.
+        comm: Communicator for a new mesh.
+    """
+    if isinstance(surface, SurfaceMesh):
+        return surface
+    if isinstance(surface, str | os.PathLike):
+        return load(surface, comm)
+    return create_surface_mesh(surface, cells, comm)
+
+
+@dataclass
+class MapResult:
+    """A computed map.
+
+    Attributes:
+        points: ``(n, 3)`` mapped positions in input vertex order (rank 0).
+        mu: ``(m,)`` complex Beltrami coefficient of the map, per input cell
+            (rank 0).
+        report: Figures of the map (see :func:`qcfem.report.map_report`), on
+            every rank.
+        history: Per-iteration records (Teichmüller maps).
+        problem: The LSQC problem, reusable for further solves.
+    """
+
+    points: np.ndarray | None
+    mu: np.ndarray | None
+    report: dict
+    problem: LSQCProblem
+    history: list[IterationRecord] = field(default_factory=list)
+
+    @property
+    def surface(self) -> SurfaceMesh:
+        """The source surface."""
+        return self.problem.surface
+
+
+def _problem(surface, cells, comm, **kwargs) -> LSQCProblem:
+    return LSQCProblem(as_surface(surface, cells, comm), **kwargs)
+
+
+def _result(problem: LSQCProblem, method: str, t0: float, iteration=None) -> MapResult:
+    beltrami = BeltramiEvaluator(problem.f, problem.kinv, problem.W)
+    mu_local = as_complex(cell_values(beltrami.compute()))
+    image = problem.image()
+    mu = mu_to_input(problem.surface, mu_local)
+    report = map_report(problem, image, mu, method, time.perf_counter() - t0, iteration)
+    history = iteration.history if iteration is not None else []
+    return MapResult(image, mu, report, problem, history)
+
+
+def lsqc_map(
+    surface: Surface,
+    cells: np.ndarray | None = None,
+    *,
+    mu: np.ndarray | None = None,
+    target: np.ndarray | None = None,
+    fixed: np.ndarray | None = None,
+    constraint: str = "none",
+    structure: ReferenceStructure | None = None,
+    eps: float = 1e-5,
+    petsc_options: dict | None = None,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> MapResult:
+    """The least-squares quasiconformal map for a Beltrami coefficient (Algorithm 1).
+
+    Args:
+        surface: Source surface (SurfaceMesh, file name, or points).
+        cells: Cells, when ``surface`` is an array of points.
+        mu: ``(m,)`` complex per input cell; default 0 (least-squares
+            conformal map).
+        target: ``(n, 3)`` positions giving the prescribed coordinates.
+        fixed: ``(n, 3)`` or ``(n,)`` bool, prescribed coordinates; default all
+            coordinates of boundary vertices.
+        constraint: ``"none"``, ``"normal"`` (Section 4.1) or ``"area"`` (4.2).
+        structure: Reference conformal structure; default native.
+        eps: Normal-constraint regularisation.
+        petsc_options: KSP options (default MUMPS LU).
+        comm: Communicator, when a new mesh is made.
+
+    Returns:
+        The map, its Beltrami coefficient and report.
+    """
+    t0 = time.perf_counter()
+    problem = _problem(
+        surface,
+        cells,
+        comm,
+        structure=structure,
+        constraint=constraint,
+        fixed=fixed,
+        target=target,
+        eps=eps,
+        petsc_options=petsc_options,
+    )
+    if mu is not None:
+        problem.set_mu(_checked_mu(problem.surface, mu))
+    problem.solve()
+    return _result(problem, "lsqc", t0)
+
+
+def _checked_mu(surface: SurfaceMesh, mu: np.ndarray | None) -> np.ndarray:
+    from qcfem.errors import InputError
+    from qcfem.mesh import run_on_root
+
+    def check():
+        m = np.asarray(mu)
+        if m.shape != (surface.num_input_cells,):
+            raise InputError(
+                f"mu must have one complex value per cell ({surface.num_input_cells}) for "
+                f"{surface.name}, got shape {m.shape}"
+            )
+        if not np.all(np.isfinite(m)):
+            raise InputError("mu has non-finite values")
+        return m.astype(np.complex128)
+
+    return mu_from_input(surface, run_on_root(surface.comm, check))
+
+
+def teichmuller_map(
+    surface: Surface,
+    cells: np.ndarray | None = None,
+    *,
+    target: np.ndarray | None = None,
+    fixed: np.ndarray | None = None,
+    constraint: str = "none",
+    structure: ReferenceStructure | None = None,
+    max_iter: int = 200,
+    tol: float = 1e-12,
+    stagnation: float = 1e-9,
+    clip: bool = True,
+    area_weighted: bool = False,
+    eps: float = 1e-5,
+    petsc_options: dict | None = None,
+    callback: Callable[[IterationRecord], None] | None = None,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> MapResult:
+    """A Teichmüller-type map by the quaternionic QC Iteration (Algorithm 2).
+
+    Arguments as :func:`lsqc_map`, and:
+
+    Args:
+        max_iter: Maximum number of iterations (LSQC solves).
+        tol: Stop when ``QC_mu(f)`` divided by the reference area is below
+            this; ``0`` runs all ``max_iter`` iterations.
+        stagnation: Stop when ``QC`` decreases by less than this fraction.
+        clip: Clip the line-search step to ``[0, 1]``.
+        area_weighted: Area-weighted mean of ``|mu|`` in the smoothing.
+        callback: Called after each iteration with its record (all ranks).
+    """
+    t0 = time.perf_counter()
+    problem = _problem(
+        surface,
+        cells,
+        comm,
+        structure=structure,
+        constraint=constraint,
+        fixed=fixed,
+        target=target,
+        eps=eps,
+        petsc_options=petsc_options,
+    )
+    iteration = QCIteration(
+        problem,
+        max_iter=max_iter,
+        tol=tol,
+        stagnation=stagnation,
+        clip=clip,
+        area_weighted=area_weighted,
+        callback=callback,
+    )
+    outcome = iteration.run()
+    return _result(problem, "teichmuller", t0, outcome)
+
+
+def _evaluator(surface: SurfaceMesh, structure, image):
+    """A map function, its K^-1 and a Beltrami evaluator, without a linear system."""
+    from qcfem.beltrami import set_cell_values
+    from qcfem.forms import qc as qcforms
+    from qcfem.structure import NativeStructure
+
+    frames = (structure or NativeStructure()).frames(surface)
+    kinv = dolfinx.fem.Function(surface.dg0_space((2, 2)))
+    set_cell_values(kinv, frames.kinv.reshape(-1, 4))
+    V = surface.p1_space((3,))
+    f = dolfinx.fem.Function(V)
+    image = surface.comm.bcast(image if surface.comm.rank == 0 else None, root=0)
+    f.x.array[:] = np.asarray(image, dtype=np.float64)[surface.dof_input_index(V)].ravel()
+    f.x.scatter_forward()
+    W = surface.dg0_space((2,))
+    return f, kinv, W, qcforms
+
+
+def beltrami_coefficient(
+    surface: Surface,
+    cells: np.ndarray | None = None,
+    *,
+    image: np.ndarray,
+    structure: ReferenceStructure | None = None,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> np.ndarray | None:
+    """The Beltrami coefficient of the map taking the surface to ``image`` (Algorithm 3).
+
+    Args:
+        surface: Source surface (SurfaceMesh, file name, or points).
+        cells: Cells, when ``surface`` is an array of points.
+        image: ``(n, 3)`` mapped positions, same vertices (rank 0).
+        structure: Reference structure; default native.
+
+    Returns:
+        ``(m,)`` complex per input cell (rank 0; ``None`` elsewhere).
+    """
+    s = as_surface(surface, cells, comm)
+    f, kinv, W, _ = _evaluator(s, structure, image)
+    mu = as_complex(cell_values(BeltramiEvaluator(f, kinv, W).compute()))
+    return mu_to_input(s, mu)
+
+
+def qc_distortion(
+    surface: Surface,
+    cells: np.ndarray | None = None,
+    *,
+    image: np.ndarray,
+    mu: np.ndarray | None = None,
+    structure: ReferenceStructure | None = None,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> float:
+    """``QC_mu(f)`` of the map taking the surface to ``image`` (Section 4.3).
+
+    Args:
+        image: ``(n, 3)`` mapped positions (rank 0).
+        mu: ``(m,)`` complex per input cell (rank 0); default 0.
+    """
+    import ufl
+
+    from qcfem.beltrami import as_pairs, set_cell_values
+
+    s = as_surface(surface, cells, comm)
+    f, kinv, W, qcforms = _evaluator(s, structure, image)
+    m = dolfinx.fem.Function(W)
+    if mu is not None:
+        set_cell_values(m, as_pairs(_checked_mu(s, mu)))
+    dx = ufl.Measure("dx", domain=s.mesh, metadata={"quadrature_degree": 1})
+    form = dolfinx.fem.form(qcforms.qc_distortion(f, m, kinv, dx))
+    return float(s.comm.allreduce(dolfinx.fem.assemble_scalar(form), op=MPI.SUM))

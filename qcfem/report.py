@@ -1,0 +1,76 @@
+"""The report of a map: the figures ``qcfem map --report`` writes as JSON."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from qcfem.metrics import map_quality, mu_statistics
+
+if TYPE_CHECKING:
+    from qcfem.iteration import IterationResult
+    from qcfem.problem import LSQCProblem
+
+
+def map_report(
+    problem: LSQCProblem,
+    image: np.ndarray | None,
+    mu: np.ndarray | None,
+    method: str,
+    seconds: float,
+    iteration: IterationResult | None = None,
+) -> dict:
+    """Figures of a computed map, identical on every rank.
+
+    Args:
+        problem: The problem that computed the map (its ``f`` and ``mu``).
+        image: ``(n, 3)`` mapped positions in input order (rank 0).
+        mu: ``(m,)`` Beltrami coefficient of the map per input cell (rank 0).
+        method: ``"lsqc"`` or ``"teichmuller"``.
+        seconds: Wall time of the whole computation.
+        iteration: The QC Iteration outcome, for Teichmüller maps.
+
+    Returns:
+        ``vertices``, ``cells``, ``method``, ``constraint``, ``structure``,
+        ``qc_distortion`` (``QC_mu(f)`` for the ``mu`` of the last solve),
+        ``mu_abs_mean/max/min/std`` (of the map's Beltrami coefficient),
+        ``folds`` (cells whose image orientation disagrees with the source
+        normal) and ``fold_cells`` (the first 100), ``min_angle_deg``,
+        ``max_angle_deg``, ``area_ratio``, ``max_deviation`` (largest distance
+        from an output vertex to the input surface over the input's bounding
+        box diagonal), ``normal_residual``, ``seconds``, ``processes``;
+        Teichmüller maps add ``iterations``, ``stop_reason``, ``history`` and
+        ``timings``.
+    """
+    surface = problem.surface
+    comm = surface.comm
+    qc = problem.qc_distortion()
+    normal_residual = problem.normal_residual()
+    report = None
+    if comm.rank == 0:
+        source = surface.source
+        report = {
+            "vertices": int(surface.num_input_vertices),
+            "cells": int(surface.num_input_cells),
+            "cell_type": surface.cell_type,
+            "method": method,
+            "constraint": problem.constraint,
+            "structure": problem.structure.name,
+            "prescribed_coordinates": int(problem.fixed_input.sum()),
+            "pinned_vertex": bool(problem.pinned),
+            "qc_distortion": qc,
+            **mu_statistics(mu),
+            **map_quality(source.points, image, source.cells, source.used),
+            "normal_residual": normal_residual,
+            "seconds": seconds,
+            "setup_seconds": problem.timings.setup,
+            "processes": comm.size,
+            "mesh": dict(surface.summary),
+        }
+        if iteration is not None:
+            report["iterations"] = iteration.iterations
+            report["stop_reason"] = iteration.reason
+            report["history"] = [r.as_dict() for r in iteration.history]
+            report["timings"] = problem.timings.as_dict()
+    return comm.bcast(report, root=0)
