@@ -26,15 +26,19 @@ from qcfem.api import (  # noqa: E402
 )
 from qcfem.errors import InputError, MeshError, QcfemError, SolverError  # noqa: E402
 from qcfem.io import read_surface, write_surface  # noqa: E402
+from qcfem.iteration import QCIteration  # noqa: E402
 from qcfem.mesh import SurfaceMesh, create_surface_mesh, load  # noqa: E402
+from qcfem.problem import LSQCProblem  # noqa: E402
 from qcfem.structure import AngleStructure, NativeStructure, ReferenceStructure  # noqa: E402
 
 __all__ = [
     "AngleStructure",
     "InputError",
+    "LSQCProblem",
     "MapResult",
     "MeshError",
     "NativeStructure",
+    "QCIteration",
     "QcfemError",
     "ReferenceStructure",
     "SolverError",

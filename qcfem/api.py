@@ -139,7 +139,8 @@ def lsqc_map(
         eps=eps,
         petsc_options=petsc_options,
     )
-    if mu is not None:
+    comm = problem.surface.comm
+    if comm.bcast(mu is not None if comm.rank == 0 else None, root=0):
         problem.set_mu(_checked_mu(problem.surface, mu))
     problem.solve()
     return _result(problem, "lsqc", t0)
@@ -284,7 +285,7 @@ def qc_distortion(
     s = as_surface(surface, cells, comm)
     f, kinv, W, qcforms = _evaluator(s, structure, image)
     m = dolfinx.fem.Function(W)
-    if mu is not None:
+    if s.comm.bcast(mu is not None if s.comm.rank == 0 else None, root=0):
         set_cell_values(m, as_pairs(_checked_mu(s, mu)))
     dx = ufl.Measure("dx", domain=s.mesh, metadata={"quadrature_degree": 1})
     form = dolfinx.fem.form(qcforms.qc_distortion(f, m, kinv, dx))

@@ -1,0 +1,354 @@
+"""The ``qcfem`` command line.
+
+``qcfem map SOURCE -o OUTPUT`` computes a least-squares quasiconformal map
+(``--method lsqc``) or a Teichmüller map by the QC Iteration (``--method
+teichmuller``, the default without ``--mu``) and writes the mapped mesh with
+the same vertices and cells as SOURCE.  Runs unchanged under ``mpiexec``.
+
+Errors a user can cause print one line on stderr and exit with status 2; no
+output file is left behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from mpi4py import MPI
+
+from qcfem.errors import InputError, QcfemError
+
+log = logging.getLogger("qcfem")
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="qcfem",
+        description="Quasiconformal and Teichmüller maps of surface meshes (FEniCSx).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    m = sub.add_parser(
+        "map",
+        help="map a surface mesh (LSQC or Teichmüller)",
+        description="Compute a quasiconformal map of SOURCE with prescribed boundary data.",
+    )
+    m.add_argument("source", help="source mesh (.off .obj .ply .stl .vtu .vtk .msh .xdmf)")
+    m.add_argument("-o", "--output", required=True, help="mapped mesh (same vertices and cells)")
+    m.add_argument(
+        "--target",
+        help="mesh with the same vertices and cells whose positions give the prescribed "
+        "coordinates (default: SOURCE)",
+    )
+    m.add_argument(
+        "--mu",
+        help=".npy complex array, one Beltrami coefficient per cell relative to the edge from "
+        "the cell's first to its second vertex (default 0)",
+    )
+    m.add_argument(
+        "--fixed",
+        help=".npy bool array (vertices, 3) of prescribed coordinates (default: all "
+        "coordinates of boundary vertices)",
+    )
+    m.add_argument(
+        "--angles",
+        help=".npy array (cells, 3) of target interior angles in radians: the reference "
+        "structure (default: the native angles of SOURCE)",
+    )
+    m.add_argument("--report", help="write a JSON report of the map")
+    m.add_argument("--constraint", choices=["none", "normal", "area"], default="none")
+    m.add_argument("--eps", type=float, default=1e-5, help="normal-constraint regularisation")
+    m.add_argument(
+        "--method",
+        choices=["lsqc", "teichmuller"],
+        help="lsqc: one solve for --mu; teichmuller: QC Iteration (default without --mu)",
+    )
+    m.add_argument("--max-iter", type=int, default=200, help="QC Iteration limit (default 200)")
+    m.add_argument(
+        "--tol",
+        type=float,
+        default=1e-12,
+        help="stop when QC/area is below this; 0 runs all iterations (default 1e-12)",
+    )
+    m.add_argument("--no-clip", action="store_true", help="do not clip the line search to [0, 1]")
+    m.add_argument("--area-weighted", action="store_true", help="area-weighted mean of |mu|")
+    m.add_argument(
+        "--petsc-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="PETSc option for the linear solver (repeatable), e.g. pc_factor_mat_solver_type=superlu_dist",
+    )
+    m.add_argument("--quiet", action="store_true", help="no progress bar or messages")
+
+    i = sub.add_parser("info", help="validate a mesh and print its topology")
+    i.add_argument("source")
+
+    from qcfem.examples import EXAMPLES
+
+    e = sub.add_parser("example", help="write a built-in example (source and target meshes)")
+    e.add_argument("name", choices=sorted(EXAMPLES))
+    e.add_argument("-o", "--output-dir", default=".", help="folder for NAME.vtu, NAME-target.vtu")
+    return parser
+
+
+# -- input checks (rank 0) ------------------------------------------------------------------
+def _read_inputs(args: argparse.Namespace) -> dict:
+    from qcfem.io import read_surface
+
+    data = read_surface(args.source)
+    n, m = data.points.shape[0], data.cells.shape[0]
+    out = {"data": data, "target": None, "mu": None, "fixed": None, "angles": None}
+    if args.target:
+        target = read_surface(args.target)
+        if target.points.shape[0] != n:
+            raise InputError(
+                f"--target {args.target} has {target.points.shape[0]} vertices, "
+                f"{args.source} has {n}: they must have the same vertices"
+            )
+        if target.cells.shape != data.cells.shape or not np.array_equal(target.cells, data.cells):
+            if target.cells.shape != data.cells.shape:
+                raise InputError(
+                    f"--target {args.target} has {target.cells.shape[0]} cells, {args.source} has "
+                    f"{m}: they must have the same cells"
+                )
+            bad = np.flatnonzero(np.any(target.cells != data.cells, axis=1))
+            from qcfem.errors import format_indices
+
+            raise InputError(
+                f"cells {format_indices(bad)} of --target {args.target} differ from those of "
+                f"{args.source}: the target must have the same cells in the same order"
+            )
+        out["target"] = target.points
+    if args.mu:
+        mu = _load_npy(args.mu, "--mu")
+        if mu.shape != (m,) or not np.issubdtype(mu.dtype, np.number):
+            raise InputError(
+                f"--mu {args.mu} must hold one number per cell ({m}), got {mu.dtype} {mu.shape}"
+            )
+        out["mu"] = mu.astype(np.complex128)
+    if args.fixed:
+        fixed = _load_npy(args.fixed, "--fixed")
+        if fixed.dtype != bool or fixed.shape not in ((n, 3), (n,)):
+            raise InputError(
+                f"--fixed {args.fixed} must be a boolean array of shape ({n}, 3), "
+                f"got {fixed.dtype} {fixed.shape}"
+            )
+        out["fixed"] = fixed
+    if args.angles:
+        angles = _load_npy(args.angles, "--angles")
+        if angles.shape != (m, 3):
+            raise InputError(f"--angles {args.angles} must have shape ({m}, 3), got {angles.shape}")
+        out["angles"] = angles.astype(np.float64)
+    return out
+
+
+def _load_npy(path: str, option: str) -> np.ndarray:
+    try:
+        return np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{option} {path}: cannot read a .npy array ({exc})") from exc
+
+
+def _petsc_options(pairs: list[str]) -> dict | None:
+    if not pairs:
+        return None
+    from qcfem.linear import DEFAULT_PETSC_OPTIONS
+
+    options = dict(DEFAULT_PETSC_OPTIONS)
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not key:
+            raise InputError(f"--petsc-option {pair!r}: expected KEY=VALUE")
+        options[key.lstrip("-")] = value if sep else ""
+    return options
+
+
+def _write_json(path: str, data: dict) -> None:
+    """Write JSON atomically (temporary file in the same folder, then rename)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{os.path.basename(path)}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(data, fh, indent=2)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+# -- commands ---------------------------------------------------------------------------------
+class _Progress:
+    """A tqdm bar on rank 0 showing iteration, QC and |mu| max/mean."""
+
+    def __init__(self, total: int, enabled: bool) -> None:
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc="QC iteration", unit="it", file=sys.stderr)
+
+    def __call__(self, record) -> None:
+        if self.bar is not None:
+            self.bar.set_postfix(
+                QC=f"{record.qc:.3e}",
+                mu_max=f"{record.mu_abs_max:.4f}",
+                mu_mean=f"{record.mu_abs_mean:.4f}",
+            )
+            self.bar.update(1)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
+    from qcfem import api
+    from qcfem.io import mesh_suffix, write_surface
+    from qcfem.mesh import create_surface_mesh, run_on_root
+    from qcfem.structure import AngleStructure
+
+    t0 = time.perf_counter()
+    method = args.method or ("lsqc" if args.mu else "teichmuller")
+    if method == "teichmuller" and args.mu:
+        raise InputError("--mu goes with --method lsqc (the QC Iteration starts from mu = 0)")
+    run_on_root(comm, mesh_suffix, args.output)  # unsupported output: fail before computing
+    inputs = run_on_root(comm, _read_inputs, args) or {}
+    data = inputs.get("data")
+    surface = create_surface_mesh(
+        data.points if data else None,
+        data.cells if data else None,
+        comm,
+        name=os.path.basename(args.source),
+    )
+    for note in surface.summary.get("notes", []):
+        log.info(note)
+    structure = AngleStructure(inputs.get("angles"), name="angles") if args.angles else None
+    common = dict(
+        target=inputs.get("target"),
+        fixed=inputs.get("fixed"),
+        constraint=args.constraint,
+        structure=structure,
+        eps=args.eps,
+        petsc_options=_petsc_options(args.petsc_option),
+    )
+    if method == "lsqc":
+        result = api.lsqc_map(surface, mu=inputs.get("mu") if comm.rank == 0 else None, **common)
+    else:
+        progress = _Progress(args.max_iter, enabled=comm.rank == 0 and not args.quiet)
+        try:
+            result = api.teichmuller_map(
+                surface,
+                max_iter=args.max_iter,
+                tol=args.tol,
+                clip=not args.no_clip,
+                area_weighted=args.area_weighted,
+                callback=progress,
+                **common,
+            )
+        finally:
+            progress.close()
+    report = dict(result.report)
+    report["seconds"] = time.perf_counter() - t0
+    report["source"] = args.source
+    report["output"] = args.output
+
+    def write() -> None:
+        mu = result.mu
+        cell_data = {"mu_re": mu.real, "mu_im": mu.imag, "mu_abs": np.abs(mu)}
+        write_surface(args.output, result.points, data.cells, cell_data=cell_data)
+        if args.report:
+            _write_json(args.report, report)
+
+    run_on_root(comm, write)
+    log.info(
+        "%s map of %s: %d cells, QC %.3e, |mu| mean %.4f max %.4f, %d folds, %.1f s -> %s",
+        method,
+        args.source,
+        report["cells"],
+        report["qc_distortion"],
+        report["mu_abs_mean"],
+        report["mu_abs_max"],
+        report["folds"],
+        report["seconds"],
+        args.output,
+    )
+
+
+def _cmd_info(args: argparse.Namespace, comm: MPI.Comm) -> None:
+    from qcfem.io import read_surface
+    from qcfem.mesh import run_on_root
+    from qcfem.validate import validate_surface
+
+    def info() -> None:
+        data = read_surface(args.source)
+        s = validate_surface(data.points, data.cells, name=os.path.basename(args.source))
+        print(
+            json.dumps(
+                {
+                    "vertices": int(data.points.shape[0]),
+                    "cells": int(data.cells.shape[0]),
+                    "cell_type": s.cell_type,
+                    "components": s.num_components,
+                    "euler_characteristic": s.euler_characteristic,
+                    "boundary_loops": s.num_boundary_loops,
+                    "genus": s.genus,
+                    "notes": list(s.notes),
+                },
+                indent=2,
+            )
+        )
+
+    run_on_root(comm, info)
+
+
+def _cmd_example(args: argparse.Namespace, comm: MPI.Comm) -> None:
+    from qcfem.examples import EXAMPLES
+    from qcfem.io import write_surface
+    from qcfem.mesh import run_on_root
+
+    def write() -> None:
+        points, cells, target = EXAMPLES[args.name]()
+        folder = Path(args.output_dir)
+        folder.mkdir(parents=True, exist_ok=True)
+        write_surface(folder / f"{args.name}.vtu", points, cells)
+        write_surface(folder / f"{args.name}-target.vtu", target, cells)
+        log.info("wrote %s and %s", folder / f"{args.name}.vtu", folder / f"{args.name}-target.vtu")
+
+    run_on_root(comm, write)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``qcfem`` command."""
+    from qcfem import log as qlog
+
+    args = _parser().parse_args(argv)
+    comm = MPI.COMM_WORLD
+    qlog.configure(logging.WARNING if getattr(args, "quiet", False) else logging.INFO, comm)
+    try:
+        {"map": _cmd_map, "info": _cmd_info, "example": _cmd_example}[args.command](args, comm)
+    except QcfemError as exc:
+        if comm.rank == 0:
+            print(f"qcfem: error: {exc}", file=sys.stderr)
+        return 2
+    except Exception:  # an unexpected failure on one rank must not leave the others waiting
+        if comm.size > 1:
+            import traceback
+
+            traceback.print_exc()
+            sys.stderr.flush()
+            comm.Abort(1)
+        raise
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
