@@ -84,7 +84,8 @@ def _parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="PETSc option for the linear solver (repeatable), e.g. pc_factor_mat_solver_type=superlu_dist",
+        help="PETSc option for the linear solver (repeatable), "
+        "e.g. pc_factor_mat_solver_type=superlu_dist",
     )
     m.add_argument("--quiet", action="store_true", help="no progress bar or messages")
 
