@@ -124,7 +124,7 @@ class SurfaceMesh:
         dofs = V.dofmap.list
         index_map = V.dofmap.index_map
         out = np.full(index_map.size_local + index_map.num_ghosts, -1, dtype=np.int64)
-        out[dofs] = self.node_input_index[self.mesh.geometry.dofmap]
+        out[dofs] = self.node_input_index[self.mesh.geometry.dofmaps[0]]
         return out
 
     def local_cell_values(self, values: np.ndarray) -> np.ndarray:
@@ -203,7 +203,7 @@ class SurfaceMesh:
 
     def local_cell_points(self) -> np.ndarray:
         """Vertex positions of every local cell, ``(num_local_cells, k, 3)``."""
-        return self.mesh.geometry.x[self.mesh.geometry.dofmap]
+        return self.mesh.geometry.x[self.mesh.geometry.dofmaps[0]]
 
     @cached_property
     def local_flipped(self) -> np.ndarray:
@@ -219,6 +219,53 @@ class SurfaceMesh:
         return dolfinx.fem.functionspace(self.mesh, ("DG", 0, shape))
 
 
+def _prescribed_partitioner(cell_ranks: np.ndarray | None, cells: np.ndarray | None):
+    """A dolfinx partitioner sending input cell ``i`` to rank ``cell_ranks[i]``.
+
+    Cells sharing an edge with a cell of another rank are ghosted there (as
+    ``GhostMode.shared_facet`` does), so the edge smoothing sees both cells of
+    every edge.  For tests and studies of partition effects.
+    """
+    import dolfinx.graph
+
+    dest = offsets = None
+    if cells is not None:
+        m, k = cells.shape
+        owner = np.asarray(cell_ranks, dtype=np.int32)
+        edges = np.stack([cells, np.roll(cells, -1, axis=1)], axis=2).reshape(-1, 2)
+        edges = np.sort(edges, axis=1)
+        _, inverse = np.unique(edges, axis=0, return_inverse=True)
+        order = np.argsort(inverse.ravel(), kind="stable")
+        e_sorted = inverse.ravel()[order]
+        cell_of = order // k
+        pair = np.flatnonzero(e_sorted[1:] == e_sorted[:-1])
+        a, b = cell_of[pair], cell_of[pair + 1]
+        cross = owner[a] != owner[b]
+        ghost_cell = np.concatenate([a[cross], b[cross]])
+        ghost_rank = np.concatenate([owner[b[cross]], owner[a[cross]]])
+        pairs = np.unique(np.stack([ghost_cell, ghost_rank], axis=1), axis=0)
+        cell_all = np.concatenate([np.arange(m), pairs[:, 0]])
+        rank_all = np.concatenate([owner, pairs[:, 1]]).astype(np.int32)
+        first = np.concatenate([np.zeros(m, dtype=np.int8), np.ones(pairs.shape[0], dtype=np.int8)])
+        order = np.lexsort((first, cell_all))  # owner first, then ghosts
+        dest = rank_all[order]
+        offsets = np.concatenate([[0], np.cumsum(np.bincount(cell_all, minlength=m))]).astype(
+            np.int32
+        )
+
+    def partition(comm, nparts, cell_types, topology):
+        n = np.asarray(topology[0]).size
+        if n == 0:
+            return dolfinx.graph.adjacencylist(
+                np.zeros(0, dtype=np.int32), np.zeros(1, dtype=np.int32)
+            )._cpp_object
+        if int(np.max(dest)) >= nparts:
+            raise ValueError("cell_ranks names a rank beyond the communicator size")
+        return dolfinx.graph.adjacencylist(dest, offsets)._cpp_object
+
+    return partition
+
+
 def _coordinate_element(cell_type: str) -> ufl.Mesh:
     return ufl.Mesh(basix.ufl.element("Lagrange", cell_type, 1, shape=(3,)))
 
@@ -230,6 +277,7 @@ def create_surface_mesh(
     *,
     name: str = "mesh",
     validated: ValidSurface | None = None,
+    cell_ranks: np.ndarray | None = None,
 ) -> SurfaceMesh:
     """Validate a surface given on rank 0 and build the distributed dolfinx mesh.
 
@@ -242,6 +290,8 @@ def create_surface_mesh(
         name: Name used in messages.
         validated: An already validated surface (rank 0) instead of
             ``points`` and ``cells``.
+        cell_ranks: Optional owner rank of every input cell (rank 0),
+            instead of dolfinx's graph partitioner.
 
     Returns:
         The distributed surface mesh.
@@ -288,7 +338,10 @@ def create_surface_mesh(
         x = np.zeros((0, 3), dtype=np.float64)
         topo = np.zeros((0, k), dtype=np.int64)
 
-    partitioner = dolfinx.mesh.create_cell_partitioner(dolfinx.mesh.GhostMode.shared_facet, 2)
+    if comm.bcast(cell_ranks is not None if comm.rank == 0 else None, root=0):
+        partitioner = _prescribed_partitioner(cell_ranks, topo if comm.rank == 0 else None)
+    else:
+        partitioner = dolfinx.mesh.create_cell_partitioner(dolfinx.mesh.GhostMode.shared_facet, 2)
     mesh = dolfinx.mesh.create_mesh(comm, topo, _coordinate_element(cell_type), x, partitioner)
     mesh.topology.create_connectivity(2, 1)
     mesh.topology.create_connectivity(1, 2)

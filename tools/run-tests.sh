@@ -7,7 +7,7 @@ cd "$root"
 bash tools/setup-venv.sh
 py=.venv/bin/python
 echo "== ruff"
-.venv/bin/ruff check qcfem forms tests demos benchmarks
+.venv/bin/ruff check .
 echo "== serial tests"
 $py -m pytest -q -m "not parallel" "$@"
 echo "== parallel tests (mpiexec -n 2)"
