@@ -1,0 +1,112 @@
+"""Pictures of maps: surfaces coloured by |mu| (pyvista, off-screen) and histograms.
+
+Needs the ``plot`` extra (pyvista, matplotlib).  Everything here works on
+numpy arrays in input order on one process; call it on rank 0.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+
+def _pyvista():
+    try:
+        import pyvista
+    except ImportError as exc:  # pragma: no cover
+        from qcfem.errors import QcfemError
+
+        raise QcfemError("pictures need pyvista: pip install 'qcfem[plot]'") from exc
+    pyvista.OFF_SCREEN = True
+    return pyvista
+
+
+def polydata(points: np.ndarray, cells: np.ndarray, cell_data: dict | None = None):
+    """A pyvista PolyData of a surface mesh, with optional cell data."""
+    pv = _pyvista()
+    faces = np.hstack([np.full((cells.shape[0], 1), cells.shape[1]), cells]).ravel()
+    mesh = pv.PolyData(np.asarray(points, dtype=np.float64), faces)
+    for name, values in (cell_data or {}).items():
+        mesh.cell_data[name] = np.asarray(values)
+    return mesh
+
+
+def render_surfaces(
+    path: str | os.PathLike,
+    surfaces: list[tuple[np.ndarray, np.ndarray, np.ndarray, str]],
+    *,
+    scalar_name: str = "|mu|",
+    clim: tuple[float, float] | None = None,
+    window_size: tuple[int, int] | None = None,
+    view: str = "iso",
+    cmap: str = "viridis",
+) -> None:
+    """Render surfaces side by side, coloured by a cell field, to a PNG.
+
+    Args:
+        path: Output PNG file.
+        surfaces: ``(points, cells, values, title)`` per panel.
+        scalar_name: Colour bar title.
+        clim: Colour range shared by all panels (default: the data range).
+        window_size: Pixels; default 400 x 400 per panel.
+        view: ``"iso"`` or ``"xy"``.
+        cmap: Matplotlib colour map.
+    """
+    pv = _pyvista()
+    n = len(surfaces)
+    if clim is None:
+        lo = min(float(np.min(v)) for _, _, v, _ in surfaces)
+        hi = max(float(np.max(v)) for _, _, v, _ in surfaces)
+        clim = (lo, hi if hi > lo else lo + 1e-12)
+    plotter = pv.Plotter(off_screen=True, shape=(1, n), window_size=window_size or (400 * n, 420))
+    for i, (points, cells, values, title) in enumerate(surfaces):
+        plotter.subplot(0, i)
+        mesh = polydata(points, cells, {scalar_name: values})
+        plotter.add_mesh(
+            mesh,
+            scalars=scalar_name,
+            clim=clim,
+            cmap=cmap,
+            show_edges=True,
+            edge_color="#404040",
+            line_width=0.3,
+            show_scalar_bar=i == n - 1,
+            scalar_bar_args={"title": scalar_name, "vertical": True},
+        )
+        plotter.add_text(title, font_size=10)
+        if view == "xy":
+            plotter.view_xy()
+        else:
+            plotter.view_isometric()
+    plotter.link_views()
+    plotter.screenshot(os.fspath(path))
+    plotter.close()
+
+
+def mu_histogram(
+    path: str | os.PathLike,
+    series: list[tuple[np.ndarray, str]],
+    *,
+    bins: int = 50,
+    title: str = "|mu| per cell",
+) -> None:
+    """Histogram of |mu| (percentage of cells per bin), as in the paper's figures."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    hi = max(float(np.max(np.abs(v))) for v, _ in series)
+    edges = np.linspace(0.0, max(hi, 1e-3) * 1.02, bins + 1)
+    for values, label in series:
+        a = np.abs(values)
+        ax.hist(a, bins=edges, weights=np.full(a.size, 100.0 / a.size), alpha=0.6, label=label)
+    ax.set_xlabel("|mu|")
+    ax.set_ylabel("% of cells")
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(os.fspath(path), dpi=120)
+    plt.close(fig)
