@@ -1,0 +1,251 @@
+"""The ``qcfem`` command line: order-preserving round trips, reports, errors."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import qcfem
+from qcfem import shapes
+from qcfem.cli import main
+from qcfem.io import SUPPORTED_SUFFIXES
+
+K = 0.25 - 0.15j
+
+
+def affine(points: np.ndarray) -> np.ndarray:
+    z = points[:, 0] + 1j * points[:, 1]
+    w = z + K * np.conj(z)
+    return np.stack([w.real, w.imag, points[:, 2]], axis=1)
+
+
+@pytest.fixture(scope="module")
+def shuffled():
+    """A perturbed square with vertices and cells in a random order (cells rolled)."""
+    points, cells = shapes.rectangle(10, 8, perturb=0.3, seed=4)
+    rng = np.random.default_rng(1)
+    perm = rng.permutation(points.shape[0])
+    inverse = np.argsort(perm)
+    points = points[perm]
+    cells = inverse[cells]
+    cells = cells[rng.permutation(cells.shape[0])]
+    shift = rng.integers(0, 3, cells.shape[0])
+    cells = np.stack([np.roll(c, -s) for c, s in zip(cells, shift, strict=True)])
+    return points, cells
+
+
+@pytest.mark.parametrize("suffix", SUPPORTED_SUFFIXES)
+def test_map_round_trip_keeps_order(tmp_path, shuffled, suffix):
+    """LSQC of an affine map through every format: output = the map, in input order."""
+    points, cells = shuffled
+    src, tgt, out = (tmp_path / f"{n}{suffix}" for n in ("src", "tgt", "out"))
+    qcfem.write_surface(src, points, cells)
+    qcfem.write_surface(tgt, affine(points), cells)
+    data = qcfem.read_surface(src)  # STL renumbers its points: compare with what it reads
+    image = affine(data.points)
+    mu = qcfem.beltrami_coefficient(data.points, data.cells, image=image)
+    np.save(tmp_path / "mu.npy", mu)
+    status = main(
+        [
+            "map",
+            str(src),
+            "--target",
+            str(tgt),
+            "--mu",
+            str(tmp_path / "mu.npy"),
+            "-o",
+            str(out),
+            "--report",
+            str(tmp_path / "r.json"),
+            "--quiet",
+        ]
+    )
+    assert status == 0
+    result = qcfem.read_surface(out)
+    assert np.array_equal(result.cells, data.cells)
+    assert np.abs(result.points - image).max() < 1e-12
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["method"] == "lsqc" and report["folds"] == 0
+    assert report["mu_abs_std"] < 1e-12
+    assert abs(report["mu_abs_mean"] - abs(K)) < 1e-12
+
+
+@pytest.mark.parametrize("suffix", [".vtu", ".xdmf"])
+def test_output_cell_data(tmp_path, suffix):
+    """VTU and XDMF outputs carry mu_re, mu_im, mu_abs of the result, per input cell."""
+    points, cells = shapes.rectangle(6, 6, perturb=0.2, seed=0)
+    src = tmp_path / "src.off"
+    qcfem.write_surface(src, points, cells)
+    qcfem.write_surface(tmp_path / "tgt.off", affine(points), cells)
+    out = tmp_path / f"out{suffix}"
+    assert (
+        main(
+            [
+                "map",
+                str(src),
+                "--target",
+                str(tmp_path / "tgt.off"),
+                "-o",
+                str(out),
+                "--quiet",
+                "--max-iter",
+                "5",
+            ]
+        )
+        == 0
+    )
+    import meshio
+
+    if suffix == ".vtu":
+        m = meshio.read(out)
+        data = {k: np.concatenate(v) for k, v in m.cell_data.items()}
+    else:
+        import xml.etree.ElementTree as ET
+
+        root = ET.parse(out).getroot()
+        data = {
+            a.get("Name"): np.array(a.find("DataItem").text.split(), dtype=float)
+            for a in root.iter("Attribute")
+        }
+    mu = qcfem.beltrami_coefficient(points, cells, image=qcfem.read_surface(out).points)
+    assert np.allclose(data["mu_re"], mu.real, atol=1e-12)
+    assert np.allclose(data["mu_im"], mu.imag, atol=1e-12)
+    assert np.allclose(data["mu_abs"], np.abs(mu), atol=1e-12)
+
+
+def test_teichmuller_report(tmp_path):
+    """Default method without --mu is the QC Iteration; the report has its history."""
+    points, cells = shapes.rectangle(8, 8, perturb=0.3, seed=2)
+    qcfem.write_surface(tmp_path / "s.ply", points, cells)
+    qcfem.write_surface(tmp_path / "t.ply", points * [2.0, 1.0, 1.0], cells)
+    assert (
+        main(
+            [
+                "map",
+                str(tmp_path / "s.ply"),
+                "--target",
+                str(tmp_path / "t.ply"),
+                "-o",
+                str(tmp_path / "o.ply"),
+                "--report",
+                str(tmp_path / "r.json"),
+                "--quiet",
+                "--tol",
+                "0",
+                "--max-iter",
+                "7",
+            ]
+        )
+        == 0
+    )
+    r = json.loads((tmp_path / "r.json").read_text())
+    assert r["method"] == "teichmuller" and r["iterations"] == 7 == len(r["history"])
+    assert set(r["timings"]) >= {"assemble", "solve", "beltrami", "smooth", "line_search", "total"}
+    for key in (
+        "vertices",
+        "cells",
+        "qc_distortion",
+        "mu_abs_mean",
+        "mu_abs_max",
+        "mu_abs_std",
+        "folds",
+        "min_angle_deg",
+        "seconds",
+        "area_ratio",
+        "max_deviation",
+        "normal_residual",
+    ):
+        assert key in r
+    assert abs(r["mu_abs_mean"] - 1 / 3) < 1e-10
+
+
+def _fails(tmp_path, capsys, args, *fragments):
+    out = tmp_path / "out.vtu"
+    status = main(["map", *map(str, args), "-o", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert status == 2
+    assert err.startswith("qcfem: error: ") and "Traceback" not in err
+    for fragment in fragments:
+        assert fragment in err, err
+    assert not out.exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
+    return err
+
+
+def test_errors(tmp_path, capsys):
+    """Bad input: one line on stderr naming the problem, status 2, no output file."""
+    points, cells = shapes.icosphere(1)
+    qcfem.write_surface(tmp_path / "sphere.off", points, cells)
+    _fails(tmp_path, capsys, [tmp_path / "sphere.off"], "constraint")
+
+    sq, sc = shapes.rectangle(4, 4)
+    qcfem.write_surface(tmp_path / "sq.off", sq, sc)
+    other = sc.copy()
+    other[[3, 7]] = other[[3, 7], ::-1]
+    qcfem.write_surface(tmp_path / "other.off", sq, other)
+    _fails(tmp_path, capsys, [tmp_path / "sq.off", "--target", tmp_path / "other.off"], "3, 7")
+
+    np.save(tmp_path / "mu.npy", np.zeros(5, complex))
+    _fails(tmp_path, capsys, [tmp_path / "sq.off", "--mu", tmp_path / "mu.npy"], "(32)")
+    np.save(tmp_path / "fixed.npy", np.zeros((sq.shape[0], 3)))
+    _fails(tmp_path, capsys, [tmp_path / "sq.off", "--fixed", tmp_path / "fixed.npy"], "boolean")
+
+    bad = sq.copy()
+    bad[6] = np.nan
+    qcfem.write_surface(tmp_path / "nan.off", bad, sc)
+    _fails(tmp_path, capsys, [tmp_path / "nan.off"], "6")
+
+    a, b = sc[0, 0], sc[0, 2]  # an interior edge of the structured square: give it a third cell
+    assert sum({a, b} <= set(c) for c in sc.tolist()) == 2
+    nm = np.concatenate([sc, [[a, b, sq.shape[0]]]])
+    qcfem.write_surface(tmp_path / "nm.off", np.concatenate([sq, [[0.5, -0.5, 1.0]]]), nm)
+    _fails(tmp_path, capsys, [tmp_path / "nm.off"], "32")
+
+    status = main(["map", str(tmp_path / "sq.off"), "-o", str(tmp_path / "o.xyz"), "--quiet"])
+    assert status == 2 and ".xyz" in capsys.readouterr().err
+    assert not (tmp_path / "o.xyz").exists()
+
+
+def test_console_script_error_exit(tmp_path):
+    """The installed entry point: status 2 and a one-line message, no traceback."""
+    points, cells = shapes.icosphere(1)
+    qcfem.write_surface(tmp_path / "s.obj", points, cells)
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "qcfem.cli",
+            "map",
+            str(tmp_path / "s.obj"),
+            "-o",
+            str(tmp_path / "o.obj"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert run.returncode == 2
+    assert "Traceback" not in run.stderr and "choose a constraint" in run.stderr
+    assert not (tmp_path / "o.obj").exists()
+
+
+def test_info(tmp_path, capsys):
+    """`qcfem info` prints the topology of a mesh."""
+    points, cells = shapes.torus(12, 8)
+    qcfem.write_surface(tmp_path / "t.off", points, cells)
+    assert main(["info", str(tmp_path / "t.off")]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["genus"] == 1 and info["boundary_loops"] == 0 and info["cells"] == 192
+
+
+def test_example_files(tmp_path):
+    """`qcfem example` writes a source and a matching target."""
+    assert main(["example", "square", "-o", str(tmp_path)]) == 0
+    a, b = (
+        qcfem.read_surface(tmp_path / "square.vtu"),
+        qcfem.read_surface(tmp_path / "square-target.vtu"),
+    )
+    assert np.array_equal(a.cells, b.cells)
+    assert np.allclose(b.points, a.points * [2.0, 1.0, 1.0])
