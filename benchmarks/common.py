@@ -90,8 +90,25 @@ class Case:
         }
 
 
-def cylinder_case(num_cells: int, lift: float = LIFT, comm: MPI.Comm = MPI.COMM_WORLD) -> Case:
-    """The benchmark cylinder of about ``num_cells`` cells (arrays on rank 0 only)."""
+def cylinder_case(
+    num_cells: int,
+    lift: float = LIFT,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+    *,
+    perturb: float = 0.0,
+    seed: int = 0,
+) -> Case:
+    """The benchmark cylinder of about ``num_cells`` cells (arrays on rank 0 only).
+
+    Args:
+        num_cells: Approximate number of triangles.
+        lift: Height ``a`` the top circle is lifted to.
+        comm: Communicator (arrays are made on its rank 0).
+        perturb: Move the interior vertices along the cylinder by up to this
+            fraction of the grid spacing (uniform random in angle and height),
+            for irregular cells.
+        seed: Random seed of ``perturb``.
+    """
     from qcfem import shapes
 
     n_around, n_along = cylinder_resolution(num_cells)
@@ -103,6 +120,14 @@ def cylinder_case(num_cells: int, lift: float = LIFT, comm: MPI.Comm = MPI.COMM_
         z = points[:, 2]
         top = np.isclose(z, 1.0)
         fixed = top | np.isclose(z, 0.0)
+        if perturb:
+            rng = np.random.default_rng(seed)
+            k = int((~fixed).sum())
+            t = np.arctan2(points[~fixed, 1], points[~fixed, 0])
+            t += perturb * (2 * np.pi / n_around) * rng.uniform(-1, 1, k)
+            points[~fixed] = np.stack(
+                [np.cos(t), np.sin(t), z[~fixed] + perturb / n_along * rng.uniform(-1, 1, k)], 1
+            )
         target = points.copy()
         target[top, 2] = lift
     return Case(points, cells, target, fixed, n_around, n_along, nc, nv, lift)
@@ -345,10 +370,18 @@ def parser(name: str, description: str, sizes: list[int]) -> argparse.ArgumentPa
     p.add_argument(
         "--out",
         type=Path,
-        default=RESULTS / f"{name}.json",
-        help="JSON output file (written by rank 0)",
+        default=None,
+        help=f"JSON output file (written by rank 0); default results/{name}[_VARIANT][_npP].json",
     )
     return p
+
+
+def output_path(args: argparse.Namespace, name: str, variant: str = "", comm=MPI.COMM_WORLD):
+    """``--out`` if given, else ``results/NAME[_VARIANT][_npP].json`` (``P`` = MPI size > 1)."""
+    if args.out is not None:
+        return Path(args.out)
+    stem = name + (f"_{variant}" if variant else "") + (f"_np{comm.size}" if comm.size > 1 else "")
+    return RESULTS / f"{stem}.json"
 
 
 def add_constraint(p: argparse.ArgumentParser) -> None:

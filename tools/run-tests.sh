@@ -10,8 +10,11 @@ echo "== ruff"
 .venv/bin/ruff check .
 echo "== serial tests"
 $py -m pytest -q -m "not parallel" "$@"
-echo "== parallel tests (mpiexec -n 2)"
-status=0
-.venv/bin/mpiexec -n 2 $py -m mpi4py -m pytest -q -m parallel -p no:cacheprovider "$@" || status=$?
-# pytest exits 5 when nothing is collected: not a failure of the suite.
-if [ "$status" -ne 0 ] && [ "$status" -ne 5 ]; then exit "$status"; fi
+for n in 2 3; do
+  echo "== parallel tests (mpiexec -n $n)"
+  status=0
+  .venv/bin/mpiexec -n "$n" $py -m mpi4py -m pytest -q -m parallel -p no:cacheprovider "$@" \
+    || status=$?
+  # pytest exits 5 when nothing is collected: not a failure of the suite.
+  if [ "$status" -ne 0 ] && [ "$status" -ne 5 ]; then exit "$status"; fi
+done
