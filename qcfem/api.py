@@ -16,14 +16,25 @@ from dataclasses import dataclass, field
 
 import dolfinx.fem
 import numpy as np
+import ufl
 from mpi4py import MPI
 
-from qcfem.beltrami import BeltramiEvaluator, as_complex, cell_values, mu_from_input, mu_to_input
+from qcfem.beltrami import (
+    BeltramiEvaluator,
+    as_complex,
+    as_pairs,
+    cell_values,
+    mu_from_input,
+    mu_to_input,
+    set_cell_values,
+)
+from qcfem.errors import InputError
+from qcfem.forms import qc as qcforms
 from qcfem.iteration import IterationRecord, QCIteration
-from qcfem.mesh import SurfaceMesh, create_surface_mesh, load
+from qcfem.mesh import SurfaceMesh, create_surface_mesh, load, run_on_root
 from qcfem.problem import LSQCProblem
 from qcfem.report import map_report
-from qcfem.structure import ReferenceStructure
+from qcfem.structure import NativeStructure, ReferenceStructure
 
 __all__ = [
     "MapResult",
@@ -147,8 +158,7 @@ def lsqc_map(
 
 
 def _checked_mu(surface: SurfaceMesh, mu: np.ndarray | None) -> np.ndarray:
-    from qcfem.errors import InputError
-    from qcfem.mesh import run_on_root
+    """Check a user's ``mu`` on rank 0; return it for the local cells."""
 
     def check():
         m = np.asarray(mu)
@@ -220,22 +230,19 @@ def teichmuller_map(
     return _result(problem, "teichmuller", t0, outcome)
 
 
-def _evaluator(surface: SurfaceMesh, structure, image):
-    """A map function, its K^-1 and a Beltrami evaluator, without a linear system."""
-    from qcfem.beltrami import set_cell_values
-    from qcfem.forms import qc as qcforms
-    from qcfem.structure import NativeStructure
-
+def _map_functions(
+    surface: SurfaceMesh, structure: ReferenceStructure | None, image: np.ndarray | None
+) -> tuple[dolfinx.fem.Function, dolfinx.fem.Function]:
+    """The P1 map to ``image`` (rank 0, input order) and the structure's DG0 ``K^-1``."""
     frames = (structure or NativeStructure()).frames(surface)
-    kinv = dolfinx.fem.Function(surface.dg0_space((2, 2)))
+    kinv = dolfinx.fem.Function(surface.dg0_space((2, 2)), name="kinv")
     set_cell_values(kinv, frames.kinv.reshape(-1, 4))
     V = surface.p1_space((3,))
-    f = dolfinx.fem.Function(V)
+    f = dolfinx.fem.Function(V, name="f")
     image = surface.comm.bcast(image if surface.comm.rank == 0 else None, root=0)
     f.x.array[:] = np.asarray(image, dtype=np.float64)[surface.dof_input_index(V)].ravel()
     f.x.scatter_forward()
-    W = surface.dg0_space((2,))
-    return f, kinv, W, qcforms
+    return f, kinv
 
 
 def beltrami_coefficient(
@@ -258,8 +265,8 @@ def beltrami_coefficient(
         ``(m,)`` complex per input cell (rank 0; ``None`` elsewhere).
     """
     s = as_surface(surface, cells, comm)
-    f, kinv, W, _ = _evaluator(s, structure, image)
-    mu = as_complex(cell_values(BeltramiEvaluator(f, kinv, W).compute()))
+    f, kinv = _map_functions(s, structure, image)
+    mu = as_complex(cell_values(BeltramiEvaluator(f, kinv, s.dg0_space((2,))).compute()))
     return mu_to_input(s, mu)
 
 
@@ -278,13 +285,9 @@ def qc_distortion(
         image: ``(n, 3)`` mapped positions (rank 0).
         mu: ``(m,)`` complex per input cell (rank 0); default 0.
     """
-    import ufl
-
-    from qcfem.beltrami import as_pairs, set_cell_values
-
     s = as_surface(surface, cells, comm)
-    f, kinv, W, qcforms = _evaluator(s, structure, image)
-    m = dolfinx.fem.Function(W)
+    f, kinv = _map_functions(s, structure, image)
+    m = dolfinx.fem.Function(s.dg0_space((2,)))
     if s.comm.bcast(mu is not None if s.comm.rank == 0 else None, root=0):
         set_cell_values(m, as_pairs(_checked_mu(s, mu)))
     dx = ufl.Measure("dx", domain=s.mesh, metadata={"quadrature_degree": 1})

@@ -21,7 +21,7 @@ Dirichlet data prescribe any subset of the three coordinates of any vertex
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import basix.ufl
 import dolfinx.fem
@@ -30,7 +30,7 @@ import ufl
 from mpi4py import MPI
 
 from qcfem.beltrami import set_cell_values
-from qcfem.errors import InputError
+from qcfem.errors import InputError, format_indices
 from qcfem.forms import constraints as cforms
 from qcfem.forms import qc as qcforms
 from qcfem.linear import LinearSystem
@@ -50,7 +50,6 @@ class Timings:
     smooth: float = 0.0
     line_search: float = 0.0
     setup: float = 0.0
-    extra: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, float]:
         """Phase timings with their total (set-up excluded from the total)."""
@@ -92,8 +91,6 @@ def _dirichlet_arrays(
         )
     bad = np.flatnonzero(np.any(fixed & ~np.isfinite(target), axis=1))
     if bad.size:
-        from qcfem.errors import format_indices
-
         raise InputError(
             f"target positions of prescribed vertices {format_indices(bad)} are not finite"
         )

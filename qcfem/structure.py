@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from qcfem.errors import InputError, format_indices
+from qcfem.mesh import run_on_root
 
 if TYPE_CHECKING:
     from qcfem.mesh import SurfaceMesh
@@ -152,8 +153,6 @@ class AngleStructure(ReferenceStructure):
 
     def local_angles(self, surface: SurfaceMesh) -> np.ndarray:
         """The given angles of the local cells, permuted for reoriented cells."""
-        from qcfem.mesh import run_on_root
-
         angles = run_on_root(surface.comm, self._checked, surface)
         local = surface.local_cell_values(angles)
         flip = surface.local_flipped
