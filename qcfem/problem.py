@@ -180,7 +180,9 @@ class LSQCProblem:
         self.f = dolfinx.fem.Function(self.V, name="f")
         self.dof_input = surface.dof_input_index(self.V)
 
-        dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": 1})
+        # P1 triangles: every integrand is constant per cell; Q1 quads need more.
+        degree = 1 if surface.cell_type == "triangle" else 3
+        dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": degree})
         self.dx = dx
         u, phi = ufl.TrialFunction(self.V), ufl.TestFunction(self.V)
         a = qcforms.qc_bilinear(u, phi, self.mu, self.kinv, dx)
@@ -255,6 +257,22 @@ class LSQCProblem:
             bcs.append(dolfinx.fem.dirichletbc(g, dofs, self.V.sub(i)))
             gs.append((g, blocks))
         return gs, bcs
+
+    def set_target(self, target: np.ndarray | None) -> None:
+        """New prescribed positions (rank 0) for the same prescribed coordinates.
+
+        Only the boundary values change; forms, matrix and solver are reused.
+        """
+        comm = self.surface.comm
+
+        def values() -> np.ndarray:
+            _, checked = _dirichlet_arrays(self.surface, self.fixed_input, target)
+            return np.where(self.fixed_input, checked - self.surface.source.points, 0.0)
+
+        vals = run_on_root(comm, values, broadcast=True)[self.dof_input]
+        for i, (g, blocks) in enumerate(self._bc_values):
+            g.x.array[:] = vals[blocks, i]
+        self.target_input = target
 
     # -- public API ----------------------------------------------------------------------
     def set_mu(self, mu_local: np.ndarray) -> None:
