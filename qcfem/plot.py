@@ -72,14 +72,16 @@ def render_surfaces(
             edge_color="#404040",
             line_width=0.3,
             show_scalar_bar=i == n - 1,
-            scalar_bar_args={"title": scalar_name, "vertical": True},
+            scalar_bar_args={"title": scalar_name, "vertical": True, "position_x": 0.85},
         )
         plotter.add_text(title, font_size=10)
-        if view == "xy":
-            plotter.view_xy()
-        else:
-            plotter.view_isometric()
-    plotter.link_views()
+    # One camera for all panels, framing the union of all surfaces.
+    allpoints = np.concatenate([np.asarray(p, dtype=np.float64) for p, _, _, _ in surfaces])
+    lo, hi = allpoints.min(axis=0), allpoints.max(axis=0)
+    bounds = (lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])
+    for i in range(n):
+        plotter.subplot(0, i)
+        plotter.view_xy(bounds=bounds) if view == "xy" else plotter.view_isometric(bounds=bounds)
     plotter.screenshot(os.fspath(path))
     plotter.close()
 
