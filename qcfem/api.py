@@ -28,7 +28,7 @@ from qcfem.beltrami import (
     mu_to_input,
     set_cell_values,
 )
-from qcfem.errors import InputError
+from qcfem.errors import InputError, format_indices
 from qcfem.forms import qc as qcforms
 from qcfem.iteration import IterationRecord, QCIteration
 from qcfem.mesh import SurfaceMesh, create_surface_mesh, load, run_on_root
@@ -167,8 +167,12 @@ def _checked_mu(surface: SurfaceMesh, mu: np.ndarray | None) -> np.ndarray:
                 f"mu must have one complex value per cell ({surface.num_input_cells}) for "
                 f"{surface.name}, got shape {m.shape}"
             )
-        if not np.all(np.isfinite(m)):
-            raise InputError("mu has non-finite values")
+        bad = np.flatnonzero(~np.isfinite(m) | (np.abs(m) >= 1.0))
+        if bad.size:
+            raise InputError(
+                f"mu of cells {format_indices(bad)} is not finite or has |mu| >= 1 (a Beltrami "
+                "coefficient has |mu| < 1)"
+            )
         return m.astype(np.complex128)
 
     return mu_from_input(surface, run_on_root(surface.comm, check))

@@ -19,11 +19,13 @@ from petsc4py import PETSc
 
 from qcfem.errors import SolverError
 
-#: MUMPS LU, the default direct solver.
+#: MUMPS LU, the default direct solver, with null-pivot detection (ICNTL(24)) so
+#: that a singular system is reported instead of solved for one of many answers.
 DEFAULT_PETSC_OPTIONS: dict[str, object] = {
     "ksp_type": "preonly",
     "pc_type": "lu",
     "pc_factor_mat_solver_type": "mumps",
+    "mat_mumps_icntl_24": 1,
 }
 
 _counter = 0
@@ -97,16 +99,27 @@ class LinearSystem:
         self.ksp.setOptionsPrefix(prefix)
         self.A.setOptionsPrefix(f"{prefix}A_")
         options = dict(DEFAULT_PETSC_OPTIONS if petsc_options is None else petsc_options)
-        opts = PETSc.Options()
-        opts.prefixPush(prefix)
-        for key, value in options.items():
-            if not opts.hasName(key):
-                opts[key] = value
+        # Options under this prefix (e.g. given on the command line) take precedence.
+        # Ours stay in the database until the first solve, where the factorisation
+        # reads the mat_mumps_* ones, and are removed then.
+        self._options = PETSc.Options(prefix)
+        self._own_options = [k for k in options if not self._options.hasName(k)]
+        for key in self._own_options:
+            self._options[key] = options[key]
         self.ksp.setFromOptions()
-        for key in options:
-            if opts.hasName(key):
-                del opts[key]
-        opts.prefixPop()
+
+    def __del__(self) -> None:
+        """Remove this system's options from the PETSc database (not collective)."""
+        try:
+            self._clear_options()
+        except Exception:  # pragma: no cover - interpreter shutdown
+            pass
+
+    def _clear_options(self) -> None:
+        for key in self._own_options:
+            if self._options.hasName(key):
+                del self._options[key]
+        self._own_options = []
 
     def assemble(self) -> None:
         """Assemble the matrix and the right-hand side with the current coefficients."""
@@ -139,9 +152,18 @@ class LinearSystem:
                 singular) or the relative residual exceeds the tolerance.
         """
         self.ksp.solve(self.b, self.x)
+        self._clear_options()
         reason = self.ksp.getConvergedReason()
         if reason < 0:
             raise SolverError(self._failure_message(reason))
+        null_pivots = self._mumps_null_pivots()
+        if null_pivots:
+            raise SolverError(
+                f"the linear system is singular ({null_pivots} null pivots in the MUMPS "
+                "factorisation): with these prescribed coordinates the map is not unique, or "
+                "the constraint has no free coordinates to act on; prescribe more coordinates "
+                "(e.g. all three on some vertices), or fewer when a constraint is used"
+            )
         self.A.mult(self.x, self.r)
         self.r.axpy(-1.0, self.b)
         bnorm = self.b.norm()
@@ -160,16 +182,25 @@ class LinearSystem:
         else:
             self.u.x.scatter_forward()
 
+    def _mumps_null_pivots(self) -> int:
+        """Null pivots MUMPS found (INFOG(28)) when it detects them, else 0."""
+        pc = self.ksp.getPC()
+        if pc.getType() not in ("lu", "cholesky") or pc.getFactorSolverType() != "mumps":
+            return 0
+        F = pc.getFactorMatrix()
+        if F.getMumpsIcntl(24) != 1:
+            return 0
+        return int(F.getMumpsInfog(28))
+
     def _failure_message(self, reason: int) -> str:
         names = {v: k for k, v in vars(PETSc.KSP.ConvergedReason).items() if isinstance(v, int)}
         text = names.get(reason, str(reason))
-        pc = self.ksp.getPC()
         detail = ""
         try:
-            err = pc.getFactorMatrix().getErrorCode() if pc.getType() == "lu" else 0
-            if err:
-                detail = f" (factorisation error {err})"
-        except PETSc.Error:  # pragma: no cover - no factor matrix
+            failed = self.ksp.getPC().getFailedReason()
+            if failed:
+                detail = f" (preconditioner failure {failed})"
+        except (AttributeError, PETSc.Error):  # pragma: no cover - older petsc4py
             pass
         return (
             f"the linear solve failed: {text}{detail}; the system is singular or badly "
@@ -178,5 +209,6 @@ class LinearSystem:
 
     def destroy(self) -> None:
         """Destroy the PETSc objects (collective)."""
+        self._clear_options()
         for obj in (self.ksp, self.A, self.b, self.x, self.r):
             obj.destroy()

@@ -184,6 +184,9 @@ class LSQCProblem:
         degree = 1 if surface.cell_type == "triangle" else 3
         dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": degree})
         self.dx = dx
+        # The constraint blocks pair two P1 functions: a one-point rule would make
+        # the multiplier mass matrix singular.
+        dx2 = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": degree + 1})
         u, phi = ufl.TrialFunction(self.V), ufl.TestFunction(self.V)
         a = qcforms.qc_bilinear(u, phi, self.mu, self.kinv, dx)
         L = -qcforms.qc_bilinear(self.x, phi, self.mu, self.kinv, dx)
@@ -205,9 +208,9 @@ class LSQCProblem:
                 Q = surface.p1_space()
                 self.eps = dolfinx.fem.Constant(mesh, float(eps))
                 rho, psi = ufl.TrialFunction(Q), ufl.TestFunction(Q)
-                a01 = cforms.normal_coupling(phi, rho, dx)
-                a10 = cforms.normal_coupling(u, psi, dx)
-                a11 = cforms.normal_regularisation(rho, psi, self.eps, dx)
+                a01 = cforms.normal_coupling(phi, rho, dx2)
+                a10 = cforms.normal_coupling(u, psi, dx2)
+                a11 = cforms.normal_regularisation(rho, psi, self.eps, dx2)
                 self.multiplier = dolfinx.fem.Function(Q, name="rho")
             else:
                 R = dolfinx.fem.functionspace(
@@ -221,7 +224,7 @@ class LSQCProblem:
             zero = dolfinx.fem.Constant(mesh, 0.0)
             self.system = LinearSystem(
                 [[a, a01], [a10, a11]],
-                [L, zero * psi * dx],
+                [L, zero * psi * dx2],
                 [self.v, self.multiplier],
                 bcs,
                 kind="mpi",
