@@ -402,3 +402,26 @@ def test_failed_factorisation_raises_solver_error(square):
             target=1.1 * points,
             constraint="area",
         )
+
+
+def test_mixed_orientation_is_reoriented_and_mu_kept_in_listed_frames():
+    """30% of the cells listed clockwise: the mesh is reoriented (and says so), mu of a
+    listed-clockwise cell is the conjugate (its normal is -z), and LSQC still reproduces
+    the affine map exactly."""
+    points, cells = shapes.rectangle(10, 10, perturb=0.3, seed=1)
+    flip = np.random.default_rng(0).random(cells.shape[0]) < 0.3
+    mixed = cells.copy()
+    mixed[flip] = mixed[flip][:, [0, 2, 1]]
+    k = 0.3 + 0.2j
+    z = points[:, 0] + 1j * points[:, 1]
+    w = z + k * np.conj(z)
+    image = np.stack([w.real, w.imag, points[:, 2]], axis=1)
+    mu = qcfem.beltrami_coefficient(points, mixed, image=image)
+    e = points[mixed[:, 1]] - points[mixed[:, 0]]
+    expected = k * np.exp(-2j * np.arctan2(e[:, 1], e[:, 0]))
+    expected[flip] = np.conj(expected[flip])
+    assert np.abs(mu - expected).max() < 1e-13
+    result = qcfem.lsqc_map(points, mixed, mu=mu, target=image)
+    assert np.abs(result.points - image).max() < 1e-13
+    assert result.report["folds"] == 0
+    assert f"reoriented {int(flip.sum())} cells" in result.report["mesh"]["notes"][0]
