@@ -132,7 +132,8 @@ def lsqc_map(
         constraint: ``"none"``, ``"normal"`` (Section 4.1) or ``"area"`` (4.2).
         structure: Reference conformal structure; default native.
         eps: Normal-constraint regularisation.
-        petsc_options: KSP options (default MUMPS LU).
+        petsc_options: KSP options (default MUMPS LDL^T,
+            :data:`qcfem.linear.DEFAULT_PETSC_OPTIONS`).
         comm: Communicator, when a new mesh is made.
 
     Returns:

@@ -110,7 +110,8 @@ class LSQCProblem:
         target: ``(n, 3)`` positions giving the prescribed values (rank 0);
             default the source positions.
         eps: Regularisation of the normal-constraint multiplier.
-        petsc_options: KSP options (default MUMPS LU).
+        petsc_options: KSP options (default MUMPS LDL^T,
+            :data:`qcfem.linear.DEFAULT_PETSC_OPTIONS`).
         petsc_options_prefix: PETSc options prefix for the solver.
 
     Raises:
