@@ -140,12 +140,28 @@ def surface_of(case: Case, comm: MPI.Comm = MPI.COMM_WORLD):
     return create_surface_mesh(case.points, case.cells, comm, name=f"cylinder{case.num_cells}")
 
 
-def make_problem(case: Case, surface=None, constraint: str = "none", comm=MPI.COMM_WORLD):
-    """An :class:`qcfem.problem.LSQCProblem` of a case (set-up timed in its ``timings``)."""
+def make_problem(
+    case: Case,
+    surface=None,
+    constraint: str = "none",
+    comm=MPI.COMM_WORLD,
+    petsc_options: dict | None = None,
+):
+    """An :class:`qcfem.problem.LSQCProblem` of a case (set-up timed in its ``timings``).
+
+    Args:
+        petsc_options: Solver options (default qcfem's MUMPS LU); see ``--petsc``.
+    """
     from qcfem.problem import LSQCProblem
 
     surface = surface if surface is not None else surface_of(case, comm)
-    return LSQCProblem(surface, constraint=constraint, fixed=case.fixed, target=case.target)
+    return LSQCProblem(
+        surface,
+        constraint=constraint,
+        fixed=case.fixed,
+        target=case.target,
+        petsc_options=petsc_options,
+    )
 
 
 def warm_up(constraint: str = "none", iterations: int = 2, comm=MPI.COMM_WORLD) -> float:
@@ -192,10 +208,19 @@ class PetscEvents:
 
     ``MatLUFactorSym`` is MUMPS's analysis (ordering, symbolic factorisation),
     ``MatLUFactorNum`` its numerical factorisation, ``MatSolve`` the
-    triangular solves.
+    triangular solves (``MatCholFctrSym``/``MatCholFctrNum`` with
+    ``--petsc pc_type=cholesky``).
     """
 
-    NAMES = ("MatLUFactorSym", "MatLUFactorNum", "MatSolve", "MatAssemblyEnd", "MatMult")
+    NAMES = (
+        "MatLUFactorSym",
+        "MatLUFactorNum",
+        "MatCholFctrSym",
+        "MatCholFctrNum",
+        "MatSolve",
+        "MatAssemblyEnd",
+        "MatMult",
+    )
 
     def __init__(self) -> None:
         from petsc4py import PETSc
@@ -337,8 +362,10 @@ def table(rows: list[dict], columns: list[tuple[str, str, str]], comm=MPI.COMM_W
     """
     if comm.rank != 0:
         return
-    cells = [[format(r.get(k, float("nan")), f) if r.get(k) is not None else "-"
-              for k, _, f in columns] for r in rows]
+    cells = [
+        [format(r.get(k, float("nan")), f) if r.get(k) is not None else "-" for k, _, f in columns]
+        for r in rows
+    ]
     heads = [h for _, h, _ in columns]
     widths = [max(len(h), *(len(c[i]) for c in cells)) for i, h in enumerate(heads)]
     print("  ".join(h.rjust(w) for h, w in zip(heads, widths, strict=True)))
@@ -385,5 +412,35 @@ def output_path(args: argparse.Namespace, name: str, variant: str = "", comm=MPI
 
 
 def add_constraint(p: argparse.ArgumentParser) -> None:
-    """Add ``--constraint none|normal|area``."""
+    """Add ``--constraint none|normal|area`` and ``--petsc KEY=VALUE``."""
     p.add_argument("--constraint", choices=("none", "normal", "area"), default="none")
+    p.add_argument(
+        "--petsc",
+        metavar="KEY=VALUE",
+        nargs="+",
+        default=None,
+        help="solver options added to qcfem's default (MUMPS LU), e.g. pc_type=cholesky",
+    )
+
+
+def variant(args: argparse.Namespace) -> str:
+    """Output-name variant of ``--constraint`` and ``--petsc``, e.g. ``normal_pc_type-cholesky``."""
+    parts = [] if args.constraint == "none" else [args.constraint]
+    for item in getattr(args, "petsc", None) or []:
+        parts.append(item.lstrip("-").replace("=", "-").replace("/", "-"))
+    return "_".join(parts)
+
+
+def petsc_options(args: argparse.Namespace) -> dict | None:
+    """The solver options of ``--petsc`` on top of qcfem's default, or ``None``."""
+    if not getattr(args, "petsc", None):
+        return None
+    from qcfem.linear import DEFAULT_PETSC_OPTIONS
+
+    options = dict(DEFAULT_PETSC_OPTIONS)
+    for item in args.petsc:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--petsc expects KEY=VALUE, got {item!r}")
+        options[key.lstrip("-")] = value
+    return options

@@ -104,8 +104,8 @@ class QCIteration:
         stagnation: Stop when the relative decrease of ``QC`` over the last
             iteration is below this (ignored when ``tol == 0``).
         clip: Clip the line-search step to ``[0, 1]`` (keeps ``|mu| < 1``).
-        area_weighted: Mean of ``|mu|`` weighted by reference area (default
-            the paper's plain mean over cells).
+        area_weighted: Mean of ``|mu|`` weighted by the source cell areas
+            (default the paper's plain mean over cells, Algorithm 4).
         callback: Called with each :class:`IterationRecord`.
     """
 
@@ -130,7 +130,8 @@ class QCIteration:
         self.beltrami = BeltramiEvaluator(p.f, p.kinv, p.W)
         weights = None
         if area_weighted:
-            weights = 0.5 * np.abs(p.frames.w2.imag)
+            x = p.surface.local_cell_points()
+            weights = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
         self.smoother = PhaseSmoother(p.surface, p.frames.edge_theta, weights)
         self.mu_new = dolfinx.fem.Function(p.W, name="mu_smooth")
         num, den = qcforms.line_search(p.f, p.mu, self.mu_new, p.kinv, p.dx)
