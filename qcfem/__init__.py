@@ -29,10 +29,17 @@ from qcfem.io import read_surface, write_surface  # noqa: E402
 from qcfem.iteration import QCIteration  # noqa: E402
 from qcfem.mesh import SurfaceMesh, create_surface_mesh, load  # noqa: E402
 from qcfem.problem import LSQCProblem  # noqa: E402
-from qcfem.structure import AngleStructure, NativeStructure, ReferenceStructure  # noqa: E402
+from qcfem.structure import (  # noqa: E402
+    AngleStructure,
+    EquiangularStructure,
+    NativeStructure,
+    ReferenceStructure,
+    ValenceStructure,
+)
 
 __all__ = [
     "AngleStructure",
+    "EquiangularStructure",
     "InputError",
     "LSQCProblem",
     "MapResult",
@@ -43,6 +50,7 @@ __all__ = [
     "ReferenceStructure",
     "SolverError",
     "SurfaceMesh",
+    "ValenceStructure",
     "__version__",
     "as_surface",
     "beltrami_coefficient",

@@ -62,6 +62,13 @@ def _parser() -> argparse.ArgumentParser:
         help=".npy array (cells, 3) of target interior angles in radians: the reference "
         "structure (default: the native angles of SOURCE)",
     )
+    m.add_argument(
+        "--structure",
+        choices=["native", "equiangular", "valence"],
+        default="native",
+        help="reference conformal structure: the source's own angles (default), equilateral "
+        "triangles, or angles from vertex valences (paper Algorithm 5); --angles overrides",
+    )
     m.add_argument("--report", help="write a JSON report of the map")
     m.add_argument("--constraint", choices=["none", "normal", "area"], default="none")
     m.add_argument("--eps", type=float, default=1e-5, help="normal-constraint regularisation")
@@ -215,7 +222,12 @@ def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
     from qcfem import api
     from qcfem.io import mesh_suffix, write_surface
     from qcfem.mesh import create_surface_mesh, run_on_root
-    from qcfem.structure import AngleStructure
+    from qcfem.structure import (
+        AngleStructure,
+        EquiangularStructure,
+        NativeStructure,
+        ValenceStructure,
+    )
 
     t0 = time.perf_counter()
     method = args.method or ("lsqc" if args.mu else "teichmuller")
@@ -232,7 +244,14 @@ def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
     )
     for note in surface.summary.get("notes", []):
         log.info(note)
-    structure = AngleStructure(inputs.get("angles"), name="angles") if args.angles else None
+    if args.angles:
+        structure = AngleStructure(inputs.get("angles"), name="angles")
+    else:
+        structure = {
+            "native": NativeStructure,
+            "equiangular": EquiangularStructure,
+            "valence": ValenceStructure,
+        }[args.structure]()
     common = dict(
         target=inputs.get("target"),
         fixed=inputs.get("fixed"),

@@ -8,10 +8,9 @@ are all a user gives.
 
 * :class:`NativeStructure`: the cell's own angles (the conformal class of the
   source surface);
-* :class:`AngleStructure`: per-cell target angles given as an array.
-
-The remeshing builders (equi-angular, valence: paper Algorithm 5) are further
-subclasses of :class:`ReferenceStructure`.
+* :class:`AngleStructure`: per-cell target angles given as an array;
+* :class:`EquiangularStructure`: equilateral triangles;
+* :class:`ValenceStructure`: angles from vertex valences (paper Algorithm 5).
 """
 
 from __future__ import annotations
@@ -158,3 +157,77 @@ class AngleStructure(ReferenceStructure):
         flip = surface.local_flipped
         local[flip] = local[flip][:, FLIP_PERMUTATION[3]]
         return local
+
+
+class EquiangularStructure(ReferenceStructure):
+    """Every triangle equilateral (target angles pi/3): the remeshing default."""
+
+    name = "equiangular"
+
+    def local_angles(self, surface: SurfaceMesh) -> np.ndarray:
+        """``pi/3`` for every corner of every local cell."""
+        return np.full((surface.cell_input_index.size, 3), np.pi / 3)
+
+
+def valence_angles(
+    cells: np.ndarray, boundary_vertices: np.ndarray, *, paper_boundary: bool = False
+) -> np.ndarray:
+    """Target angles of paper Algorithm 5 from vertex valences.
+
+    A vertex with ``m`` cells wants ``2 pi / m`` (interior) or ``pi / m``
+    (boundary; the paper's ``2 pi / m`` there asks for twice the available
+    angle, kept with ``paper_boundary=True``).  In each cell, a strictly largest
+    wish is granted and the rest of ``pi`` is shared in proportion to the other
+    wishes; without a strict maximum (or when the largest wish is ``pi`` or
+    more) all of ``pi`` is shared in proportion.
+
+    Args:
+        cells: ``(m, 3)`` triangles.
+        boundary_vertices: ``(n,)`` bool.
+        paper_boundary: Use ``2 pi / m`` on the boundary too.
+
+    Returns:
+        ``(m, 3)`` angles summing to ``pi`` per cell.
+    """
+    valence = np.bincount(cells.ravel(), minlength=boundary_vertices.size)
+    full = np.where(boundary_vertices & (not paper_boundary), np.pi, 2 * np.pi)
+    wish = (full / np.maximum(valence, 1))[cells]
+    total = np.pi
+    order = np.sort(wish, axis=1)
+    leader = (order[:, 2] > order[:, 1]) & (order[:, 2] < total)
+    imax = np.argmax(wish, axis=1)
+    rows = np.arange(cells.shape[0])
+    others = wish.sum(axis=1) - wish[rows, imax]
+    scale_rest = (total - wish[rows, imax]) / others
+    angles = wish * (total / wish.sum(axis=1))[:, None]
+    led = wish * scale_rest[:, None]
+    led[rows, imax] = wish[rows, imax]
+    angles[leader] = led[leader]
+    return angles
+
+
+class ValenceStructure(ReferenceStructure):
+    """Target angles from vertex valences (paper Algorithm 5).
+
+    Args:
+        paper_boundary: Use the paper's ``2 pi / m`` on boundary vertices
+            instead of ``pi / m`` (see :func:`valence_angles`).
+    """
+
+    name = "valence"
+
+    def __init__(self, paper_boundary: bool = False) -> None:
+        self.paper_boundary = paper_boundary
+
+    def local_angles(self, surface: SurfaceMesh) -> np.ndarray:
+        """Algorithm 5 on the whole (consistently oriented) mesh, for the local cells."""
+
+        def compute() -> np.ndarray:
+            if surface.cell_type != "triangle":
+                raise InputError("the valence structure is implemented for triangles")
+            source = surface.source
+            return valence_angles(
+                source.cells, source.boundary_vertices, paper_boundary=self.paper_boundary
+            )
+
+        return surface.local_cell_values(run_on_root(surface.comm, compute))
