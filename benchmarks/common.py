@@ -295,6 +295,25 @@ def _git_head() -> str:
         return ""
 
 
+def _source_state() -> dict:
+    """What qcfem code ran: SHA-1 of its sources (the tree changes under the benchmarks)."""
+    import hashlib
+
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha1()
+    for path in sorted([*root.glob("qcfem/*.py"), *root.glob("forms/*.py")]):
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    out = {"qcfem_sources_sha1": h.hexdigest()}
+    try:
+        from qcfem.linear import DEFAULT_PETSC_OPTIONS
+
+        out["default_petsc_options"] = {k: str(v) for k, v in DEFAULT_PETSC_OPTIONS.items()}
+    except ImportError:  # pragma: no cover
+        pass
+    return out
+
+
 def machine_info(comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
     """Where and with what a benchmark ran (call on all ranks)."""
     threads = {
@@ -314,6 +333,7 @@ def machine_info(comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
         "threads_env": threads,
         "versions": _versions(),
         "git_head": _git_head(),
+        **_source_state(),
         "argv": sys.argv,
     }
 
@@ -328,6 +348,7 @@ def write_json(path: str | os.PathLike, data: dict, comm: MPI.Comm = MPI.COMM_WO
             with os.fdopen(fd, "w") as fh:
                 json.dump(data, fh, indent=2, default=_json_default)
                 fh.write("\n")
+            os.chmod(tmp, 0o644)  # mkstemp makes 0600
             os.replace(tmp, path)
         except BaseException:
             if os.path.exists(tmp):
