@@ -172,7 +172,9 @@ class QCIteration:
             p.solve()
             seconds["assemble"] = p.timings.assemble - a0
             seconds["solve"] = p.timings.solve - s0
+            t = time.perf_counter()
             qc = p.qc_distortion()
+            qc_seconds = time.perf_counter() - t
 
             t = time.perf_counter()
             mu_b = as_complex(cell_values(self.beltrami.compute()))
@@ -187,7 +189,11 @@ class QCIteration:
             elif k == self.max_iter - 1:
                 done = "max_iter"
             if done is None:
-                record.step, record.qc_line_search = self._update(mu_b, seconds)
+                record.step, record.qc_line_search = self._update(mu_b, qc, seconds)
+            # QC evaluations count as line search (the convergence test uses the same value)
+            seconds["line_search"] = seconds.get("line_search", 0.0) + qc_seconds
+            p.timings.line_search += qc_seconds
+            if done is None:
                 if (
                     self.tol > 0
                     and qc_prev is not None
@@ -209,8 +215,14 @@ class QCIteration:
         mu = as_complex(cell_values(p.mu))
         return IterationResult(p.f, mu, mu_b, history, reason)
 
-    def _update(self, mu_b: np.ndarray, seconds: dict[str, float]) -> tuple[float, float]:
-        """Steps 3 and 4: smooth, line search, set ``mu_{k+1}``; returns (t, QC after)."""
+    def _update(
+        self, mu_b: np.ndarray, qc: float, seconds: dict[str, float]
+    ) -> tuple[float, float]:
+        """Steps 3 and 4: smooth, line search, set ``mu_{k+1}``; returns (t, QC after).
+
+        ``QC_{mu(t)}(f_k) = 2 int |R - t P|^2 = qc - 4 t <P, R> + 2 t^2 |P|^2`` exactly, so
+        the value after the step needs no further assembly.
+        """
         p = self.problem
         t = time.perf_counter()
         mu_s = self.smoother(mu_b)
@@ -228,7 +240,7 @@ class QCIteration:
         mu_next = mu_k + step * (cell_values(self.mu_new) - mu_k)
         set_cell_values(p.mu, mu_next)
         p.mu.x.scatter_forward()
-        qc_after = p.qc_distortion()
+        qc_after = qc - 4.0 * step * num + 2.0 * step * step * den
         seconds["line_search"] = time.perf_counter() - t
         p.timings.line_search += seconds["line_search"]
         return float(step), qc_after

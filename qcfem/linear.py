@@ -61,6 +61,8 @@ class LinearSystem:
             prefix, e.g. from the command line, are honoured.
         residual_tolerance: A solve whose relative residual
             ``|A x - b| / |b|`` exceeds this raises :class:`SolverError`.
+        constant_rhs: ``L`` does not change between solves: it is assembled
+            once and only the boundary conditions are applied each time.
     """
 
     def __init__(
@@ -74,6 +76,7 @@ class LinearSystem:
         petsc_options: dict | None = None,
         petsc_options_prefix: str | None = None,
         residual_tolerance: float = 1e-6,
+        constant_rhs: bool = False,
     ) -> None:
         self.a = dolfinx.fem.form(a)
         self.L = dolfinx.fem.form(L)
@@ -88,6 +91,10 @@ class LinearSystem:
         self.b = dolfinx.fem.petsc.create_vector(spaces, kind=kind_vec)
         self.x = dolfinx.fem.petsc.create_vector(spaces, kind=kind_vec)
         self.r = self.b.duplicate()
+        self._b0: PETSc.Vec | None = None
+        if constant_rhs:
+            self._b0 = dolfinx.fem.petsc.create_vector(spaces, kind=kind_vec)
+            self._assemble_rhs(self._b0)
         if self.blocked:
             self._bcs0 = dolfinx.fem.bcs_by_block(spaces, self.bcs)
             self._bcs1 = dolfinx.fem.bcs_by_block(
@@ -128,14 +135,11 @@ class LinearSystem:
         A.zeroEntries()
         dolfinx.fem.petsc.assemble_matrix(A, self.a, bcs=self.bcs)
         A.assemble()
-        if b.getType() == PETSc.Vec.Type.NEST:
-            for bi in b.getNestSubVecs():
-                with bi.localForm() as loc:
-                    loc.set(0.0)
-        else:
-            with b.localForm() as loc:
-                loc.set(0.0)
-        dolfinx.fem.petsc.assemble_vector(b, self.L)
+        if self._b0 is None:
+            self._assemble_rhs(b)
+        else:  # copy with the ghost entries, which the reverse scatter below adds up
+            with self._b0.localForm() as src, b.localForm() as dst:
+                src.copy(dst)
         if self.blocked:
             dolfinx.fem.petsc.apply_lifting(b, self.a, bcs=self._bcs1)
             _ghost_update(b, PETSc.InsertMode.ADD, PETSc.ScatterMode.REVERSE)
@@ -144,6 +148,17 @@ class LinearSystem:
             dolfinx.fem.petsc.apply_lifting(b, [self.a], bcs=[self.bcs])
             _ghost_update(b, PETSc.InsertMode.ADD, PETSc.ScatterMode.REVERSE)
             dolfinx.fem.petsc.set_bc(b, self.bcs)
+
+    def _assemble_rhs(self, b: PETSc.Vec) -> None:
+        """``b = L`` (local form, before lifting and ghost accumulation)."""
+        if b.getType() == PETSc.Vec.Type.NEST:
+            for bi in b.getNestSubVecs():
+                with bi.localForm() as loc:
+                    loc.set(0.0)
+        else:
+            with b.localForm() as loc:
+                loc.set(0.0)
+        dolfinx.fem.petsc.assemble_vector(b, self.L)
 
     def solve(self) -> None:
         """Solve with the assembled operator; the solution goes into ``u``.
@@ -211,5 +226,6 @@ class LinearSystem:
     def destroy(self) -> None:
         """Destroy the PETSc objects (collective)."""
         self._clear_options()
-        for obj in (self.ksp, self.A, self.b, self.x, self.r):
-            obj.destroy()
+        for obj in (self.ksp, self.A, self.b, self.x, self.r, self._b0):
+            if obj is not None:
+                obj.destroy()

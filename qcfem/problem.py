@@ -5,17 +5,19 @@ set-up and constraint: the UFL forms are compiled and the PETSc matrix,
 vectors and KSP are created once.  :meth:`LSQCProblem.solve` can then be
 called for many Beltrami coefficients.
 
-The unknown is the displacement ``v`` of the map ``f = x + v`` from the source
-positions ``x``:
+The constraints act on the displacement ``v = f - x`` from the source
+positions ``x``; the unknown solved for is the map ``f`` itself, so that the
+right-hand side does not depend on ``mu`` and is assembled once:
 
-* ``constraint="none"``: ``a(v, phi) = -a(x, phi)``;
+* ``constraint="none"``: ``a(f, phi) = 0``;
 * ``constraint="normal"`` (Section 4.1): with a P1 multiplier ``rho``,
-  ``[[K, B^T], [B, -eps M]] [v, rho] = [-K x, 0]``;
+  ``[[K, B^T], [B, -eps M]] [f, rho] = [0, B x]``, i.e. ``B v = eps M rho``;
 * ``constraint="area"`` (Section 4.2): with one global multiplier ``lambda``
-  in a Real space, ``[[K, c^T], [c, 0]] [v, lambda] = [-K x, 0]``.
+  in a Real space, ``[[K, c^T], [c, 0]] [f, lambda] = [0, c(x)]``, i.e.
+  ``int <grad x, grad v> dS = 0``.
 
 Dirichlet data prescribe any subset of the three coordinates of any vertex
-(``fixed``), with target positions ``target``.
+(``fixed``) to the positions ``target``.
 """
 
 from __future__ import annotations
@@ -190,7 +192,7 @@ class LSQCProblem:
         dx2 = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": degree + 1})
         u, phi = ufl.TrialFunction(self.V), ufl.TestFunction(self.V)
         a = qcforms.qc_bilinear(u, phi, self.mu, self.kinv, dx)
-        L = -qcforms.qc_bilinear(self.x, phi, self.mu, self.kinv, dx)
+        L = ufl.inner(dolfinx.fem.Constant(mesh, np.zeros(3)), phi) * dx
 
         self._bc_values, bcs = self._create_bcs(fixed, target)
 
@@ -199,8 +201,9 @@ class LSQCProblem:
             self.system = LinearSystem(
                 a,
                 L,
-                self.v,
+                self.f,
                 bcs,
+                constant_rhs=True,
                 petsc_options=petsc_options,
                 petsc_options_prefix=petsc_options_prefix,
             )
@@ -212,6 +215,7 @@ class LSQCProblem:
                 a01 = cforms.normal_coupling(phi, rho, dx2)
                 a10 = cforms.normal_coupling(u, psi, dx2)
                 a11 = cforms.normal_regularisation(rho, psi, self.eps, dx2)
+                L1 = cforms.normal_coupling(self.x, psi, dx2)
                 self.multiplier = dolfinx.fem.Function(Q, name="rho")
             else:
                 R = dolfinx.fem.functionspace(
@@ -221,14 +225,15 @@ class LSQCProblem:
                 a01 = cforms.area_variation(phi, lam, dx)
                 a10 = cforms.area_variation(u, psi, dx)
                 a11 = None
+                L1 = cforms.area_variation(self.x, psi, dx)
                 self.multiplier = dolfinx.fem.Function(R, name="lambda")
-            zero = dolfinx.fem.Constant(mesh, 0.0)
             self.system = LinearSystem(
                 [[a, a01], [a10, a11]],
-                [L, zero * psi * dx2],
-                [self.v, self.multiplier],
+                [L, L1],
+                [self.f, self.multiplier],
                 bcs,
                 kind="mpi",
+                constant_rhs=True,
                 petsc_options=petsc_options,
                 petsc_options_prefix=petsc_options_prefix,
             )
@@ -239,12 +244,12 @@ class LSQCProblem:
 
     # -- set-up helpers ------------------------------------------------------------------
     def _create_bcs(self, fixed, target):
-        """One Dirichlet condition per coordinate, on the displacement ``v``."""
+        """One Dirichlet condition per coordinate of the map ``f``."""
         comm = self.surface.comm
         fixed = comm.bcast(fixed if comm.rank == 0 else None, root=0)
         values = None
         if comm.rank == 0:
-            values = np.where(fixed, target - self.surface.source.points, 0.0)
+            values = np.where(fixed, target, self.surface.source.points)
         values = comm.bcast(values, root=0)
         local_fixed = fixed[self.dof_input]
         local_values = values[self.dof_input]
@@ -271,7 +276,7 @@ class LSQCProblem:
 
         def values() -> np.ndarray:
             _, checked = _dirichlet_arrays(self.surface, self.fixed_input, target)
-            return np.where(self.fixed_input, checked - self.surface.source.points, 0.0)
+            return np.where(self.fixed_input, checked, self.surface.source.points)
 
         vals = run_on_root(comm, values, broadcast=True)[self.dof_input]
         for i, (g, blocks) in enumerate(self._bc_values):
@@ -307,7 +312,7 @@ class LSQCProblem:
         t1 = time.perf_counter()
         self.system.solve()
         t2 = time.perf_counter()
-        self.f.x.array[:] = self.x.x.array + self.v.x.array
+        self.v.x.array[:] = self.f.x.array - self.x.x.array
         self.timings.assemble += t1 - t0
         self.timings.solve += t2 - t1
         return self.f

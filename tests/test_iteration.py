@@ -298,3 +298,20 @@ def test_stopping_and_report(square):
     converged = qcfem.teichmuller_map(points, cells, target=stretch, max_iter=5)
     assert converged.report["stop_reason"] == "converged"
     assert converged.report["iterations"] < 5
+
+
+def test_line_search_value_matches_assembled_qc(sector):
+    """The recorded QC after each line search (a closed form in t) equals QC_{mu_{k+1}}(f_k)
+    assembled from the forms: checked in the callback, where mu is updated and f is not."""
+    points, cells, image, _ = sector
+    problem = qcfem.LSQCProblem(qcfem.create_surface_mesh(points, cells), target=image)
+    checked = []
+
+    def check(record):
+        if record.step is not None:
+            assembled = problem.qc_distortion()
+            checked.append(abs(assembled - record.qc_line_search) / max(record.qc, 1e-300))
+
+    qcfem.QCIteration(problem, max_iter=15, tol=0.0, callback=check).run()
+    assert len(checked) == 14
+    assert max(checked) < 1e-12
