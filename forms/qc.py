@@ -120,23 +120,28 @@ def beltrami_coefficient(f: ufl.core.expr.Expr, kinv: ufl.core.expr.Expr) -> ufl
     return ufl.as_vector([m[0] / r, ufl.dot(m[1], N) / r])
 
 
-def line_search(
+def line_search_terms(
     f: ufl.core.expr.Expr,
     mu_k: ufl.core.expr.Expr,
     mu_new: ufl.core.expr.Expr,
     kinv: ufl.core.expr.Expr,
+    w: ufl.core.expr.Expr,
     dx: ufl.Measure,
-) -> tuple[ufl.Form, ufl.Form]:
-    """Numerator and denominator of the optimal step (paper, Section 5.4).
+) -> ufl.Form:
+    """``QC_{mu_k}(f)`` and the line-search sums (paper, Section 5.4) in one form.
 
-    With ``mu(t) = mu_k + t (mu_new - mu_k)`` and ``f`` fixed, ``QC_mu(t)(f)`` is
-    quadratic in ``t`` with minimiser ``t0 = <P, R> / |P|^2``, where
-    ``P = (mu_new - mu_k) v+`` and ``R = v- - mu_k v+``.
+    With ``mu(t) = mu_k + t (mu_new - mu_k)`` and ``f`` fixed,
+    ``QC_mu(t)(f) = 2 int |R - t P|^2`` for ``R = v- - mu_k v+`` and
+    ``P = (mu_new - mu_k) v+``: quadratic in ``t`` with minimiser
+    ``t0 = <P, R> / |P|^2``.  Tested against a DG0 3-vector ``w``, the cell
+    entries are ``(2 |R|^2, <P, R>, |P|^2)`` integrated with the QC weight;
+    summed over the cells they give ``QC_{mu_k}(f)`` and the numerator and
+    denominator of ``t0``, from a single pass over the mesh.
     """
     domain = ufl.domain.extract_unique_domain(kinv)
     N = ufl.CellNormal(domain)
     v_plus, _ = conformal_parts(f, kinv)
     R = distortion(f, mu_k, kinv)
     P = q.mul(q.normal_valued(mu_new - mu_k, N), v_plus)
-    rho = reference_measure_density(kinv)
-    return q.inner(P, R) * rho * dx, q.norm2(P) * rho * dx
+    terms = ufl.as_vector([2.0 * q.norm2(R), q.inner(P, R), q.norm2(P)])
+    return ufl.inner(terms, w) * reference_measure_density(kinv) * dx

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import dolfinx.fem
 import numpy as np
+import ufl
 from mpi4py import MPI
 
 from qcfem.beltrami import BeltramiEvaluator, as_complex, as_pairs, cell_values, set_cell_values
@@ -134,11 +135,22 @@ class QCIteration:
             weights = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
         self.smoother = PhaseSmoother(p.surface, p.frames.edge_theta, weights)
         self.mu_new = dolfinx.fem.Function(p.W, name="mu_smooth")
-        num, den = qcforms.line_search(p.f, p.mu, self.mu_new, p.kinv, p.dx)
-        self._num = dolfinx.fem.form(num)
-        self._den = dolfinx.fem.form(den)
+        w = ufl.TestFunction(p.surface.dg0_space((3,)))
+        self._terms = dolfinx.fem.form(
+            qcforms.line_search_terms(p.f, p.mu, self.mu_new, p.kinv, w, p.dx)
+        )
         area = qcforms.reference_measure_density(p.kinv) * p.dx
         self.reference_area = self._sum(dolfinx.fem.form(area))
+
+    def _qc_and_step_sums(self) -> tuple[float, float, float]:
+        """``QC_{mu_k}(f_k)``, ``<P, R>`` and ``|P|^2`` summed over all ranks, one pass."""
+        comm = self.problem.surface.comm
+        vec = dolfinx.fem.assemble_vector(self._terms)
+        n = vec.index_map.size_local
+        local = vec.array[: 3 * n].reshape(n, 3).sum(axis=0)
+        total = np.zeros(3)
+        comm.Allreduce(local, total, op=MPI.SUM)
+        return float(total[0]), float(total[1]), float(total[2])
 
     def _sum(self, form: dolfinx.fem.Form) -> float:
         comm = self.problem.surface.comm
@@ -172,34 +184,35 @@ class QCIteration:
             p.solve()
             seconds["assemble"] = p.timings.assemble - a0
             seconds["solve"] = p.timings.solve - s0
-            t = time.perf_counter()
-            qc = p.qc_distortion()
-            qc_seconds = time.perf_counter() - t
 
             t = time.perf_counter()
             mu_b = as_complex(cell_values(self.beltrami.compute()))
             seconds["beltrami"] = time.perf_counter() - t
-            p.timings.beltrami += seconds["beltrami"]
             mu_max, mu_mean = self._mu_stats(mu_b)
 
+            t = time.perf_counter()
+            set_cell_values(self.mu_new, as_pairs(self.smoother(mu_b)))
+            self.mu_new.x.scatter_forward()
+            seconds["smooth"] = time.perf_counter() - t
+
+            t = time.perf_counter()
+            qc, num, den = self._qc_and_step_sums()
             record = IterationRecord(k, qc, qc, mu_max, mu_mean, None, seconds)
             done = None
             if self.tol > 0 and qc <= threshold:
                 done = "converged"
             elif k == self.max_iter - 1:
                 done = "max_iter"
-            if done is None:
-                record.step, record.qc_line_search = self._update(mu_b, qc, seconds)
-            # QC evaluations count as line search (the convergence test uses the same value)
-            seconds["line_search"] = seconds.get("line_search", 0.0) + qc_seconds
-            p.timings.line_search += qc_seconds
-            if done is None:
-                if (
-                    self.tol > 0
-                    and qc_prev is not None
-                    and (qc_prev - qc) <= self.stagnation * qc_prev
-                ):
-                    done = "stagnated"
+            elif self.tol > 0 and qc_prev is not None and qc_prev - qc <= self.stagnation * qc_prev:
+                done = "stagnated"
+            else:
+                record.step, record.qc_line_search = self._step(qc, num, den)
+                if self.tol > 0 and record.step == 0.0:
+                    done = "stagnated"  # mu unchanged: the next solve would repeat this one
+            seconds["line_search"] = time.perf_counter() - t
+            for phase in ("beltrami", "smooth", "line_search"):
+                setattr(p.timings, phase, getattr(p.timings, phase) + seconds[phase])
+
             history.append(record)
             if self.callback is not None:
                 self.callback(record)
@@ -207,40 +220,22 @@ class QCIteration:
             if done is not None:
                 reason = done
                 break
-            if done is None and record.step == 0.0 and self.tol > 0:
-                reason = "stagnated"
-                # mu is unchanged: one more solve would repeat this one.
-                break
 
         mu = as_complex(cell_values(p.mu))
         return IterationResult(p.f, mu, mu_b, history, reason)
 
-    def _update(
-        self, mu_b: np.ndarray, qc: float, seconds: dict[str, float]
-    ) -> tuple[float, float]:
-        """Steps 3 and 4: smooth, line search, set ``mu_{k+1}``; returns (t, QC after).
+    def _step(self, qc: float, num: float, den: float) -> tuple[float, float]:
+        """Step 4: ``mu_{k+1} = mu_k + t (mu_smooth - mu_k)``; returns (t, QC after).
 
-        ``QC_{mu(t)}(f_k) = 2 int |R - t P|^2 = qc - 4 t <P, R> + 2 t^2 |P|^2`` exactly, so
-        the value after the step needs no further assembly.
+        ``QC_{mu(t)}(f_k) = 2 int |R - t P|^2 = qc - 4 t <P, R> + 2 t^2 |P|^2`` is
+        quadratic in ``t``: its minimiser is ``<P, R> / |P|^2`` and the value after
+        the step needs no further assembly.
         """
         p = self.problem
-        t = time.perf_counter()
-        mu_s = self.smoother(mu_b)
-        set_cell_values(self.mu_new, as_pairs(mu_s))
-        self.mu_new.x.scatter_forward()
-        seconds["smooth"] = time.perf_counter() - t
-        p.timings.smooth += seconds["smooth"]
-
-        t = time.perf_counter()
-        num, den = self._sum(self._num), self._sum(self._den)
         step = num / den if den > 0 else 0.0
         if self.clip:
             step = min(max(step, 0.0), 1.0)
         mu_k = cell_values(p.mu)
-        mu_next = mu_k + step * (cell_values(self.mu_new) - mu_k)
-        set_cell_values(p.mu, mu_next)
+        set_cell_values(p.mu, mu_k + step * (cell_values(self.mu_new) - mu_k))
         p.mu.x.scatter_forward()
-        qc_after = qc - 4.0 * step * num + 2.0 * step * step * den
-        seconds["line_search"] = time.perf_counter() - t
-        p.timings.line_search += seconds["line_search"]
-        return float(step), qc_after
+        return float(step), qc - 4.0 * step * num + 2.0 * step * step * den
