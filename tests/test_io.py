@@ -18,16 +18,6 @@ from qcfem.validate import validate_surface
 # meshes
 
 
-def shared_meshes() -> Path:
-    """The folder of real meshes next to the repository, or skip."""
-    folder = Path(__file__).resolve().parents[2] / "shared" / "meshes"
-    if not folder.is_dir() and os.environ.get("QCFEM_SHARED_MESHES"):
-        folder = Path(os.environ["QCFEM_SHARED_MESHES"])
-    if not folder.is_dir():
-        pytest.skip(f"real meshes not available ({folder} is missing; set QCFEM_SHARED_MESHES)")
-    return folder
-
-
 def triangulated_square(nx: int = 3, ny: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """A structured triangulation of [0, 1]^2 with awkward coordinates."""
     x, y = np.meshgrid(np.linspace(0, 1, nx + 1), np.linspace(0, 1, ny + 1) / 3, indexing="ij")
@@ -470,8 +460,8 @@ def test_file_with_only_lines_has_no_surface(tmp_path: Path) -> None:
 # real meshes
 
 
-def test_gpp_knot_obj_with_texture_coordinates() -> None:
-    data = read_surface(shared_meshes() / "gpp-knot.obj")
+def test_gpp_knot_obj_with_texture_coordinates(shared_meshes: Path) -> None:
+    data = read_surface(shared_meshes / "gpp-knot.obj")
     assert data.cells.shape == (2880, 3)
     assert data.points.shape == (1440, 3)
     assert np.array_equal(data.points[0], [4.512680, 28.688700, -76.556801])
@@ -480,15 +470,15 @@ def test_gpp_knot_obj_with_texture_coordinates() -> None:
     assert (surface.genus, surface.num_boundary_loops, surface.num_components) == (1, 0, 1)
 
 
-def test_gpp_face_obj() -> None:
-    data = read_surface(shared_meshes() / "gpp-face.obj")
+def test_gpp_face_obj(shared_meshes: Path) -> None:
+    data = read_surface(shared_meshes / "gpp-face.obj")
     assert data.cells.shape == (2000, 3)
     assert data.points.shape == (1180, 3)
     assert np.array_equal(data.cells[0], [12, 5, 19])
 
 
-def test_every_real_off_file_reads() -> None:
-    files = sorted(shared_meshes().glob("*.off"))
+def test_every_real_off_file_reads(shared_meshes: Path) -> None:
+    files = sorted(shared_meshes.glob("*.off"))
     assert len(files) >= 20
     for path in files:
         data = read_surface(path)
@@ -498,8 +488,8 @@ def test_every_real_off_file_reads() -> None:
 
 
 @pytest.mark.parametrize("suffix", [".obj", ".off", ".vtu", ".xdmf", ".msh", ".ply"])
-def test_real_mesh_round_trip(tmp_path: Path, suffix: str) -> None:
-    data = read_surface(shared_meshes() / "double-torus-quads.off")
+def test_real_mesh_round_trip(tmp_path: Path, suffix: str, shared_meshes: Path) -> None:
+    data = read_surface(shared_meshes / "double-torus-quads.off")
     write_surface(tmp_path / f"m{suffix}", data.points, data.cells)
     again = read_surface(tmp_path / f"m{suffix}")
     assert bitwise_equal(again.points, data.points)

@@ -1,6 +1,5 @@
 """Tests of qcfem.validate: checks, reorientation and topology of surface meshes."""
 
-import os
 import re
 import time
 from pathlib import Path
@@ -14,16 +13,6 @@ from qcfem.validate import DEGENERATE_RATIO, ValidSurface, validate_surface
 
 # ----------------------------------------------------------------------------------------
 # meshes
-
-
-def shared_meshes() -> Path:
-    """The folder of real meshes next to the repository, or skip."""
-    folder = Path(__file__).resolve().parents[2] / "shared" / "meshes"
-    if not folder.is_dir() and os.environ.get("QCFEM_SHARED_MESHES"):
-        folder = Path(os.environ["QCFEM_SHARED_MESHES"])
-    if not folder.is_dir():
-        pytest.skip(f"real meshes not available ({folder} is missing; set QCFEM_SHARED_MESHES)")
-    return folder
 
 
 def grid_cells(
@@ -452,8 +441,8 @@ SOURCES = {
 
 
 @pytest.mark.parametrize("name", sorted(SOURCES))
-def test_real_mesh_topology_matches_sources(name: str) -> None:
-    path = shared_meshes() / name
+def test_real_mesh_topology_matches_sources(name: str, shared_meshes: Path) -> None:
+    path = shared_meshes / name
     if not path.exists():
         pytest.skip(f"{path} is missing")
     data = read_surface(path)
@@ -469,8 +458,8 @@ def test_real_mesh_topology_matches_sources(name: str) -> None:
     assert not surface.flipped.any() and surface.notes == ()  # all consistently oriented
 
 
-def test_every_shared_mesh_validates() -> None:
-    files = sorted(p for p in shared_meshes().iterdir() if p.suffix in (".off", ".obj"))
+def test_every_shared_mesh_validates(shared_meshes: Path) -> None:
+    files = sorted(p for p in shared_meshes.iterdir() if p.suffix in (".off", ".obj"))
     assert len(files) >= len(SOURCES)
     for path in files:
         data = read_surface(path)
