@@ -38,6 +38,12 @@ def _unique_prefix(base: str) -> str:
     return f"{base}{_counter}_"
 
 
+def _petsc_message(exc: PETSc.Error) -> str:
+    """The last line of a PETSc error, e.g. 'Unable to find requested PC type bogus'."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    return lines[-1].removeprefix("[0] ") if lines else f"PETSc error code {exc.ierr}"
+
+
 def _ghost_update(x: PETSc.Vec, addv: PETSc.InsertMode, mode: PETSc.ScatterMode) -> None:
     if x.getType() == PETSc.Vec.Type.NEST:
         for xi in x.getNestSubVecs():
@@ -114,7 +120,13 @@ class LinearSystem:
         self._own_options = [k for k in options if not self._options.hasName(k)]
         for key in self._own_options:
             self._options[key] = options[key]
-        self.ksp.setFromOptions()
+        try:
+            self.ksp.setFromOptions()
+        except PETSc.Error as exc:
+            self._clear_options()
+            raise SolverError(
+                f"the PETSc solver options {options} are not usable: {_petsc_message(exc)}"
+            ) from None
 
     def __del__(self) -> None:
         """Remove this system's options from the PETSc database (not collective)."""
@@ -167,8 +179,12 @@ class LinearSystem:
             SolverError: When the KSP diverges (e.g. MUMPS finds the matrix
                 singular) or the relative residual exceeds the tolerance.
         """
-        self.ksp.solve(self.b, self.x)
-        self._clear_options()
+        try:
+            self.ksp.solve(self.b, self.x)
+        except PETSc.Error as exc:
+            raise SolverError(f"the linear solve failed: {_petsc_message(exc)}") from None
+        finally:
+            self._clear_options()
         reason = self.ksp.getConvergedReason()
         if reason < 0:
             raise SolverError(self._failure_message(reason))

@@ -249,3 +249,41 @@ def test_example_files(tmp_path):
     )
     assert np.array_equal(a.cells, b.cells)
     assert np.allclose(b.points, a.points * [2.0, 1.0, 1.0])
+
+
+def test_petsc_options_pass_through(tmp_path, capsys):
+    """--petsc-option reaches the solver (SuperLU_DIST gives the same map); a bad one
+    is a one-line error, not a PETSc traceback."""
+    points, cells = shapes.rectangle(6, 6, perturb=0.2, seed=3)
+    qcfem.write_surface(tmp_path / "s.off", points, cells)
+    qcfem.write_surface(tmp_path / "t.off", affine(points), cells)
+    common = [
+        "map",
+        str(tmp_path / "s.off"),
+        "--target",
+        str(tmp_path / "t.off"),
+        "--quiet",
+        "--max-iter",
+        "3",
+        "--tol",
+        "0",
+    ]
+    assert main([*common, "-o", str(tmp_path / "a.off")]) == 0
+    assert (
+        main(
+            [
+                *common,
+                "-o",
+                str(tmp_path / "b.off"),
+                "--petsc-option",
+                "pc_type=lu",
+                "--petsc-option",
+                "pc_factor_mat_solver_type=superlu_dist",
+            ]
+        )
+        == 0
+    )
+    a, b = qcfem.read_surface(tmp_path / "a.off"), qcfem.read_surface(tmp_path / "b.off")
+    assert np.abs(a.points - b.points).max() < 1e-12
+    capsys.readouterr()
+    _fails(tmp_path, capsys, [*common[1:], "--petsc-option", "pc_type=bogus"], "bogus")
