@@ -179,10 +179,28 @@ def _petsc_options(pairs: list[str]) -> dict | None:
     return options
 
 
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Fail before computing when an output cannot be written (rank 0)."""
+    from qcfem.io import mesh_suffix
+
+    mesh_suffix(args.output)
+    for option, path in (("-o", args.output), ("--report", args.report)):
+        if path is None:
+            continue
+        folder = os.path.dirname(os.path.abspath(path))
+        if not os.path.isdir(folder):
+            raise InputError(f"{option} {path}: the folder {folder} does not exist")
+        if not os.access(folder, os.W_OK):
+            raise InputError(f"{option} {path}: the folder {folder} is not writable")
+
+
 def _write_json(path: str, data: dict) -> None:
     """Write JSON atomically (temporary file in the same folder, then rename)."""
     folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{os.path.basename(path)}.", suffix=".tmp")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{os.path.basename(path)}.", suffix=".tmp")
+    except OSError as exc:
+        raise InputError(f"could not write the report {path}: {exc}") from None
     try:
         with os.fdopen(fd, "w") as fh:
             json.dump(data, fh, indent=2)
@@ -220,7 +238,7 @@ class _Progress:
 
 def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
     from qcfem import api
-    from qcfem.io import mesh_suffix, write_surface
+    from qcfem.io import write_surface
     from qcfem.mesh import create_surface_mesh, run_on_root
     from qcfem.structure import (
         AngleStructure,
@@ -233,7 +251,7 @@ def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
     method = args.method or ("lsqc" if args.mu else "teichmuller")
     if method == "teichmuller" and args.mu:
         raise InputError("--mu goes with --method lsqc (the QC Iteration starts from mu = 0)")
-    run_on_root(comm, mesh_suffix, args.output)  # unsupported output: fail before computing
+    run_on_root(comm, _check_outputs, args)  # unusable outputs: fail before computing
     inputs = run_on_root(comm, _read_inputs, args) or {}
     data = inputs.get("data")
     surface = create_surface_mesh(

@@ -203,6 +203,10 @@ def test_errors(tmp_path, capsys):
     qcfem.write_surface(tmp_path / "nm.off", np.concatenate([sq, [[0.5, -0.5, 1.0]]]), nm)
     _fails(tmp_path, capsys, [tmp_path / "nm.off"], "32")
 
+    missing = tmp_path / "missing"
+    err = _fails(tmp_path, capsys, [tmp_path / "sq.off", "--report", missing / "r.json"], "missing")
+    assert "does not exist" in err and not missing.exists()
+
     status = main(["map", str(tmp_path / "sq.off"), "-o", str(tmp_path / "o.xyz"), "--quiet"])
     assert status == 2 and ".xyz" in capsys.readouterr().err
     assert not (tmp_path / "o.xyz").exists()
