@@ -67,6 +67,8 @@ class SurfaceMesh:
             reversed to make the surface consistently oriented (their first
             edge is kept, so per-cell frames are the same line).
         boundary_vertices: ``(num_input_vertices,)`` bool.
+        used_vertices: Input indices of the vertices that cells reference, in
+            the order they were given to dolfinx (its "input global indices").
         source: The validated input (rank 0 only, ``None`` elsewhere).
         name: A name for messages (the file name, or ``"mesh"``).
     """
@@ -77,6 +79,7 @@ class SurfaceMesh:
     cell_type: str
     flipped: np.ndarray
     boundary_vertices: np.ndarray
+    used_vertices: np.ndarray
     source: ValidSurface | None
     name: str = "mesh"
     summary: dict = field(default_factory=dict)
@@ -105,15 +108,8 @@ class SurfaceMesh:
     @cached_property
     def node_input_index(self) -> np.ndarray:
         """Input vertex index of each local geometry node."""
-        used = self._used_vertices
-        return used[np.asarray(self.mesh.geometry.input_global_indices, dtype=np.int64)]
-
-    @cached_property
-    def _used_vertices(self) -> np.ndarray:
-        used = None
-        if self.comm.rank == 0:
-            used = np.flatnonzero(self.source.used).astype(np.int64)
-        return self.comm.bcast(used, root=0)
+        index = np.asarray(self.mesh.geometry.input_global_indices, dtype=np.int64)
+        return self.used_vertices[index]
 
     def dof_input_index(self, V: dolfinx.fem.FunctionSpace) -> np.ndarray:
         """Input vertex index of each local (block) dof of a P1 space ``V``.
@@ -128,7 +124,7 @@ class SurfaceMesh:
         return out
 
     def local_cell_values(self, values: np.ndarray) -> np.ndarray:
-        """Local (owned and ghost) rows of an input-ordered per-cell array.
+        """Local (owned and ghost) rows of an input-ordered per-cell array (collective).
 
         Args:
             values: ``(num_input_cells, ...)`` array on rank 0 (ignored on
@@ -138,7 +134,7 @@ class SurfaceMesh:
         return np.asarray(values)[self.cell_input_index]
 
     def gather_cell_values(self, local: np.ndarray) -> np.ndarray | None:
-        """Gather per-cell values of the owned cells into input cell order.
+        """Gather per-cell values of the owned cells into input cell order (collective).
 
         Args:
             local: ``(num_local_cells, ...)`` values of local cells (ghost rows
@@ -160,7 +156,7 @@ class SurfaceMesh:
     def gather_vertex_values(
         self, V: dolfinx.fem.FunctionSpace, array: np.ndarray, fill: np.ndarray | None = None
     ) -> np.ndarray | None:
-        """Gather owned dof values of a P1 space into input vertex order.
+        """Gather owned dof values of a P1 space into input vertex order (collective).
 
         Args:
             V: The P1 space (scalar or blocked) of ``array``.
@@ -184,7 +180,7 @@ class SurfaceMesh:
         return out
 
     def gather_positions(self, x: np.ndarray | None = None) -> np.ndarray | None:
-        """Vertex positions in input order on rank 0 (geometry if ``x`` is None).
+        """Vertex positions in input order on rank 0 (collective; geometry if ``x`` is None).
 
         Args:
             x: Local geometry-node positions ``(num_nodes, 3)``; defaults to the
@@ -316,6 +312,7 @@ def create_surface_mesh(
             "cell_type": surface.cell_type,
             "flipped": surface.flipped,
             "boundary": surface.boundary_vertices,
+            "used": np.flatnonzero(surface.used).astype(np.int64),
             "summary": {
                 "components": surface.num_components,
                 "euler_characteristic": surface.euler_characteristic,
@@ -353,6 +350,7 @@ def create_surface_mesh(
         cell_type=cell_type,
         flipped=np.asarray(header["flipped"], dtype=bool),
         boundary_vertices=np.asarray(header["boundary"], dtype=bool),
+        used_vertices=header["used"],
         source=surface if comm.rank == 0 else None,
         name=name,
         summary=header["summary"],
