@@ -179,24 +179,6 @@ class SurfaceMesh:
             out[idx] = v
         return out
 
-    def gather_positions(self, x: np.ndarray | None = None) -> np.ndarray | None:
-        """Vertex positions in input order on rank 0 (collective; geometry if ``x`` is None).
-
-        Args:
-            x: Local geometry-node positions ``(num_nodes, 3)``; defaults to the
-                mesh geometry.  Unreferenced input vertices keep their input
-                positions.
-        """
-        x = self.mesh.geometry.x if x is None else x
-        n = self.mesh.geometry.index_map().size_local
-        parts = self.comm.gather((self.node_input_index[:n], np.asarray(x)[:n]), root=0)
-        if self.comm.rank != 0:
-            return None
-        out = np.array(self.source.points, dtype=np.float64, copy=True)
-        for idx, v in parts:
-            out[idx] = v
-        return out
-
     def local_cell_points(self) -> np.ndarray:
         """Vertex positions of every local cell, ``(num_local_cells, k, 3)``."""
         return self.mesh.geometry.x[self.mesh.geometry.dofmaps[0]]

@@ -425,3 +425,21 @@ def test_mixed_orientation_is_reoriented_and_mu_kept_in_listed_frames():
     assert np.abs(result.points - image).max() < 1e-13
     assert result.report["folds"] == 0
     assert f"reoriented {int(flip.sum())} cells" in result.report["mesh"]["notes"][0]
+
+
+def test_set_target_and_set_map_reuse_the_problem():
+    """New boundary values without rebuilding equal a fresh problem; set_map evaluates
+    QC and the displacement of a given map."""
+    points, cells = shapes.rectangle(8, 8, perturb=0.2, seed=7)
+    surface = qcfem.create_surface_mesh(points, cells)
+    problem = qcfem.LSQCProblem(surface)
+    problem.solve()
+    assert np.abs(problem.image() - points).max() < 1e-14
+    stretched = points * np.array([2.0, 1.0, 1.0])
+    problem.set_target(stretched)
+    problem.solve()
+    fresh = qcfem.lsqc_map(points, cells, target=stretched)
+    assert np.abs(problem.image() - fresh.points).max() < 1e-14
+    problem.set_map(stretched)
+    assert problem.qc_distortion() == pytest.approx(fresh.report["qc_distortion"], rel=1e-12)
+    assert np.abs(problem.v.x.array.reshape(-1, 3)[:, 1:]).max() < 1e-14
