@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from qcfem.errors import InputError, QcfemError
+from qcfem.errors import InputError, QcfemError, format_indices
 
 log = logging.getLogger("qcfem")
 
@@ -121,15 +121,13 @@ def _read_inputs(args: argparse.Namespace) -> dict:
                 f"--target {args.target} has {target.points.shape[0]} vertices, "
                 f"{args.source} has {n}: they must have the same vertices"
             )
-        if target.cells.shape != data.cells.shape or not np.array_equal(target.cells, data.cells):
-            if target.cells.shape != data.cells.shape:
-                raise InputError(
-                    f"--target {args.target} has {target.cells.shape[0]} cells, {args.source} has "
-                    f"{m}: they must have the same cells"
-                )
-            bad = np.flatnonzero(np.any(target.cells != data.cells, axis=1))
-            from qcfem.errors import format_indices
-
+        if target.cells.shape != data.cells.shape:
+            raise InputError(
+                f"--target {args.target} has {target.cells.shape[0]} cells, {args.source} has "
+                f"{m}: they must have the same cells"
+            )
+        bad = np.flatnonzero(np.any(target.cells != data.cells, axis=1))
+        if bad.size:
             raise InputError(
                 f"cells {format_indices(bad)} of --target {args.target} differ from those of "
                 f"{args.source}: the target must have the same cells in the same order"
