@@ -70,6 +70,11 @@ def _parser() -> argparse.ArgumentParser:
         "triangles, or angles from vertex valences (paper Algorithm 5); --angles overrides",
     )
     m.add_argument("--report", help="write a JSON report of the map")
+    m.add_argument(
+        "--picture",
+        help="PNG of the source and the result coloured by |mu| (needs the plot extra)",
+    )
+    m.add_argument("--histogram", help="PNG histogram of |mu| per cell (needs matplotlib)")
     m.add_argument("--constraint", choices=["none", "normal", "area"], default="none")
     m.add_argument("--eps", type=float, default=1e-5, help="normal-constraint regularisation")
     m.add_argument(
@@ -182,7 +187,9 @@ def _check_outputs(args: argparse.Namespace) -> None:
     from qcfem.io import mesh_suffix
 
     mesh_suffix(args.output)
-    for option, path in (("-o", args.output), ("--report", args.report)):
+    outputs = [("-o", args.output), ("--report", args.report)]
+    outputs += [("--picture", args.picture), ("--histogram", args.histogram)]
+    for option, path in outputs:
         if path is None:
             continue
         folder = os.path.dirname(os.path.abspath(path))
@@ -292,6 +299,11 @@ def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
             )
         finally:
             progress.close()
+    source_mu = None
+    if args.picture or args.histogram:  # |mu| of the source itself, for comparison
+        source_mu = api.beltrami_coefficient(
+            surface, image=data.points if data else None, structure=structure
+        )
     report = dict(result.report)
     report["seconds"] = time.perf_counter() - t0
     report["source"] = args.source
@@ -303,6 +315,8 @@ def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
         write_surface(args.output, result.points, data.cells, cell_data=cell_data)
         if args.report:
             _write_json(args.report, report)
+        if args.picture or args.histogram:
+            _pictures(args, data, result, source_mu)
 
     run_on_root(comm, write)
     log.info(
@@ -317,6 +331,26 @@ def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
         report["seconds"],
         args.output,
     )
+
+
+def _pictures(args: argparse.Namespace, data, result, source_mu: np.ndarray | None) -> None:
+    """The --picture and --histogram PNGs (rank 0)."""
+    from qcfem import plot
+
+    name = os.path.basename(args.output)
+    if args.picture:
+        plot.render_surfaces(
+            args.picture,
+            [
+                (data.points, data.cells, np.abs(source_mu), os.path.basename(args.source)),
+                (result.points, data.cells, np.abs(result.mu), name),
+            ],
+        )
+    if args.histogram:
+        series = [(result.mu, name)]
+        if source_mu is not None:
+            series.insert(0, (source_mu, os.path.basename(args.source)))
+        plot.mu_histogram(args.histogram, series)
 
 
 def _cmd_info(args: argparse.Namespace, comm: MPI.Comm) -> None:

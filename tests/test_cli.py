@@ -291,3 +291,32 @@ def test_petsc_options_pass_through(tmp_path, capsys):
     assert np.abs(a.points - b.points).max() < 1e-12
     capsys.readouterr()
     _fails(tmp_path, capsys, [*common[1:], "--petsc-option", "pc_type=bogus"], "bogus")
+
+
+def test_pictures(tmp_path):
+    """--picture and --histogram write PNGs of |mu| (source and result)."""
+    pytest.importorskip("pyvista")
+    pytest.importorskip("matplotlib")
+    points, cells = shapes.rectangle(6, 6, perturb=0.2, seed=3)
+    qcfem.write_surface(tmp_path / "s.off", points, cells)
+    status = main(
+        [
+            "map",
+            str(tmp_path / "s.off"),
+            "--structure",
+            "equiangular",
+            "-o",
+            str(tmp_path / "o.off"),
+            "--quiet",
+            "--max-iter",
+            "3",
+            "--picture",
+            str(tmp_path / "p.png"),
+            "--histogram",
+            str(tmp_path / "h.png"),
+        ]
+    )
+    assert status == 0
+    for name in ("p.png", "h.png"):
+        head = (tmp_path / name).read_bytes()[:8]
+        assert head == b"\x89PNG\r\n\x1a\n" and (tmp_path / name).stat().st_size > 5000
