@@ -16,7 +16,6 @@ import json
 import logging
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -201,19 +200,15 @@ def _check_outputs(args: argparse.Namespace) -> None:
 
 def _write_json(path: str, data: dict) -> None:
     """Write JSON atomically (temporary file in the same folder, then rename)."""
-    folder = os.path.dirname(os.path.abspath(path))
+    from qcfem.io import atomic_write
+
+    def dump(tmp: Path) -> None:
+        tmp.write_text(json.dumps(data, indent=2) + "\n")
+
     try:
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{os.path.basename(path)}.", suffix=".tmp")
+        atomic_write(Path(path), dump)
     except OSError as exc:
         raise InputError(f"could not write the report {path}: {exc}") from None
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=2)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 # -- commands ---------------------------------------------------------------------------------

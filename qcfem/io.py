@@ -28,6 +28,7 @@ from qcfem.errors import InputError, MeshError, QcfemError
 __all__ = [
     "SUPPORTED_SUFFIXES",
     "SurfaceData",
+    "atomic_write",
     "mesh_suffix",
     "read_surface",
     "write_surface",
@@ -182,7 +183,7 @@ def write_surface(
     cdata = _data_for_writing(cell_data, cls.shape[0], "cell") if keep else {}
     pdata = _data_for_writing(point_data, pts.shape[0], "point") if keep else {}
     try:
-        _atomic_write(target, lambda tmp: _WRITERS[suffix](tmp, pts, cls, cdata, pdata))
+        atomic_write(target, lambda tmp: _WRITERS[suffix](tmp, pts, cls, cdata, pdata))
     except QcfemError:
         raise
     except Exception as err:  # meshio and OS errors; the temporary file is gone
@@ -714,8 +715,12 @@ def _data_for_writing(
     return out
 
 
-def _atomic_write(target: Path, write: Callable[[Path], None]) -> None:
-    """Write through a temporary file in the target's directory, then rename it."""
+def atomic_write(target: Path, write: Callable[[Path], None]) -> None:
+    """Write ``target`` through a temporary file in its directory, then rename it.
+
+    ``write(tmp)`` writes the temporary file; on any failure it is removed, so
+    ``target`` is either the complete new file or untouched.
+    """
     fd, name = tempfile.mkstemp(
         dir=target.parent, prefix=f".{target.stem}.tmp-", suffix=target.suffix
     )
