@@ -180,7 +180,12 @@ class SurfaceMesh:
         return out
 
     def local_cell_points(self) -> np.ndarray:
-        """Vertex positions of every local cell, ``(num_local_cells, k, 3)``."""
+        """Vertex positions of every local cell, ``(num_local_cells, k, 3)``.
+
+        In dolfinx's vertex order: the input's (reoriented) order for
+        triangles, tensor-product order ``(a, b, d, c)`` for a quadrilateral
+        listed cyclically as ``(a, b, c, d)``.
+        """
         return self.mesh.geometry.x[self.mesh.geometry.dofmaps[0]]
 
     @cached_property
@@ -312,7 +317,10 @@ def create_surface_mesh(
         renumber = np.full(surface.points.shape[0], -1, dtype=np.int64)
         renumber[used] = np.arange(used.size)
         x = np.ascontiguousarray(surface.points[used], dtype=np.float64)
-        topo = np.ascontiguousarray(renumber[surface.cells], dtype=np.int64)
+        topo = renumber[surface.cells]
+        if k == 4:  # cyclic (a, b, c, d) -> dolfinx's tensor-product order (a, b, d, c)
+            topo = topo[:, [0, 1, 3, 2]]
+        topo = np.ascontiguousarray(topo, dtype=np.int64)
     else:
         x = np.zeros((0, 3), dtype=np.float64)
         topo = np.zeros((0, k), dtype=np.int64)
