@@ -1,7 +1,6 @@
 """Tests of qcfem.validate: checks, reorientation and topology of surface meshes."""
 
 import re
-import time
 from pathlib import Path
 
 import numpy as np
@@ -396,18 +395,17 @@ def test_boundary_edges_follow_the_reoriented_cells() -> None:
 
 
 @pytest.mark.slow
-def test_million_cells_in_a_few_seconds() -> None:
+def test_million_cells() -> None:
+    """A 1M-cell mesh with 10% of its cells flipped is reoriented exactly (the timing is
+    measured by benchmarks/bench_validate.py, not here)."""
     points, cells = square(709, 709)
     assert len(cells) > 1_000_000
     which = np.random.default_rng(0).random(len(cells)) < 0.1
     given = flip(cells, which)
-    start = time.perf_counter()
     surface = validate_surface(points, given)
-    elapsed = time.perf_counter() - start
     assert np.array_equal(surface.flipped, which)
     assert np.array_equal(surface.cells, cells)
     assert (surface.euler_characteristic, surface.num_boundary_loops) == (1, 1)
-    assert elapsed < 20, f"validate_surface took {elapsed:.1f} s for {len(cells)} cells"
 
 
 # ----------------------------------------------------------------------------------------
