@@ -244,8 +244,7 @@ def _map_functions(
     set_cell_values(kinv, frames.kinv.reshape(-1, 4))
     V = surface.p1_space((3,))
     f = dolfinx.fem.Function(V, name="f")
-    image = surface.comm.bcast(image if surface.comm.rank == 0 else None, root=0)
-    f.x.array[:] = np.asarray(image, dtype=np.float64)[surface.dof_input_index(V)].ravel()
+    f.x.array[:] = np.asarray(surface.local_vertex_values(V, image), dtype=np.float64).ravel()
     f.x.scatter_forward()
     return f, kinv
 

@@ -133,6 +133,20 @@ class SurfaceMesh:
         values = self.comm.bcast(values if self.comm.rank == 0 else None, root=0)
         return np.asarray(values)[self.cell_input_index]
 
+    def local_vertex_values(self, V: dolfinx.fem.FunctionSpace, values: np.ndarray) -> np.ndarray:
+        """Rows of an input-ordered per-vertex array for the local dofs of ``V`` (collective).
+
+        Args:
+            V: A P1 space (scalar or blocked).
+            values: ``(num_input_vertices, ...)`` array on rank 0 (ignored on
+                other ranks, which may pass ``None``).
+
+        Returns:
+            ``(num_local_dofs, ...)``, one row per local (block) dof, ghosts included.
+        """
+        values = self.comm.bcast(values if self.comm.rank == 0 else None, root=0)
+        return np.asarray(values)[self.dof_input_index(V)]
+
     def gather_cell_values(self, local: np.ndarray) -> np.ndarray | None:
         """Gather per-cell values of the owned cells into input cell order (collective).
 

@@ -194,7 +194,7 @@ class LSQCProblem:
         a = qcforms.qc_bilinear(u, phi, self.mu, self.kinv, dx)
         L = ufl.inner(dolfinx.fem.Constant(mesh, np.zeros(3)), phi) * dx
 
-        self._bc_values, bcs = self._create_bcs(fixed, target)
+        bcs = self._create_bcs(fixed, target)
 
         self.multiplier: dolfinx.fem.Function | None = None
         if constraint == "none":
@@ -243,16 +243,11 @@ class LSQCProblem:
         self.timings.setup = time.perf_counter() - t0
 
     # -- set-up helpers ------------------------------------------------------------------
-    def _create_bcs(self, fixed, target):
+    def _create_bcs(
+        self, fixed: np.ndarray | None, target: np.ndarray | None
+    ) -> list[dolfinx.fem.DirichletBC]:
         """One Dirichlet condition per coordinate of the map ``f``."""
-        comm = self.surface.comm
-        fixed = comm.bcast(fixed if comm.rank == 0 else None, root=0)
-        values = None
-        if comm.rank == 0:
-            values = np.where(fixed, target, self.surface.source.points)
-        values = comm.bcast(values, root=0)
-        local_fixed = fixed[self.dof_input]
-        local_values = values[self.dof_input]
+        local_fixed = self.surface.local_vertex_values(self.V, fixed)
         bcs, gs = [], []
         for i in range(3):
             Vi, parent = self.V.sub(i).collapse()
@@ -261,26 +256,30 @@ class LSQCProblem:
             blocks = parent // 3
             sel = np.flatnonzero(local_fixed[blocks, i]).astype(np.int32)
             g = dolfinx.fem.Function(Vi)
-            g.x.array[:] = local_values[blocks, i]
-            dofs = [parent[sel], sel]
-            bcs.append(dolfinx.fem.dirichletbc(g, dofs, self.V.sub(i)))
+            bcs.append(dolfinx.fem.dirichletbc(g, [parent[sel], sel], self.V.sub(i)))
             gs.append((g, blocks))
-        return gs, bcs
+        self._bc_values = gs
+        self._set_bc_values(fixed, target)
+        return bcs
+
+    def _set_bc_values(self, fixed: np.ndarray | None, target: np.ndarray | None) -> None:
+        """Boundary values: ``target`` where prescribed (rank 0 arrays, checked)."""
+        values = None
+        if self.surface.comm.rank == 0:
+            values = np.where(fixed, target, self.surface.source.points)
+        local = self.surface.local_vertex_values(self.V, values)
+        for i, (g, blocks) in enumerate(self._bc_values):
+            g.x.array[:] = local[blocks, i]
 
     def set_target(self, target: np.ndarray | None) -> None:
         """New prescribed positions (rank 0) for the same prescribed coordinates.
 
         Only the boundary values change; forms, matrix and solver are reused.
         """
-        comm = self.surface.comm
-
-        def values() -> np.ndarray:
-            _, checked = _dirichlet_arrays(self.surface, self.fixed_input, target)
-            return np.where(self.fixed_input, checked, self.surface.source.points)
-
-        vals = run_on_root(comm, values, broadcast=True)[self.dof_input]
-        for i, (g, blocks) in enumerate(self._bc_values):
-            g.x.array[:] = vals[blocks, i]
+        checked = run_on_root(
+            self.surface.comm, _dirichlet_arrays, self.surface, self.fixed_input, target
+        )
+        self._set_bc_values(self.fixed_input, checked[1] if checked is not None else None)
         self.target_input = target
 
     # -- public API ----------------------------------------------------------------------
@@ -332,8 +331,8 @@ class LSQCProblem:
 
     def set_map(self, image: np.ndarray | None) -> dolfinx.fem.Function:
         """Set ``f`` (and ``v = f - x``) from input-ordered positions on rank 0."""
-        image = self.surface.comm.bcast(image if self.surface.comm.rank == 0 else None, root=0)
-        self.f.x.array[:] = np.asarray(image, dtype=np.float64)[self.dof_input].ravel()
+        local = self.surface.local_vertex_values(self.V, image)
+        self.f.x.array[:] = np.asarray(local, dtype=np.float64).ravel()
         self.v.x.array[:] = self.f.x.array - self.x.x.array
         return self.f
 
