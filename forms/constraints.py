@@ -2,23 +2,34 @@
 
 Both constrain the displacement ``v`` of the map ``f = x + v`` from the source
 positions ``x`` (``v = 0`` where the boundary is prescribed).
+
+Units: the QC block is scale-free (a conformally invariant energy of P1 hat
+functions), while ``int psi <v, N> dS`` and ``int rho psi dS`` scale like
+length^2 and ``int <grad x, grad phi> dS`` like length.  :mod:`qcfem.problem`
+passes ``scale`` factors (powers of the mean cell area) that make every block
+of the saddle point matrix dimensionless, so the matrix of a uniformly scaled
+mesh is the same matrix and its solution is the scaled solution.
 """
 
 import ufl
 
+Scale = ufl.core.expr.Expr | float
 
-def normal_coupling(v: ufl.core.expr.Expr, psi: ufl.core.expr.Expr, dx: ufl.Measure) -> ufl.Form:
-    """``B(v, psi) = int psi <v, N> dS``: the constraint ``<v, N> = 0`` weakly.
+
+def normal_coupling(
+    v: ufl.core.expr.Expr, psi: ufl.core.expr.Expr, dx: ufl.Measure, scale: Scale = 1.0
+) -> ufl.Form:
+    """``scale * B(v, psi)``, ``B(v, psi) = int psi <v, N> dS``: ``<v, N> = 0`` weakly.
 
     ``N`` is the cell normal of the source surface (the linearised constraint
     with ``N = N_old`` of Section 4.1).
     """
     domain = ufl.domain.extract_unique_domain(v)
-    return psi * ufl.dot(v, ufl.CellNormal(domain)) * dx
+    return scale * psi * ufl.dot(v, ufl.CellNormal(domain)) * dx
 
 
 def normal_regularisation(
-    rho: ufl.core.expr.Expr, psi: ufl.core.expr.Expr, eps: ufl.core.expr.Expr, dx: ufl.Measure
+    rho: ufl.core.expr.Expr, psi: ufl.core.expr.Expr, eps: Scale, dx: ufl.Measure
 ) -> ufl.Form:
     """``-eps int rho psi dS``: the stabilised regularisation of the multiplier.
 
@@ -29,15 +40,17 @@ def normal_regularisation(
     return -eps * rho * psi * dx
 
 
-def area_variation(v: ufl.core.expr.Expr, ell: ufl.core.expr.Expr, dx: ufl.Measure) -> ufl.Form:
-    """``ell int <grad x, grad v> dS``: first variation of area at the source.
+def area_variation(
+    v: ufl.core.expr.Expr, ell: ufl.core.expr.Expr, dx: ufl.Measure, scale: Scale = 1.0
+) -> ufl.Form:
+    """``scale * ell int <grad x, grad v> dS``: first variation of area at the source.
 
     ``grad x`` is the tangential projector of the source surface, so the
     integrand is the surface divergence of ``v`` (paper, Section 4.2).
     """
     domain = ufl.domain.extract_unique_domain(v)
     x = ufl.SpatialCoordinate(domain)
-    return ell * ufl.inner(ufl.grad(x), ufl.grad(v)) * dx
+    return scale * ell * ufl.inner(ufl.grad(x), ufl.grad(v)) * dx
 
 
 def normal_residual(v: ufl.core.expr.Expr, dx: ufl.Measure) -> tuple[ufl.Form, ufl.Form]:

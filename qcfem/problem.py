@@ -11,13 +11,42 @@ right-hand side does not depend on ``mu`` and is assembled once:
 
 * ``constraint="none"``: ``a(f, phi) = 0``;
 * ``constraint="normal"`` (Section 4.1): with a P1 multiplier ``rho``,
-  ``[[K, B^T], [B, -eps M]] [f, rho] = [0, B x]``, i.e. ``B v = eps M rho``;
+  ``[[K, B^T], [B, -eps_abs M]] [f, rho] = [0, B x]``, i.e.
+  ``B v = eps_abs M rho``;
 * ``constraint="area"`` (Section 4.2): with one global multiplier ``lambda``
   in a Real space, ``[[K, c^T], [c, 0]] [f, lambda] = [0, c(x)]``, i.e.
   ``int <grad x, grad v> dS = 0``.
 
 Dirichlet data prescribe any subset of the three coordinates of any vertex
 (``fixed``) to the positions ``target``.
+
+Units.  ``K`` is scale-free, ``B`` and ``M`` scale like length^2 and ``c``
+like length, so for the map of a mesh scaled by ``s`` to be the scaled map,
+``eps_abs`` must scale like ``s^2``.  The ``eps`` a user gives is therefore
+relative to the mean cell area ``h2 = area(M) / #cells`` of the source:
+``eps_abs = eps * h2``.  (The mean cell area rather than the total area: the
+regulariser ``eps_abs M`` then has the size of the grid-scale part of the
+Schur complement ``B K^-1 B^T``, as in Brezzi-Pitkaranta stabilisation of
+equal-order P1/P1 pairs, so it damps the multiplier's grid-scale oscillations
+at every resolution while the constraint becomes exact under refinement.)
+The default ``eps = 1e-3`` gives ``eps_abs`` near the paper's 1e-5 (Remark
+4.1) on meshes with cells of area about 0.01, such as a unit-size torus with
+1000 cells.  The blocks are assembled nondimensionalised,
+``[[K, B^T / h2], [B / h2, -eps M / h2]]`` and ``c / sqrt(h2)``, with the
+multiplier unknowns scaled to match (``rho = multiplier / h2``,
+``lambda = multiplier / sqrt(h2)``): the matrix of a uniformly scaled mesh is
+the same matrix, so the solver's null-pivot detection and residual check
+behave the same at every scale.
+
+Departures from the paper's Algorithm 1:
+
+* Lines 10-11 (area constraint) add ``lambda_hat int g^ij phi_i phi_j`` to the
+  QC block, the second variation of the area term at a current multiplier
+  ``lambda_hat``.  The system here is linear in ``(f, lambda)`` and solved from
+  ``lambda_hat = 0`` (the paper's line 9 initialises it so), where that term
+  is zero; it is therefore dropped.
+* The sign of the regularisation: ``-eps M`` instead of the printed ``+eps M``
+  (``discrete-formulation.md``, "Constraints").
 """
 
 from __future__ import annotations
@@ -40,6 +69,9 @@ from qcfem.mesh import SurfaceMesh, run_on_root
 from qcfem.structure import CellFrames, NativeStructure, ReferenceStructure
 
 CONSTRAINTS = ("none", "normal", "area")
+
+#: Default normal-constraint regularisation, relative to the mean cell area.
+DEFAULT_EPS = 1e-3
 
 
 @dataclass
@@ -99,6 +131,28 @@ def _dirichlet_arrays(
     return fixed, target
 
 
+def _checked_eps(eps: float) -> float:
+    """``eps`` as a float, or InputError when it is not a positive number."""
+    try:
+        value = float(eps)
+    except (TypeError, ValueError):
+        value = float("nan")
+    if not (np.isfinite(value) and value > 0.0):
+        raise InputError(
+            f"eps must be a positive number (the normal constraint's regularisation, "
+            f"relative to the mean cell area; default {DEFAULT_EPS:g}), got {eps!r}"
+        )
+    return value
+
+
+def mean_cell_area(surface: SurfaceMesh, dx: ufl.Measure) -> float:
+    """Area of the surface divided by its number of cells (collective)."""
+    mesh = surface.mesh
+    form = dolfinx.fem.form(dolfinx.fem.Constant(mesh, 1.0) * dx)
+    area = surface.comm.allreduce(dolfinx.fem.assemble_scalar(form), op=MPI.SUM)
+    return float(area) / mesh.topology.index_map(mesh.topology.dim).size_global
+
+
 class LSQCProblem:
     """Least-squares quasiconformal maps of a surface for many Beltrami coefficients.
 
@@ -111,15 +165,30 @@ class LSQCProblem:
             prescribes all three coordinates of the marked vertices.
         target: ``(n, 3)`` positions giving the prescribed values (rank 0);
             default the source positions.
-        eps: Regularisation of the normal-constraint multiplier.
+        eps: Regularisation of the normal-constraint multiplier, relative to
+            the mean cell area of the source: the solve uses
+            ``eps_abs = eps * area / #cells`` in ``B v = eps_abs M rho``, so the
+            map does not depend on the units of the input.  Must be positive
+            (with ``constraint="normal"``); smaller keeps the image closer to
+            the tangent planes of the source.
         petsc_options: KSP options (default MUMPS LDL^T,
             :data:`qcfem.linear.DEFAULT_PETSC_OPTIONS`).
         petsc_options_prefix: PETSc options prefix for the solver.
 
+    Attributes:
+        eps: The relative regularisation as given.
+        cell_area: Mean cell area ``h2`` of the source surface.
+        eps_absolute: ``eps * cell_area``, the regularisation in the units of
+            the input.
+        multiplier: The multiplier unknown (``None`` without a constraint), in
+            the scaled units of the assembled system: ``rho = multiplier / h2``
+            (normal) and ``lambda = multiplier / sqrt(h2)`` (area).
+
     Raises:
         InputError: When nothing is prescribed and no constraint is chosen (the
             minimiser is not unique: on a closed surface it collapses to a
-            point), or when arrays have the wrong shape.
+            point), when ``eps`` is not positive with the normal constraint, or
+            when arrays have the wrong shape.
     """
 
     def __init__(
@@ -130,7 +199,7 @@ class LSQCProblem:
         constraint: str = "none",
         fixed: np.ndarray | None = None,
         target: np.ndarray | None = None,
-        eps: float = 1e-5,
+        eps: float = DEFAULT_EPS,
         petsc_options: dict | None = None,
         petsc_options_prefix: str | None = None,
     ) -> None:
@@ -139,6 +208,7 @@ class LSQCProblem:
             raise InputError(
                 f"constraint must be one of {', '.join(CONSTRAINTS)}, got {constraint!r}"
             )
+        self.eps = _checked_eps(eps) if constraint == "normal" else float(eps)
         self.surface = surface
         self.structure = structure or NativeStructure()
         self.constraint = constraint
@@ -196,6 +266,8 @@ class LSQCProblem:
 
         bcs = self._create_bcs(fixed, target)
 
+        self.cell_area = mean_cell_area(surface, dx)
+        self.eps_absolute = self.eps * self.cell_area
         self.multiplier: dolfinx.fem.Function | None = None
         if constraint == "none":
             self.system = LinearSystem(
@@ -210,22 +282,25 @@ class LSQCProblem:
         else:
             if constraint == "normal":
                 Q = surface.p1_space()
-                self.eps = dolfinx.fem.Constant(mesh, float(eps))
+                # Dimensionless blocks (module docstring, "Units").
+                scale = dolfinx.fem.Constant(mesh, 1.0 / self.cell_area)
+                eps_scaled = dolfinx.fem.Constant(mesh, self.eps / self.cell_area)
                 rho, psi = ufl.TrialFunction(Q), ufl.TestFunction(Q)
-                a01 = cforms.normal_coupling(phi, rho, dx2)
-                a10 = cforms.normal_coupling(u, psi, dx2)
-                a11 = cforms.normal_regularisation(rho, psi, self.eps, dx2)
-                L1 = cforms.normal_coupling(self.x, psi, dx2)
+                a01 = cforms.normal_coupling(phi, rho, dx2, scale)
+                a10 = cforms.normal_coupling(u, psi, dx2, scale)
+                a11 = cforms.normal_regularisation(rho, psi, eps_scaled, dx2)
+                L1 = cforms.normal_coupling(self.x, psi, dx2, scale)
                 self.multiplier = dolfinx.fem.Function(Q, name="rho")
             else:
                 R = dolfinx.fem.functionspace(
                     mesh, basix.ufl.real_element(mesh.basix_cell(), value_shape=())
                 )
+                scale = dolfinx.fem.Constant(mesh, 1.0 / np.sqrt(self.cell_area))
                 lam, psi = ufl.TrialFunction(R), ufl.TestFunction(R)
-                a01 = cforms.area_variation(phi, lam, dx)
-                a10 = cforms.area_variation(u, psi, dx)
+                a01 = cforms.area_variation(phi, lam, dx, scale)
+                a10 = cforms.area_variation(u, psi, dx, scale)
                 a11 = None
-                L1 = cforms.area_variation(self.x, psi, dx)
+                L1 = cforms.area_variation(self.x, psi, dx, scale)
                 self.multiplier = dolfinx.fem.Function(R, name="lambda")
             self.system = LinearSystem(
                 [[a, a01], [a10, a11]],
@@ -239,7 +314,8 @@ class LSQCProblem:
             )
 
         self.qc_form = dolfinx.fem.form(qcforms.qc_distortion(self.f, self.mu, self.kinv, dx))
-        self._normal_forms = [dolfinx.fem.form(g) for g in cforms.normal_residual(self.v, dx)]
+        # squares of P1 functions: integrated exactly by the degree-2 rule
+        self._normal_forms = [dolfinx.fem.form(g) for g in cforms.normal_residual(self.v, dx2)]
         self.timings.setup = time.perf_counter() - t0
 
     # -- set-up helpers ------------------------------------------------------------------

@@ -176,10 +176,18 @@ def valence_angles(
 
     A vertex with ``m`` cells wants ``2 pi / m`` (interior) or ``pi / m``
     (boundary; the paper's ``2 pi / m`` there asks for twice the available
-    angle, kept with ``paper_boundary=True``).  In each cell, a strictly largest
-    wish is granted and the rest of ``pi`` is shared in proportion to the other
-    wishes; without a strict maximum (or when the largest wish is ``pi`` or
-    more) all of ``pi`` is shared in proportion.
+    angle, kept with ``paper_boundary=True``, CLI ``--structure
+    valence-paper``).  In each cell, a strictly largest wish is granted and the
+    rest of ``pi`` is shared in proportion to the other wishes; without a strict
+    maximum all of ``pi`` is shared in proportion (the paper's lines 11-21).
+
+    One departure from the paper's pseudo-code: when the largest wish is ``pi``
+    or more (a boundary corner in one cell, or with the paper's boundary rule a
+    boundary vertex in one or two cells), granting it would leave ``pi - wish <=
+    0`` for the other two angles, a degenerate or negative reference triangle;
+    such a cell shares ``pi`` in proportion instead.  The paper's Algorithm 5
+    assumes a closed surface, where no vertex has fewer than three cells in a
+    valid mesh, so this never happens there.
 
     Args:
         cells: ``(m, 3)`` triangles.
@@ -218,6 +226,8 @@ class ValenceStructure(ReferenceStructure):
 
     def __init__(self, paper_boundary: bool = False) -> None:
         self.paper_boundary = paper_boundary
+        if paper_boundary:
+            self.name = "valence-paper"
 
     def local_angles(self, surface: SurfaceMesh) -> np.ndarray:
         """Algorithm 5 on the whole (consistently oriented) mesh, for the local cells."""

@@ -5,16 +5,14 @@ area: ``[[K, c^T], [c, 0]] [v, lambda] = [-K x, 0]`` with one Real multiplier
 and one pinned vertex on a closed surface.
 """
 
-import dolfinx.fem
 import numpy as np
 import pytest
-import ufl
+from doc_reference import cell_areas, constrained_lsqc, unit_normals
 
 import qcfem
 from qcfem import shapes
-from qcfem.beltrami import mu_from_input
-from qcfem.forms import qc as qcforms
-from qcfem.problem import LSQCProblem
+from qcfem.metrics import map_quality, surface_area
+from qcfem.problem import DEFAULT_EPS, LSQCProblem
 
 CONSTRAINTS = ["normal", "area"]
 
@@ -134,10 +132,9 @@ def test_identity_on_torus_with_boundary(shared_meshes, constraint):
 
 # ----------------------------------------------------------------------------------------
 # non-constant mu
-
-# measured: gpp-torus max_deviation 2.0e-3, normal_residual 0.029;
-# perturbed torus 4.4e-3, 0.11 (bounds about 3x above, max_deviation at most 1e-2)
-NORMAL_BOUNDS = {"gpp-torus": (6e-3, 0.09), "perturbed-torus": (1e-2, 0.33)}
+#
+# The blocked systems themselves are checked against an independent NumPy/SciPy
+# solve in test_constraints_reference.py; here the report figures of real meshes.
 
 
 @pytest.fixture(scope="module", params=["gpp-torus", "perturbed-torus"])
@@ -149,119 +146,68 @@ def irregular_torus(request):
 
 
 def test_normal_constraint_with_varying_mu(irregular_torus):
-    """Normal constraint, non-constant mu: no folds, the image stays on the surface."""
+    """Normal constraint, non-constant mu: the report's figures are those of the
+    independent solve (doc_reference) to 1e-8, and that map has no folds.
+
+    The bounds are not taken from qcfem's output: the figures of two direct solves
+    of the same system agree to rounding (measured: 1e-12 in the positions).
+    """
     name, (points, cells) = irregular_torus
-    result = qcfem.lsqc_map(points, cells, mu=smooth_mu(points, cells), constraint="normal")
+    mu = smooth_mu(points, cells)
+    result = qcfem.lsqc_map(points, cells, mu=mu, constraint="normal")
     report = result.report
-    print(
-        f"\n{name} normal: folds {report['folds']} max_deviation {report['max_deviation']:.3e} "
-        f"normal_residual {report['normal_residual']:.3e} area_ratio {report['area_ratio']:.6f}"
-    )
-    max_deviation, normal_residual = NORMAL_BOUNDS[name]
-    assert report["folds"] == 0
-    assert report["max_deviation"] < max_deviation
-    assert report["normal_residual"] < normal_residual
+    eps = DEFAULT_EPS * surface_area(points, cells) / len(cells)
+    fixed = np.zeros(len(points), dtype=bool)
+    ref, _ = constrained_lsqc(points, cells, mu, "normal", fixed, points, eps=eps)
+    expected = map_quality(points, ref, cells)
+    print(f"\n{name} normal: {expected}")
+    assert report["folds"] == expected["folds"] == 0
+    for key in ("max_deviation", "min_angle_deg", "area_ratio"):
+        assert report[key] == pytest.approx(expected[key], rel=1e-8), key
+    v = ref - points
+    normal = unit_normals(points, cells)
+    # <v, N> of a P1 v on each cell, integrated exactly: mean over the cell of
+    # <v, N>^2 = (sum_a t_a^2 + (sum_a t_a)^2) / 12 for vertex values t_a
+    t = np.einsum("mak,mk->ma", v[cells], normal)
+    vn2 = ((t**2).sum(1) + t.sum(1) ** 2) / 12
+    vv = np.einsum("mak,mbk->mab", v[cells], v[cells])
+    v2 = (np.einsum("maa->m", vv) + vv.sum(axis=(1, 2))) / 12
+    areas = cell_areas(points, cells)
+    residual = np.sqrt((vn2 * areas).sum() / (v2 * areas).sum())
+    assert report["normal_residual"] == pytest.approx(residual, rel=1e-8)
     # the map moved: the coefficient was not ignored
     assert report["mu_abs_mean"] > 0.05
     assert np.abs(result.points - points).max() > 1e-2 * bbox_diagonal(points)
 
 
 @pytest.mark.parametrize("name", ["icosphere", "gpp-torus"])
-def test_area_constraint_with_varying_mu(request, closed_surfaces, name):
-    """Area constraint, non-constant mu on a closed surface: the area is kept to 1e-2."""
+def test_area_constraint_is_second_order(request, closed_surfaces, name):
+    """Area constraint: the area error is second order in the displacement.
+
+    The constraint is the first variation of area, ``int div_S v = 0``, so the
+    area of the image differs from the source's by ``O(|grad v|^2)``.  With
+    ``mu`` halved (the displacement roughly halves) the area error must fall by
+    4 (observed order in [1.8, 2.2]); a wrong or missing constraint gives order 1
+    (and the solve would collapse to the pinned vertex without a constraint).
+    """
     if name == "gpp-torus":
         points, cells = request.getfixturevalue("gpp_torus")
     else:
         points, cells = closed_surfaces[name]
-    result = qcfem.lsqc_map(points, cells, mu=smooth_mu(points, cells), constraint="area")
-    report = result.report
-    print(f"\n{name} area: area_ratio {report['area_ratio']:.6f} folds {report['folds']}")
-    assert abs(report["area_ratio"] - 1) < 1e-2
-    assert report["folds"] == 0
-    assert np.abs(result.points - points).max() > 1e-2 * bbox_diagonal(points)
+    mu = smooth_mu(points, cells, modulus=1.0)
+    errors = []
+    for modulus in (0.1, 0.05):
+        result = qcfem.lsqc_map(points, cells, mu=modulus * mu, constraint="area")
+        assert result.report["folds"] == 0
+        assert np.abs(result.points - points).max() > 1e-3 * bbox_diagonal(points)
+        errors.append(abs(result.report["area_ratio"] - 1))
+    order = np.log2(errors[0] / errors[1])
+    print(f"\n{name} area: errors {errors}, order {order:.3f}")
+    assert 1.8 < order < 2.2
 
 
 # ----------------------------------------------------------------------------------------
 # the blocked systems
-
-
-def block_problem(constraint: str, closed: bool) -> LSQCProblem:
-    """A solved problem with non-constant mu: a closed torus, or a cylinder with lifted top."""
-    if closed:
-        points, cells = shapes.torus(24, 12)
-        target = None
-    else:
-        points, cells = shapes.cylinder(24, 6)
-        target = points * [1.0, 1.0, 1.5]
-    surface = qcfem.create_surface_mesh(points, cells)
-    problem = LSQCProblem(surface, constraint=constraint, target=target)
-    problem.set_mu(mu_from_input(surface, smooth_mu(points, cells, 0.3)))
-    problem.solve()
-    return problem
-
-
-def vector_norm(form) -> tuple[np.ndarray, float]:
-    """Assembled vector of a linear form and its Euclidean norm (serial)."""
-    b = dolfinx.fem.assemble_vector(dolfinx.fem.form(form)).array
-    return b, float(np.linalg.norm(b))
-
-
-@pytest.mark.parametrize("closed", [True, False], ids=["torus", "cylinder"])
-@pytest.mark.parametrize("constraint", CONSTRAINTS)
-def test_blocked_system_solution(constraint, closed):
-    """The solve satisfies ``A x = b`` and both block equations, assembled independently."""
-    problem = block_problem(constraint, closed)
-    system = problem.system
-    assert system.A.getSize()[0] == system.x.getSize()
-    num_v = problem.V.dofmap.index_map.size_global * 3
-    num_m = problem.multiplier.function_space.dofmap.index_map.size_global
-    assert system.x.getSize() == num_v + num_m
-    assert num_m == (problem.V.dofmap.index_map.size_global if constraint == "normal" else 1)
-
-    r = system.b.duplicate()
-    system.A.mult(system.x, r)
-    r.axpy(-1.0, system.b)
-    assert r.norm() / system.b.norm() < 1e-10
-
-    mesh = problem.surface.mesh
-    dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": 1})
-    # products of two P1 functions (the constraint blocks) are integrated exactly
-    dx2 = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": 2})
-    N = ufl.CellNormal(mesh)
-    x = ufl.SpatialCoordinate(mesh)
-    v, m = problem.v, problem.multiplier
-    phi = ufl.TestFunction(problem.V)
-
-    # second block row
-    if constraint == "normal":
-        psi = ufl.TestFunction(m.function_space)
-        _, Bv = vector_norm(psi * ufl.dot(v, N) * dx2)
-        _, res = vector_norm(psi * ufl.dot(v, N) * dx2 - problem.eps.value * m * psi * dx2)
-        assert res < 1e-10 * Bv
-        coupling = m * ufl.dot(phi, N) * dx2
-    else:
-        div_v = dolfinx.fem.assemble_scalar(
-            dolfinx.fem.form(ufl.inner(ufl.grad(x), ufl.grad(v)) * dx)
-        )
-        grad_v = dolfinx.fem.assemble_scalar(
-            dolfinx.fem.form(ufl.sqrt(ufl.inner(ufl.grad(v), ufl.grad(v))) * dx)
-        )
-        assert abs(div_v) < 1e-12 * grad_v
-        coupling = m * ufl.inner(ufl.grad(x), ufl.grad(phi)) * dx
-    # the displacement is not zero, so the checks above are not empty
-    assert np.abs(v.x.array).max() > 1e-2
-
-    # first block row on the non-prescribed dofs: K v + B^T rho + K x = 0
-    Kv = qcforms.qc_bilinear(v, phi, problem.mu, problem.kinv, dx)
-    Kx = qcforms.qc_bilinear(problem.x, phi, problem.mu, problem.kinv, dx)
-    res, _ = vector_norm(Kv + coupling + Kx)
-    _, scale = vector_norm(Kv)
-    free = ~problem.fixed_input[problem.dof_input]
-    assert free.sum() > 0.5 * free.size
-    assert np.abs(res.reshape(-1, 3)[free]).max() < 1e-10 * scale
-    # and the multiplier matters: without it the residual is not small
-    res_no_multiplier, _ = vector_norm(Kv + Kx)
-    assert np.abs(res_no_multiplier.reshape(-1, 3)[free]).max() > 1e-6 * scale
 
 
 def dense_matrix(problem: LSQCProblem) -> np.ndarray:
@@ -276,12 +222,26 @@ def dense_matrix(problem: LSQCProblem) -> np.ndarray:
 
 
 def test_normal_system_is_nonsingular():
-    """The stabilised normal-constraint matrix ``[[K, B^T], [B, -eps M]]`` is invertible."""
+    """The stabilised normal-constraint matrix ``[[K, B^T], [B, -eps M]]`` is invertible.
+
+    With ``K`` (free rows; prescribed rows are identity) and ``eps M`` positive
+    definite the matrix is symmetric quasi-definite, whose eigenvalues are at
+    least ``min(lambda_min(K), lambda_min(eps M))`` in modulus (the positive ones
+    are at least ``lambda_min(K)``, the negative ones at most
+    ``-lambda_min(eps M)``).  The paper's ``+eps M`` would not be quasi-definite.
+    """
     points, cells = cylinder_fixed_circles()
     problem = LSQCProblem(qcfem.create_surface_mesh(points, cells), constraint="normal")
-    singular_values = np.linalg.svd(dense_matrix(problem), compute_uv=False)
-    # eps M is ~1e-9 of K here; a genuine zero is ~1e-17
-    assert singular_values[-1] > 1e-13 * singular_values[0]
+    A = dense_matrix(problem)
+    nv = 3 * len(points)
+    assert np.abs(A - A.T).max() < 1e-14 * np.abs(A).max()
+    lam_K = np.linalg.eigvalsh(A[:nv, :nv])[0]
+    lam_D = np.linalg.eigvalsh(-A[nv:, nv:])[0]
+    assert lam_K > 0 and lam_D > 0
+    singular_values = np.linalg.svd(A, compute_uv=False)
+    assert singular_values[-1] >= (1 - 1e-10) * min(lam_K, lam_D)
+    # the blocks are dimensionless: eps M / h2 has eigenvalues about eps / 4
+    assert lam_D > 0.1 * problem.eps
 
 
 # ----------------------------------------------------------------------------------------
@@ -296,6 +256,16 @@ def test_closed_surface_without_constraint_or_data(closed_surfaces):
     surface = qcfem.create_surface_mesh(points, cells)
     with pytest.raises(qcfem.InputError, match="choose a constraint"):
         LSQCProblem(surface, fixed=np.zeros(points.shape, dtype=bool))
+
+
+@pytest.mark.parametrize("eps", [0.0, -1e-3, float("nan")])
+def test_eps_must_be_positive(closed_surfaces, eps):
+    """eps <= 0 (or NaN) with the normal constraint: InputError saying eps must be positive."""
+    points, cells = closed_surfaces["torus"]
+    with pytest.raises(qcfem.InputError, match="eps must be a positive number"):
+        qcfem.lsqc_map(points, cells, constraint="normal", eps=eps)
+    # without the normal constraint eps is not used
+    qcfem.lsqc_map(points, cells, constraint="area", eps=eps)
 
 
 def test_unknown_constraint(closed_surfaces):
