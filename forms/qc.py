@@ -133,15 +133,17 @@ def line_search_terms(
     With ``mu(t) = mu_k + t (mu_new - mu_k)`` and ``f`` fixed,
     ``QC_mu(t)(f) = 2 int |R - t P|^2`` for ``R = v- - mu_k v+`` and
     ``P = (mu_new - mu_k) v+``: quadratic in ``t`` with minimiser
-    ``t0 = <P, R> / |P|^2``.  Tested against a DG0 3-vector ``w``, the cell
-    entries are ``(2 |R|^2, <P, R>, |P|^2)`` integrated with the QC weight;
-    summed over the cells they give ``QC_{mu_k}(f)`` and the numerator and
-    denominator of ``t0``, from a single pass over the mesh.
+    ``t0 = <P, R> / |P|^2``.  Tested against a DG0 4-vector ``w``, the cell
+    entries are ``(2 |R|^2, <P, R>, |P|^2, 2 |v+|^2)`` integrated with the QC
+    weight; summed over the cells they give ``QC_{mu_k}(f)``, the numerator and
+    denominator of ``t0``, and the conformal energy ``E = 2 int |v+|^2`` that
+    makes ``QC / E`` and ``|P|^2 / E`` scale-free, from a single pass over the
+    mesh.
     """
     domain = ufl.domain.extract_unique_domain(kinv)
     N = ufl.CellNormal(domain)
     v_plus, _ = conformal_parts(f, kinv)
     R = distortion(f, mu_k, kinv)
     P = q.mul(q.normal_valued(mu_new - mu_k, N), v_plus)
-    terms = ufl.as_vector([2.0 * q.norm2(R), q.inner(P, R), q.norm2(P)])
+    terms = ufl.as_vector([2.0 * q.norm2(R), q.inner(P, R), q.norm2(P), 2.0 * q.norm2(v_plus)])
     return ufl.inner(terms, w) * reference_measure_density(kinv) * dx

@@ -1,16 +1,33 @@
-"""The quaternionic QC Iteration (paper, Algorithm 2).
+"""The quaternionic QC Iteration (paper, Algorithm 2), with safeguards.
 
 From ``mu_0 = 0`` (or a given start) repeat:
 
 1. the least-squares QC map ``f_k`` for ``mu_k`` (:class:`LSQCProblem`);
-2. its Beltrami coefficient (Algorithm 3);
+2. its Beltrami coefficient (Algorithm 3) and its folded cells (those with
+   ``|mu| >= 1``: for a P1 map ``|v+|^2 - |v-|^2 = N . (F_x x F_y)``, so the
+   image of a cell is reversed against the source normal exactly when its
+   Beltrami coefficient has ``|mu| >= 1``);
 3. ``|mu|`` projected onto its mean, the phase smoothed once (Algorithm 4);
 4. the line search ``mu_{k+1} = mu_k + t (mu_smooth - mu_k)`` minimising
-   ``QC_mu(f_k)`` over ``t`` (Section 5.4), clipped to ``[0, 1]`` by default;
+   ``QC_mu(f_k)`` over ``t >= 0`` (Section 5.4).
 
-until ``QC_{mu_k}(f_k) <= tol * area``, the iteration stagnates, or
-``max_iter`` solves are done.  The map returned is always the solve of the
-coefficient returned.
+Departures from the paper, each to make the result trustworthy:
+
+* ``|mu| < 1`` on every cell of every iterate: the step is capped so that
+  ``|mu_{k+1}| <= mu_bound`` (default ``1 - 1e-3``) on every cell.  Step 3
+  sets every ``|mu|`` to the mean, which exceeds 1 when ``f_k`` folds (1.695
+  on every cell for the C-shaped target of the planar fold demo), so clipping
+  ``t`` to ``[0, 1]`` would not be enough.  Like the authors' code the step is
+  not clipped at 1 by default (``clip=True`` does): the quadratic's minimiser is
+  1.1-1.6 on the README cylinder and the iteration needs 40% fewer iterations.
+* Fold safety: an update that turns a fold-free map into a folded one is
+  backtracked (the step halved, up to ``max_backtracks`` times, each a solve);
+  if every halving folds, the iteration stops (reason ``"folds"``).
+* The result is the best iterate (:class:`qcfem.stopping.BestIterate`: fewest
+  folds, then lowest ``QC_{mu_k}(f_k)``), not the last one.  The map returned
+  is always the solve of the coefficient returned.
+* The iteration stops when it has converged (:class:`qcfem.stopping.StopRule`),
+  not at ``QC <= tol``, which a multiply connected problem never reaches.
 
 Everything reuses the problem's compiled forms, PETSc matrix (same nonzero
 pattern, so MUMPS keeps its symbolic analysis) and solver.
@@ -28,9 +45,20 @@ import ufl
 from mpi4py import MPI
 
 from qcfem.beltrami import BeltramiEvaluator, as_complex, as_pairs, cell_values, set_cell_values
+from qcfem.errors import InputError
 from qcfem.forms import qc as qcforms
 from qcfem.problem import LSQCProblem
 from qcfem.smoothing import PhaseSmoother
+from qcfem.stopping import BestIterate, StopRule
+
+#: Default bound on ``|mu|`` of every iterate: ``1 - delta`` with ``delta = 1e-3``
+#: (dilatation ``K = (1 + |mu|)/(1 - |mu|)`` at most 1999).
+MU_BOUND = 1.0 - 1e-3
+
+#: ``QC / E`` and ``|mu_smooth - mu| v+`` below this (relative to the conformal
+#: energy ``E``): the map solves the Beltrami equation of ``mu`` to round-off and
+#: smoothing keeps ``mu``, an exact fixed point.
+EXACT = 1e-20
 
 
 @dataclass
@@ -44,7 +72,12 @@ class IterationRecord:
             to ``qc`` when no update was made).
         mu_abs_max, mu_abs_mean: ``|mu|`` of the Beltrami coefficient of
             ``f_k``.
+        folds: Cells of ``f_k`` whose orientation is reversed against the source.
+        displacement: Largest vertex displacement from ``f_{k-1}`` to ``f_k``
+            over the bounding-box diagonal of the source (0 at iteration 0).
         step: The line-search step ``t`` (``None`` when no update was made).
+        backtracks: Halvings of the previous step before ``f_k`` was fold-free
+            (each one an extra solve).
         seconds: Time of each phase in this iteration.
     """
 
@@ -53,7 +86,10 @@ class IterationRecord:
     qc_line_search: float
     mu_abs_max: float
     mu_abs_mean: float
-    step: float | None
+    folds: int = 0
+    displacement: float = 0.0
+    step: float | None = None
+    backtracks: int = 0
     seconds: dict[str, float] = field(default_factory=dict)
 
     def as_dict(self) -> dict:
@@ -64,7 +100,10 @@ class IterationRecord:
             "qc_line_search": self.qc_line_search,
             "mu_abs_max": self.mu_abs_max,
             "mu_abs_mean": self.mu_abs_mean,
+            "folds": self.folds,
+            "displacement": self.displacement,
             "step": self.step,
+            "backtracks": self.backtracks,
             "seconds": self.seconds,
         }
 
@@ -74,11 +113,14 @@ class IterationResult:
     """Outcome of :meth:`QCIteration.run`.
 
     Attributes:
-        f: The final map (the problem's ``f``).
-        mu: The coefficient ``mu_K`` of the final solve, per local cell.
+        f: The map (the problem's ``f``, set to the best iterate).
+        mu: The coefficient whose solve is ``f``, per local cell.
         beltrami: The Beltrami coefficient of ``f``, per local cell.
         history: One record per iteration.
-        reason: ``"converged"``, ``"stagnated"`` or ``"max_iter"``.
+        reason: Why the iteration stopped: a key of :data:`qcfem.stopping.REASONS`.
+        best: Index of the returned iterate in ``history``.
+        stopping: The stopping tolerances (``tol``, ``window``, ``rate_max``,
+            ``mu_bound``, ``max_backtracks``).
     """
 
     f: dolfinx.fem.Function
@@ -86,11 +128,23 @@ class IterationResult:
     beltrami: np.ndarray
     history: list[IterationRecord]
     reason: str
+    best: int = 0
+    stopping: dict = field(default_factory=dict)
 
     @property
     def iterations(self) -> int:
-        """Number of solves."""
+        """Number of iterations (solves, not counting backtracks)."""
         return len(self.history)
+
+
+@dataclass
+class _Iterate:
+    """Copies of the state of one iterate: map, multiplier, coefficient, its Beltrami."""
+
+    f: np.ndarray
+    multiplier: np.ndarray | None
+    mu: np.ndarray
+    beltrami: np.ndarray
 
 
 class QCIteration:
@@ -98,15 +152,17 @@ class QCIteration:
 
     Args:
         problem: The LSQC problem (any constraint and boundary set-up).
-        max_iter: Maximum number of LSQC solves.
-        tol: Stop when ``QC_mu(f) <= tol * A`` (``A`` the total reference area,
-            so ``tol`` is a mean squared Beltrami residual).  ``0`` runs all
+        max_iter: Maximum number of iterations.
+        tol: Stop when the estimated remaining relative change of QC, of the
+            map (over the bounding-box diagonal) and of ``|mu|`` mean and max
+            is below this (:class:`qcfem.stopping.StopRule`); ``0`` runs all
             ``max_iter`` iterations.
-        stagnation: Stop when the relative decrease of ``QC`` over the last
-            iteration is below this (ignored when ``tol == 0``).
-        clip: Clip the line-search step to ``[0, 1]`` (keeps ``|mu| < 1``).
+        window: Iterations per window of the stop rule.
+        clip: Clip the line-search step to ``[0, 1]`` (default ``[0, inf)``).
         area_weighted: Mean of ``|mu|`` weighted by the source cell areas
             (default the paper's plain mean over cells, Algorithm 4).
+        mu_bound: Every iterate has ``|mu| <= mu_bound < 1`` on every cell.
+        max_backtracks: Halvings of a step that folds a fold-free map.
         callback: Called with each :class:`IterationRecord`.
     """
 
@@ -115,80 +171,141 @@ class QCIteration:
         problem: LSQCProblem,
         *,
         max_iter: int = 200,
-        tol: float = 1e-12,
-        stagnation: float = 1e-9,
-        clip: bool = True,
+        tol: float = 5e-3,
+        window: int = 5,
+        clip: bool = False,
         area_weighted: bool = False,
+        mu_bound: float = MU_BOUND,
+        max_backtracks: int = 5,
         callback: Callable[[IterationRecord], None] | None = None,
     ) -> None:
+        if int(max_iter) < 1:
+            raise InputError(f"max_iter must be at least 1, got {max_iter}")
+        if not 0 < mu_bound < 1:
+            raise InputError(f"mu_bound must be in (0, 1), got {mu_bound}")
+        if int(max_backtracks) < 0:
+            raise InputError(f"max_backtracks must be >= 0, got {max_backtracks}")
+        try:
+            self.stop_rule = StopRule(tol=float(tol), window=int(window))
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
         self.problem = problem
         self.max_iter = int(max_iter)
         self.tol = float(tol)
-        self.stagnation = float(stagnation)
         self.clip = clip
+        self.mu_bound = float(mu_bound)
+        self.max_backtracks = int(max_backtracks)
         self.callback = callback
         p = problem
+        self.comm = p.surface.comm
         self.beltrami = BeltramiEvaluator(p.f, p.kinv, p.W)
         weights = None
         if area_weighted:
             x = p.surface.local_cell_points()
             weights = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
         self.smoother = PhaseSmoother(p.surface, p.frames.edge_theta, weights)
+        self.num_owned = self.smoother.num_owned
         self.mu_new = dolfinx.fem.Function(p.W, name="mu_smooth")
-        w = ufl.TestFunction(p.surface.dg0_space((3,)))
+        w = ufl.TestFunction(p.surface.dg0_space((4,)))
         self._terms = dolfinx.fem.form(
             qcforms.line_search_terms(p.f, p.mu, self.mu_new, p.kinv, w, p.dx)
         )
-        area = qcforms.reference_measure_density(p.kinv) * p.dx
-        self.reference_area = self._sum(dolfinx.fem.form(area))
+        x = p.x.x.array.reshape(-1, 3)[: p.V.dofmap.index_map.size_local]
+        lo = self.comm.allreduce(x.min(axis=0, initial=np.inf), op=MPI.MIN)
+        hi = self.comm.allreduce(x.max(axis=0, initial=-np.inf), op=MPI.MAX)
+        self.diagonal = float(np.linalg.norm(hi - lo))
 
-    def _qc_and_step_sums(self) -> tuple[float, float, float]:
-        """``QC_{mu_k}(f_k)``, ``<P, R>`` and ``|P|^2`` summed over all ranks, one pass."""
-        comm = self.problem.surface.comm
+    # -- reductions ------------------------------------------------------------------------
+    def _sums(self) -> np.ndarray:
+        """``(QC_{mu_k}(f_k), <P, R>, |P|^2, E)`` summed over all ranks, one pass."""
         vec = dolfinx.fem.assemble_vector(self._terms)
         n = vec.index_map.size_local
-        local = vec.array[: 3 * n].reshape(n, 3).sum(axis=0)
-        total = np.zeros(3)
-        comm.Allreduce(local, total, op=MPI.SUM)
-        return float(total[0]), float(total[1]), float(total[2])
+        local = vec.array[: 4 * n].reshape(n, 4).sum(axis=0)
+        total = np.zeros(4)
+        self.comm.Allreduce(local, total, op=MPI.SUM)
+        return total
 
-    def _sum(self, form: dolfinx.fem.Form) -> float:
-        comm = self.problem.surface.comm
-        return float(comm.allreduce(dolfinx.fem.assemble_scalar(form), op=MPI.SUM))
+    def _mu_figures(self, mu: np.ndarray) -> tuple[float, float, int]:
+        """``max |mu|``, ``mean |mu|`` and the number of folded cells (``|mu| >= 1``)."""
+        a = np.abs(mu[: self.num_owned])
+        a = np.where(np.isfinite(a), a, np.inf)
+        local = np.array([a.sum(), np.count_nonzero(~(a < 1.0))], dtype=np.float64)
+        total = np.zeros(2)
+        self.comm.Allreduce(local, total, op=MPI.SUM)
+        vmax = self.comm.allreduce(float(a.max(initial=0.0)), op=MPI.MAX)
+        return vmax, float(total[0]) / self.problem.surface.num_input_cells, int(total[1])
 
-    def _mu_stats(self, mu: np.ndarray) -> tuple[float, float]:
-        comm = self.problem.surface.comm
-        a = np.abs(mu[: self.smoother.num_owned])
-        vmax = comm.allreduce(float(a.max(initial=0.0)), op=MPI.MAX)
-        mean = comm.allreduce(float(a.sum()), op=MPI.SUM) / self.problem.surface.num_input_cells
-        return vmax, mean
+    def _displacement(self, previous: np.ndarray) -> float:
+        """Largest vertex displacement of ``f`` from ``previous``, over the diagonal."""
+        p = self.problem
+        n = p.V.dofmap.index_map.size_local
+        d = (p.f.x.array - previous).reshape(-1, 3)[:n]
+        local = float(np.sqrt((d * d).sum(axis=1).max(initial=0.0)))
+        return self.comm.allreduce(local, op=MPI.MAX) / self.diagonal
 
+    # -- state -----------------------------------------------------------------------------
+    def _solve(self) -> tuple[np.ndarray, dict[str, float]]:
+        """Solve for the current ``mu``; the Beltrami coefficient of the map and timings."""
+        p = self.problem
+        a0, s0 = p.timings.assemble, p.timings.solve
+        p.solve()
+        seconds = {"assemble": p.timings.assemble - a0, "solve": p.timings.solve - s0}
+        t = time.perf_counter()
+        mu_b = as_complex(cell_values(self.beltrami.compute()))
+        seconds["beltrami"] = time.perf_counter() - t
+        return mu_b, seconds
+
+    def _save(self, mu_b: np.ndarray) -> _Iterate:
+        p = self.problem
+        multiplier = None if p.multiplier is None else p.multiplier.x.array.copy()
+        return _Iterate(p.f.x.array.copy(), multiplier, p.mu.x.array.copy(), mu_b.copy())
+
+    def _restore(self, state: _Iterate) -> None:
+        p = self.problem
+        p.f.x.array[:] = state.f
+        if p.multiplier is not None:
+            p.multiplier.x.array[:] = state.multiplier
+        p.v.x.array[:] = p.f.x.array - p.x.x.array
+        p.mu.x.array[:] = state.mu
+
+    def _set_mu(self, mu_k: np.ndarray, direction: np.ndarray, step: float) -> None:
+        set_cell_values(self.problem.mu, mu_k + step * direction)
+        self.problem.mu.x.scatter_forward()
+
+    # -- the iteration ---------------------------------------------------------------------
     def run(self, mu0: np.ndarray | None = None) -> IterationResult:
         """Run the iteration.
 
         Args:
-            mu0: Starting coefficient per local cell (complex); default 0.
+            mu0: Starting coefficient per local cell (complex, ``|mu0| <=
+                mu_bound``); default 0.
 
         Returns:
-            The final map, coefficients and history.
+            The best iterate (map, coefficient, Beltrami coefficient), the
+            history and why the iteration stopped.
         """
         p = self.problem
-        p.set_mu(np.zeros(p.frames.angles.shape[0], complex) if mu0 is None else mu0)
+        if mu0 is None:
+            mu0 = np.zeros(p.frames.angles.shape[0], complex)
+        bad = self.comm.allreduce(
+            int(np.count_nonzero(~(np.abs(mu0[: self.num_owned]) <= self.mu_bound))), op=MPI.SUM
+        )
+        if bad:
+            raise InputError(
+                f"the starting mu has |mu| > {self.mu_bound} (or is not finite) on {bad} cells"
+            )
+        p.set_mu(mu0)
+        rule, best = self.stop_rule, BestIterate()
+        rule.reset()
         history: list[IterationRecord] = []
         reason = "max_iter"
-        qc_prev = None
-        threshold = self.tol * self.reference_area
+        mu_b, seconds = self._solve()
+        previous = p.f.x.array.copy()
+        saved: _Iterate | None = None
+        backtracks = 0
         for k in range(self.max_iter):
-            seconds: dict[str, float] = {}
-            a0, s0 = p.timings.assemble, p.timings.solve
-            p.solve()
-            seconds["assemble"] = p.timings.assemble - a0
-            seconds["solve"] = p.timings.solve - s0
-
-            t = time.perf_counter()
-            mu_b = as_complex(cell_values(self.beltrami.compute()))
-            seconds["beltrami"] = time.perf_counter() - t
-            mu_max, mu_mean = self._mu_stats(mu_b)
+            mu_max, mu_mean, folds = self._mu_figures(mu_b)
+            displacement = self._displacement(previous) if k > 0 else 0.0
 
             t = time.perf_counter()
             set_cell_values(self.mu_new, as_pairs(self.smoother(mu_b)))
@@ -196,46 +313,104 @@ class QCIteration:
             seconds["smooth"] = time.perf_counter() - t
 
             t = time.perf_counter()
-            qc, num, den = self._qc_and_step_sums()
-            record = IterationRecord(k, qc, qc, mu_max, mu_mean, None, seconds)
+            qc, num, den, energy = self._sums()
+            record = IterationRecord(
+                k, qc, qc, mu_max, mu_mean, folds, displacement, None, backtracks, seconds
+            )
+            if best.offer(k, folds, qc):
+                saved = self._save(mu_b)
+            converged = rule.update(qc, mu_mean, mu_max, displacement)
+            mu_k = cell_values(p.mu).copy()
+            direction = cell_values(self.mu_new) - mu_k
+            step = 0.0
             done = None
-            if self.tol > 0 and qc <= threshold:
+            if self.tol > 0 and qc <= EXACT * energy and den <= EXACT * energy:
+                done = "exact"
+            elif converged:
                 done = "converged"
             elif k == self.max_iter - 1:
                 done = "max_iter"
-            elif self.tol > 0 and qc_prev is not None and qc_prev - qc <= self.stagnation * qc_prev:
-                done = "stagnated"
             else:
-                record.step, record.qc_line_search = self._step(qc, num, den)
-                if self.tol > 0 and record.step == 0.0:
-                    done = "stagnated"  # mu unchanged: the next solve would repeat this one
+                step = self._step(num, den, mu_k, direction)
+                if self.tol > 0 and step == 0.0:
+                    done = "stalled"  # mu unchanged: the next solve would repeat this one
+                else:
+                    record.step = step
+                    record.qc_line_search = qc - 4.0 * step * num + 2.0 * step * step * den
+                    self._set_mu(mu_k, direction, step)
             seconds["line_search"] = time.perf_counter() - t
             for phase in ("beltrami", "smooth", "line_search"):
                 setattr(p.timings, phase, getattr(p.timings, phase) + seconds[phase])
-
             history.append(record)
             if self.callback is not None:
                 self.callback(record)
-            qc_prev = qc
             if done is not None:
                 reason = done
                 break
 
-        mu = as_complex(cell_values(p.mu))
-        return IterationResult(p.f, mu, mu_b, history, reason)
+            previous = p.f.x.array.copy()
+            mu_b, seconds = self._solve()
+            backtracks = 0
+            if folds == 0:  # never trade a fold-free map for a folded one
+                while self._mu_figures(mu_b)[2] > 0 and backtracks < self.max_backtracks:
+                    backtracks += 1
+                    step *= 0.5
+                    self._set_mu(mu_k, direction, step)
+                    mu_b, extra = self._solve()
+                    for key, value in extra.items():
+                        seconds[key] += value
+                if self._mu_figures(mu_b)[2] > 0:
+                    reason = "folds"
+                    break
+                if backtracks:  # the step actually taken
+                    record.step = step
+                    record.qc_line_search = qc - 4.0 * step * num + 2.0 * step * step * den
 
-    def _step(self, qc: float, num: float, den: float) -> tuple[float, float]:
-        """Step 4: ``mu_{k+1} = mu_k + t (mu_smooth - mu_k)``; returns (t, QC after).
+        self._restore(saved)
+        stopping = {
+            **rule.as_dict(),
+            "mu_bound": self.mu_bound,
+            "max_backtracks": self.max_backtracks,
+            "clip": self.clip,
+        }
+        return IterationResult(
+            p.f,
+            as_complex(cell_values(p.mu)),
+            saved.beltrami,
+            history,
+            reason,
+            best.iteration,
+            stopping,
+        )
 
-        ``QC_{mu(t)}(f_k) = 2 int |R - t P|^2 = qc - 4 t <P, R> + 2 t^2 |P|^2`` is
-        quadratic in ``t``: its minimiser is ``<P, R> / |P|^2`` and the value after
-        the step needs no further assembly.
+    def _step(self, num: float, den: float, mu_k: np.ndarray, direction: np.ndarray) -> float:
+        """Step 4: the line-search step ``t`` along ``mu_k + t d``, ``d = mu_smooth - mu_k``.
+
+        It minimises ``QC_{mu(t)}(f_k) = 2 int |R - t P|^2 = qc - 4 t <P, R> + 2 t^2 |P|^2``
+        (minimiser ``t0 = <P, R> / |P|^2``), kept in ``[0, 1]`` (``clip``) or
+        ``[0, inf)`` and capped so that ``|mu_k + t d| <= mu_bound`` on every cell.
+        Any step in ``[0, t0]`` lowers QC, so the cap keeps the descent.
         """
-        p = self.problem
         step = num / den if den > 0 else 0.0
+        step = max(step, 0.0)
         if self.clip:
-            step = min(max(step, 0.0), 1.0)
-        mu_k = cell_values(p.mu)
-        set_cell_values(p.mu, mu_k + step * (cell_values(self.mu_new) - mu_k))
-        p.mu.x.scatter_forward()
-        return float(step), qc - 4.0 * step * num + 2.0 * step * step * den
+            step = min(step, 1.0)
+        return min(step, self._step_limit(mu_k, direction))
+
+    def _step_limit(self, mu_k: np.ndarray, direction: np.ndarray) -> float:
+        """Largest ``t >= 0`` with ``|mu_k + t d| <= mu_bound`` on every cell of every rank.
+
+        Per cell ``|a + t b|^2 = r^2`` is a quadratic in ``t`` whose positive root
+        is ``(-Re(conj(a) b) + sqrt(Re(conj(a) b)^2 + |b|^2 (r^2 - |a|^2))) / |b|^2``
+        (real because ``|a| <= r``).
+        """
+        n = self.num_owned
+        a, b = as_complex(mu_k[:n]), as_complex(direction[:n])
+        r = self.mu_bound
+        bb = np.abs(b) ** 2
+        ab = (np.conj(a) * b).real
+        room = np.maximum(r * r - np.abs(a) ** 2, 0.0)
+        moving = bb > 0
+        roots = (-ab[moving] + np.sqrt(ab[moving] ** 2 + bb[moving] * room[moving])) / bb[moving]
+        local = float(roots.min(initial=np.inf))
+        return self.comm.allreduce(local, op=MPI.MIN)

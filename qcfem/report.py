@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from qcfem.metrics import map_quality, mu_statistics
+from qcfem.stopping import REASONS
 
 if TYPE_CHECKING:
     from qcfem.iteration import IterationResult
@@ -40,8 +41,11 @@ def map_report(
         ``max_angle_deg``, ``area_ratio``, ``max_deviation`` (largest distance
         from an output vertex to the input surface over the input's bounding
         box diagonal), ``normal_residual``, ``seconds``, ``processes``;
-        Teichmüller maps add ``iterations``, ``stop_reason``, ``history`` and
-        ``timings``.
+        Teichmüller maps add ``iterations``, ``stop_reason`` (a key of
+        :data:`qcfem.stopping.REASONS`) with its meaning ``stop_detail``,
+        ``best_iteration`` (the returned iterate: fewest folds, then lowest
+        QC), ``stopping`` (the tolerances), ``solves`` (iterations plus
+        backtracks), ``history`` and ``timings``.
     """
     surface = problem.surface
     comm = surface.comm
@@ -71,6 +75,10 @@ def map_report(
         if iteration is not None:
             report["iterations"] = iteration.iterations
             report["stop_reason"] = iteration.reason
+            report["stop_detail"] = REASONS[iteration.reason]
+            report["best_iteration"] = iteration.best
+            report["stopping"] = dict(iteration.stopping)
+            report["solves"] = iteration.iterations + sum(r.backtracks for r in iteration.history)
             report["history"] = [r.as_dict() for r in iteration.history]
             report["timings"] = problem.timings.as_dict()
     return comm.bcast(report, root=0)

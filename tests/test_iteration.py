@@ -173,7 +173,7 @@ def test_square_to_rectangle(square, sliding):
     assert modulus.std() < 1e-6
     assert abs(modulus.mean() - 1 / 3) < 1e-6
     assert np.abs(result.points - stretch).max() < 1e-8
-    assert result.report["stop_reason"] == "converged"
+    assert result.report["stop_reason"] == "exact"
     if sliding:  # the LSCM start is not the stretch: the iteration did the work
         assert result.report["history"][0]["qc"] > 1e-2
 
@@ -280,7 +280,10 @@ def test_stopping_and_report(square):
         "qc_line_search",
         "mu_abs_max",
         "mu_abs_mean",
+        "folds",
+        "displacement",
         "step",
+        "backtracks",
         "seconds",
     }
     timings = report["timings"]
@@ -294,10 +297,11 @@ def test_stopping_and_report(square):
     problem.solve()
     assert np.abs(problem.image() - result.points).max() < 1e-12
 
-    # with tol > 0 the same problem stops early, converged
-    converged = qcfem.teichmuller_map(points, cells, target=stretch, max_iter=5)
-    assert converged.report["stop_reason"] == "converged"
-    assert converged.report["iterations"] < 5
+    # with tol > 0 the same problem stops early: the first update is exact
+    exact = qcfem.teichmuller_map(points, cells, target=stretch, max_iter=5)
+    assert exact.report["stop_reason"] == "exact"
+    assert exact.report["iterations"] < 5
+    assert exact.report["best_iteration"] == exact.report["iterations"] - 1
 
 
 def test_line_search_value_matches_assembled_qc(sector):
