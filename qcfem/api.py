@@ -32,7 +32,7 @@ from qcfem.errors import InputError, format_indices
 from qcfem.forms import qc as qcforms
 from qcfem.iteration import IterationRecord, QCIteration
 from qcfem.mesh import SurfaceMesh, create_surface_mesh, load, run_on_root
-from qcfem.problem import LSQCProblem
+from qcfem.problem import DEFAULT_EPS, LSQCProblem
 from qcfem.report import map_report
 from qcfem.structure import NativeStructure, ReferenceStructure
 
@@ -115,7 +115,7 @@ def lsqc_map(
     fixed: np.ndarray | None = None,
     constraint: str = "none",
     structure: ReferenceStructure | None = None,
-    eps: float = 1e-5,
+    eps: float = DEFAULT_EPS,
     petsc_options: dict | None = None,
     comm: MPI.Comm = MPI.COMM_WORLD,
 ) -> MapResult:
@@ -131,7 +131,10 @@ def lsqc_map(
             coordinates of boundary vertices.
         constraint: ``"none"``, ``"normal"`` (Section 4.1) or ``"area"`` (4.2).
         structure: Reference conformal structure; default native.
-        eps: Normal-constraint regularisation.
+        eps: Normal-constraint regularisation, relative to the mean cell area
+            of the source (``eps_abs = eps * area / #cells``, so the map does
+            not depend on the units of the input); positive.  See
+            :class:`qcfem.problem.LSQCProblem`.
         petsc_options: KSP options (default MUMPS LDL^T,
             :data:`qcfem.linear.DEFAULT_PETSC_OPTIONS`).
         comm: Communicator, when a new mesh is made.
@@ -188,11 +191,11 @@ def teichmuller_map(
     constraint: str = "none",
     structure: ReferenceStructure | None = None,
     max_iter: int = 200,
-    tol: float = 1e-12,
-    stagnation: float = 1e-9,
-    clip: bool = True,
+    tol: float = 5e-3,
+    window: int = 5,
+    clip: bool = False,
     area_weighted: bool = False,
-    eps: float = 1e-5,
+    eps: float = DEFAULT_EPS,
     petsc_options: dict | None = None,
     callback: Callable[[IterationRecord], None] | None = None,
     comm: MPI.Comm = MPI.COMM_WORLD,
@@ -202,11 +205,16 @@ def teichmuller_map(
     Arguments as :func:`lsqc_map`, and:
 
     Args:
-        max_iter: Maximum number of iterations (LSQC solves).
-        tol: Stop when ``QC_mu(f)`` divided by the reference area is below
-            this; ``0`` runs all ``max_iter`` iterations.
-        stagnation: Stop when ``QC`` decreases by less than this fraction.
-        clip: Clip the line-search step to ``[0, 1]``.
+        max_iter: Maximum number of iterations (LSQC solves, not counting the
+            backtracks that keep a fold-free map fold-free).
+        tol: Stop when the estimated remaining relative change of QC, of the
+            map (largest vertex displacement over the bounding-box diagonal)
+            and of ``|mu|`` mean and max over ``window`` iterations is below
+            this (:class:`qcfem.stopping.StopRule`); ``0`` runs all
+            ``max_iter`` iterations.
+        window: Iterations per window of the stop rule.
+        clip: Clip the line-search step to ``[0, 1]`` (default: any step
+            ``>= 0``, capped so that ``|mu| < 1``).
         area_weighted: Area-weighted mean of ``|mu|`` in the smoothing.
         callback: Called after each iteration with its record (all ranks).
     """
@@ -226,7 +234,7 @@ def teichmuller_map(
         problem,
         max_iter=max_iter,
         tol=tol,
-        stagnation=stagnation,
+        window=window,
         clip=clip,
         area_weighted=area_weighted,
         callback=callback,

@@ -63,10 +63,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     m.add_argument(
         "--structure",
-        choices=["native", "equiangular", "valence"],
+        choices=["native", "equiangular", "valence", "valence-paper"],
         default="native",
         help="reference conformal structure: the source's own angles (default), equilateral "
-        "triangles, or angles from vertex valences (paper Algorithm 5); --angles overrides",
+        "triangles, or angles from vertex valences (paper Algorithm 5; 'valence' wishes "
+        "pi/m at a boundary vertex of m cells, 'valence-paper' the paper's literal 2 pi/m); "
+        "--angles overrides",
     )
     m.add_argument("--report", help="write a JSON report of the map")
     m.add_argument(
@@ -75,7 +77,14 @@ def _parser() -> argparse.ArgumentParser:
     )
     m.add_argument("--histogram", help="PNG histogram of |mu| per cell (needs matplotlib)")
     m.add_argument("--constraint", choices=["none", "normal", "area"], default="none")
-    m.add_argument("--eps", type=float, default=1e-5, help="normal-constraint regularisation")
+    m.add_argument(
+        "--eps",
+        type=float,
+        default=1e-3,
+        help="normal-constraint regularisation, relative to the mean cell area of SOURCE "
+        "(the solve uses eps * area / cells, so results do not depend on the units); "
+        "positive (default 1e-3)",
+    )
     m.add_argument(
         "--method",
         choices=["lsqc", "teichmuller"],
@@ -85,10 +94,19 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument(
         "--tol",
         type=float,
-        default=1e-12,
-        help="stop when QC/area is below this; 0 runs all iterations (default 1e-12)",
+        default=5e-3,
+        help="stop when the estimated remaining relative change of QC, of the map (largest "
+        "vertex displacement over the bounding-box diagonal) and of |mu| mean and max over "
+        "--window iterations is below this; 0 runs all --max-iter iterations (default 5e-3)",
     )
-    m.add_argument("--no-clip", action="store_true", help="do not clip the line search to [0, 1]")
+    m.add_argument(
+        "--window", type=int, default=5, help="iterations per window of --tol (default 5)"
+    )
+    m.add_argument(
+        "--clip",
+        action="store_true",
+        help="clip the line-search step to [0, 1] (default: any step >= 0 that keeps |mu| < 1)",
+    )
     m.add_argument("--area-weighted", action="store_true", help="area-weighted mean of |mu|")
     m.add_argument(
         "--petsc-option",
@@ -213,23 +231,37 @@ def _write_json(path: str, data: dict) -> None:
 
 # -- commands ---------------------------------------------------------------------------------
 class _Progress:
-    """A tqdm bar on rank 0 showing iteration, QC and |mu| max/mean."""
+    """Progress of the QC Iteration on rank 0: iteration, QC, |mu| max/mean, folds.
 
-    def __init__(self, total: int, enabled: bool) -> None:
+    A tqdm bar on a terminal, started by the first iteration (so input errors
+    are not preceded by an empty bar); one log line every ``every`` iterations
+    when stderr is not a terminal (no carriage-return updates in log files).
+    """
+
+    def __init__(self, total: int, enabled: bool, every: int = 10) -> None:
+        self.total, self.enabled, self.every = total, enabled, every
         self.bar = None
-        if enabled:
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, desc="QC iteration", unit="it", file=sys.stderr)
 
     def __call__(self, record) -> None:
-        if self.bar is not None:
-            self.bar.set_postfix(
-                QC=f"{record.qc:.3e}",
-                mu_max=f"{record.mu_abs_max:.4f}",
-                mu_mean=f"{record.mu_abs_mean:.4f}",
-            )
-            self.bar.update(1)
+        if not self.enabled:
+            return
+        figures = {
+            "QC": f"{record.qc:.3e}",
+            "mu_max": f"{record.mu_abs_max:.4f}",
+            "mu_mean": f"{record.mu_abs_mean:.4f}",
+            "folds": record.folds,
+        }
+        if not sys.stderr.isatty():
+            if record.iteration % self.every == 0:
+                text = " ".join(f"{k} {v}" for k, v in figures.items())
+                log.info("QC iteration %d: %s", record.iteration, text)
+            return
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=self.total, desc="QC iteration", unit="it", file=sys.stderr)
+        self.bar.set_postfix(**figures)
+        self.bar.update(1)
 
     def close(self) -> None:
         if self.bar is not None:
@@ -269,6 +301,7 @@ def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
             "native": NativeStructure,
             "equiangular": EquiangularStructure,
             "valence": ValenceStructure,
+            "valence-paper": lambda: ValenceStructure(paper_boundary=True),
         }[args.structure]()
     common = dict(
         target=inputs.get("target"),
@@ -287,7 +320,8 @@ def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
                 surface,
                 max_iter=args.max_iter,
                 tol=args.tol,
-                clip=not args.no_clip,
+                window=args.window,
+                clip=args.clip,
                 area_weighted=args.area_weighted,
                 callback=progress,
                 **common,
