@@ -367,6 +367,50 @@ def test_mu_of_wrong_length(square):
         qcfem.lsqc_map(points, cells, mu=np.zeros(len(cells) - 1, complex))
 
 
+IMAGE_FUNCTIONS = {"beltrami": qcfem.beltrami_coefficient, "qc": qcfem.qc_distortion}
+
+
+@pytest.mark.parametrize("function", IMAGE_FUNCTIONS)
+@pytest.mark.parametrize("rows, columns", [(-1, 3), (0, 2), (1, 3)])
+def test_image_of_wrong_shape(square, function, rows, columns):
+    """An image with a vertex too few or too many, or 2 columns: InputError with both shapes."""
+    points, cells = square
+    n = len(points)
+    image = np.zeros((n + rows, columns))
+    expected = rf"shape \({n}, 3\).*got \({n + rows}, {columns}\)"
+    with pytest.raises(qcfem.InputError, match=expected):
+        IMAGE_FUNCTIONS[function](points, cells, image=image)
+
+
+@pytest.mark.parametrize("function", IMAGE_FUNCTIONS)
+def test_image_not_finite(square, function):
+    """NaN and infinite image positions: InputError naming the vertices."""
+    points, cells = square
+    image = points.copy()
+    image[7, 1] = np.nan
+    image[12, 0] = np.inf
+    with pytest.raises(qcfem.InputError, match="vertices 7, 12 are not finite"):
+        IMAGE_FUNCTIONS[function](points, cells, image=image)
+
+
+def test_collapsed_image(square):
+    """A cell collapsed to a point has no Beltrami coefficient: InputError naming it.
+
+    Its neighbours, collapsed to segments, keep a finite coefficient (only cell 5
+    is named), and QC stays finite.
+    """
+    points, cells = square
+    image = points.copy()
+    image[cells[5]] = points[cells[5]].mean(axis=0)
+    with pytest.raises(qcfem.InputError, match=r"the image of cells 5 is degenerate"):
+        qcfem.beltrami_coefficient(points, cells, image=image)
+    assert np.isfinite(qcfem.qc_distortion(points, cells, image=image))
+    # the whole map collapsed: every cell named (the first 10 and the count)
+    message = rf"cells 0, 1, 2, 3, 4, 5, 6, 7, 8, 9 and {len(cells) - 10} more is degenerate"
+    with pytest.raises(qcfem.InputError, match=message):
+        qcfem.beltrami_coefficient(points, cells, image=np.zeros_like(points))
+
+
 @pytest.mark.parametrize("shape", ["rows", "columns", "dtype"])
 def test_fixed_of_wrong_shape(square, shape):
     """fixed with the wrong number of rows or columns, or not boolean, is an InputError."""
