@@ -246,7 +246,13 @@ def teichmuller_map(
 def _map_functions(
     surface: SurfaceMesh, structure: ReferenceStructure | None, image: np.ndarray | None
 ) -> tuple[dolfinx.fem.Function, dolfinx.fem.Function]:
-    """The P1 map to ``image`` (rank 0, input order) and the structure's DG0 ``K^-1``."""
+    """The P1 map to ``image`` (rank 0, input order) and the structure's DG0 ``K^-1``.
+
+    Raises:
+        InputError: When ``image`` does not have one position per vertex or a
+            position of a vertex in a cell is not finite.
+    """
+    image = run_on_root(surface.comm, _checked_image, surface, image)
     frames = (structure or NativeStructure()).frames(surface)
     kinv = dolfinx.fem.Function(surface.dg0_space((2, 2)), name="kinv")
     set_cell_values(kinv, frames.kinv.reshape(-1, 4))
@@ -255,6 +261,38 @@ def _map_functions(
     f.x.array[:] = np.asarray(surface.local_vertex_values(V, image), dtype=np.float64).ravel()
     f.x.scatter_forward()
     return f, kinv
+
+
+def _checked_image(surface: SurfaceMesh, image: np.ndarray | None) -> np.ndarray:
+    """A user's mapped positions, checked on rank 0: ``(n, 3)``, finite where used."""
+    n = surface.num_input_vertices
+    try:
+        array = np.asarray(image, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(
+            f"image must be an array of shape ({n}, 3) (one position per vertex of "
+            f"{surface.name}), got {type(image).__name__}"
+        ) from None
+    if array.shape != (n, 3):
+        raise InputError(
+            f"image must have shape ({n}, 3) (one position per vertex of {surface.name}), "
+            f"got {array.shape}"
+        )
+    bad = np.flatnonzero(surface.source.used & ~np.all(np.isfinite(array), axis=1))
+    if bad.size:
+        raise InputError(f"image positions of vertices {format_indices(bad)} are not finite")
+    return array
+
+
+def _check_defined(mu: np.ndarray) -> None:
+    """InputError naming the cells whose Beltrami coefficient is not a number."""
+    bad = np.flatnonzero(~np.isfinite(mu))
+    if bad.size:
+        raise InputError(
+            f"the image of cells {format_indices(bad)} is degenerate (|v+| = 0: collapsed "
+            "to a point, or mapped anticonformally onto its own plane), so their Beltrami "
+            "coefficient is undefined"
+        )
 
 
 def beltrami_coefficient(
@@ -275,11 +313,18 @@ def beltrami_coefficient(
 
     Returns:
         ``(m,)`` complex per input cell (rank 0; ``None`` elsewhere).
+
+    Raises:
+        InputError: When ``image`` has the wrong shape, non-finite positions
+            (naming the vertices), or cells where the coefficient is undefined
+            (``|v+| = 0``, e.g. a cell collapsed to a point; naming the cells).
     """
     s = as_surface(surface, cells, comm)
     f, kinv = _map_functions(s, structure, image)
     mu = as_complex(cell_values(BeltramiEvaluator(f, kinv, s.dg0_space((2,))).compute()))
-    return mu_to_input(s, mu)
+    mu = mu_to_input(s, mu)
+    run_on_root(s.comm, _check_defined, mu)
+    return mu
 
 
 def qc_distortion(
@@ -296,6 +341,11 @@ def qc_distortion(
     Args:
         image: ``(n, 3)`` mapped positions (rank 0).
         mu: ``(m,)`` complex per input cell (rank 0); default 0.
+
+    Raises:
+        InputError: When ``image`` has the wrong shape or non-finite positions
+            (naming the vertices).  A collapsed image is not an error: its
+            ``QC_mu`` is finite (``0`` for cells collapsed to a point).
     """
     s = as_surface(surface, cells, comm)
     f, kinv = _map_functions(s, structure, image)
