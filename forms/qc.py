@@ -16,6 +16,17 @@ With ``v+ = (F_x - N F_y)/2`` and ``v- = (F_x + N F_y)/2`` the distortion is
 ``QC_mu(f) = sum_T 2 |D|^2 area(reference shape of T)``; on a mesh this is
 ``int 2 |D|^2 det(K) / |J| dx``, which depends on the reference shapes only
 through their conformal class.
+
+Departure from the authors' code (not offered as an option): FEMuS assembles
+``-g^ij Re(D_i f e D_j f) sqrt(g)`` with the *physical* metric ``g`` of the
+source cell, which weights each cell by an extra ``tr(g^-1) sqrt(g)``, i.e.
+by ``K_T + 1/K_T`` of the affine map from the reference shape onto the cell
+(``K_T`` its dilatation).  For the native structure that map is a similarity,
+``K_T + 1/K_T = 2`` on every cell, and the weight only doubles QC: the same
+maps.  For any other structure it makes QC depend on the source cells'
+shapes and not only on the reference's conformal class, as the paper states
+QC does, and it would have to enter the line search and the stopping rule of
+the QC Iteration as well; the weight here follows the paper.
 """
 
 import ufl

@@ -11,6 +11,8 @@ are all a user gives.
 * :class:`AngleStructure`: per-cell target angles given as an array;
 * :class:`EquiangularStructure`: equilateral triangles;
 * :class:`ValenceStructure`: angles from vertex valences (paper Algorithm 5).
+  Boundary vertices wish ``pi / m`` by default; ``paper_boundary=True``
+  (``qcfem map --structure valence-paper``) keeps the paper's ``2 pi / m``.
 """
 
 from __future__ import annotations
