@@ -11,6 +11,7 @@ from doc_reference import cell_areas, constrained_lsqc, unit_normals
 
 import qcfem
 from qcfem import shapes
+from qcfem.cli import main
 from qcfem.metrics import map_quality, surface_area
 from qcfem.problem import DEFAULT_EPS, LSQCProblem
 
@@ -273,3 +274,14 @@ def test_unknown_constraint(closed_surfaces):
     points, cells = closed_surfaces["torus"]
     with pytest.raises(qcfem.InputError, match="none, normal, area"):
         qcfem.lsqc_map(points, cells, constraint="volume")
+
+
+def test_cli_eps_must_be_positive(tmp_path, capsys):
+    """qcfem map --eps 0 with the normal constraint: exit status 2, the eps advice."""
+    points, cells = shapes.icosphere(1)
+    qcfem.write_surface(tmp_path / "s.off", points, cells)
+    args = ["map", str(tmp_path / "s.off"), "-o", str(tmp_path / "o.off"), "--quiet"]
+    args += ["--constraint", "normal", "--method", "lsqc", "--eps", "0"]
+    assert main(args) == 2
+    assert "eps must be a positive number" in capsys.readouterr().err
+    assert not (tmp_path / "o.off").exists()

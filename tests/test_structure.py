@@ -1,5 +1,7 @@
 """Reference structures: native, given angles, equi-angular, valence (Algorithm 5)."""
 
+import json
+
 import numpy as np
 import pytest
 import scipy.spatial
@@ -7,6 +9,7 @@ from doc_reference import native_w2
 
 import qcfem
 from qcfem import shapes
+from qcfem.cli import main
 from qcfem.structure import CellFrames, triangle_angles, valence_angles
 
 
@@ -250,3 +253,20 @@ def test_valence_remeshing_of_icosphere_is_fold_free():
     assert r["folds"] == 0
     assert r["max_deviation"] < 1e-2
     assert r["history"][-1]["qc"] < r["history"][0]["qc"]
+
+
+def test_cli_valence_paper_structure(tmp_path):
+    """qcfem map --structure valence-paper uses the paper's boundary rule of Algorithm 5."""
+    points, cells = random_disc(60, seed=2)
+    qcfem.write_surface(tmp_path / "d.off", points, cells)
+    out = {}
+    for choice in ("valence", "valence-paper"):
+        report = tmp_path / f"{choice}.json"
+        args = ["map", str(tmp_path / "d.off"), "-o", str(tmp_path / f"{choice}.off")]
+        args += ["--structure", choice, "--method", "lsqc", "--report", str(report), "--quiet"]
+        assert main(args) == 0
+        out[choice] = json.loads(report.read_text())
+    assert out["valence"]["structure"] == "valence"
+    assert out["valence-paper"]["structure"] == "valence-paper"
+    # the two rules differ on boundary cells, so the LSQC maps differ
+    assert out["valence"]["mu_abs_mean"] != pytest.approx(out["valence-paper"]["mu_abs_mean"])
