@@ -158,3 +158,20 @@ def line_search_terms(
     P = q.mul(q.normal_valued(mu_new - mu_k, N), v_plus)
     terms = ufl.as_vector([2.0 * q.norm2(R), q.inner(P, R), q.norm2(P), 2.0 * q.norm2(v_plus)])
     return ufl.inner(terms, w) * reference_measure_density(kinv) * dx
+
+
+def orientation(f: ufl.core.expr.Expr, kinv: ufl.core.expr.Expr) -> ufl.core.expr.Expr:
+    """``N . (F_x x F_y)``: positive where ``f`` keeps the cell's orientation.
+
+    It equals ``|v+|^2 - |v-|^2`` (quaternion norms), so a cell is folded
+    (reversed or collapsed against the source normal ``N``) exactly when
+    ``|v-| >= |v+|``.  The Beltrami coefficient of Algorithm 3 is the part of
+    ``v- conj(v+) / |v+|^2`` in ``span{1, N}``, whose norm is at most
+    ``|v-| / |v+|``: when the image leaves the source's tangent plane (e.g.
+    under the normal constraint) a folded cell can have ``|mu| < 1``, so folds
+    are detected from this sign, not from ``|mu|``.
+    """
+    domain = ufl.domain.extract_unique_domain(kinv)
+    N = ufl.CellNormal(domain)
+    Fx, Fy = frame_derivatives(f, kinv)
+    return ufl.dot(N, ufl.cross(Fx, Fy))

@@ -11,13 +11,16 @@ import numpy as np
 from qcfem import shapes
 
 
-def cylinder() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def cylinder(n_around: int = 48, n_along: int = 16) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Open cylinder whose top circle is lifted by up to 80% of its height.
 
     The deformation of the paper's Figures 5 and 9: the bottom circle stays,
     the top circle is raised non-uniformly around its circumference.
+
+    Args:
+        n_around, n_along: Grid resolution (``2 n_around n_along`` triangles).
     """
-    points, cells = shapes.cylinder(48, 16, radius=1.0, length=2.0)
+    points, cells = shapes.cylinder(n_around, n_along, radius=1.0, length=2.0)
     target = points.copy()
     top = np.isclose(points[:, 2], 2.0)
     theta = np.arctan2(points[top, 1], points[top, 0])
@@ -31,4 +34,32 @@ def square() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return points, cells, points * np.array([2.0, 1.0, 1.0])
 
 
-EXAMPLES = {"cylinder": cylinder, "square": square}
+def annular_sector_map(
+    points: np.ndarray, T: float = 1.5 * np.pi, L: float = np.log(3.0)
+) -> tuple[np.ndarray, float]:
+    """``(x, y) -> exp(L y + i (T/2 - T x))``: the unit square onto a C-shaped annular sector.
+
+    It is ``exp`` (conformal) after the affine ``(x, y) -> (L y, -T x)``, so
+    ``|mu| = |T - L| / (T + L)`` everywhere: the Teichmüller map for its
+    boundary values (paper, Figs. 2 and 17).  The least-squares conformal map
+    with these boundary values folds.
+
+    Returns:
+        The image ``(n, 3)`` of ``points`` and the exact ``|mu|``.
+    """
+    x, y = points[:, 0], points[:, 1]
+    w = np.exp(L * y + 1j * (T / 2 - T * x))
+    return np.column_stack([w.real, w.imag, np.zeros(len(w))]), abs(T - L) / (T + L)
+
+
+def sector(n: int = 24) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The unit square (``2 n^2`` triangles) and its image on the C-shaped annular sector.
+
+    The boundary values of :func:`annular_sector_map`; the exact Teichmüller map
+    has ``|mu| = 0.6219`` on every cell, the least-squares conformal map folds.
+    """
+    points, cells = shapes.rectangle(n, n)
+    return points, cells, annular_sector_map(points)[0]
+
+
+EXAMPLES = {"cylinder": cylinder, "sector": sector, "square": square}

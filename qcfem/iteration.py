@@ -3,10 +3,8 @@
 From ``mu_0 = 0`` (or a given start) repeat:
 
 1. the least-squares QC map ``f_k`` for ``mu_k`` (:class:`LSQCProblem`);
-2. its Beltrami coefficient (Algorithm 3) and its folded cells (those with
-   ``|mu| >= 1``: for a P1 map ``|v+|^2 - |v-|^2 = N . (F_x x F_y)``, so the
-   image of a cell is reversed against the source normal exactly when its
-   Beltrami coefficient has ``|mu| >= 1``);
+2. its Beltrami coefficient (Algorithm 3) and its folded cells (reversed or
+   collapsed against the source normal, :class:`qcfem.folds.FoldCounter`);
 3. ``|mu|`` projected onto its mean, the phase smoothed once (Algorithm 4);
 4. the line search ``mu_{k+1} = mu_k + t (mu_smooth - mu_k)`` minimising
    ``QC_mu(f_k)`` over ``t >= 0`` (Section 5.4).
@@ -21,10 +19,16 @@ Departures from the paper, each to make the result trustworthy:
   not clipped at 1 by default (``clip=True`` does): the quadratic's minimiser is
   1.1-1.6 on the README cylinder and the iteration needs 40% fewer iterations.
 * Fold safety: an update that turns a fold-free map into a folded one is
-  backtracked (the step halved, up to ``max_backtracks`` times, each a solve);
-  if every halving folds, the iteration stops (reason ``"folds"``).
+  backtracked (the step halved, up to ``max_backtracks`` times, each a solve).
+  If every halving folds too, the iteration goes on with the full step: from
+  a fold-free map whose ``|mu|`` max creeps towards 1, halving alone only
+  approaches the fold (measured on the annular sector at 2048 cells: |mu|
+  max 0.92 -> 0.999 over 5 halved steps), while the plain iteration passes
+  through a few folded iterates and unfolds again.  The result is never
+  worse for it: it is the best iterate, fold-free whenever one was.
 * The result is the best iterate (:class:`qcfem.stopping.BestIterate`: fewest
-  folds, then lowest ``QC_{mu_k}(f_k)``), not the last one.  The map returned
+  folds, then lowest ``|mu|`` max up to 5%, then lowest ``QC_{mu_k}(f_k)``),
+  not the last one.  The map returned
   is always the solve of the coefficient returned.
 * The iteration stops when it has converged (:class:`qcfem.stopping.StopRule`),
   not at ``QC <= tol``, which a multiply connected problem never reaches.
@@ -46,6 +50,7 @@ from mpi4py import MPI
 
 from qcfem.beltrami import BeltramiEvaluator, as_complex, as_pairs, cell_values, set_cell_values
 from qcfem.errors import InputError
+from qcfem.folds import FoldCounter
 from qcfem.forms import qc as qcforms
 from qcfem.problem import LSQCProblem
 from qcfem.smoothing import PhaseSmoother
@@ -75,9 +80,13 @@ class IterationRecord:
         folds: Cells of ``f_k`` whose orientation is reversed against the source.
         displacement: Largest vertex displacement from ``f_{k-1}`` to ``f_k``
             over the bounding-box diagonal of the source (0 at iteration 0).
-        step: The line-search step ``t`` (``None`` when no update was made).
-        backtracks: Halvings of the previous step before ``f_k`` was fold-free
-            (each one an extra solve).
+        step: The step ``t`` taken to ``mu_{k+1}`` (``None`` when no update was
+            made): the line search's, or a halving of it.
+        backtracks: Halvings of this step that were tried because the step
+            folded the fold-free ``f_k`` (each one an extra solve).
+        folded_through: Every halving folded too, so the full step was taken
+            (one more solve) and ``f_{k+1}`` is folded; the fold-free ``f_k``
+            stays a candidate for the result.
         seconds: Time of each phase in this iteration.
     """
 
@@ -90,6 +99,7 @@ class IterationRecord:
     displacement: float = 0.0
     step: float | None = None
     backtracks: int = 0
+    folded_through: bool = False
     seconds: dict[str, float] = field(default_factory=dict)
 
     def as_dict(self) -> dict:
@@ -104,6 +114,7 @@ class IterationRecord:
             "displacement": self.displacement,
             "step": self.step,
             "backtracks": self.backtracks,
+            "folded_through": self.folded_through,
             "seconds": self.seconds,
         }
 
@@ -176,7 +187,7 @@ class QCIteration:
         clip: bool = False,
         area_weighted: bool = False,
         mu_bound: float = MU_BOUND,
-        max_backtracks: int = 5,
+        max_backtracks: int = 3,
         callback: Callable[[IterationRecord], None] | None = None,
     ) -> None:
         if int(max_iter) < 1:
@@ -199,6 +210,7 @@ class QCIteration:
         p = problem
         self.comm = p.surface.comm
         self.beltrami = BeltramiEvaluator(p.f, p.kinv, p.W)
+        self.fold_counter = FoldCounter(p.surface, p.f, p.kinv)
         weights = None
         if area_weighted:
             x = p.surface.local_cell_points()
@@ -225,15 +237,13 @@ class QCIteration:
         self.comm.Allreduce(local, total, op=MPI.SUM)
         return total
 
-    def _mu_figures(self, mu: np.ndarray) -> tuple[float, float, int]:
-        """``max |mu|``, ``mean |mu|`` and the number of folded cells (``|mu| >= 1``)."""
+    def _mu_figures(self, mu: np.ndarray) -> tuple[float, float]:
+        """``max |mu|`` and ``mean |mu|`` over all cells of all ranks."""
         a = np.abs(mu[: self.num_owned])
         a = np.where(np.isfinite(a), a, np.inf)
-        local = np.array([a.sum(), np.count_nonzero(~(a < 1.0))], dtype=np.float64)
-        total = np.zeros(2)
-        self.comm.Allreduce(local, total, op=MPI.SUM)
+        total = self.comm.allreduce(float(a.sum()), op=MPI.SUM)
         vmax = self.comm.allreduce(float(a.max(initial=0.0)), op=MPI.MAX)
-        return vmax, float(total[0]) / self.problem.surface.num_input_cells, int(total[1])
+        return vmax, total / self.problem.surface.num_input_cells
 
     def _displacement(self, previous: np.ndarray) -> float:
         """Largest vertex displacement of ``f`` from ``previous``, over the diagonal."""
@@ -244,16 +254,17 @@ class QCIteration:
         return self.comm.allreduce(local, op=MPI.MAX) / self.diagonal
 
     # -- state -----------------------------------------------------------------------------
-    def _solve(self) -> tuple[np.ndarray, dict[str, float]]:
-        """Solve for the current ``mu``; the Beltrami coefficient of the map and timings."""
+    def _solve(self) -> tuple[np.ndarray, int, dict[str, float]]:
+        """Solve for the current ``mu``: the map's Beltrami coefficient, folds, timings."""
         p = self.problem
         a0, s0 = p.timings.assemble, p.timings.solve
         p.solve()
         seconds = {"assemble": p.timings.assemble - a0, "solve": p.timings.solve - s0}
         t = time.perf_counter()
         mu_b = as_complex(cell_values(self.beltrami.compute()))
+        folds = self.fold_counter.count()
         seconds["beltrami"] = time.perf_counter() - t
-        return mu_b, seconds
+        return mu_b, folds, seconds
 
     def _save(self, mu_b: np.ndarray) -> _Iterate:
         p = self.problem
@@ -267,6 +278,11 @@ class QCIteration:
             p.multiplier.x.array[:] = state.multiplier
         p.v.x.array[:] = p.f.x.array - p.x.x.array
         p.mu.x.array[:] = state.mu
+
+    @staticmethod
+    def _add(seconds: dict[str, float], extra: dict[str, float]) -> None:
+        for key, value in extra.items():
+            seconds[key] += value
 
     def _set_mu(self, mu_k: np.ndarray, direction: np.ndarray, step: float) -> None:
         set_cell_values(self.problem.mu, mu_k + step * direction)
@@ -299,12 +315,12 @@ class QCIteration:
         rule.reset()
         history: list[IterationRecord] = []
         reason = "max_iter"
-        mu_b, seconds = self._solve()
+        mu_b, folds, seconds = self._solve()
         previous = p.f.x.array.copy()
         saved: _Iterate | None = None
         backtracks = 0
         for k in range(self.max_iter):
-            mu_max, mu_mean, folds = self._mu_figures(mu_b)
+            mu_max, mu_mean = self._mu_figures(mu_b)
             displacement = self._displacement(previous) if k > 0 else 0.0
 
             t = time.perf_counter()
@@ -317,7 +333,7 @@ class QCIteration:
             record = IterationRecord(
                 k, qc, qc, mu_max, mu_mean, folds, displacement, None, backtracks, seconds
             )
-            if best.offer(k, folds, qc):
+            if best.offer(k, folds, mu_max, qc):
                 saved = self._save(mu_b)
             converged = rule.update(qc, mu_mean, mu_max, displacement)
             mu_k = cell_values(p.mu).copy()
@@ -349,26 +365,30 @@ class QCIteration:
                 break
 
             previous = p.f.x.array.copy()
-            mu_b, seconds = self._solve()
+            was_fold_free = folds == 0
+            mu_b, folds, seconds = self._solve()
             backtracks = 0
-            if folds == 0:  # never trade a fold-free map for a folded one
-                while self._mu_figures(mu_b)[2] > 0 and backtracks < self.max_backtracks:
+            if was_fold_free and folds > 0:  # try not to trade a fold-free map for a folded one
+                full = step
+                while folds > 0 and backtracks < self.max_backtracks:
                     backtracks += 1
                     step *= 0.5
                     self._set_mu(mu_k, direction, step)
-                    mu_b, extra = self._solve()
-                    for key, value in extra.items():
-                        seconds[key] += value
-                if self._mu_figures(mu_b)[2] > 0:
-                    reason = "folds"
-                    break
-                if backtracks:  # the step actually taken
-                    record.step = step
-                    record.qc_line_search = qc - 4.0 * step * num + 2.0 * step * step * den
+                    mu_b, folds, extra = self._solve()
+                    self._add(seconds, extra)
+                if folds > 0:  # every halving folds: go on through the fold with the full step
+                    step = full
+                    self._set_mu(mu_k, direction, step)
+                    mu_b, folds, extra = self._solve()
+                    self._add(seconds, extra)
+                    record.folded_through = True
+                record.step = step  # the step actually taken
+                record.qc_line_search = qc - 4.0 * step * num + 2.0 * step * step * den
 
         self._restore(saved)
         stopping = {
             **rule.as_dict(),
+            **best.as_dict(),
             "mu_bound": self.mu_bound,
             "max_backtracks": self.max_backtracks,
             "clip": self.clip,

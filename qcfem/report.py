@@ -44,8 +44,9 @@ def map_report(
         Teichmüller maps add ``iterations``, ``stop_reason`` (a key of
         :data:`qcfem.stopping.REASONS`) with its meaning ``stop_detail``,
         ``best_iteration`` (the returned iterate: fewest folds, then lowest
-        QC), ``stopping`` (the tolerances), ``solves`` (iterations plus
-        backtracks), ``history`` and ``timings``.
+        ``|mu|`` max up to a band, then lowest QC), ``stopping`` (the
+        tolerances), ``solves`` (iterations plus backtracks), ``history`` and
+        ``timings``.
     """
     surface = problem.surface
     comm = surface.comm

@@ -11,7 +11,8 @@ Two small objects used by :class:`qcfem.iteration.QCIteration`, plain Python
   ratio of the last two windows' changes, i.e. it estimates the change still
   to come.
 * :class:`BestIterate` keeps the key of the best iterate seen so far: fewest
-  folded cells first, then the lowest ``QC_{mu_k}(f_k)``.
+  folded cells first, then the lowest ``|mu|`` max (up to a band), then the
+  lowest ``QC_{mu_k}(f_k)``.
 """
 
 from __future__ import annotations
@@ -26,7 +27,6 @@ REASONS = {
     "converged": "QC, the map and the |mu| statistics stopped changing (StopRule)",
     "exact": "the map solves the Beltrami equation of mu to round-off and smoothing keeps mu",
     "stalled": "the line search made no step: the next solve would repeat this one",
-    "folds": "every step from the last fold-free iterate folded the map (backtracked)",
     "max_iter": "the iteration limit was reached",
 }
 
@@ -35,11 +35,12 @@ REASONS = {
 class StopRule:
     """Convergence of the QC Iteration over a window of iterations.
 
-    For the four figures ``QC_{mu_k}(f_k)``, the map ``f_k``, ``mean |mu|`` and
-    ``max |mu|`` (of the Beltrami coefficient of ``f_k``), the change over the
-    last ``window`` iterations is measured relative to the figure: ``|q_k -
-    q_{k-W}| / |q_k|``, and for the map the sum of the largest vertex
-    displacement of each iteration over the source's bounding-box diagonal.
+    For the four figures ``sqrt(QC_{mu_k}(f_k))`` (the L2 norm of the Beltrami
+    residual, in the units of ``mu``), the map ``f_k``, ``mean |mu|`` and ``max
+    |mu|`` (of the Beltrami coefficient of ``f_k``), the change over the last
+    ``window`` iterations is measured relative to the figure: ``|q_k - q_{k-W}|
+    / |q_k|``, and for the map the sum of the largest vertex displacement of
+    each iteration over the source's bounding-box diagonal.
     With ``rho`` the ratio of that change to the change over the window
     before (capped at ``rate_max``), the iteration has converged when every
     ``change / (1 - rho)`` is at most ``tol``.
@@ -86,7 +87,7 @@ class StopRule:
                 over the bounding-box diagonal of the source (0 for the first).
         """
         self._path += displacement
-        self._rows.append((qc, mu_mean, mu_max, self._path))
+        self._rows.append((np.sqrt(max(qc, 0.0)), mu_mean, mu_max, self._path))
         w = self.window
         while len(self._rows) > 2 * w + 1:
             self._rows.popleft()
@@ -115,24 +116,54 @@ class StopRule:
 
 @dataclass
 class BestIterate:
-    """The best iterate so far: fewest folds, then lowest ``QC_{mu_k}(f_k)``.
+    """The best iterate so far: fewest folds, then lowest ``|mu|`` max, then lowest QC.
 
-    The line search makes ``QC_{mu_k}(f_k)`` non-increasing along the iteration
-    (``QC_{mu_{k+1}}(f_{k+1}) <= QC_{mu_{k+1}}(f_k) <= QC_{mu_k}(f_k)``), so in a
-    fold-free run the best iterate is the last one; with folds it is the last
-    of those with the fewest.  ``|mu|`` max is *not* the order: it is not
-    monotone and is often lowest at early, unconverged iterates whose ``|mu|``
-    is far from uniform (the torus with a rotated boundary: max 0.208 at
-    iteration 5 with mean 0.137, max 0.218 with mean 0.167 converged).
+    Iterates with the fewest folded cells come first.  Among them, those whose
+    ``|mu|`` max is within ``band`` (relative) of the lowest ``|mu|`` max seen
+    count as equally good, and the one with the lowest ``QC_{mu_k}(f_k)`` wins.
+    The line search makes QC non-increasing along the iteration
+    (``QC_{mu_{k+1}}(f_{k+1}) <= QC_{mu_{k+1}}(f_k) <= QC_{mu_k}(f_k)``), so that
+    is the latest of them: in a run whose ``|mu|`` max settles, the converged
+    iterate.
+
+    Why a band: ``|mu|`` max is not monotone.  It is the extremal criterion
+    (a Teichmüller map minimises it) and catches runs that drift towards a
+    fold (fertility-femus.off, equi-angular structure, normal constraint:
+    0.694 at iteration 7, 0.9999 at iteration 24), but on converging runs it
+    is often a few percent lower at early iterates whose ``|mu|`` is far from
+    uniform (the README cylinder: 0.288 at iteration 10 with mean 0.259,
+    0.296 converged with mean 0.271; the torus with a rotated boundary: 0.208
+    with mean 0.137, 0.218 with mean 0.167).  The default band (5%) keeps the
+    converged iterate there.
+
+    Attributes:
+        band: Relative tolerance on ``|mu|`` max.
+        iteration: Index of the best iterate (``None`` before the first).
+        folds, mu_max, qc: Its figures.
+        lowest_max: The lowest ``|mu|`` max among the iterates with ``folds`` folds.
     """
 
+    band: float = 0.05
     iteration: int | None = None
     folds: int = 0
+    mu_max: float = np.inf
     qc: float = np.inf
+    lowest_max: float = np.inf
 
-    def offer(self, iteration: int, folds: int, qc: float) -> bool:
-        """``True`` (and remember it) when the iterate is better than the best."""
-        better = self.iteration is None or (folds, qc) < (self.folds, self.qc)
-        if better:
-            self.iteration, self.folds, self.qc = iteration, int(folds), float(qc)
-        return better
+    def offer(self, iteration: int, folds: int, mu_max: float, qc: float) -> bool:
+        """``True`` (and remember it) when the iterate is the new best."""
+        if self.iteration is not None and folds > self.folds:
+            return False
+        if self.iteration is None or folds < self.folds:
+            self.lowest_max = mu_max
+        elif mu_max < self.lowest_max:
+            self.lowest_max = mu_max
+        elif not (mu_max <= (1.0 + self.band) * self.lowest_max and qc <= self.qc):
+            return False
+        self.iteration, self.folds = iteration, int(folds)
+        self.mu_max, self.qc = float(mu_max), float(qc)
+        return True
+
+    def as_dict(self) -> dict:
+        """The order's figures, JSON-ready."""
+        return {"best_band": self.band}
