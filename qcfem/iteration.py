@@ -223,8 +223,9 @@ class QCIteration:
             qcforms.line_search_terms(p.f, p.mu, self.mu_new, p.kinv, w, p.dx)
         )
         x = p.x.x.array.reshape(-1, 3)[: p.V.dofmap.index_map.size_local]
-        lo = self.comm.allreduce(x.min(axis=0, initial=np.inf), op=MPI.MIN)
-        hi = self.comm.allreduce(x.max(axis=0, initial=-np.inf), op=MPI.MAX)
+        lo, hi = np.zeros(3), np.zeros(3)
+        self.comm.Allreduce(x.min(axis=0, initial=np.inf), lo, op=MPI.MIN)
+        self.comm.Allreduce(x.max(axis=0, initial=-np.inf), hi, op=MPI.MAX)
         self.diagonal = float(np.linalg.norm(hi - lo))
 
     # -- reductions ------------------------------------------------------------------------
