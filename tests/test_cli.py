@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import qcfem
-from qcfem import shapes
+from qcfem import examples, shapes
 from qcfem.cli import main
 from qcfem.io import SUPPORTED_SUFFIXES
 
@@ -320,3 +320,74 @@ def test_pictures(tmp_path):
     for name in ("p.png", "h.png"):
         head = (tmp_path / name).read_bytes()[:8]
         assert head == b"\x89PNG\r\n\x1a\n" and (tmp_path / name).stat().st_size > 5000
+
+
+def test_iteration_options(tmp_path, capsys):
+    """--clip, --window, --area-weighted reach the iteration; bad values are clear errors."""
+    points, cells, target = examples.cylinder(16, 4)
+    qcfem.write_surface(tmp_path / "s.vtu", points, cells)
+    qcfem.write_surface(tmp_path / "t.vtu", target, cells)
+    base = ["map", str(tmp_path / "s.vtu"), "--target", str(tmp_path / "t.vtu"), "--quiet"]
+
+    def report(*extra):
+        out = tmp_path / "r.json"
+        assert main([*base, "-o", str(tmp_path / "o.vtu"), "--report", str(out), *extra]) == 0
+        return json.loads(out.read_text())
+
+    free = report("--tol", "0", "--max-iter", "12")
+    clipped = report("--tol", "0", "--max-iter", "12", "--clip")
+    assert max(h["step"] for h in free["history"][:-1]) > 1.0
+    assert max(h["step"] for h in clipped["history"][:-1]) == 1.0
+    assert clipped["stopping"]["clip"] is True and free["stopping"]["clip"] is False
+    points, cells, target = examples.sector(12)
+    qcfem.write_surface(tmp_path / "sector.vtu", points, cells)
+    qcfem.write_surface(tmp_path / "sector-target.vtu", target, cells)
+    out = tmp_path / "w.json"
+    sector = [str(tmp_path / "sector.vtu"), "--target", str(tmp_path / "sector-target.vtu")]
+    args = ["map", *sector, "-o", str(tmp_path / "w.vtu"), "--report", str(out), "--quiet"]
+    for window in ("2", "8"):
+        assert main([*args, "--window", window]) == 0
+        wide = json.loads(out.read_text())
+        assert wide["stopping"]["window"] == int(window) and wide["stop_reason"] == "converged"
+        assert wide["iterations"] > 2 * int(window)  # the rule needs two windows
+    weighted = report("--tol", "0", "--max-iter", "3", "--area-weighted")
+    assert weighted["mu_abs_mean"] != free["mu_abs_mean"]
+    capsys.readouterr()
+    for flag, value, fragment in (
+        ("--max-iter", "0", "max_iter"),
+        ("--tol", "-1", "tol"),
+        ("--window", "0", "window"),
+    ):
+        _fails(tmp_path, capsys, [*base[1:], flag, value], fragment)
+
+
+def test_progress_in_a_log(tmp_path):
+    """Not on a terminal, progress is one line every 10 iterations, no carriage returns."""
+    points, cells, target = examples.cylinder(16, 4)
+    qcfem.write_surface(tmp_path / "s.vtu", points, cells)
+    qcfem.write_surface(tmp_path / "t.vtu", target, cells)
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "qcfem.cli",
+            "map",
+            str(tmp_path / "s.vtu"),
+            "--target",
+            str(tmp_path / "t.vtu"),
+            "-o",
+            str(tmp_path / "o.vtu"),
+            "--tol",
+            "0",
+            "--max-iter",
+            "25",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert run.returncode == 0, run.stderr
+    assert "\r" not in run.stderr
+    lines = [line for line in run.stderr.splitlines() if "QC iteration" in line]
+    assert [line.split("QC iteration ")[1].split(":")[0] for line in lines] == ["0", "10", "20"]
+    assert "folds 0" in lines[-1]
