@@ -67,6 +67,10 @@ class LinearSystem:
             prefix, e.g. from the command line, are honoured.
         residual_tolerance: A solve whose relative residual
             ``|A x - b| / |b|`` exceeds this raises :class:`SolverError`.
+            Like MUMPS's null-pivot test (relative to the matrix norm) it is
+            scale-free only if ``A`` is: :class:`qcfem.problem.LSQCProblem`
+            assembles dimensionless blocks, so that a uniformly scaled mesh
+            gives the same ``A`` and a scaled ``b``.
         constant_rhs: ``L`` does not change between solves: it is assembled
             once and only the boundary conditions are applied each time.
     """
