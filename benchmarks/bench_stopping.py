@@ -2,9 +2,12 @@
 
 Two problems, each on four refinement levels:
 
-* ``sector``: the unit square onto the C-shaped annular sector
-  (:func:`qcfem.examples.sector`), planar, with an exact Teichmüller map
-  (``|mu| = 0.6219``); its least-squares conformal start folds.
+* ``half-annulus``: the unit square onto the half annulus
+  ``exp(L y + i pi (1/2 - x))`` (:func:`qcfem.examples.annular_sector_map`
+  with ``T = pi``), planar, with an exact Teichmüller map (``|mu| = 0.4818``);
+  its least-squares conformal start folds.
+* ``sector``: the C-shaped sector of the fold demo (``T = 1.5 pi``, ``|mu| =
+  0.6219``), on request: on the finer grids the iteration does not unfold it.
 * ``cylinder``: the README's lifted cylinder (:func:`qcfem.examples.cylinder`),
   curved, at four resolutions.
 
@@ -32,9 +35,10 @@ import numpy as np
 from mpi4py import MPI
 
 import qcfem
-from qcfem import examples
+from qcfem import examples, shapes
 
 LEVELS = {
+    "half-annulus": [16, 32, 64, 128],
     "sector": [16, 32, 64, 128],
     "cylinder": [(24, 8), (48, 16), (96, 32), (192, 64)],
 }
@@ -44,6 +48,9 @@ def case(name: str, level) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Points, cells and target positions of one problem at one level."""
     if name == "sector":
         return examples.sector(level)
+    if name == "half-annulus":
+        points, cells = shapes.rectangle(level, level)
+        return points, cells, examples.annular_sector_map(points, T=np.pi)[0]
     return examples.cylinder(*level)
 
 
@@ -65,7 +72,9 @@ def run(points, cells, target, **kwargs) -> tuple[dict, float]:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--problems", nargs="+", default=list(LEVELS), choices=list(LEVELS))
+    p.add_argument(
+        "--problems", nargs="+", default=["half-annulus", "cylinder"], choices=list(LEVELS)
+    )
     p.add_argument("--levels", type=int, default=4, help="number of levels per problem")
     p.add_argument("--reference", type=int, default=1000, help="iterations of the tol = 0 run")
     p.add_argument("--out", type=Path, default=common.RESULTS / "stopping.json")
@@ -99,8 +108,9 @@ def main() -> None:
                 "needed": needed(ref["history"]),
                 "stopping": stopped["stopping"],
             }
-            if name == "sector":
-                row["exact_mu_abs"] = examples.annular_sector_map(points[:1])[1]
+            if name in ("sector", "half-annulus"):
+                T = np.pi if name == "half-annulus" else 1.5 * np.pi
+                row["exact_mu_abs"] = examples.annular_sector_map(points[:1], T=T)[1]
             rows.append(row)
             common.table(
                 [row],
