@@ -366,10 +366,24 @@ class LSQCProblem:
             mu_local: ``(num_local_cells,)`` complex or ``(num_local_cells, 2)``
                 real values, relative to each cell's first edge in dolfinx's
                 (reoriented) cell frame.
+
+        Raises:
+            InputError: When ``|mu| >= 1`` or ``mu`` is not finite on some cell
+                (a Beltrami coefficient has ``|mu| < 1``); collective, raised on
+                every rank, naming the input cells.
         """
         mu_local = np.asarray(mu_local)
         if np.iscomplexobj(mu_local) or mu_local.ndim == 1:
             mu_local = np.stack([mu_local.real, mu_local.imag], axis=1)
+        n = self.surface.num_owned_cells
+        modulus = np.hypot(mu_local[:n, 0], mu_local[:n, 1])
+        bad = self.surface.cell_input_index[:n][~(modulus < 1.0)]
+        bad = np.sort(np.concatenate(self.surface.comm.allgather(bad)))
+        if bad.size:
+            raise InputError(
+                f"mu of cells {format_indices(bad)} is not finite or has |mu| >= 1 "
+                "(a Beltrami coefficient has |mu| < 1)"
+            )
         set_cell_values(self.mu, mu_local)
         self.mu.x.scatter_forward()
 

@@ -502,3 +502,17 @@ def test_area_weighted_mean(square):
     got = iteration.smoother.mean_norm(mu_from_input(surface, mu))
     assert got == pytest.approx(expected, rel=1e-13)
     assert abs(expected - np.abs(mu).mean()) > 1e-3  # the weights matter here
+
+
+def test_set_mu_refuses_modulus_one(square):
+    """LSQCProblem.set_mu refuses |mu| >= 1 or NaN from any caller, naming the input cells."""
+    points, cells = square
+    surface = qcfem.create_surface_mesh(points, cells)
+    problem = LSQCProblem(surface)
+    mu = np.full(len(cells), 0.5 + 0j)
+    mu[[5, 17]] = [1.0, np.nan]
+    with pytest.raises(InputError, match=r"cells 5, 17 .*\|mu\| >= 1"):
+        problem.set_mu(mu_from_input(surface, mu))
+    mu[[5, 17]] = 0.999
+    problem.set_mu(mu_from_input(surface, mu))  # just inside is fine
+    problem.destroy()
