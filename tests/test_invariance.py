@@ -130,6 +130,17 @@ def test_absolute_eps_would_fail():
     assert abs(small.report["normal_residual"] - ref.report["normal_residual"]) > 1e-2
 
 
+def test_large_closed_mesh_normal_constraint():
+    """A torus 50 000 units across (50 units scaled by 1e3), normal constraint: the
+    scaled map (before the fix, an absolute eps made MUMPS fail: DIVERGED_PCSETUP_FAILED)."""
+    points, cells, _ = problem_data("torus")
+    mu = smooth_mu(points, cells)
+    ref = qcfem.lsqc_map(points, cells, mu=mu, constraint="normal")
+    scale = 1.25e4
+    res = qcfem.lsqc_map(scale * points, cells, mu=mu, constraint="normal")
+    assert_invariant(ref, res, scale, moved=False)
+
+
 @pytest.mark.parametrize("constraint", ["none", "normal", "area"])
 def test_iteration_is_invariant(constraint):
     """Five QC iterations (tol = 0): the transformed map and the same |mu| at 1e-3 and 1e3."""
