@@ -83,7 +83,5 @@ if comm.rank == 0 and not os.environ.get("QCFEM_DEMO_NO_PICTURES"):
         view="xy",
         clim=(0.0, 1.0),  # folded LSCM cells reach |mu| = 55: colour up to 1 only
     )
-    plot.mu_histogram(
-        out / "planar_fold_hist.png", [(lscm.mu, "LSCM"), (teich.mu, "Teichmüller")]
-    )
+    plot.mu_histogram(out / "planar_fold_hist.png", [(lscm.mu, "LSCM"), (teich.mu, "Teichmüller")])
     print("pictures in", out)

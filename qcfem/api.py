@@ -208,7 +208,7 @@ def teichmuller_map(
         max_iter: Maximum number of iterations (LSQC solves, not counting the
             backtracks that keep a fold-free map fold-free).
         tol: Stop when the estimated remaining relative change of QC, of the
-            map (largest vertex displacement over the bounding-box diagonal)
+            map (largest vertex displacement over the source's size)
             and of ``|mu|`` mean and max over ``window`` iterations is below
             this (:class:`qcfem.stopping.StopRule`); ``0`` runs all
             ``max_iter`` iterations.

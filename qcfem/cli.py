@@ -96,7 +96,8 @@ def _parser() -> argparse.ArgumentParser:
         type=float,
         default=5e-3,
         help="stop when the estimated remaining relative change of QC, of the map (largest "
-        "vertex displacement over the bounding-box diagonal) and of |mu| mean and max over "
+        "vertex displacement over twice the largest distance from the centroid) and of |mu| "
+        "mean and max over "
         "--window iterations is below this; 0 runs all --max-iter iterations (default 5e-3)",
     )
     m.add_argument(

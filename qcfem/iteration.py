@@ -79,7 +79,7 @@ class IterationRecord:
             ``f_k``.
         folds: Cells of ``f_k`` whose orientation is reversed against the source.
         displacement: Largest vertex displacement from ``f_{k-1}`` to ``f_k``
-            over the bounding-box diagonal of the source (0 at iteration 0).
+            over the source's extent (:meth:`QCIteration._extent`; 0 at iteration 0).
         step: The step ``t`` taken to ``mu_{k+1}`` (``None`` when no update was
             made): the line search's, or a halving of it.
         backtracks: Halvings of this step that were tried because the step
@@ -165,7 +165,7 @@ class QCIteration:
         problem: The LSQC problem (any constraint and boundary set-up).
         max_iter: Maximum number of iterations.
         tol: Stop when the estimated remaining relative change of QC, of the
-            map (over the bounding-box diagonal) and of ``|mu|`` mean and max
+            map (over the source's size) and of ``|mu|`` mean and max
             is below this (:class:`qcfem.stopping.StopRule`); ``0`` runs all
             ``max_iter`` iterations.
         window: Iterations per window of the stop rule.
@@ -222,11 +222,7 @@ class QCIteration:
         self._terms = dolfinx.fem.form(
             qcforms.line_search_terms(p.f, p.mu, self.mu_new, p.kinv, w, p.dx)
         )
-        x = p.x.x.array.reshape(-1, 3)[: p.V.dofmap.index_map.size_local]
-        lo, hi = np.zeros(3), np.zeros(3)
-        self.comm.Allreduce(x.min(axis=0, initial=np.inf), lo, op=MPI.MIN)
-        self.comm.Allreduce(x.max(axis=0, initial=-np.inf), hi, op=MPI.MAX)
-        self.diagonal = float(np.linalg.norm(hi - lo))
+        self.extent = self._extent()
 
     # -- reductions ------------------------------------------------------------------------
     def _sums(self) -> np.ndarray:
@@ -246,13 +242,28 @@ class QCIteration:
         vmax = self.comm.allreduce(float(a.max(initial=0.0)), op=MPI.MAX)
         return vmax, total / self.problem.surface.num_input_cells
 
+    def _extent(self) -> float:
+        """The source's size: twice the largest distance of a vertex from the centroid.
+
+        It stands in for the bounding-box diagonal (both lie between the
+        diameter ``D`` and ``2 D``) and, unlike it, does not change when the
+        input is rotated, so neither does the stop rule.
+        """
+        p = self.problem
+        x = p.x.x.array.reshape(-1, 3)[: p.V.dofmap.index_map.size_local]
+        total = np.zeros(4)
+        self.comm.Allreduce(np.append(x.sum(axis=0), x.shape[0]), total, op=MPI.SUM)
+        centroid = total[:3] / total[3]
+        local = float(np.sqrt(((x - centroid) ** 2).sum(axis=1).max(initial=0.0)))
+        return 2.0 * self.comm.allreduce(local, op=MPI.MAX)
+
     def _displacement(self, previous: np.ndarray) -> float:
-        """Largest vertex displacement of ``f`` from ``previous``, over the diagonal."""
+        """Largest vertex displacement of ``f`` from ``previous``, over the extent."""
         p = self.problem
         n = p.V.dofmap.index_map.size_local
         d = (p.f.x.array - previous).reshape(-1, 3)[:n]
         local = float(np.sqrt((d * d).sum(axis=1).max(initial=0.0)))
-        return self.comm.allreduce(local, op=MPI.MAX) / self.diagonal
+        return self.comm.allreduce(local, op=MPI.MAX) / self.extent
 
     # -- state -----------------------------------------------------------------------------
     def _solve(self) -> tuple[np.ndarray, int, dict[str, float]]:

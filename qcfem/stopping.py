@@ -40,7 +40,8 @@ class StopRule:
     |mu|`` (of the Beltrami coefficient of ``f_k``), the change over the last
     ``window`` iterations is measured relative to the figure: ``|q_k - q_{k-W}|
     / |q_k|``, and for the map the sum of the largest vertex displacement of
-    each iteration over the source's bounding-box diagonal.
+    each iteration over the source's size (twice the largest distance of a vertex
+    from the centroid: rotation-invariant, unlike the bounding-box diagonal).
     With ``rho`` the ratio of that change to the change over the window
     before (capped at ``rate_max``), the iteration has converged when every
     ``change / (1 - rho)`` is at most ``tol``.
@@ -84,7 +85,7 @@ class StopRule:
             qc: ``QC_{mu_k}(f_k)``.
             mu_mean, mu_max: ``|mu|`` statistics of the Beltrami coefficient of ``f_k``.
             displacement: Largest vertex displacement from ``f_{k-1}`` to ``f_k``
-                over the bounding-box diagonal of the source (0 for the first).
+                over the source's size (0 for the first).
         """
         self._path += displacement
         self._rows.append((np.sqrt(max(qc, 0.0)), mu_mean, mu_max, self._path))

@@ -195,21 +195,25 @@ def test_sector_lscm_folds(sector, sector_maps):
 
 
 def test_sector_teichmuller_unfolds(sector, sector_maps):
-    """The QC Iteration removes the folds and reaches nearly uniform |mu| = |T - L|/(T + L)."""
+    """The QC Iteration removes the folds and reaches nearly uniform |mu| = |T - L|/(T + L).
+
+    Bounds from the discretisation error, not from this run: the half-annulus
+    convergence study (test_half_annulus_converges_to_exact_mu) has errors of
+    0.42% (mean) and 3.8% (max) at 16 cells a side; this sector is more
+    distorted, so 1% and 5% here.  The map is compared with the LSCM's error.
+    """
     points, cells, image, k = sector
-    _, teich = sector_maps
+    lscm, teich = sector_maps
     report = teich.report
-    ratio = report["mu_abs_max"] / report["mu_abs_mean"]
     print(
         f"\nsector Teichmüller: folds {report['folds']} |mu| max {report['mu_abs_max']:.4f} "
-        f"mean {report['mu_abs_mean']:.4f} (exact {k:.4f}) max/mean {ratio:.4f} "
-        f"iterations {report['iterations']}"
+        f"mean {report['mu_abs_mean']:.4f} (exact {k:.4f}) iterations {report['iterations']}"
     )
     assert report["folds"] == 0
-    assert ratio < 1.035  # measured 1.022
-    assert abs(report["mu_abs_mean"] - k) < 0.01  # measured 0.0027
-    # close to the continuous Teichmüller map (diameter 6; measured 0.0145)
-    assert np.abs(teich.points - image).max() < 0.05
+    assert abs(report["mu_abs_mean"] / k - 1) < 0.01
+    assert abs(report["mu_abs_max"] / k - 1) < 0.05
+    # 100x closer to the exact map than the folded LSCM (measured 1.8 -> 0.012)
+    assert np.abs(teich.points - image).max() < 0.01 * np.abs(lscm.points - image).max()
 
 
 def test_line_search_never_increases_qc(sector):
@@ -516,3 +520,25 @@ def test_set_mu_refuses_modulus_one(square):
     mu[[5, 17]] = 0.999
     problem.set_mu(mu_from_input(surface, mu))  # just inside is fine
     problem.destroy()
+
+
+def test_stop_rule_is_invariant_under_similarity():
+    """The default stop rule takes the same decisions on a scaled, rotated, moved copy:
+    same iterations, reason and best iterate; |mu| equal to 1e-8, positions scaled."""
+    points, cells, target = examples.cylinder(24, 8)
+    rng = np.random.default_rng(7)
+    rotation, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    shift = np.array([3.0, -1.0, 2.0])
+    runs = {}
+    for scale in (1e-3, 1.0, 1e3):
+        source, image = (scale * x @ rotation.T + shift for x in (points, target))
+        runs[scale] = qcfem.teichmuller_map(source, cells, target=image)
+    ref = runs[1.0]
+    for scale, run in runs.items():
+        for key in ("iterations", "stop_reason", "best_iteration"):
+            assert run.report[key] == ref.report[key], (scale, key)
+        assert np.abs(np.abs(run.mu) - np.abs(ref.mu)).max() < 1e-8
+        back = ((run.points - shift) @ rotation) / scale
+        unit = (ref.points - shift) @ rotation
+        assert np.abs(back - unit).max() < 1e-8 * np.abs(unit).max()
+    assert ref.report["iterations"] > 10
