@@ -293,9 +293,17 @@ class ScipyQC:
 
 # -- command line ----------------------------------------------------------------------------
 def check(
-    num_cells: int = 5000, iterations: int = 10, rtol: float = 1e-8, perturb: float = 0.0
+    num_cells: int = 5000,
+    iterations: int = 10,
+    rtol: float = 1e-8,
+    perturb: float = 0.0,
+    clip: bool = False,
 ) -> tuple[int, dict]:
-    """Run qcfem and the reference on the benchmark cylinder; compare (all ranks)."""
+    """Run qcfem and the reference on the benchmark cylinder; compare (all ranks).
+
+    Both take the same line-search step: clipped to ``[0, 1]`` or not (qcfem's
+    default; on this fold-free problem qcfem's ``|mu|`` cap never binds).
+    """
     import common
     from mpi4py import MPI
 
@@ -311,6 +319,7 @@ def check(
         fixed=case.fixed,
         max_iter=iterations,
         tol=0.0,
+        clip=clip,
         comm=comm,
     )
     t_qcfem = time.perf_counter() - t0
@@ -319,7 +328,7 @@ def check(
     if comm.rank == 0:
         t0 = time.perf_counter()
         ref = ScipyQC(case.points, case.cells, case.fixed, case.target)
-        f, mu_b, history = ref.run(iterations)
+        f, mu_b, history = ref.run(iterations, clip=clip)
         t_ref = time.perf_counter() - t0
         scale = np.abs(result.points).max()
         pos_err = float(np.abs(result.points - f).max())
@@ -334,6 +343,7 @@ def check(
         out = {
             "num_cells": case.num_cells,
             "perturb": perturb,
+            "clip": clip,
             "iterations": iterations,
             "max_position_difference": pos_err,
             "position_scale": float(scale),
