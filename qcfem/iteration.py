@@ -243,10 +243,10 @@ class QCIteration:
         return vmax, total / self.problem.surface.num_input_cells
 
     def _extent(self) -> float:
-        """The source's size: twice the largest distance of a vertex from the centroid.
+        """The source's size, :func:`qcfem.metrics.extent` over all ranks.
 
-        It stands in for the bounding-box diagonal (both lie between the
-        diameter ``D`` and ``2 D``) and, unlike it, does not change when the
+        Twice the largest distance of a vertex from the centroid: it stands in
+        for the bounding-box diagonal and, unlike it, does not change when the
         input is rotated, so neither does the stop rule.
         """
         p = self.problem

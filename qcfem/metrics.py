@@ -115,6 +115,17 @@ def distance_to_surface(
     return d.reshape(points.shape[0], k).min(axis=1)
 
 
+def extent(points: np.ndarray) -> float:
+    """The size of a point set: twice the largest distance of a point from the centroid.
+
+    Like the bounding-box diagonal it lies between the diameter ``D`` and
+    ``2 D``; unlike it, it does not change when the points are rotated.
+    """
+    if points.shape[0] == 0:
+        return 0.0
+    return 2.0 * float(np.linalg.norm(points - points.mean(axis=0), axis=1).max())
+
+
 def mu_statistics(mu: np.ndarray) -> dict[str, float]:
     """``mu_abs_mean``, ``mu_abs_max``, ``mu_abs_std`` and ``mu_abs_min`` of a field."""
     a = np.abs(mu)
@@ -143,7 +154,7 @@ def map_quality(
     used = np.ones(source.shape[0], dtype=bool) if used is None else used
     fold_cells = folds(source, image, cells)
     angles = np.degrees(interior_angles(image, cells))
-    diag = float(np.linalg.norm(np.ptp(source[used], axis=0)))
+    size = extent(source[used])
     dev = distance_to_surface(image[used], source, cells)
     return {
         "folds": int(fold_cells.size),
@@ -151,5 +162,5 @@ def map_quality(
         "min_angle_deg": float(angles.min()),
         "max_angle_deg": float(angles.max()),
         "area_ratio": surface_area(image, cells) / surface_area(source, cells),
-        "max_deviation": float(dev.max() / diag) if diag > 0 else 0.0,
+        "max_deviation": float(dev.max() / size) if size > 0 else 0.0,
     }

@@ -39,7 +39,8 @@ def map_report(
         ``folds`` (cells whose image orientation disagrees with the source
         normal) and ``fold_cells`` (the first 100), ``min_angle_deg``,
         ``max_angle_deg``, ``area_ratio``, ``max_deviation`` (largest distance
-        from an output vertex to the input surface over the input's bounding
+        from an output vertex to the input surface over the input's size,
+        :func:`qcfem.metrics.extent`: rotation-invariant, unlike a bounding
         box diagonal), ``normal_residual``, ``seconds``, ``processes``;
         Teichmüller maps add ``iterations``, ``stop_reason`` (a key of
         :data:`qcfem.stopping.REASONS`) with its meaning ``stop_detail``,

@@ -350,8 +350,22 @@ def test_iteration_options(tmp_path, capsys):
         wide = json.loads(out.read_text())
         assert wide["stopping"]["window"] == int(window) and wide["stop_reason"] == "converged"
         assert wide["iterations"] > 2 * int(window)  # the rule needs two windows
-    weighted = report("--tol", "0", "--max-iter", "3", "--area-weighted")
-    assert weighted["mu_abs_mean"] != free["mu_abs_mean"]
+    # area weights: cells of unequal area (a jittered square onto the half annulus)
+    square, square_cells = shapes.rectangle(10, 10, perturb=0.3, seed=3)
+    annulus = examples.annular_sector_map(square, T=np.pi)[0]
+    qcfem.write_surface(tmp_path / "sq.vtu", square, square_cells)
+    qcfem.write_surface(tmp_path / "sq-target.vtu", annulus, square_cells)
+    args = ["map", str(tmp_path / "sq.vtu"), "--target", str(tmp_path / "sq-target.vtu")]
+    args += ["-o", str(tmp_path / "sq-out.vtu"), "--report", str(out), "--quiet", "--tol", "0"]
+    runs = []
+    for extra in ([], ["--area-weighted"]):
+        assert main([*args, "--max-iter", "3", *extra]) == 0
+        runs.append(json.loads(out.read_text())["history"])
+    plain, weighted = runs
+    assert weighted[0]["qc"] == pytest.approx(plain[0]["qc"], rel=1e-12)  # same first solve
+    # from mu = 0 the line search absorbs the norm, so mu_1 agrees; mu_2 does not
+    assert abs(weighted[0]["step"] / plain[0]["step"] - 1) > 1e-4
+    assert abs(weighted[2]["qc"] / plain[2]["qc"] - 1) > 1e-4
     capsys.readouterr()
     for flag, value, fragment in (
         ("--max-iter", "0", "max_iter"),

@@ -79,9 +79,7 @@ def assert_invariant(ref, res, scale: float, moved: bool) -> None:
     size = scale * np.linalg.norm(np.ptp(ref.points, axis=0))
     assert np.abs(res.points - expected).max() < 1e-8 * size
     assert np.abs(res.mu - ref.mu).max() < 1e-8 * np.abs(ref.mu).max()
-    # max_deviation is relative to the bounding box diagonal, which a rotation changes
-    keys = [k for k in REPORT_KEYS if not (moved and k == "max_deviation")]
-    for key in keys:
+    for key in REPORT_KEYS:
         assert res.report[key] == pytest.approx(ref.report[key], rel=1e-8, abs=1e-12), key
     assert res.report["folds"] == ref.report["folds"]
     # QC_mu(f) is quadratic in f on a scale-free reference area: it scales like s^2
