@@ -51,6 +51,13 @@ class StopRule:
     map) and the torus with a rotated boundary loop, the stopped ``|mu|`` mean
     and max are within 0.5% of a 1000-iteration run.
 
+    A rule that looks at a few windows cannot see a slow drift that starts
+    after a fast phase: on the half annulus at 32768 cells the rule stops at
+    iteration 32 (|mu| max 0.4921), where the changes still decay quickly,
+    while the map goes on moving by 5e-5 of its size per iteration and a
+    1000-iteration run ends with |mu| max 1% lower.  Lower ``tol`` (or use
+    ``tol = 0`` and ``max_iter``) where that matters.
+
     Attributes:
         tol: Tolerance on the estimated remaining relative change; ``0`` never
             stops (the iteration runs ``max_iter`` solves).
