@@ -13,8 +13,8 @@
 # whose boundary is stretched and pulled out.  qcfem needs no cutting or
 # flattening: the quaternionic formulation works on the surface directly.
 #
-# The mesh is `torus-with-boundary.off` of the project's shared meshes
-# (MyFEMuS, LGPL-2.1) when it is there, else a torus with a hole cut out.
+# The mesh is `torus-with-boundary.off` (MyFEMuS, LGPL-2.1), one of the real
+# meshes shipped in the repository's `data/meshes` (see its SOURCES.md).
 
 # %%
 import os
@@ -24,12 +24,11 @@ import numpy as np
 from mpi4py import MPI
 
 import qcfem
-from qcfem import shapes
+from qcfem import examples
 
 comm = MPI.COMM_WORLD
 fast = bool(os.environ.get("QCFEM_DEMO_FAST"))
 out = Path(os.environ.get("QCFEM_DEMO_OUTPUT", Path(__file__).parent / "output"))
-shared = Path(__file__).resolve().parents[2] / "shared" / "meshes" / "torus-with-boundary.off"
 
 # %% [markdown]
 # ## The surface
@@ -39,17 +38,8 @@ shared = Path(__file__).resolve().parents[2] / "shared" / "meshes" / "torus-with
 # %%
 points = cells = None
 if comm.rank == 0:
-    if shared.exists():
-        data = qcfem.read_surface(shared)
-        points, cells = data.points, data.cells
-    else:
-        points, cells = shapes.torus(40, 16, major=1.7, minor=0.7)
-        centroids = points[cells].mean(axis=1)
-        keep = centroids[:, 1] < 1.4  # cut the torus by the plane y = 1.4
-        used = np.unique(cells[keep])
-        renumber = np.full(points.shape[0], -1)
-        renumber[used] = np.arange(used.size)
-        points, cells = points[used], renumber[cells[keep]]
+    data = qcfem.read_surface(examples.data_mesh("torus-with-boundary.off"))
+    points, cells = data.points, data.cells
 surface = qcfem.create_surface_mesh(points, cells, comm, name="torus-with-boundary")
 if comm.rank == 0:
     print("genus", surface.summary["genus"], "boundary loops", surface.summary["boundary_loops"])

@@ -122,10 +122,20 @@ def _parser() -> argparse.ArgumentParser:
     i = sub.add_parser("info", help="validate a mesh and print its topology")
     i.add_argument("source")
 
-    from qcfem.examples import EXAMPLES
+    from qcfem.examples import DATA_MESHES, EXAMPLES
 
-    e = sub.add_parser("example", help="write a built-in example (source and target meshes)")
-    e.add_argument("name", choices=sorted(EXAMPLES))
+    e = sub.add_parser(
+        "example",
+        help="write a built-in example (source and target meshes) or a shipped real mesh",
+        description="Write NAME.vtu and NAME-target.vtu for a built-in example, or NAME.vtu "
+        "for a real mesh of data/meshes (origins and licences in its SOURCES.md).",
+    )
+    e.add_argument(
+        "name",
+        choices=sorted(EXAMPLES) + sorted(DATA_MESHES),
+        metavar="NAME",
+        help=f"built-in: {', '.join(sorted(EXAMPLES))}; real meshes: {', '.join(DATA_MESHES)}",
+    )
     e.add_argument("-o", "--output-dir", default=".", help="folder for NAME.vtu, NAME-target.vtu")
     return parser
 
@@ -411,17 +421,23 @@ def _cmd_info(args: argparse.Namespace, comm: MPI.Comm) -> None:
 
 
 def _cmd_example(args: argparse.Namespace, comm: MPI.Comm) -> None:
-    from qcfem.examples import EXAMPLES
-    from qcfem.io import write_surface
+    from qcfem.examples import EXAMPLES, data_mesh
+    from qcfem.io import read_surface, write_surface
     from qcfem.mesh import run_on_root
 
     def write() -> None:
-        points, cells, target = EXAMPLES[args.name]()
         folder = Path(args.output_dir)
         folder.mkdir(parents=True, exist_ok=True)
-        write_surface(folder / f"{args.name}.vtu", points, cells)
+        source = folder / f"{args.name}.vtu"
+        if args.name not in EXAMPLES:  # a real mesh: no target
+            data = read_surface(data_mesh(args.name))
+            write_surface(source, data.points, data.cells)
+            log.info("wrote %s (%s, see data/meshes/SOURCES.md)", source, data_mesh(args.name).name)
+            return
+        points, cells, target = EXAMPLES[args.name]()
+        write_surface(source, points, cells)
         write_surface(folder / f"{args.name}-target.vtu", target, cells)
-        log.info("wrote %s and %s", folder / f"{args.name}.vtu", folder / f"{args.name}-target.vtu")
+        log.info("wrote %s and %s", source, folder / f"{args.name}-target.vtu")
 
     run_on_root(comm, write)
 

@@ -1,14 +1,20 @@
-"""Built-in example problems: a source surface and a target for its boundary.
+"""Built-in example problems and the real meshes the repository carries.
 
 ``qcfem example NAME -o DIR`` writes ``DIR/NAME.vtu`` and
-``DIR/NAME-target.vtu``, ready for ``qcfem map``.
+``DIR/NAME-target.vtu``, ready for ``qcfem map``.  For a real mesh of
+``data/meshes`` (:data:`DATA_MESHES`, e.g. ``gpp-torus``) it writes
+``DIR/NAME.vtu`` only: its boundary stays where it is unless you give a target.
 """
 
 from __future__ import annotations
 
+import importlib.resources
+from pathlib import Path
+
 import numpy as np
 
 from qcfem import shapes
+from qcfem.errors import InputError
 
 
 def cylinder(n_around: int = 48, n_along: int = 16) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -63,3 +69,35 @@ def sector(n: int = 24) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 EXAMPLES = {"cylinder": cylinder, "sector": sector, "square": square}
+
+
+def data_dir() -> Path:
+    """The folder of the real meshes shipped with qcfem (the repository's ``data/meshes``).
+
+    Their origins and licences are in its ``SOURCES.md``.
+    """
+    return Path(str(importlib.resources.files("qcfem.data"))) / "meshes"
+
+
+def _data_meshes() -> dict[str, str]:
+    files = sorted(p.name for p in data_dir().iterdir() if p.suffix in (".off", ".obj"))
+    return {name.rsplit(".", 1)[0]: name for name in files}
+
+
+#: Real meshes shipped with qcfem: example name (file name without suffix) -> file name.
+DATA_MESHES: dict[str, str] = _data_meshes()
+
+
+def data_mesh(name: str) -> Path:
+    """The path of a real mesh shipped with qcfem, e.g. ``data_mesh("gpp-torus.off")``.
+
+    Args:
+        name: A file name of :func:`data_dir`, with or without its suffix.
+
+    Raises:
+        InputError: When there is no such mesh (the message lists them).
+    """
+    file = DATA_MESHES.get(name, name)
+    if file not in DATA_MESHES.values():
+        raise InputError(f"no shipped mesh {name!r}; available: {', '.join(sorted(DATA_MESHES))}")
+    return data_dir() / file

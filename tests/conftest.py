@@ -6,19 +6,32 @@ from pathlib import Path
 import pytest
 
 import qcfem  # noqa: F401  (first: the dolfinx wheel's MPI/PETSc set-up runs before dolfinx)
+from qcfem.examples import data_dir
 
-#: The real meshes next to the repository (``../shared/meshes``).
+#: The project's other meshes next to the repository (``../shared/meshes``): the
+#: ``igl-*`` files, whose licences do not allow copying them into the repository.
 DEFAULT_SHARED_MESHES = Path(__file__).resolve().parents[2] / "shared" / "meshes"
 
 
 @pytest.fixture(scope="session")
-def shared_meshes() -> Path:
-    """The real meshes (``$QCFEM_SHARED_MESHES`` overrides); tests using them skip if absent."""
+def data_meshes() -> Path:
+    """The repository's redistributable real meshes (``data/meshes``, always present)."""
+    return data_dir()
+
+
+@pytest.fixture(scope="session")
+def shared_meshes(tmp_path_factory: pytest.TempPathFactory, data_meshes: Path) -> Path:
+    """A folder with every real mesh available: the repository's, and the ``igl-*`` ones.
+
+    The repository's ``data/meshes`` files are always there; the ``igl-*`` files
+    are linked from ``../shared/meshes`` (``$QCFEM_SHARED_MESHES`` overrides)
+    when that folder exists.  Tests that need an ``igl-*`` file skip without it.
+    """
     override = os.environ.get("QCFEM_SHARED_MESHES")
-    folder = Path(override) if override else DEFAULT_SHARED_MESHES
-    if not folder.is_dir():
-        pytest.skip(
-            f"real meshes not available: {folder} is missing "
-            "(set QCFEM_SHARED_MESHES to their folder)"
-        )
+    shared = Path(override) if override else DEFAULT_SHARED_MESHES
+    folder = tmp_path_factory.mktemp("meshes")
+    mine = sorted(p for p in data_meshes.iterdir() if p.suffix in (".off", ".obj"))
+    theirs = sorted(shared.glob("igl-*")) if shared.is_dir() else []
+    for path in mine + theirs:
+        (folder / path.name).symlink_to(path)
     return folder

@@ -255,6 +255,19 @@ def test_example_files(tmp_path):
     assert np.allclose(b.points, a.points * [2.0, 1.0, 1.0])
 
 
+def test_example_shipped_mesh(tmp_path, data_meshes):
+    """`qcfem example gpp-torus` writes the shipped real mesh, same vertices and cells."""
+    assert main(["example", "gpp-torus", "-o", str(tmp_path)]) == 0
+    written = qcfem.read_surface(tmp_path / "gpp-torus.vtu")
+    original = qcfem.read_surface(data_meshes / "gpp-torus.off")
+    assert np.array_equal(written.cells, original.cells)
+    assert np.array_equal(written.points, original.points)
+    assert not (tmp_path / "gpp-torus-target.vtu").exists()
+    assert examples.data_mesh("gpp-torus") == examples.data_mesh("gpp-torus.off")
+    with pytest.raises(qcfem.InputError, match="no shipped mesh 'igl-beetle'"):
+        examples.data_mesh("igl-beetle")
+
+
 def test_petsc_options_pass_through(tmp_path, capsys):
     """--petsc-option reaches the solver (SuperLU_DIST gives the same map); a bad one
     is a one-line error, not a PETSc traceback."""

@@ -479,7 +479,7 @@ def test_gpp_face_obj(shared_meshes: Path) -> None:
 
 def test_every_real_off_file_reads(shared_meshes: Path) -> None:
     files = sorted(shared_meshes.glob("*.off"))
-    assert len(files) >= 20
+    assert len(files) >= 16  # the repository's; 20 with the igl-* files of ../shared
     for path in files:
         data = read_surface(path)
         header = path.read_text().split("\n")[1].split()

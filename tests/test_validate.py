@@ -442,7 +442,7 @@ SOURCES = {
 def test_real_mesh_topology_matches_sources(name: str, shared_meshes: Path) -> None:
     path = shared_meshes / name
     if not path.exists():
-        pytest.skip(f"{path} is missing")
+        pytest.skip(f"{name} is not redistributable and ../shared/meshes is absent")
     data = read_surface(path)
     surface = validate_surface(data.points, data.cells, cell_type=data.cell_type, name=name)
     cells, genus, loops = SOURCES[name]
@@ -458,7 +458,7 @@ def test_real_mesh_topology_matches_sources(name: str, shared_meshes: Path) -> N
 
 def test_every_shared_mesh_validates(shared_meshes: Path) -> None:
     files = sorted(p for p in shared_meshes.iterdir() if p.suffix in (".off", ".obj"))
-    assert len(files) >= len(SOURCES)
+    assert len(files) >= len([name for name in SOURCES if not name.startswith("igl-")])
     for path in files:
         data = read_surface(path)
         surface = validate_surface(data.points, data.cells, name=path.name)
