@@ -195,6 +195,7 @@ def teichmuller_map(
     window: int = 5,
     clip: bool = False,
     area_weighted: bool = False,
+    mu0: np.ndarray | None = None,
     eps: float = DEFAULT_EPS,
     petsc_options: dict | None = None,
     callback: Callable[[IterationRecord], None] | None = None,
@@ -216,6 +217,8 @@ def teichmuller_map(
         clip: Clip the line-search step to ``[0, 1]`` (default: any step
             ``>= 0``, capped so that ``|mu| < 1``).
         area_weighted: Area-weighted mean of ``|mu|`` in the smoothing.
+        mu0: Starting coefficient ``(m,)`` per input cell (rank 0), as ``mu``
+            of :func:`lsqc_map`; default 0 (the paper's start).
         callback: Called after each iteration with its record (all ranks).
     """
     t0 = time.perf_counter()
@@ -239,7 +242,10 @@ def teichmuller_map(
         area_weighted=area_weighted,
         callback=callback,
     )
-    outcome = iteration.run()
+    start = None
+    if problem.surface.comm.bcast(mu0 is not None if problem.surface.comm.rank == 0 else None):
+        start = _checked_mu(problem.surface, mu0)
+    outcome = iteration.run(start)
     return _result(problem, "teichmuller", t0, outcome)
 
 

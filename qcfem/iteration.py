@@ -359,7 +359,10 @@ class QCIteration:
             elif k == self.max_iter - 1:
                 done = "max_iter"
             else:
-                step = self._step(num, den, mu_k, direction)
+                # QC at round-off: every t > 0 raises it from 0, the line search is
+                # degenerate; take Lui et al.'s full smoothing step instead
+                exact_map = qc <= EXACT * energy
+                step = self._step(num, den, mu_k, direction, full=exact_map)
                 if self.tol > 0 and step == 0.0:
                     done = "stalled"  # mu unchanged: the next solve would repeat this one
                 else:
@@ -415,14 +418,26 @@ class QCIteration:
             stopping,
         )
 
-    def _step(self, num: float, den: float, mu_k: np.ndarray, direction: np.ndarray) -> float:
+    def _step(
+        self,
+        num: float,
+        den: float,
+        mu_k: np.ndarray,
+        direction: np.ndarray,
+        full: bool = False,
+    ) -> float:
         """Step 4: the line-search step ``t`` along ``mu_k + t d``, ``d = mu_smooth - mu_k``.
 
         It minimises ``QC_{mu(t)}(f_k) = 2 int |R - t P|^2 = qc - 4 t <P, R> + 2 t^2 |P|^2``
         (minimiser ``t0 = <P, R> / |P|^2``), kept in ``[0, 1]`` (``clip``) or
         ``[0, inf)`` and capped so that ``|mu_k + t d| <= mu_bound`` on every cell.
         Any step in ``[0, t0]`` lowers QC, so the cap keeps the descent.
+        ``full`` takes ``t = 1`` (capped) instead: used when ``f_k`` solves the
+        Beltrami equation of ``mu_k`` to round-off (e.g. a start from the
+        input's own coefficient, :func:`qcfem.remesh.remesh`), where ``t0 = 0``.
         """
+        if full:
+            return min(1.0, self._step_limit(mu_k, direction))
         step = num / den if den > 0 else 0.0
         step = max(step, 0.0)
         if self.clip:

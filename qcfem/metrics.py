@@ -7,7 +7,8 @@ statistics of |mu|: everything a report or a plot shows.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
+
+from qcfem.projection import closest_points
 
 
 def _triangles(cells: np.ndarray) -> np.ndarray:
@@ -51,68 +52,11 @@ def surface_area(points: np.ndarray, cells: np.ndarray) -> float:
     return 0.5 * float(np.linalg.norm(cell_normals(points, tri), axis=1).sum())
 
 
-def point_triangle_distance(
-    p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray
-) -> np.ndarray:
-    """Distance from points ``p`` to triangles ``(a, b, c)``, row by row.
-
-    Ericson, *Real-Time Collision Detection*, 5.1.5, vectorised.
-    """
-    ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = np.einsum("ij,ij->i", ab, ap), np.einsum("ij,ij->i", ac, ap)
-    bp = p - b
-    d3, d4 = np.einsum("ij,ij->i", ab, bp), np.einsum("ij,ij->i", ac, bp)
-    cp = p - c
-    d5, d6 = np.einsum("ij,ij->i", ab, cp), np.einsum("ij,ij->i", ac, cp)
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        denom = va + vb + vc
-        v = vb / denom
-        w = vc / denom
-        closest = a + ab * v[:, None] + ac * w[:, None]  # interior
-        # edges
-        t_ab = d1 / (d1 - d3)
-        t_ac = d2 / (d2 - d6)
-        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-    cases = [
-        ((d1 <= 0) & (d2 <= 0), a),
-        ((d3 >= 0) & (d4 <= d3), b),
-        ((d6 >= 0) & (d5 <= d6), c),
-        ((vc <= 0) & (d1 >= 0) & (d3 <= 0), a + ab * t_ab[:, None]),
-        ((vb <= 0) & (d2 >= 0) & (d6 <= 0), a + ac * t_ac[:, None]),
-        ((va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0), b + (c - b) * t_bc[:, None]),
-    ]
-    done = np.zeros(p.shape[0], dtype=bool)
-    out = closest.copy()
-    for mask, q in cases:
-        sel = mask & ~done
-        out[sel] = q[sel]
-        done |= sel
-    return np.linalg.norm(p - out, axis=1)
-
-
 def distance_to_surface(
     points: np.ndarray, surf_points: np.ndarray, surf_cells: np.ndarray, k: int = 24
 ) -> np.ndarray:
-    """Distance from each point to a triangulated surface.
-
-    The exact point-triangle distance to the ``k`` triangles with the nearest
-    centroids (a k-d tree); enough for points near the surface, such as the
-    image of a constrained map.
-    """
-    tri = _triangles(surf_cells)
-    centroids = surf_points[tri].mean(axis=1)
-    k = min(k, tri.shape[0])
-    _, near = cKDTree(centroids).query(points, k=k)
-    near = near.reshape(points.shape[0], k)
-    rep = np.repeat(points, k, axis=0)
-    t = tri[near.ravel()]
-    d = point_triangle_distance(
-        rep, surf_points[t[:, 0]], surf_points[t[:, 1]], surf_points[t[:, 2]]
-    )
-    return d.reshape(points.shape[0], k).min(axis=1)
+    """Distance from each point to a triangulated surface (:mod:`qcfem.projection`)."""
+    return closest_points(points, surf_points, _triangles(surf_cells), k=k)[1]
 
 
 def extent(points: np.ndarray) -> float:

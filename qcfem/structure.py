@@ -243,3 +243,32 @@ class ValenceStructure(ReferenceStructure):
             )
 
         return surface.local_cell_values(run_on_root(surface.comm, compute))
+
+
+class BlendedStructure(ReferenceStructure):
+    """Per cell ``(1 - w)`` times the source's own angles plus ``w`` times an ideal's.
+
+    A path from the native structure (``w = 0``: the input is its own
+    least-squares QC map) to an ideal one (``w = 1``); every blend is a
+    structure (positive angles summing to pi).  ``qcfem remesh --structure
+    auto`` walks it down from ``w = 1`` until the result does not worsen the
+    input's smallest angle.
+
+    Args:
+        ideal: The ideal structure (e.g. :class:`ValenceStructure`).
+        weight: ``w`` in ``[0, 1]``.
+    """
+
+    def __init__(self, ideal: ReferenceStructure, weight: float) -> None:
+        if not 0.0 <= weight <= 1.0:
+            raise InputError(f"the blend weight must be in [0, 1], got {weight}")
+        self.ideal = ideal
+        self.weight = float(weight)
+        self.name = f"{ideal.name}*{self.weight:g}+native*{1 - self.weight:g}"
+
+    def local_angles(self, surface: SurfaceMesh) -> np.ndarray:
+        """The blend of the native and ideal angles of the local cells."""
+        native = NativeStructure().local_angles(surface)
+        if self.weight == 0.0:
+            return native
+        return (1.0 - self.weight) * native + self.weight * self.ideal.local_angles(surface)

@@ -1,0 +1,87 @@
+"""Closest points on a triangulated surface: keeping a remeshed surface on its input.
+
+For each query point the exact closest point on the ``k`` triangles whose
+centroids are nearest (a k-d tree from SciPy), by the vectorised
+point-triangle routine of Ericson, *Real-Time Collision Detection*, 5.1.5.
+Exact for points near the surface, such as the vertices of a remeshed or
+normal-constrained image, which is what it is for.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def closest_point_on_triangles(
+    p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray
+) -> np.ndarray:
+    """Closest point to ``p`` on the triangle ``(a, b, c)``, row by row.
+
+    Args:
+        p, a, b, c: ``(m, 3)`` query points and triangle corners.
+
+    Returns:
+        ``(m, 3)`` closest points.
+    """
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = np.einsum("ij,ij->i", ab, ap), np.einsum("ij,ij->i", ac, ap)
+    bp = p - b
+    d3, d4 = np.einsum("ij,ij->i", ab, bp), np.einsum("ij,ij->i", ac, bp)
+    cp = p - c
+    d5, d6 = np.einsum("ij,ij->i", ab, cp), np.einsum("ij,ij->i", ac, cp)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = va + vb + vc
+        v = vb / denom
+        w = vc / denom
+        closest = a + ab * v[:, None] + ac * w[:, None]  # interior
+        t_ab = d1 / (d1 - d3)
+        t_ac = d2 / (d2 - d6)
+        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+    cases = [
+        ((d1 <= 0) & (d2 <= 0), a),
+        ((d3 >= 0) & (d4 <= d3), b),
+        ((d6 >= 0) & (d5 <= d6), c),
+        ((vc <= 0) & (d1 >= 0) & (d3 <= 0), a + ab * t_ab[:, None]),
+        ((vb <= 0) & (d2 >= 0) & (d6 <= 0), a + ac * t_ac[:, None]),
+        ((va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0), b + (c - b) * t_bc[:, None]),
+    ]
+    done = np.zeros(p.shape[0], dtype=bool)
+    out = closest.copy()
+    for mask, q in cases:
+        sel = mask & ~done
+        out[sel] = q[sel]
+        done |= sel
+    return out
+
+
+def closest_points(
+    points: np.ndarray, surf_points: np.ndarray, triangles: np.ndarray, k: int = 24
+) -> tuple[np.ndarray, np.ndarray]:
+    """Closest points on a triangle surface and their distances.
+
+    Args:
+        points: ``(n, 3)`` query points.
+        surf_points: ``(v, 3)`` surface vertices.
+        triangles: ``(m, 3)`` surface triangles.
+        k: Candidate triangles per point (those with the nearest centroids).
+
+    Returns:
+        ``(n, 3)`` closest points and ``(n,)`` distances.
+    """
+    centroids = surf_points[triangles].mean(axis=1)
+    k = min(k, triangles.shape[0])
+    _, near = cKDTree(centroids).query(points, k=k)
+    near = near.reshape(points.shape[0], k)
+    t = triangles[near.ravel()]
+    rep = np.repeat(points, k, axis=0)
+    q = closest_point_on_triangles(
+        rep, surf_points[t[:, 0]], surf_points[t[:, 1]], surf_points[t[:, 2]]
+    ).reshape(points.shape[0], k, 3)
+    d = np.linalg.norm(q - points[:, None], axis=2)
+    best = d.argmin(axis=1)
+    rows = np.arange(points.shape[0])
+    return q[rows, best], d[rows, best]

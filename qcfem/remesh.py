@@ -1,0 +1,234 @@
+"""Quasiconformal remeshing (paper, Section 6.2): same connectivity, better cells.
+
+The QC Iteration (Algorithm 2) under the normal constraint (Section 4.1) maps
+the surface to itself, quasiconformally with respect to an ideal reference
+structure (Algorithm 5's valence angles by default): the image's cells take
+shapes close to the ideal ones, with the distortion spread evenly.  Then:
+
+* *surface fidelity*: the normal constraint is linearised at the source, so
+  tangential moves leave a curved surface by a second-order amount.  Every
+  interior vertex of the result is projected onto the input triangles
+  (:func:`qcfem.projection.closest_points`) and folds are counted again;
+* *never worse*: with ``structure="auto"`` the target angles are blended
+  between the source's own angles and the ideal ones
+  (:class:`qcfem.structure.BlendedStructure`), starting from the ideal:
+  the first weight in :data:`AUTO_WEIGHTS` whose projected result is
+  fold-free and does not lower the smallest angle of the input is taken.
+  Weight 0 is the native structure, whose result is the input itself, so
+  the rule always ends.
+
+Boundary vertices keep their positions.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from mpi4py import MPI
+
+from qcfem.api import Surface, as_surface, beltrami_coefficient, teichmuller_map
+from qcfem.errors import InputError
+from qcfem.iteration import MU_BOUND, IterationRecord
+from qcfem.mesh import SurfaceMesh
+from qcfem.metrics import distance_to_surface, extent, folds, interior_angles, mu_statistics
+from qcfem.projection import closest_points
+from qcfem.structure import (
+    BlendedStructure,
+    EquiangularStructure,
+    NativeStructure,
+    ReferenceStructure,
+    ValenceStructure,
+)
+
+#: Weights of the ideal structure tried by ``structure="auto"``, in order.
+AUTO_WEIGHTS = (1.0, 0.5, 0.25, 0.0)
+
+#: Named ideal structures.
+STRUCTURES = {
+    "valence": ValenceStructure,
+    "equiangular": EquiangularStructure,
+    "native": NativeStructure,
+}
+
+
+@dataclass
+class RemeshResult:
+    """A remeshed surface.
+
+    Attributes:
+        points: ``(n, 3)`` new vertex positions, input vertex order (rank 0).
+        mu: ``(m,)`` Beltrami coefficient of the map from the input, relative
+            to the reference structure used (rank 0).
+        report: Figures of the input and the result (every rank), see
+            :func:`remesh`.
+        history: Per-iteration records of the accepted run.
+    """
+
+    points: np.ndarray | None
+    mu: np.ndarray | None
+    report: dict
+    history: list[IterationRecord] = field(default_factory=list)
+
+
+def angle_statistics(points: np.ndarray, cells: np.ndarray) -> dict[str, float]:
+    """Smallest, largest, spread and share below 30 degrees of the interior angles."""
+    angles = np.degrees(interior_angles(points, cells))
+    return {
+        "min_angle_deg": float(angles.min()),
+        "max_angle_deg": float(angles.max()),
+        "angle_std_deg": float(angles.std()),
+        "share_below_30_deg": float(np.mean(angles < 30.0)),
+    }
+
+
+def project_to_surface(
+    image: np.ndarray, source: np.ndarray, cells: np.ndarray, movable: np.ndarray
+) -> np.ndarray:
+    """``image`` with the ``movable`` vertices moved to their closest points on the source."""
+    out = image.copy()
+    out[movable] = closest_points(image[movable], source, cells)[0]
+    return out
+
+
+def _figures(surface: SurfaceMesh, image: np.ndarray) -> dict:
+    """Quality of ``image`` against the input (rank 0)."""
+    src = surface.source
+    used = src.used
+    size = extent(src.points[used])
+    out = {f"output_{k}": v for k, v in angle_statistics(image, src.cells).items()}
+    out["folds"] = int(folds(src.points, image, src.cells).size)
+    out["deviation_output_to_input"] = float(
+        distance_to_surface(image[used], src.points, src.cells).max() / size
+    )
+    out["deviation_input_to_output"] = float(
+        distance_to_surface(src.points[used], image, src.cells).max() / size
+    )
+    return out
+
+
+def _ideal(structure: str | ReferenceStructure) -> tuple[ReferenceStructure, tuple[float, ...]]:
+    """The ideal structure and the blend weights to try."""
+    if isinstance(structure, ReferenceStructure):
+        return structure, (1.0,)
+    if structure == "auto":
+        return ValenceStructure(), AUTO_WEIGHTS
+    if structure not in STRUCTURES:
+        choices = ", ".join(["auto", *STRUCTURES])
+        raise InputError(f"structure must be one of {choices}, got {structure!r}")
+    return STRUCTURES[structure](), (1.0,)
+
+
+def remesh(
+    surface: Surface,
+    cells: np.ndarray | None = None,
+    *,
+    structure: str | ReferenceStructure = "auto",
+    constraint: str = "normal",
+    max_iter: int = 200,
+    tol: float = 5e-3,
+    project: bool = True,
+    petsc_options: dict | None = None,
+    callback: Callable[[IterationRecord], None] | None = None,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> RemeshResult:
+    """Remesh a surface by a quasiconformal map onto itself (paper, Section 6.2).
+
+    Args:
+        surface: SurfaceMesh, mesh file or ``(n, 3)`` points (with ``cells``).
+        cells: Cells, when ``surface`` is an array.
+        structure: ``"auto"`` (valence angles, blended towards the input's own
+            until the smallest angle does not get worse), ``"valence"``,
+            ``"equiangular"``, ``"native"`` or a :class:`ReferenceStructure`.
+        constraint: ``"normal"`` (stay on the surface, Section 4.1) or
+            ``"area"`` (keep the area, 4.2: the shape may round off; the
+            report says how far).
+        max_iter, tol: QC Iteration limits (:func:`qcfem.teichmuller_map`).
+        project: Project interior vertices onto the input surface.
+        petsc_options: Solver options.
+        callback: Called with each iteration's record.
+        comm: Communicator for a new mesh.
+
+    Returns:
+        The new positions, the Beltrami coefficient and a report with the map
+        report's ``|mu|`` statistics, ``input_*`` and ``output_*`` angle
+        statistics (min, max, std, share below 30 degrees), ``folds``,
+        ``deviation_output_to_input`` and ``deviation_input_to_output`` (the
+        largest distance of a vertex of one to the other surface over the
+        input's size, :func:`qcfem.metrics.extent`), ``structure`` (the one
+        used), ``weight`` (its blend weight), ``tried`` (every weight tried
+        with its figures), ``iterations``, ``stop_reason``,
+        ``best_iteration`` and ``seconds``.
+    """
+    t0 = time.perf_counter()
+    if constraint not in ("normal", "area"):
+        raise InputError(f"remeshing needs the normal or area constraint, got {constraint!r}")
+    s = as_surface(surface, cells, comm)
+    if s.cell_type != "triangle":
+        raise InputError(f"{s.name}: remeshing is implemented for triangle meshes")
+    ideal, weights = _ideal(structure)
+    comm = s.comm
+    src = s.source
+    base = None
+    if comm.rank == 0:
+        base = {f"input_{k}": v for k, v in angle_statistics(src.points, src.cells).items()}
+    base = comm.bcast(base, root=0)
+    movable = None if comm.rank != 0 else src.used & ~src.boundary_vertices
+    tried = []
+    for weight in weights:
+        used_structure = BlendedStructure(ideal, weight) if len(weights) > 1 else ideal
+        if weight == 0.0:  # the native structure maps the input onto itself
+            image = None if comm.rank != 0 else src.points.copy()
+            run, history = {"iterations": 0, "stop_reason": "native", "best_iteration": 0}, []
+        else:
+            # start from the input itself: its own coefficient makes f_0 the identity,
+            # fold-free, and the iteration keeps the result fold-free (backtracking, best)
+            start = beltrami_coefficient(
+                s, image=src.points if comm.rank == 0 else None, structure=used_structure
+            )
+            if comm.rank == 0:
+                modulus = np.abs(start)
+                start = np.where(modulus > MU_BOUND, start * MU_BOUND / modulus, start)
+            result = teichmuller_map(
+                s,
+                mu0=start,
+                structure=used_structure,
+                constraint=constraint,
+                max_iter=max_iter,
+                tol=tol,
+                petsc_options=petsc_options,
+                callback=callback,
+            )
+            run = {k: result.report[k] for k in ("iterations", "stop_reason", "best_iteration")}
+            history = result.history
+            image = result.points
+            if project and constraint == "normal" and comm.rank == 0:
+                image = project_to_surface(image, src.points, src.cells, movable)
+        figures = comm.bcast(_figures(s, image) if comm.rank == 0 else None, root=0)
+        tried.append({"weight": weight, **run, **figures})
+        ok = figures["folds"] == 0 and (
+            figures["output_min_angle_deg"] >= base["input_min_angle_deg"]
+        )
+        if ok or len(weights) == 1:
+            break
+    mu = beltrami_coefficient(s, image=image, structure=used_structure)
+    report = None
+    if comm.rank == 0:
+        report = {
+            "vertices": int(s.num_input_vertices),
+            "cells": int(s.num_input_cells),
+            "constraint": constraint,
+            "structure": used_structure.name,
+            "weight": weight,
+            **base,
+            **figures,
+            **mu_statistics(mu),
+            **run,
+            "tried": tried,
+            "processes": comm.size,
+        }
+    report = comm.bcast(report, root=0)
+    report["seconds"] = time.perf_counter() - t0
+    return RemeshResult(image, mu, report, history)
