@@ -7,7 +7,15 @@ with dolfinx objects through :class:`qcfem.SurfaceMesh`::
     surface = qcfem.load("face.obj")               # validated, distributed
     result = qcfem.lsqc_map(surface, mu=mu)        # least-squares QC map
     result.points, result.mu                       # numpy, input order
+
+The names below are imported on first use, so that ``import qcfem`` (and
+``qcfem --help``) does not load dolfinx and PETSc until they are needed.
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
 
 try:  # the PyPI wheel sets up PETSc/MPI; a conda-forge dolfinx needs nothing
     import dolfinx_solver  # noqa: F401
@@ -16,26 +24,31 @@ except ImportError:  # pragma: no cover
 
 __version__ = "0.1.0"
 
-from qcfem.api import (  # noqa: E402
-    MapResult,
-    as_surface,
-    beltrami_coefficient,
-    lsqc_map,
-    qc_distortion,
-    teichmuller_map,
-)
-from qcfem.errors import InputError, MeshError, QcfemError, SolverError  # noqa: E402
-from qcfem.io import read_surface, write_surface  # noqa: E402
-from qcfem.iteration import QCIteration  # noqa: E402
-from qcfem.mesh import SurfaceMesh, create_surface_mesh, load  # noqa: E402
-from qcfem.problem import LSQCProblem  # noqa: E402
-from qcfem.structure import (  # noqa: E402
-    AngleStructure,
-    EquiangularStructure,
-    NativeStructure,
-    ReferenceStructure,
-    ValenceStructure,
-)
+#: Public name -> the module that defines it.
+_EXPORTS: dict[str, str] = {
+    "MapResult": "qcfem.api",
+    "as_surface": "qcfem.api",
+    "beltrami_coefficient": "qcfem.api",
+    "lsqc_map": "qcfem.api",
+    "qc_distortion": "qcfem.api",
+    "teichmuller_map": "qcfem.api",
+    "InputError": "qcfem.errors",
+    "MeshError": "qcfem.errors",
+    "QcfemError": "qcfem.errors",
+    "SolverError": "qcfem.errors",
+    "read_surface": "qcfem.io",
+    "write_surface": "qcfem.io",
+    "QCIteration": "qcfem.iteration",
+    "SurfaceMesh": "qcfem.mesh",
+    "create_surface_mesh": "qcfem.mesh",
+    "load": "qcfem.mesh",
+    "LSQCProblem": "qcfem.problem",
+    "AngleStructure": "qcfem.structure",
+    "EquiangularStructure": "qcfem.structure",
+    "NativeStructure": "qcfem.structure",
+    "ReferenceStructure": "qcfem.structure",
+    "ValenceStructure": "qcfem.structure",
+}
 
 __all__ = [
     "AngleStructure",
@@ -62,3 +75,39 @@ __all__ = [
     "teichmuller_map",
     "write_surface",
 ]
+
+if TYPE_CHECKING:  # pragma: no cover
+    from qcfem.api import (
+        MapResult,
+        as_surface,
+        beltrami_coefficient,
+        lsqc_map,
+        qc_distortion,
+        teichmuller_map,
+    )
+    from qcfem.errors import InputError, MeshError, QcfemError, SolverError
+    from qcfem.io import read_surface, write_surface
+    from qcfem.iteration import QCIteration
+    from qcfem.mesh import SurfaceMesh, create_surface_mesh, load
+    from qcfem.problem import LSQCProblem
+    from qcfem.structure import (
+        AngleStructure,
+        EquiangularStructure,
+        NativeStructure,
+        ReferenceStructure,
+        ValenceStructure,
+    )
+
+
+def __getattr__(name: str) -> object:
+    """Import a public name from its module on first use (PEP 562)."""
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'qcfem' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

@@ -6,7 +6,9 @@ teichmuller``, the default without ``--mu``) and writes the mapped mesh with
 the same vertices and cells as SOURCE.  Runs unchanged under ``mpiexec``.
 
 Errors a user can cause print one line on stderr and exit with status 2; no
-output file is left behind.
+output file is left behind.  Options are checked (:func:`check_options`)
+before anything is read or computed, and ``qcfem --help`` and ``qcfem
+--version`` load neither MPI nor dolfinx.
 """
 
 from __future__ import annotations
@@ -18,11 +20,15 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from mpi4py import MPI
 
+from qcfem import __version__
 from qcfem.errors import InputError, QcfemError, format_indices
+
+if TYPE_CHECKING:  # pragma: no cover
+    from mpi4py import MPI
 
 log = logging.getLogger("qcfem")
 
@@ -32,6 +38,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="qcfem",
         description="Quasiconformal and Teichmüller maps of surface meshes (FEniCSx).",
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     m = sub.add_parser(
@@ -64,7 +71,6 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument(
         "--structure",
         choices=["native", "equiangular", "valence", "valence-paper"],
-        default="native",
         help="reference conformal structure: the source's own angles (default), equilateral "
         "triangles, or angles from vertex valences (paper Algorithm 5; 'valence' wishes "
         "pi/m at a boundary vertex of m cells, 'valence-paper' the paper's literal 2 pi/m); "
@@ -80,29 +86,25 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument(
         "--eps",
         type=float,
-        default=1e-3,
-        help="normal-constraint regularisation, relative to the mean cell area of SOURCE "
-        "(the solve uses eps * area / cells, so results do not depend on the units); "
-        "positive (default 1e-3)",
+        help="normal-constraint regularisation (with --constraint normal), relative to the "
+        "mean cell area of SOURCE (the solve uses eps * area / cells, so results do not "
+        "depend on the units); positive (default 1e-3)",
     )
     m.add_argument(
         "--method",
         choices=["lsqc", "teichmuller"],
         help="lsqc: one solve for --mu; teichmuller: QC Iteration (default without --mu)",
     )
-    m.add_argument("--max-iter", type=int, default=200, help="QC Iteration limit (default 200)")
+    m.add_argument("--max-iter", type=int, help="QC Iteration limit, >= 1 (default 200)")
     m.add_argument(
         "--tol",
         type=float,
-        default=5e-3,
         help="stop when the estimated remaining relative change of QC, of the map (largest "
         "vertex displacement over twice the largest distance from the centroid) and of |mu| "
         "mean and max over "
         "--window iterations is below this; 0 runs all --max-iter iterations (default 5e-3)",
     )
-    m.add_argument(
-        "--window", type=int, default=5, help="iterations per window of --tol (default 5)"
-    )
+    m.add_argument("--window", type=int, help="iterations per window of --tol, >= 1 (default 5)")
     m.add_argument(
         "--clip",
         action="store_true",
@@ -138,6 +140,65 @@ def _parser() -> argparse.ArgumentParser:
     )
     e.add_argument("-o", "--output-dir", default=".", help="folder for NAME.vtu, NAME-target.vtu")
     return parser
+
+
+# -- option checks (every rank, before any work) --------------------------------------------
+#: Options of the QC Iteration only, and their defaults.
+_ITERATION_DEFAULTS = {"max_iter": 200, "tol": 5e-3, "window": 5}
+_DEFAULT_EPS = 1e-3  # qcfem.problem.DEFAULT_EPS, repeated here so --help needs no dolfinx
+
+
+def _flag(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
+def check_options(args: argparse.Namespace) -> None:
+    """Check the options of ``qcfem map`` against each other, before any work.
+
+    Fills in the defaults of the options left out (``method``, the QC
+    Iteration's ``max_iter``, ``tol``, ``window``, ``eps``, ``structure``).
+
+    Raises:
+        InputError: An option value out of range, or an option that does not
+            apply to the chosen method, constraint or structure.
+    """
+    method = args.method or ("lsqc" if args.mu else "teichmuller")
+    if method == "teichmuller" and args.mu:
+        raise InputError("--mu goes with --method lsqc (the QC Iteration starts from mu = 0)")
+    if method == "lsqc":
+        given = [_flag(k) for k in _ITERATION_DEFAULTS if getattr(args, k) is not None]
+        given += [_flag(k) for k in ("clip", "area_weighted") if getattr(args, k)]
+        if given:
+            raise InputError(
+                f"{', '.join(given)} {'goes' if len(given) == 1 else 'go'} with --method "
+                "teichmuller (the QC Iteration), not with --method lsqc (one solve)"
+            )
+    if args.max_iter is not None and args.max_iter < 1:
+        raise InputError(f"--max-iter must be at least 1, got {args.max_iter}")
+    if args.window is not None and args.window < 1:
+        raise InputError(f"--window must be at least 1, got {args.window}")
+    if args.tol is not None and not (np.isfinite(args.tol) and args.tol >= 0):
+        raise InputError(
+            f"--tol must be a finite number >= 0 (0: run all --max-iter), got {args.tol}"
+        )
+    if args.eps is not None:
+        if args.constraint != "normal":
+            raise InputError("--eps goes with --constraint normal (it regularises that constraint)")
+        if not (np.isfinite(args.eps) and args.eps > 0):
+            raise InputError(
+                f"--eps must be a positive number (relative to the mean cell area), got {args.eps}"
+            )
+    if args.angles and args.structure:
+        raise InputError(
+            f"--angles and --structure {args.structure} both give the reference structure; "
+            "choose one"
+        )
+    args.method = method
+    for key, value in _ITERATION_DEFAULTS.items():
+        if getattr(args, key) is None:
+            setattr(args, key, value)
+    args.eps = _DEFAULT_EPS if args.eps is None else args.eps
+    args.structure = args.structure or "native"
 
 
 # -- input checks (rank 0) ------------------------------------------------------------------
@@ -210,11 +271,42 @@ def _petsc_options(pairs: list[str]) -> dict | None:
     return options
 
 
+def sidecar_path(output: str | os.PathLike) -> Path:
+    """The ``.npz`` written next to an output mesh whose format holds no cell data.
+
+    ``x.off`` -> ``x.npz``: arrays ``mu`` (complex), the cell data ``mu_re``,
+    ``mu_im``, ``mu_abs``, ``K``, ``stretch`` and the point data ``source``,
+    ``displacement`` of :func:`qcfem.output.map_fields`.
+    """
+    return Path(output).with_suffix(".npz")
+
+
+def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write an ``.npz`` of ``arrays`` atomically."""
+    from qcfem.io import atomic_write
+
+    def dump(tmp: Path) -> None:
+        with open(tmp, "wb") as stream:
+            np.savez(stream, **arrays)
+
+    try:
+        atomic_write(path, dump)
+    except OSError as exc:
+        raise InputError(f"could not write {path}: {exc}") from None
+
+
 def _check_outputs(args: argparse.Namespace) -> None:
     """Fail before computing when an output cannot be written (rank 0)."""
-    from qcfem.io import mesh_suffix
+    from qcfem.io import holds_data
 
-    mesh_suffix(args.output)
+    if not holds_data(args.output):
+        log.warning(
+            "-o %s: %s files hold no cell data; mu, |mu|, K and the other arrays go to %s "
+            "(use .vtu, .vtk, .xdmf or .msh to have them in the mesh file)",
+            args.output,
+            Path(args.output).suffix[1:].upper(),
+            sidecar_path(args.output),
+        )
     outputs = [("-o", args.output), ("--report", args.report)]
     outputs += [("--picture", args.picture), ("--histogram", args.histogram)]
     for option, path in outputs:
@@ -281,8 +373,9 @@ class _Progress:
 
 def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
     from qcfem import api
-    from qcfem.io import write_surface
+    from qcfem.io import holds_data, write_surface
     from qcfem.mesh import create_surface_mesh, run_on_root
+    from qcfem.output import map_fields
     from qcfem.structure import (
         AngleStructure,
         EquiangularStructure,
@@ -291,9 +384,7 @@ def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
     )
 
     t0 = time.perf_counter()
-    method = args.method or ("lsqc" if args.mu else "teichmuller")
-    if method == "teichmuller" and args.mu:
-        raise InputError("--mu goes with --method lsqc (the QC Iteration starts from mu = 0)")
+    method = args.method
     run_on_root(comm, _check_outputs, args)  # unusable outputs: fail before computing
     inputs = run_on_root(comm, _read_inputs, args) or {}
     data = inputs.get("data")
@@ -350,9 +441,12 @@ def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
     report["output"] = args.output
 
     def write() -> None:
-        mu = result.mu
-        cell_data = {"mu_re": mu.real, "mu_im": mu.imag, "mu_abs": np.abs(mu)}
-        write_surface(args.output, result.points, data.cells, cell_data=cell_data)
+        point_data, cell_data = map_fields(data.points, result.points, data.cells, result.mu)
+        write_surface(
+            args.output, result.points, data.cells, cell_data=cell_data, point_data=point_data
+        )
+        if not holds_data(args.output):
+            _write_npz(sidecar_path(args.output), {"mu": result.mu, **cell_data, **point_data})
         if args.report:
             _write_json(args.report, report)
         if args.picture or args.histogram:
@@ -444,12 +538,16 @@ def _cmd_example(args: argparse.Namespace, comm: MPI.Comm) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``qcfem`` command."""
+    args = _parser().parse_args(argv)  # --help and --version end here: no MPI, no dolfinx
+    from mpi4py import MPI
+
     from qcfem import log as qlog
 
-    args = _parser().parse_args(argv)
     comm = MPI.COMM_WORLD
     qlog.configure(logging.WARNING if getattr(args, "quiet", False) else logging.INFO, comm)
     try:
+        if args.command == "map":
+            check_options(args)
         {"map": _cmd_map, "info": _cmd_info, "example": _cmd_example}[args.command](args, comm)
     except QcfemError as exc:
         if comm.rank == 0:

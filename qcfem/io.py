@@ -29,6 +29,7 @@ __all__ = [
     "SUPPORTED_SUFFIXES",
     "SurfaceData",
     "atomic_write",
+    "holds_data",
     "mesh_suffix",
     "read_surface",
     "write_surface",
@@ -119,6 +120,18 @@ def mesh_suffix(path: str | os.PathLike) -> str:
     return suffix
 
 
+def holds_data(path: str | os.PathLike) -> bool:
+    """Whether the mesh format of ``path`` stores cell and point data (VTU, VTK, XDMF, MSH).
+
+    :func:`write_surface` drops ``cell_data`` and ``point_data`` for the other
+    formats (OFF, OBJ, PLY, STL).
+
+    Raises:
+        MeshError: The suffix is not a supported mesh format.
+    """
+    return mesh_suffix(path) in _DATA_SUFFIXES
+
+
 def read_surface(path: str | os.PathLike) -> SurfaceData:
     """Read a triangle or quadrilateral surface mesh.
 
@@ -165,7 +178,7 @@ def write_surface(
         points: ``(n, 2)`` or ``(n, 3)`` coordinates (2D points get z = 0).
         cells: ``(m, 3)`` triangles or ``(m, 4)`` quadrilaterals, 0-based.
         cell_data: Arrays of length ``m`` (cell order as given). Written by .vtu, .vtk,
-            .xdmf and .msh; silently dropped by the other formats.
+            .xdmf and .msh; dropped by the other formats (see :func:`holds_data`).
         point_data: Arrays of length ``n``, written by the same formats.
 
     Raises:

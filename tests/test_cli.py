@@ -381,9 +381,9 @@ def test_iteration_options(tmp_path, capsys):
     assert abs(weighted[2]["qc"] / plain[2]["qc"] - 1) > 1e-4
     capsys.readouterr()
     for flag, value, fragment in (
-        ("--max-iter", "0", "max_iter"),
-        ("--tol", "-1", "tol"),
-        ("--window", "0", "window"),
+        ("--max-iter", "0", "--max-iter must be at least 1"),
+        ("--tol", "-1", "--tol must be a finite number >= 0"),
+        ("--window", "0", "--window must be at least 1"),
     ):
         _fails(tmp_path, capsys, [*base[1:], flag, value], fragment)
 
@@ -418,3 +418,88 @@ def test_progress_in_a_log(tmp_path):
     lines = [line for line in run.stderr.splitlines() if "QC iteration" in line]
     assert [line.split("QC iteration ")[1].split(":")[0] for line in lines] == ["0", "10", "20"]
     assert "folds 0" in lines[-1]
+
+
+# ----------------------------------------------------------------------------------------
+# options, --help, --version
+
+
+def test_help_and_version_load_no_dolfinx():
+    """`qcfem --help` and `--version` end before dolfinx, PETSc or meshio are imported.
+
+    (mpi4py is loaded by the dolfinx wheel's set-up in ``qcfem/__init__``.)"""
+    code = (
+        "import sys\n"
+        "from qcfem.cli import main\n"
+        "for argv in (['--help'], ['--version'], ['map', '--help']):\n"
+        "    try:\n"
+        "        main(argv)\n"
+        "    except SystemExit as exc:\n"
+        "        assert exc.code == 0, exc.code\n"
+        "heavy = ('dolfinx', 'petsc4py', 'ufl', 'basix', 'meshio')\n"
+        "loaded = sorted(m for m in heavy if m in sys.modules)\n"
+        "print('LOADED', loaded)\n"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    assert f"qcfem {qcfem.__version__}" in run.stdout
+    assert "LOADED []" in run.stdout
+
+
+@pytest.mark.parametrize(
+    ("options", "fragment"),
+    [
+        (["--method", "lsqc", "--max-iter", "10"], "--max-iter goes with --method teichmuller"),
+        (["--method", "lsqc", "--tol", "0", "--clip"], "--tol, --clip go with --method"),
+        (["--method", "lsqc", "--area-weighted"], "--area-weighted goes with"),
+        (["--max-iter", "0"], "--max-iter must be at least 1"),
+        (["--max-iter", "-3"], "--max-iter must be at least 1"),
+        (["--window", "0"], "--window must be at least 1"),
+        (["--tol", "-1"], "--tol must be a finite number >= 0"),
+        (["--tol", "nan"], "--tol must be a finite number >= 0"),
+        (["--constraint", "normal", "--eps", "-1"], "--eps must be a positive number"),
+        (["--constraint", "normal", "--eps", "0"], "--eps must be a positive number"),
+        (["--eps", "1e-3"], "--eps goes with --constraint normal"),
+        (["--constraint", "area", "--eps", "1e-3"], "--eps goes with --constraint normal"),
+        (["--angles", "a.npy", "--structure", "valence"], "--angles and --structure valence"),
+        (["--mu", "mu.npy", "--method", "teichmuller"], "--mu goes with --method lsqc"),
+    ],
+)
+def test_options_checked_before_any_work(tmp_path, capsys, options, fragment):
+    """Options that are out of range or do not apply: one line, status 2, before reading
+    anything (the source does not even exist), no progress bar or other output."""
+    out = tmp_path / "out.vtu"
+    status = main(["map", str(tmp_path / "missing.off"), "-o", str(out), *options])
+    captured = capsys.readouterr()
+    assert status == 2
+    assert captured.err.startswith("qcfem: error: ") and captured.err.count("\n") == 1
+    assert fragment in captured.err, captured.err
+    assert "missing.off" not in captured.err and captured.out == ""
+    assert not list(tmp_path.iterdir())
+
+
+def test_off_output_writes_a_sidecar(tmp_path, capsys):
+    """-o x.off cannot hold cell data: a warning, and x.npz with mu and the other arrays."""
+    points, cells = shapes.rectangle(6, 6, perturb=0.2, seed=0)
+    qcfem.write_surface(tmp_path / "src.vtu", points, cells)
+    qcfem.write_surface(tmp_path / "tgt.vtu", affine(points), cells)
+    out = tmp_path / "out.off"
+    args = ["map", str(tmp_path / "src.vtu"), "--target", str(tmp_path / "tgt.vtu")]
+    assert main([*args, "-o", str(out), "--method", "lsqc"]) == 0
+    err = capsys.readouterr().err
+    assert "OFF files hold no cell data" in err and "out.npz" in err
+    sidecar = np.load(tmp_path / "out.npz")
+    image = qcfem.read_surface(out).points
+    mu = qcfem.beltrami_coefficient(points, cells, image=image)
+    assert sidecar["mu"].dtype == np.complex128
+    assert np.allclose(sidecar["mu"], mu, atol=1e-12)
+    assert np.allclose(sidecar["mu_abs"], np.abs(mu), atol=1e-12)
+    assert np.allclose(sidecar["K"], (1 + np.abs(mu)) / (1 - np.abs(mu)), atol=1e-10)
+    assert np.array_equal(sidecar["source"], points)
+    assert np.allclose(sidecar["displacement"], image - points, atol=1e-12)
+    assert sidecar["stretch"].shape == (cells.shape[0], 3)
+    assert main([*args, "-o", str(tmp_path / "out.vtu"), "--method", "lsqc"]) == 0
+    assert "hold no cell data" not in capsys.readouterr().err
+    assert not (tmp_path / "out.vtu.npz").exists() and sorted(tmp_path.glob("*.npz")) == [
+        tmp_path / "out.npz"
+    ]
