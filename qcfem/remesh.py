@@ -9,11 +9,16 @@ shapes close to the ideal ones, with the distortion spread evenly.  Then:
   tangential moves leave a curved surface by a second-order amount.  Every
   interior vertex of the result is projected onto the input triangles
   (:func:`qcfem.projection.closest_points`) and folds are counted again;
+* *no folds*: folded cells of the projected result get their vertices back
+  from the input, ring by ring, until none is left (:func:`repair_folds`);
 * *never worse*: with ``structure="auto"`` the target angles are blended
   between the source's own angles and the ideal ones
   (:class:`qcfem.structure.BlendedStructure`), starting from the ideal:
   the first weight in :data:`AUTO_WEIGHTS` whose projected result is
-  fold-free and does not lower the smallest angle of the input is taken.
+  fold-free, does not lower the smallest angle of the input and improves the
+  smallest angle or the share of angles below 30 degrees is taken.  Each
+  weight starts from ``mu = 0`` (the paper) and, if that result folds, from
+  the input's own coefficient (``f_0`` is the identity, fold-free).
   Weight 0 is the native structure, whose result is the input itself, so
   the rule always ends.
 
@@ -91,6 +96,35 @@ def project_to_surface(
     out = image.copy()
     out[movable] = closest_points(image[movable], source, cells)[0]
     return out
+
+
+def repair_folds(
+    image: np.ndarray, source: np.ndarray, cells: np.ndarray, movable: np.ndarray
+) -> tuple[np.ndarray, int]:
+    """Undo the moves around folded cells until none is left.
+
+    The vertices of folded cells go back to their input positions (on the
+    input surface, and the input is fold-free); where that folds a neighbour,
+    its vertices follow, ring by ring.  Reverting every vertex gives the
+    input, so the loop ends.
+
+    Returns:
+        The repaired image and the number of vertices put back.
+    """
+    out = image.copy()
+    back = np.zeros(source.shape[0], dtype=bool)
+    while True:
+        bad = folds(source, out, cells)
+        if bad.size == 0:
+            return out, int(back.sum())
+        ring = np.zeros_like(back)
+        ring[cells[bad].ravel()] = True
+        ring &= movable & ~back
+        if not ring.any():  # only fixed vertices left: put back every movable one
+            out[movable] = source[movable]
+            return out, int(movable.sum())
+        out[ring] = source[ring]
+        back |= ring
 
 
 def _figures(surface: SurfaceMesh, image: np.ndarray) -> dict:
@@ -176,42 +210,70 @@ def remesh(
         base = {f"input_{k}": v for k, v in angle_statistics(src.points, src.cells).items()}
     base = comm.bcast(base, root=0)
     movable = None if comm.rank != 0 else src.used & ~src.boundary_vertices
+
+    def attempt(structure_w: ReferenceStructure, start: str) -> tuple[dict, list, np.ndarray]:
+        """One QC Iteration run and its projected, measured result."""
+        mu0 = None
+        if start == "input":  # the input's own coefficient: f_0 is the identity
+            mu0 = beltrami_coefficient(
+                s, image=src.points if comm.rank == 0 else None, structure=structure_w
+            )
+            if comm.rank == 0:
+                modulus = np.abs(mu0)
+                mu0 = np.where(modulus > MU_BOUND, mu0 * MU_BOUND / modulus, mu0)
+        result = teichmuller_map(
+            s,
+            mu0=mu0,
+            structure=structure_w,
+            constraint=constraint,
+            max_iter=max_iter,
+            tol=tol,
+            petsc_options=petsc_options,
+            callback=callback,
+        )
+        run = {k: result.report[k] for k in ("iterations", "stop_reason", "best_iteration")}
+        image, reverted = result.points, 0
+        if comm.rank == 0:
+            if project and constraint == "normal":
+                image = project_to_surface(image, src.points, src.cells, movable)
+            image, reverted = repair_folds(image, src.points, src.cells, movable)
+        figures = comm.bcast(_figures(s, image) if comm.rank == 0 else None, root=0)
+        run["vertices_put_back"] = comm.bcast(reverted, root=0)
+        return {"start": start, **run, **figures}, result.history, image
+
+    def acceptable(figures: dict) -> bool:
+        """Fold-free, smallest angle not lower, and better somewhere (not the input again)."""
+        low, share = figures["output_min_angle_deg"], figures["output_share_below_30_deg"]
+        low0, share0 = base["input_min_angle_deg"], base["input_share_below_30_deg"]
+        better = low > low0 * (1 + 1e-6) or share < share0 - 1e-9  # not round-off
+        return figures["folds"] == 0 and low >= low0 and better
+
     tried = []
     for weight in weights:
         used_structure = BlendedStructure(ideal, weight) if len(weights) > 1 else ideal
         if weight == 0.0:  # the native structure maps the input onto itself
             image = None if comm.rank != 0 else src.points.copy()
-            run, history = {"iterations": 0, "stop_reason": "native", "best_iteration": 0}, []
-        else:
-            # start from the input itself: its own coefficient makes f_0 the identity,
-            # fold-free, and the iteration keeps the result fold-free (backtracking, best)
-            start = beltrami_coefficient(
-                s, image=src.points if comm.rank == 0 else None, structure=used_structure
-            )
-            if comm.rank == 0:
-                modulus = np.abs(start)
-                start = np.where(modulus > MU_BOUND, start * MU_BOUND / modulus, start)
-            result = teichmuller_map(
-                s,
-                mu0=start,
-                structure=used_structure,
-                constraint=constraint,
-                max_iter=max_iter,
-                tol=tol,
-                petsc_options=petsc_options,
-                callback=callback,
-            )
-            run = {k: result.report[k] for k in ("iterations", "stop_reason", "best_iteration")}
-            history = result.history
-            image = result.points
-            if project and constraint == "normal" and comm.rank == 0:
-                image = project_to_surface(image, src.points, src.cells, movable)
-        figures = comm.bcast(_figures(s, image) if comm.rank == 0 else None, root=0)
-        tried.append({"weight": weight, **run, **figures})
-        ok = figures["folds"] == 0 and (
-            figures["output_min_angle_deg"] >= base["input_min_angle_deg"]
-        )
-        if ok or len(weights) == 1:
+            figures = comm.bcast(_figures(s, image) if comm.rank == 0 else None, root=0)
+            run = {"start": "input", "iterations": 0, "stop_reason": "native", "best_iteration": 0}
+            run["vertices_put_back"] = 0
+            history = []
+            tried.append({"weight": weight, **run, **figures})
+            break
+        # the paper's start (mu = 0) first; if its result folds, start from the input
+        # (fold-free, and the iteration keeps its best iterate fold-free)
+        candidates = []
+        for start in ("zero", "input"):
+            figures, history, image = attempt(used_structure, start)
+            tried.append({"weight": weight, **figures})
+            candidates.append((figures, history, image))
+            if figures["folds"] == 0:
+                break
+        good = [c for c in candidates if acceptable(c[0])]
+        pick = max(good or candidates, key=lambda c: (-c[0]["folds"], c[0]["output_min_angle_deg"]))
+        figures, history, image = pick
+        keys = ("start", "iterations", "stop_reason", "best_iteration", "vertices_put_back")
+        run = {k: figures[k] for k in keys}
+        if good or len(weights) == 1:
             break
     mu = beltrami_coefficient(s, image=image, structure=used_structure)
     report = None
