@@ -121,6 +121,35 @@ def _parser() -> argparse.ArgumentParser:
     )
     m.add_argument("--quiet", action="store_true", help="no progress bar or messages")
 
+    r = sub.add_parser(
+        "remesh",
+        help="better cells, same connectivity: a quasiconformal map of a surface onto itself",
+        description="Move the vertices of INPUT along its surface so that the cells approach "
+        "an ideal shape (paper Section 6.2); connectivity and boundary vertices are kept.",
+    )
+    r.add_argument("source", metavar="INPUT", help="triangle mesh (.off .obj .ply .stl .vtu ...)")
+    r.add_argument("-o", "--output", required=True, help="remeshed mesh (same vertices, cells)")
+    r.add_argument(
+        "--structure",
+        choices=["auto", "valence", "equiangular", "native"],
+        default="auto",
+        help="ideal cell shapes: 'auto' (default) blends paper Algorithm 5's valence angles "
+        "with the input's own until the smallest angle does not get worse",
+    )
+    r.add_argument("--angles", help=".npy (cells, 3) target angles in radians (overrides)")
+    r.add_argument("--constraint", choices=["normal", "area"], default="normal")
+    r.add_argument("--max-iter", type=int, default=200, help="QC Iteration limit (default 200)")
+    r.add_argument("--tol", type=float, default=5e-3, help="QC Iteration stop rule (see map)")
+    r.add_argument(
+        "--no-project",
+        action="store_true",
+        help="do not project the interior vertices onto the input surface",
+    )
+    r.add_argument("--report", help="write a JSON report")
+    r.add_argument("--picture", help="PNG of input and output coloured by |mu|")
+    r.add_argument("--histogram", help="PNG histogram of |mu|, input against output")
+    r.add_argument("--quiet", action="store_true", help="no progress or messages")
+
     i = sub.add_parser("info", help="validate a mesh and print its topology")
     i.add_argument("source")
 
@@ -487,6 +516,94 @@ def _pictures(args: argparse.Namespace, data, result, source_mu: np.ndarray | No
         plot.mu_histogram(args.histogram, series)
 
 
+def _cmd_remesh(args: argparse.Namespace, comm: MPI.Comm) -> None:
+    from qcfem.io import read_surface, write_surface
+    from qcfem.mesh import create_surface_mesh, run_on_root
+    from qcfem.remesh import remesh
+    from qcfem.structure import AngleStructure
+
+    if args.max_iter < 1:
+        raise InputError(f"--max-iter must be at least 1, got {args.max_iter}")
+    if not (args.tol >= 0 and np.isfinite(args.tol)):
+        raise InputError(f"--tol must be a finite number >= 0, got {args.tol}")
+    run_on_root(comm, _check_outputs, args)
+
+    def read() -> dict:
+        data = read_surface(args.source)
+        angles = _load_npy(args.angles, "--angles") if args.angles else None
+        return {"data": data, "angles": angles}
+
+    inputs = run_on_root(comm, read) or {}
+    data = inputs.get("data")
+    surface = create_surface_mesh(
+        data.points if data else None,
+        data.cells if data else None,
+        comm,
+        name=os.path.basename(args.source),
+    )
+    structure = args.structure
+    if args.angles:
+        structure = AngleStructure(inputs.get("angles"), name="angles")
+    progress = _Progress(args.max_iter, enabled=comm.rank == 0 and not args.quiet)
+    try:
+        result = remesh(
+            surface,
+            structure=structure,
+            constraint=args.constraint,
+            max_iter=args.max_iter,
+            tol=args.tol,
+            project=not args.no_project,
+            callback=progress,
+        )
+    finally:
+        progress.close()
+    report = dict(result.report, source=args.source, output=args.output)
+
+    def write() -> None:
+        write_surface(
+            args.output,
+            result.points,
+            data.cells,
+            cell_data={"mu_abs": np.abs(result.mu)},
+            point_data={"source": data.points, "displacement": result.points - data.points},
+        )
+        if args.report:
+            _write_json(args.report, report)
+        if args.picture or args.histogram:
+            from qcfem import plot
+
+            name = os.path.basename(args.output)
+            source_name = os.path.basename(args.source)
+            if args.picture:
+                plot.render_surfaces(
+                    args.picture,
+                    [
+                        (data.points, data.cells, np.abs(result.input_mu), source_name),
+                        (result.points, data.cells, np.abs(result.mu), name),
+                    ],
+                )
+            if args.histogram:
+                plot.mu_histogram(
+                    args.histogram, [(result.input_mu, source_name), (result.mu, name)]
+                )
+
+    run_on_root(comm, write)
+    log.info(
+        "remesh of %s (%s): min angle %.2f -> %.2f deg, below 30 deg %.1f%% -> %.1f%%, "
+        "%d folds, deviation %.2e, %.1f s -> %s",
+        args.source,
+        report["structure"],
+        report["input_min_angle_deg"],
+        report["output_min_angle_deg"],
+        100 * report["input_share_below_30_deg"],
+        100 * report["output_share_below_30_deg"],
+        report["folds"],
+        max(report["deviation_output_to_input"], report["deviation_input_to_output"]),
+        report["seconds"],
+        args.output,
+    )
+
+
 def _cmd_info(args: argparse.Namespace, comm: MPI.Comm) -> None:
     from qcfem.io import read_surface
     from qcfem.mesh import run_on_root
@@ -548,7 +665,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "map":
             check_options(args)
-        {"map": _cmd_map, "info": _cmd_info, "example": _cmd_example}[args.command](args, comm)
+        commands = {
+            "map": _cmd_map,
+            "remesh": _cmd_remesh,
+            "info": _cmd_info,
+            "example": _cmd_example,
+        }
+        commands[args.command](args, comm)
     except QcfemError as exc:
         if comm.rank == 0:
             print(f"qcfem: error: {exc}", file=sys.stderr)

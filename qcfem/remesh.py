@@ -69,12 +69,15 @@ class RemeshResult:
             to the reference structure used (rank 0).
         report: Figures of the input and the result (every rank), see
             :func:`remesh`.
+        input_mu: ``(m,)`` Beltrami coefficient of the input itself relative to
+            the same structure (rank 0): how far its cells are from the ideal.
         history: Per-iteration records of the accepted run.
     """
 
     points: np.ndarray | None
     mu: np.ndarray | None
     report: dict
+    input_mu: np.ndarray | None = None
     history: list[IterationRecord] = field(default_factory=list)
 
 
@@ -194,7 +197,9 @@ def remesh(
         input's size, :func:`qcfem.metrics.extent`), ``structure`` (the one
         used), ``weight`` (its blend weight), ``tried`` (every weight tried
         with its figures), ``iterations``, ``stop_reason``,
-        ``best_iteration`` and ``seconds``.
+        ``best_iteration``, ``vertices_put_back`` (by :func:`repair_folds`),
+        ``input_mu_abs_*`` (the input's own ``|mu|`` against the structure)
+        and ``seconds``.
     """
     t0 = time.perf_counter()
     if constraint not in ("normal", "area"):
@@ -276,6 +281,9 @@ def remesh(
         if good or len(weights) == 1:
             break
     mu = beltrami_coefficient(s, image=image, structure=used_structure)
+    input_mu = beltrami_coefficient(
+        s, image=src.points if comm.rank == 0 else None, structure=used_structure
+    )
     report = None
     if comm.rank == 0:
         report = {
@@ -287,10 +295,11 @@ def remesh(
             **base,
             **figures,
             **mu_statistics(mu),
+            **{f"input_{k}": v for k, v in mu_statistics(input_mu).items()},
             **run,
             "tried": tried,
             "processes": comm.size,
         }
     report = comm.bcast(report, root=0)
     report["seconds"] = time.perf_counter() - t0
-    return RemeshResult(image, mu, report, history)
+    return RemeshResult(image, mu, report, input_mu, history)
