@@ -216,9 +216,7 @@ class LSQCProblem:
         mesh = surface.mesh
         comm = surface.comm
 
-        checked = run_on_root(comm, _dirichlet_arrays, surface, fixed, target)
-        fixed, target = checked if comm.rank == 0 else (None, None)
-        num_fixed = comm.bcast(int(fixed.sum()) if comm.rank == 0 else None, root=0)
+        fixed, target, num_fixed = self._boundary_input(fixed, target)
         self.pinned = False
         if num_fixed == 0:
             if constraint == "none":
@@ -319,11 +317,41 @@ class LSQCProblem:
         self.timings.setup = time.perf_counter() - t0
 
     # -- set-up helpers ------------------------------------------------------------------
+    def _boundary_input(
+        self, fixed: np.ndarray | None, target: np.ndarray | None
+    ) -> tuple[np.ndarray | None, np.ndarray | None, int]:
+        """Checked input-ordered ``fixed`` and ``target`` (rank 0), and the number of
+        prescribed coordinates (every rank).
+
+        A hook: :class:`qcfem.fenicsx` overrides it and :meth:`_local_boundary` to
+        take distributed boundary data instead of rank-0 arrays.
+        """
+        comm = self.surface.comm
+        checked = run_on_root(comm, _dirichlet_arrays, self.surface, fixed, target)
+        fixed, target = checked if comm.rank == 0 else (None, None)
+        num_fixed = comm.bcast(int(fixed.sum()) if comm.rank == 0 else None, root=0)
+        return fixed, target, num_fixed
+
+    def _local_boundary(
+        self, fixed: np.ndarray | None, target: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(num_local_dofs, 3)`` prescribed coordinates (bool) and their values, per
+        local block dof of ``V``, from the rank-0 arrays of :meth:`_boundary_input`."""
+        local_fixed = self.surface.local_vertex_values(self.V, fixed)
+        return local_fixed, self._local_values(fixed, target)
+
+    def _local_values(self, fixed: np.ndarray | None, target: np.ndarray | None) -> np.ndarray:
+        """``target`` where prescribed, else the source (rank 0), for the local dofs."""
+        values = None
+        if self.surface.comm.rank == 0:
+            values = np.where(fixed, target, self.surface.source.points)
+        return self.surface.local_vertex_values(self.V, values)
+
     def _create_bcs(
         self, fixed: np.ndarray | None, target: np.ndarray | None
     ) -> list[dolfinx.fem.DirichletBC]:
         """One Dirichlet condition per coordinate of the map ``f``."""
-        local_fixed = self.surface.local_vertex_values(self.V, fixed)
+        local_fixed, local = self._local_boundary(fixed, target)
         bcs, gs = [], []
         for i in range(3):
             Vi, parent = self.V.sub(i).collapse()
@@ -335,15 +363,15 @@ class LSQCProblem:
             bcs.append(dolfinx.fem.dirichletbc(g, [parent[sel], sel], self.V.sub(i)))
             gs.append((g, blocks))
         self._bc_values = gs
-        self._set_bc_values(fixed, target)
+        self._set_local_bc_values(local)
         return bcs
 
     def _set_bc_values(self, fixed: np.ndarray | None, target: np.ndarray | None) -> None:
         """Boundary values: ``target`` where prescribed (rank 0 arrays, checked)."""
-        values = None
-        if self.surface.comm.rank == 0:
-            values = np.where(fixed, target, self.surface.source.points)
-        local = self.surface.local_vertex_values(self.V, values)
+        self._set_local_bc_values(self._local_values(fixed, target))
+
+    def _set_local_bc_values(self, local: np.ndarray) -> None:
+        """Boundary values from ``(num_local_dofs, 3)`` values per local block dof."""
         for i, (g, blocks) in enumerate(self._bc_values):
             g.x.array[:] = local[blocks, i]
 

@@ -1,0 +1,115 @@
+"""A distributed dolfinx mesh in, dolfinx Functions out (qcfem.fenicsx), serially.
+
+The same comparison runs under ``mpiexec`` in ``tests/parallel/test_parallel_fenicsx.py``.
+"""
+
+import dolfinx.fem
+import dolfinx.mesh
+import numpy as np
+import pytest
+from fenicsx_cases import compare_with_numpy_path, lifted
+from mpi4py import MPI
+
+import qcfem
+from qcfem import fenicsx, gmsh_shapes, shapes
+from qcfem.mesh import _coordinate_element
+
+
+@pytest.fixture(scope="module")
+def cylinder():
+    return gmsh_shapes.dolfinx_mesh("cylinder", 0.25, MPI.COMM_WORLD)
+
+
+def test_equals_the_numpy_path():
+    """gmsh cylinder, lifted top: the Functions equal the numpy API's arrays."""
+    diff = compare_with_numpy_path()
+    assert diff["iterations"] == (6, 6) and diff["stop"] == ("max_iter", "max_iter")
+    for key in ("map", "mu_abs", "mu", "K"):
+        assert diff[key] < 1e-10, (key, diff[key])
+
+
+def test_functions_and_names(cylinder):
+    """The Functions live on the user's mesh, with their names, spaces and relations."""
+    r = fenicsx.teichmuller_map_functions(cylinder, boundary=lifted, max_iter=4, tol=0)
+    for name in ("map", "displacement", "mu", "mu_abs", "K", "stretch"):
+        u = getattr(r, name)
+        assert u.name == name and u.function_space.mesh is cylinder
+    assert r.map.function_space.element.basix_element.degree == 1
+    assert r.mu.x.array.size == 2 * r.mu_abs.x.array.size
+    mu = r.mu.x.array.reshape(-1, 2)
+    assert np.allclose(r.mu_abs.x.array, np.hypot(mu[:, 0], mu[:, 1]), atol=1e-14)
+    a = r.mu_abs.x.array
+    assert np.allclose(r.K.x.array, (1 + a) / (1 - a))
+    x = r.problem.x.x.array
+    assert np.allclose(r.displacement.x.array, r.map.x.array - x)
+    assert len(r.history) == 4 and r.stop_reason == "max_iter"
+    # LSQC with the returned iterate's coefficient gives the map back
+    again = fenicsx.lsqc_map_functions(cylinder, boundary=lifted, mu=r.problem.mu)
+    assert np.abs(again.map.x.array - r.map.x.array).max() < 1e-9
+
+
+def test_identity_and_boundary_function(cylinder):
+    """No boundary data: the identity (|mu| = 0, K = 1); a Function works as a callable."""
+    r = fenicsx.lsqc_map_functions(cylinder)
+    assert np.abs(r.displacement.x.array).max() < 1e-12
+    assert np.abs(r.mu_abs.x.array).max() < 1e-12 and np.allclose(r.K.x.array, 1)
+    g = dolfinx.fem.Function(dolfinx.fem.functionspace(cylinder, ("Lagrange", 1, (3,))))
+    g.interpolate(lifted)
+    by_function = fenicsx.lsqc_map_functions(cylinder, boundary=g)
+    by_callable = fenicsx.lsqc_map_functions(cylinder, boundary=lifted)
+    assert np.abs(by_function.map.x.array - by_callable.map.x.array).max() < 1e-12
+
+
+def test_fixed_marker(cylinder):
+    """``fixed`` marks prescribed vertices: fixing only the bottom circle and one top
+    vertex's z keeps the bottom and moves nothing else by force."""
+    bottom = fenicsx.lsqc_map_functions(
+        cylinder, boundary=lifted, fixed=lambda x: np.isclose(x[2], 0.0), constraint="normal"
+    )
+    x = bottom.problem.x.x.array.reshape(-1, 3)
+    low = np.isclose(x[:, 2], 0.0)
+    assert np.abs(bottom.map.x.array.reshape(-1, 3)[low] - x[low]).max() < 1e-12
+    with pytest.raises(qcfem.InputError, match=r"shape \(N,\) or \(3, N\)"):
+        fenicsx.lsqc_map_functions(cylinder, fixed=lambda x: np.zeros((2, x.shape[1]), bool))
+
+
+def test_closed_surface_with_normal_constraint():
+    """A gmsh sphere (closed): nothing prescribed, so a constraint is needed."""
+    sphere = gmsh_shapes.dolfinx_mesh("sphere", 0.3, MPI.COMM_WORLD)
+    surface = fenicsx.surface_from_mesh(sphere)
+    assert surface.is_closed and surface.boundary_edges.size == 0
+    with pytest.raises(qcfem.InputError, match="choose a constraint"):
+        fenicsx.lsqc_map_functions(surface)
+    r = fenicsx.lsqc_map_functions(surface, constraint="normal")
+    assert np.abs(r.mu_abs.x.array).max() < 1e-6
+
+
+def test_meshes_qcfem_cannot_use():
+    """Planar (gdim 2), unghosted (in parallel) and inconsistently oriented meshes: one
+    clear InputError on every rank."""
+    comm = MPI.COMM_WORLD
+    plain = dolfinx.mesh.create_unit_square(comm, 4, 4)
+    with pytest.raises(qcfem.InputError, match="geometric dimension 3"):
+        fenicsx.surface_from_mesh(plain)
+    points, cells = shapes.rectangle(4, 4)
+    if comm.size == 1:  # serially nothing is shared, so no ghosts are needed
+        assert not fenicsx.surface_from_mesh(_mesh(points, cells, "none")).is_closed
+    else:
+        with pytest.raises(qcfem.InputError, match="not ghosted across shared edges"):
+            fenicsx.surface_from_mesh(_mesh(points, cells, "none"))
+    flipped = cells.copy()
+    flipped[0] = flipped[0, ::-1]
+    with pytest.raises(qcfem.InputError, match="not consistently oriented"):
+        fenicsx.surface_from_mesh(_mesh(points, flipped, "shared_facet"))
+
+
+def _mesh(points: np.ndarray, cells: np.ndarray, ghost_mode: str) -> dolfinx.mesh.Mesh:
+    """A dolfinx mesh of rank-0 arrays with the given ghost mode."""
+    rank0 = MPI.COMM_WORLD.rank == 0
+    return dolfinx.mesh.create_mesh(
+        MPI.COMM_WORLD,
+        cells if rank0 else np.zeros((0, 3), np.int64),
+        _coordinate_element("triangle"),
+        points if rank0 else np.zeros((0, 3)),
+        dolfinx.mesh.create_cell_partitioner(getattr(dolfinx.mesh.GhostMode, ghost_mode), 2),
+    )
