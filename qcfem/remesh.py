@@ -101,33 +101,57 @@ def project_to_surface(
     return out
 
 
-def repair_folds(
-    image: np.ndarray, source: np.ndarray, cells: np.ndarray, movable: np.ndarray
-) -> tuple[np.ndarray, int]:
-    """Undo the moves around folded cells until none is left.
+def _neighbour_mean(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Mean position of each vertex's edge neighbours (each edge counted per cell)."""
+    a = cells.ravel()
+    b = np.roll(cells, -1, axis=1).ravel()
+    rows, cols = np.concatenate([a, b]), np.concatenate([b, a])
+    total = np.zeros_like(points)
+    np.add.at(total, rows, points[cols])
+    count = np.bincount(rows, minlength=points.shape[0])[:, None]
+    return np.divide(total, count, out=points.copy(), where=count > 0)
 
-    The vertices of folded cells go back to their input positions (on the
-    input surface, and the input is fold-free); where that folds a neighbour,
-    its vertices follow, ring by ring.  Reverting every vertex gives the
-    input, so the loop ends.
+
+def repair_folds(
+    image: np.ndarray,
+    source: np.ndarray,
+    cells: np.ndarray,
+    movable: np.ndarray,
+    relax: int = 3,
+) -> tuple[np.ndarray, int]:
+    """Remove the folds of a remeshed image, locally.
+
+    Around the folded cells (their vertices, growing by one ring each pass),
+    first ``relax`` passes move the vertices to the mean of their neighbours,
+    projected onto the source surface (a local Laplacian relaxation, which
+    usually untangles a fold and keeps the cells good); what is still folded
+    then gets its input positions back, ring by ring.  The input is
+    fold-free, so the loop ends.
 
     Returns:
-        The repaired image and the number of vertices put back.
+        The repaired image and the number of vertices moved by the repair.
     """
     out = image.copy()
-    back = np.zeros(source.shape[0], dtype=bool)
-    while True:
+    touched = np.zeros(source.shape[0], dtype=bool)
+    region = np.zeros_like(touched)
+    for attempt in range(relax + source.shape[0]):
         bad = folds(source, out, cells)
         if bad.size == 0:
-            return out, int(back.sum())
-        ring = np.zeros_like(back)
-        ring[cells[bad].ravel()] = True
-        ring &= movable & ~back
-        if not ring.any():  # only fixed vertices left: put back every movable one
-            out[movable] = source[movable]
-            return out, int(movable.sum())
-        out[ring] = source[ring]
-        back |= ring
+            return out, int(touched.sum())
+        grow = np.zeros_like(touched)
+        grow[cells[bad].ravel()] = True
+        grow[cells[np.any(grow[cells], axis=1)].ravel()] = True  # and their neighbours
+        region |= grow & movable
+        if not region.any():
+            break
+        if attempt < relax:
+            target = _neighbour_mean(out, cells)[region]
+            out[region] = closest_points(target, source, cells)[0]
+        else:
+            out[region] = source[region]
+        touched |= region
+    out[movable] = source[movable]
+    return out, int(movable.sum())
 
 
 def _figures(surface: SurfaceMesh, image: np.ndarray) -> dict:

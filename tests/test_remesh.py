@@ -1,0 +1,138 @@
+"""Quasiconformal remeshing (paper Section 6.2): ``qcfem.remesh`` and ``qcfem remesh``.
+
+Two generated meshes of the kinds users bring: an irregular genus-1 surface
+(a torus with jittered vertices, pushed back onto the exact torus) and a
+marching-cubes isosurface full of slivers (pyvista's contour of an implicit
+torus; min angle 0.04 deg, 10% of the angles below 30 deg).  The remesher
+must return no folds, a smallest angle not below the input's and far fewer
+angles below 30 degrees, with every vertex on the input surface and the
+input within 0.5% of the output (measured: 0.46% and 0.48%, the chords of
+these coarse meshes).
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+import qcfem
+from qcfem import metrics, shapes
+from qcfem.cli import main
+from qcfem.remesh import angle_statistics, remesh, repair_folds
+
+
+def jittered_torus(seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Torus (R = 1, r = 0.4) with its grid jittered along the surface."""
+    n, m = 56, 22
+    points, cells = shapes.torus(n, m, major=1.0, minor=0.4)
+    rng = np.random.default_rng(seed)
+    u = np.arctan2(points[:, 1], points[:, 0]) + 0.35 * (2 * np.pi / n) * rng.uniform(
+        -1, 1, len(points)
+    )
+    rho = np.hypot(points[:, 0], points[:, 1]) - 1.0
+    v = np.arctan2(points[:, 2], rho) + 0.35 * (2 * np.pi / m) * rng.uniform(-1, 1, len(points))
+    out = np.column_stack(
+        [(1 + 0.4 * np.cos(v)) * np.cos(u), (1 + 0.4 * np.cos(v)) * np.sin(u), 0.4 * np.sin(v)]
+    )
+    return out, cells
+
+
+def sliver_torus() -> tuple[np.ndarray, np.ndarray]:
+    """Marching-cubes isosurface of a torus: the slivers of a contouring."""
+    pv = pytest.importorskip("pyvista")
+    grid = pv.ImageData(dimensions=(24, 24, 24), spacing=(0.1,) * 3, origin=(-1.15,) * 3)
+    x, y, z = grid.points.T
+    grid["v"] = (np.sqrt(x**2 + y**2) - 0.7) ** 2 + z**2 - 0.35**2
+    surf = grid.contour([0.0], scalars="v").triangulate().clean()
+    return np.asarray(surf.points, dtype=np.float64), surf.faces.reshape(-1, 4)[:, 1:].copy()
+
+
+@pytest.mark.parametrize("make", [jittered_torus, sliver_torus], ids=["jittered", "slivers"])
+def test_remesh_improves_without_folds_and_stays_on_the_surface(make):
+    points, cells = make()
+    before = angle_statistics(points, cells)
+    result = remesh(points, cells)
+    report = result.report
+    after = angle_statistics(result.points, cells)
+    print(
+        f"\n{make.__name__}: {report['structure']} min angle {before['min_angle_deg']:.2f} -> "
+        f"{after['min_angle_deg']:.2f}, below 30 {before['share_below_30_deg']:.3f} -> "
+        f"{after['share_below_30_deg']:.3f}, deviation {report['deviation_output_to_input']:.1e}"
+        f" / {report['deviation_input_to_output']:.1e}, |mu| {report['mu_abs_mean']:.3f}/"
+        f"{report['mu_abs_max']:.3f}, {report['seconds']:.1f} s"
+    )
+    assert metrics.folds(points, result.points, cells).size == 0 == report["folds"]
+    assert after["min_angle_deg"] > 5 * before["min_angle_deg"]  # 3.1 -> 31, 0.04 -> 27
+    assert after["share_below_30_deg"] < 0.05 * before["share_below_30_deg"]
+    size = metrics.extent(points)
+    assert metrics.distance_to_surface(result.points, points, cells).max() < 1e-9 * size
+    assert metrics.distance_to_surface(points, result.points, cells).max() < 5e-3 * size
+    assert report["output_min_angle_deg"] == pytest.approx(after["min_angle_deg"])
+    assert np.abs(result.mu).max() < 1
+
+
+def test_repair_folds_puts_back_only_what_is_needed():
+    """One folded cell: its vertices (and only as many rings as needed) go back."""
+    points, cells = shapes.rectangle(20, 20, perturb=0.2, seed=2)
+    boundary = qcfem.create_surface_mesh(points, cells).boundary_vertices
+    image = points.copy()
+    image[~boundary] += 0.02  # a harmless shift ...
+    v = np.flatnonzero(~boundary)[150]
+    image[v] += [0.15, 0.15, 0.0]  # ... and one vertex pushed across its neighbours
+    assert metrics.folds(points, image, cells).size > 0
+    repaired, back = repair_folds(image, points, cells, ~boundary)
+    assert metrics.folds(points, repaired, cells).size == 0
+    assert 1 <= back < 0.15 * (~boundary).sum()  # a neighbourhood, not the mesh
+    moved = np.any(repaired != points, axis=1)
+    assert moved.sum() > 0.5 * (~boundary).sum()  # the harmless shift stays
+
+
+def test_remesh_cli_report_and_pictures(tmp_path):
+    points, cells = jittered_torus(seed=3)
+    qcfem.write_surface(tmp_path / "in.vtu", points, cells)
+    args = ["remesh", str(tmp_path / "in.vtu"), "-o", str(tmp_path / "out.vtu"), "--quiet"]
+    args += ["--report", str(tmp_path / "r.json"), "--picture", str(tmp_path / "p.png")]
+    args += ["--histogram", str(tmp_path / "h.png")]
+    assert main(args) == 0
+    report = json.loads((tmp_path / "r.json").read_text())
+    for key in (
+        "input_min_angle_deg",
+        "output_min_angle_deg",
+        "input_share_below_30_deg",
+        "output_share_below_30_deg",
+        "output_angle_std_deg",
+        "deviation_output_to_input",
+        "deviation_input_to_output",
+        "folds",
+        "structure",
+        "weight",
+        "stop_reason",
+        "best_iteration",
+        "mu_abs_mean",
+        "mu_abs_max",
+        "input_mu_abs_max",
+        "tried",
+    ):
+        assert key in report, key
+    out = qcfem.read_surface(tmp_path / "out.vtu")
+    assert np.array_equal(out.cells, cells)
+    assert report["output_share_below_30_deg"] < report["input_share_below_30_deg"]
+    assert report["output_min_angle_deg"] >= report["input_min_angle_deg"]
+    image = pytest.importorskip("matplotlib.image")
+    for name in ("p.png", "h.png"):
+        pixels = image.imread(tmp_path / name)
+        assert pixels.std() > 0.05  # not blank
+    assert (
+        main(
+            [
+                "remesh",
+                str(tmp_path / "in.vtu"),
+                "-o",
+                str(tmp_path / "x.vtu"),
+                "--max-iter",
+                "0",
+                "--quiet",
+            ]
+        )
+        == 2
+    )
