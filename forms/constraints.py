@@ -34,7 +34,7 @@ def normal_regularisation(
     """``-eps int rho psi dS``: the stabilised regularisation of the multiplier.
 
     The sign makes the saddle point system ``[[K, B^T], [B, -eps M]]`` (see
-    ``discrete-formulation.md``, "Constraints"; the paper's printed ``+eps``
+    ``docs/conventions.md``, "Constraints and eps"; the paper's printed ``+eps``
     gives an indefinite penalty).
     """
     return -eps * rho * psi * dx

@@ -1,6 +1,6 @@
 """The quasiconformal distortion QC_mu and the Beltrami coefficient in UFL.
 
-Conventions are those of ``../shared/design/discrete-formulation.md``:
+Conventions are those of the documentation's conventions page (``docs/conventions.md``):
 
 * each cell carries a reference shape (its conformal structure) through the
   DG0 tensor ``kinv``, the inverse of the affine map ``K`` from the dolfinx

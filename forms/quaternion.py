@@ -3,9 +3,8 @@
 A quaternion is a pair ``(s, v)`` of a scalar UFL expression ``s`` and a
 3-vector UFL expression ``v``; a vector of R^3 is ``(0, v)``.  The product is
 ``(a, u)(b, w) = (ab - u.w, a w + b u + u x w)``
-(``../shared/design/discrete-formulation.md``, "Quaternions without a
-quaternion library").  No quaternion type is needed: everything is ordinary
-UFL algebra.
+(``docs/conventions.md``, "Quaternions and the formulas in UFL").  No
+quaternion type is needed: everything is ordinary UFL algebra.
 """
 
 import ufl

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Create .venv/ in the repository root with qcfem and the dolfinx wheel installed.
 #
-#   bash tools/setup-venv.sh            # qcfem[dolfinx,plot,test]
+#   bash tools/setup-venv.sh            # qcfem[dolfinx,plot,test,docs]
 #   QCFEM_EXTRAS=dolfinx bash tools/setup-venv.sh
 #
 # dolfinx-solver-real needs Python >= 3.12.  The first of these that runs is used:
@@ -10,7 +10,7 @@
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 venv="$root/.venv"
-extras=${QCFEM_EXTRAS:-dolfinx,plot,test}
+extras=${QCFEM_EXTRAS:-dolfinx,plot,test,docs}
 
 ok() {  # ok PYTHON: true when PYTHON runs and is >= 3.12
   "$@" -c 'import sys; sys.exit(0 if sys.version_info >= (3, 12) else 1)' >/dev/null 2>&1
