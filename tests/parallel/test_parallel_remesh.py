@@ -1,0 +1,31 @@
+"""``qcfem.remesh`` under MPI takes the serial decisions and gives the serial mesh."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from qcfem.remesh import remesh
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from test_remesh import jittered_torus  # noqa: E402
+
+pytestmark = pytest.mark.parallel
+WORLD = MPI.COMM_WORLD
+
+
+def test_remesh_equals_serial():
+    points, cells = jittered_torus(seed=4)
+    par = remesh(points, cells, comm=WORLD)
+    ser = remesh(points, cells, comm=MPI.COMM_SELF)
+    for key in ("structure", "weight", "iterations", "stop_reason", "best_iteration", "folds"):
+        assert par.report[key] == ser.report[key], key
+    assert par.report["processes"] == WORLD.size
+    if WORLD.rank == 0:
+        err = np.abs(par.points - ser.points).max() / np.abs(ser.points).max()
+        assert err < 1e-8
+        assert par.report["output_min_angle_deg"] == pytest.approx(
+            ser.report["output_min_angle_deg"], rel=1e-8
+        )
