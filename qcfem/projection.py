@@ -58,8 +58,17 @@ def closest_point_on_triangles(
     return out
 
 
+def centroid_tree(surf_points: np.ndarray, triangles: np.ndarray) -> cKDTree:
+    """The k-d tree of the triangle centroids, for repeated :func:`closest_points`."""
+    return cKDTree(surf_points[triangles].mean(axis=1))
+
+
 def closest_points(
-    points: np.ndarray, surf_points: np.ndarray, triangles: np.ndarray, k: int = 24
+    points: np.ndarray,
+    surf_points: np.ndarray,
+    triangles: np.ndarray,
+    k: int = 24,
+    tree: cKDTree | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Closest points on a triangle surface and their distances.
 
@@ -68,13 +77,14 @@ def closest_points(
         surf_points: ``(v, 3)`` surface vertices.
         triangles: ``(m, 3)`` surface triangles.
         k: Candidate triangles per point (those with the nearest centroids).
+        tree: :func:`centroid_tree` of the surface, when projecting repeatedly.
 
     Returns:
         ``(n, 3)`` closest points and ``(n,)`` distances.
     """
-    centroids = surf_points[triangles].mean(axis=1)
+    tree = centroid_tree(surf_points, triangles) if tree is None else tree
     k = min(k, triangles.shape[0])
-    _, near = cKDTree(centroids).query(points, k=k)
+    _, near = tree.query(points, k=k)
     near = near.reshape(points.shape[0], k)
     t = triangles[near.ravel()]
     rep = np.repeat(points, k, axis=0)

@@ -1,0 +1,167 @@
+"""``qcfem remesh`` against the tangential smoother users would otherwise run.
+
+For every triangle mesh of ``../shared/meshes`` (or ``--meshes``), in one
+process: :func:`qcfem.remesh.remesh` with its defaults, and the reference,
+:func:`tangential_smoothing`: each interior vertex moves half-way to the
+centroid of its neighbours within its tangent plane (the plane of its
+area-weighted vertex normal), then every vertex is projected back onto the
+input triangles; sweeps ``1, 2, 4, ..., 256``, keeping the best sweep count
+(largest min angle, then smallest share of angles below 30 degrees) among
+those that are fold-free and whose input lies within 0.5% of the output.
+
+Reported per mesh and method: min angle, share of angles below 30 degrees,
+angle std, folds, deviation both ways over the input's size
+(:func:`qcfem.metrics.extent`), seconds; for qcfem also the structure used,
+iterations, stop reason and ``|mu|`` mean/max; and peak memory of the run.
+Results in ``benchmarks/results/remesh.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+from pathlib import Path
+
+import common
+import numpy as np
+
+import qcfem
+from qcfem import metrics
+from qcfem.mesh import create_surface_mesh
+from qcfem.projection import centroid_tree, closest_points
+from qcfem.remesh import angle_statistics, remesh
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "meshes"
+
+
+def vertex_normals(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals."""
+    n = np.cross(
+        points[cells[:, 1]] - points[cells[:, 0]], points[cells[:, 2]] - points[cells[:, 0]]
+    )
+    out = np.zeros_like(points)
+    for i in range(3):
+        np.add.at(out, cells[:, i], n)
+    norm = np.linalg.norm(out, axis=1, keepdims=True)
+    return np.divide(out, norm, out=np.zeros_like(out), where=norm > 0)
+
+
+def neighbour_centroids(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Mean of the edge neighbours of every vertex."""
+    a = cells.ravel()
+    b = np.roll(cells, -1, axis=1).ravel()
+    rows, cols = np.concatenate([a, b]), np.concatenate([b, a])
+    total = np.zeros_like(points)
+    np.add.at(total, rows, points[cols])
+    count = np.bincount(rows, minlength=len(points))[:, None]
+    return np.divide(total, count, out=points.copy(), where=count > 0)
+
+
+def tangential_smoothing(
+    points: np.ndarray,
+    cells: np.ndarray,
+    movable: np.ndarray,
+    sweeps: int,
+    reference: np.ndarray | None = None,
+) -> np.ndarray:
+    """``sweeps`` tangential Laplacian sweeps (half-way), projected onto the input.
+
+    ``reference`` is the input surface (default ``points`` themselves).
+    """
+    reference = points if reference is None else reference
+    x = points.copy()
+    tree = centroid_tree(reference, cells)
+    for _ in range(sweeps):
+        d = 0.5 * (neighbour_centroids(x, cells) - x)
+        nrm = vertex_normals(x, cells)
+        d -= np.einsum("ij,ij->i", d, nrm)[:, None] * nrm
+        x[movable] += d[movable]
+        x[movable] = closest_points(x[movable], reference, cells, tree=tree)[0]
+    return x
+
+
+def figures(source: np.ndarray, image: np.ndarray, cells: np.ndarray) -> dict:
+    size = metrics.extent(source)
+    return {
+        **angle_statistics(image, cells),
+        "folds": int(metrics.folds(source, image, cells).size),
+        "deviation_output_to_input": float(
+            metrics.distance_to_surface(image, source, cells).max() / size
+        ),
+        "deviation_input_to_output": float(
+            metrics.distance_to_surface(source, image, cells).max() / size
+        ),
+    }
+
+
+def best_smoothing(points: np.ndarray, cells: np.ndarray, movable: np.ndarray) -> dict:
+    """The best admissible sweep count of the tangential smoother."""
+    t0 = time.perf_counter()
+    best = None
+    image, done = points.copy(), 0
+    for sweeps in (1, 2, 4, 8, 16, 32, 64, 128, 256):  # continue from the previous count
+        image = tangential_smoothing(image, cells, movable, sweeps - done, reference=points)
+        done = sweeps
+        f = figures(points, image, cells)
+        ok = f["folds"] == 0 and f["deviation_input_to_output"] <= 5e-3
+        key = (f["min_angle_deg"], -f["share_below_30_deg"])
+        if ok and (best is None or key > best[0]):
+            best = (key, {"sweeps": sweeps, **f})
+    out = best[1] if best else {"sweeps": 0, **figures(points, points, cells)}
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--meshes", nargs="+", type=Path, default=None)
+    p.add_argument("--out", type=Path, default=common.RESULTS / "remesh.json")
+    args = p.parse_args()
+    files = args.meshes or sorted(
+        f for f in SHARED.glob("*") if f.suffix in (".off", ".obj") and "quads" not in f.name
+    )
+    common.warm_up()
+    rows = []
+    for path in files:
+        data = qcfem.read_surface(path)
+        if data.cells.shape[1] != 3:
+            continue
+        surface = create_surface_mesh(data.points, data.cells)
+        src = surface.source
+        movable = src.used & ~src.boundary_vertices
+        row = {"mesh": path.name, "cells": int(src.cells.shape[0])}
+        row["input"] = figures(src.points, src.points, src.cells)
+        t0 = time.perf_counter()
+        result = remesh(surface)
+        q = result.report
+        row["qcfem"] = {
+            **figures(src.points, result.points, src.cells),
+            "seconds": time.perf_counter() - t0,
+            **{k: q[k] for k in ("structure", "iterations", "stop_reason", "mu_abs_mean")},
+            "mu_abs_max": q["mu_abs_max"],
+        }
+        row["smoother"] = best_smoothing(src.points, src.cells, movable)
+        row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        q, s, i = row["qcfem"], row["smoother"], row["input"]
+        row["qcfem_at_least_as_good"] = bool(
+            q["min_angle_deg"] >= s["min_angle_deg"] - 1e-9
+            and q["share_below_30_deg"] <= s["share_below_30_deg"] + 1e-12
+        )
+        rows.append(row)
+        print(
+            f"{path.name:28s} {row['cells']:6d}  min angle {i['min_angle_deg']:6.2f} -> qcfem "
+            f"{q['min_angle_deg']:6.2f} / smoother {s['min_angle_deg']:6.2f}   <30: "
+            f"{i['share_below_30_deg']:.3f} -> {q['share_below_30_deg']:.3f} / "
+            f"{s['share_below_30_deg']:.3f}   dev in {q['deviation_input_to_output']:.1e} / "
+            f"{s['deviation_input_to_output']:.1e}  folds {q['folds']}  "
+            f"{q['seconds']:.1f} s / {s['seconds']:.1f} s ({s['sweeps']} sweeps)",
+            flush=True,
+        )
+        common.write_json(args.out, {"machine": common.machine_info(), "rows": rows})
+    wins = sum(r["qcfem_at_least_as_good"] for r in rows)
+    print(f"qcfem at least as good as the smoother (min angle and share < 30): {wins}/{len(rows)}")
+
+
+if __name__ == "__main__":
+    main()
