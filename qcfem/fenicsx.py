@@ -14,9 +14,13 @@ no gathering), boundary data are a dolfinx Function or a callable of the
 coordinates, and the results are Functions on the same mesh.
 
 Requirements on the mesh: triangles, geometric dimension 3, affine (P1)
-geometry, consistently oriented, and **ghosted across shared edges** (the
-phase smoothing of the QC Iteration needs both cells of every edge of an
-owned cell on the same rank).  Create it with::
+geometry, consistently oriented.  The phase smoothing of the QC Iteration
+needs both cells of every edge of an owned cell on the same rank, i.e. a mesh
+**ghosted across shared edges**.  A mesh without those ghosts (dolfinx's
+default, ``GhostMode.none``) is copied, distributed, into a ghosted mesh for
+the solve, and the results are sent back to the ranks and the numbering of
+your mesh (no rank holds more than its part; the ``problem`` of the result
+lives on the copy).  To avoid the copy, create the mesh ghosted::
 
     partitioner = dolfinx.mesh.create_cell_partitioner(dolfinx.mesh.GhostMode.shared_facet)
     mesh = dolfinx.io.gmsh.model_to_mesh(gmsh.model, comm, 0, gdim=3,
@@ -54,6 +58,8 @@ from qcfem.structure import ReferenceStructure
 __all__ = [
     "DolfinxSurface",
     "MapFunctions",
+    "ghosted_copy",
+    "is_ghosted",
     "lsqc_map_functions",
     "surface_from_mesh",
     "teichmuller_map_functions",
@@ -133,6 +139,138 @@ def _global_edge_counts(mesh: dolfinx.mesh.Mesh, cell_edges: np.ndarray) -> np.n
     return np.rint(counts.array).astype(np.int64)
 
 
+def _check_cells(mesh: dolfinx.mesh.Mesh, name: str) -> None:
+    """InputError unless the mesh has P1 triangles in R^3 (the same on every rank)."""
+    topology = mesh.topology
+    if topology.dim != 2 or mesh.geometry.dim != 3:
+        raise InputError(
+            f"{name}: a surface mesh has topological dimension 2 and geometric dimension 3, "
+            f"got {topology.dim} and {mesh.geometry.dim}"
+        )
+    if topology.cell_type != dolfinx.mesh.CellType.triangle:
+        raise InputError(f"{name}: qcfem solves on triangle meshes, got {topology.cell_type.name}")
+    if mesh.geometry.cmaps[0].degree != 1:
+        raise InputError(
+            f"{name}: the geometry must be affine (P1), got degree {mesh.geometry.cmaps[0].degree}"
+        )
+
+
+def is_ghosted(mesh: dolfinx.mesh.Mesh) -> bool:
+    """Whether every edge of every owned cell has all its cells on the rank (collective).
+
+    For a triangle mesh; :func:`ghosted_copy` makes one that is.
+    """
+    topology = mesh.topology
+    topology.create_connectivity(2, 1)
+    cell_edges = np.asarray(topology.connectivity(2, 1).array, dtype=np.int64).reshape(-1, 3)
+    num_edges = topology.index_map(1).size_local + topology.index_map(1).num_ghosts
+    local_count = np.bincount(cell_edges.ravel(), minlength=num_edges)
+    owned = np.unique(cell_edges[: topology.index_map(2).size_local])
+    missing = np.count_nonzero(local_count[owned] < _global_edge_counts(mesh, cell_edges)[owned])
+    return mesh.comm.allreduce(int(missing), op=MPI.SUM) == 0
+
+
+def ghosted_copy(mesh: dolfinx.mesh.Mesh) -> dolfinx.mesh.Mesh:
+    """A copy of a P1 triangle mesh, distributed with ghosts across shared edges (collective).
+
+    Each rank hands dolfinx its owned cells and nodes, numbered as in ``mesh``
+    (so the copy's ``topology.original_cell_index`` and
+    ``geometry.input_global_indices`` are global indices of ``mesh``); the
+    cells keep their vertex order.
+    """
+    from qcfem.mesh import _coordinate_element
+
+    gmap, cmap = mesh.geometry.index_map(), mesh.topology.index_map(2)
+    dofmap = mesh.geometry.dofmaps[0][: cmap.size_local]
+    cells = np.asarray(gmap.local_to_global(dofmap.ravel().astype(np.int32)), dtype=np.int64)
+    x = np.ascontiguousarray(mesh.geometry.x[: gmap.size_local], dtype=np.float64)
+    partitioner = dolfinx.mesh.create_cell_partitioner(dolfinx.mesh.GhostMode.shared_facet, 2)
+    return dolfinx.mesh.create_mesh(
+        mesh.comm, cells.reshape(-1, 3), _coordinate_element("triangle"), x, partitioner
+    )
+
+
+def _node_of_dof(V: dolfinx.fem.FunctionSpace) -> np.ndarray:
+    """Local geometry node of each local (block) dof of a P1 space."""
+    mesh = V.mesh
+    out = np.empty(V.dofmap.index_map.size_local + V.dofmap.index_map.num_ghosts, np.int64)
+    out[V.dofmap.list] = mesh.geometry.dofmaps[0]
+    return out
+
+
+class _Transfer:
+    """Per-cell and per-vertex values between a user's mesh and its ghosted copy.
+
+    Point-to-point (``alltoall`` of each rank's part): values go to the rank
+    that owns the cell or node in the other mesh; nothing is gathered.
+    """
+
+    def __init__(self, user: dolfinx.mesh.Mesh, copy: dolfinx.mesh.Mesh) -> None:
+        self.comm = user.comm
+        self.user, self.copy = user, copy
+        self.cell_ranges = np.array(self.comm.allgather(user.topology.index_map(2).local_range))
+        self.node_ranges = np.array(self.comm.allgather(user.geometry.index_map().local_range))
+        self.cells = np.asarray(copy.topology.original_cell_index, dtype=np.int64)
+        self.nodes = np.asarray(copy.geometry.input_global_indices, dtype=np.int64)
+
+    def _groups(self, ids: np.ndarray, ranges: np.ndarray) -> tuple[np.ndarray, list]:
+        owner = np.searchsorted(ranges[:, 1], ids, side="right")
+        order = np.argsort(owner, kind="stable")
+        bounds = np.searchsorted(owner[order], np.arange(self.comm.size + 1))
+        return order, [order[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+
+    def _push(self, ids: np.ndarray, values: np.ndarray, ranges: np.ndarray) -> np.ndarray:
+        """Rows for the owned items of the user's mesh, from ``values`` at global ``ids``."""
+        _, groups = self._groups(ids, ranges)
+        received = self.comm.alltoall([(ids[g], values[g]) for g in groups])
+        lo, hi = ranges[self.comm.rank]
+        out = np.zeros((hi - lo, *values.shape[1:]), dtype=values.dtype)
+        for index, vals in received:
+            out[index - lo] = vals
+        return out
+
+    def _pull(self, ids: np.ndarray, owned: np.ndarray, ranges: np.ndarray) -> np.ndarray:
+        """Rows for global ``ids`` of the user's mesh, from their owners' ``owned`` rows."""
+        order, groups = self._groups(ids, ranges)
+        requests = self.comm.alltoall([ids[g] for g in groups])
+        lo = ranges[self.comm.rank, 0]
+        replies = self.comm.alltoall([owned[r - lo] for r in requests])
+        out = np.zeros((ids.size, *owned.shape[1:]), dtype=owned.dtype)
+        for g, vals in zip(groups, replies, strict=True):
+            out[g] = vals
+        return out
+
+    def cells_to_user(self, values: np.ndarray) -> np.ndarray:
+        """Per-cell rows of the copy's local cells -> rows of the user's owned cells."""
+        n = self.copy.topology.index_map(2).size_local
+        return self._push(self.cells[:n], values[:n], self.cell_ranges)
+
+    def cells_from_user(self, owned: np.ndarray) -> np.ndarray:
+        """Rows of the user's owned cells -> rows of the copy's local cells."""
+        return self._pull(self.cells, owned, self.cell_ranges)
+
+    def dofs_to_user(
+        self, values: np.ndarray, V: dolfinx.fem.FunctionSpace, U: dolfinx.fem.FunctionSpace
+    ) -> np.ndarray:
+        """Per-dof rows of a P1 space ``V`` of the copy -> rows of the user's P1 space ``U``."""
+        n = V.dofmap.index_map.size_local
+        owned = self._push(self.nodes[_node_of_dof(V)[:n]], values[:n], self.node_ranges)
+        gmap = self.user.geometry.index_map()
+        wanted = np.asarray(gmap.local_to_global(_node_of_dof(U).astype(np.int32)), np.int64)
+        return self._pull(wanted, owned, self.node_ranges)
+
+    def dofs_from_user(
+        self, values: np.ndarray, U: dolfinx.fem.FunctionSpace, V: dolfinx.fem.FunctionSpace
+    ) -> np.ndarray:
+        """Per-dof rows of the user's P1 space ``U`` -> rows of the copy's P1 space ``V``."""
+        nodes = _node_of_dof(U)
+        size = self.user.geometry.index_map().size_local
+        owned = np.zeros((size, *values.shape[1:]), dtype=values.dtype)
+        mine = nodes < size
+        owned[nodes[mine]] = values[mine]
+        return self._pull(self.nodes[_node_of_dof(V)], owned, self.node_ranges)
+
+
 def surface_from_mesh(mesh: dolfinx.mesh.Mesh, name: str = "mesh") -> DolfinxSurface:
     """Check a distributed dolfinx mesh and wrap it as a :class:`DolfinxSurface` (collective).
 
@@ -146,19 +284,9 @@ def surface_from_mesh(mesh: dolfinx.mesh.Mesh, name: str = "mesh") -> DolfinxSur
             dimension, no ghost cells across shared edges, non-manifold or
             inconsistently oriented edges, degenerate cells).
     """
+    _check_cells(mesh, name)
     comm = mesh.comm
     topology = mesh.topology
-    if topology.dim != 2 or mesh.geometry.dim != 3:
-        raise InputError(
-            f"{name}: a surface mesh has topological dimension 2 and geometric dimension 3, "
-            f"got {topology.dim} and {mesh.geometry.dim}"
-        )
-    if topology.cell_type != dolfinx.mesh.CellType.triangle:
-        raise InputError(f"{name}: qcfem solves on triangle meshes, got {topology.cell_type.name}")
-    if mesh.geometry.cmaps[0].degree != 1:
-        raise InputError(
-            f"{name}: the geometry must be affine (P1), got degree {mesh.geometry.cmaps[0].degree}"
-        )
     topology.create_connectivity(2, 1)
     topology.create_connectivity(1, 2)
     topology.create_connectivity(2, 0)
@@ -180,7 +308,8 @@ def surface_from_mesh(mesh: dolfinx.mesh.Mesh, name: str = "mesh") -> DolfinxSur
     )
     fail_everywhere(
         np.count_nonzero(local_count[owned_edges] < global_count[owned_edges]),
-        f"the mesh is not ghosted across shared edges; {_GHOST_ADVICE}",
+        f"the mesh is not ghosted across shared edges; {_GHOST_ADVICE} (the functions of "
+        "this module make a ghosted copy themselves)",
     )
     # Orientation: the two cells at an interior edge traverse it in opposite directions.
     c2v = np.asarray(topology.connectivity(2, 0).array, dtype=np.int32).reshape(-1, 3)
@@ -313,6 +442,34 @@ class MapFunctions:
     stop_reason: str | None = None
 
 
+def _prepare(mesh: dolfinx.mesh.Mesh | DolfinxSurface) -> tuple[DolfinxSurface, _Transfer | None]:
+    """The surface to solve on: the mesh itself, or a ghosted copy and the way back."""
+    if isinstance(mesh, DolfinxSurface):
+        return mesh, None
+    _check_cells(mesh, "mesh")
+    if mesh.comm.size > 1 and not is_ghosted(mesh):
+        copy = ghosted_copy(mesh)
+        return surface_from_mesh(copy), _Transfer(mesh, copy)
+    return surface_from_mesh(mesh), None
+
+
+def _on_copy(u: dolfinx.fem.Function, transfer: _Transfer, element: tuple) -> dolfinx.fem.Function:
+    """A Function of the user's mesh, interpolated into ``element`` and moved to the copy."""
+    here = dolfinx.fem.Function(dolfinx.fem.functionspace(transfer.user, element))
+    here.interpolate(u)
+    there = dolfinx.fem.Function(dolfinx.fem.functionspace(transfer.copy, element))
+    bs = here.function_space.dofmap.index_map_bs
+    if element[0] == "DG":
+        owned = cell_values(here)[: transfer.user.topology.index_map(2).size_local]
+        set_cell_values(there, transfer.cells_from_user(owned))
+    else:
+        values = here.x.array.reshape(-1, bs)
+        there.x.array[:] = transfer.dofs_from_user(
+            values, here.function_space, there.function_space
+        ).ravel()
+    return there
+
+
 def _problem(
     mesh: dolfinx.mesh.Mesh | DolfinxSurface,
     boundary: Boundary | None,
@@ -321,9 +478,11 @@ def _problem(
     constraint: str,
     eps: float,
     petsc_options: dict | None,
-) -> _FunctionBoundaryProblem:
-    surface = mesh if isinstance(mesh, DolfinxSurface) else surface_from_mesh(mesh)
-    return _FunctionBoundaryProblem(
+) -> tuple[_FunctionBoundaryProblem, _Transfer | None]:
+    surface, transfer = _prepare(mesh)
+    if transfer is not None and isinstance(boundary, dolfinx.fem.Function):
+        boundary = _on_copy(boundary, transfer, ("Lagrange", 1, (3,)))
+    problem = _FunctionBoundaryProblem(
         surface,
         boundary,
         fixed,
@@ -332,34 +491,46 @@ def _problem(
         eps=eps,
         petsc_options=petsc_options,
     )
+    return problem, transfer
 
 
-def _functions(problem: LSQCProblem, **extra: object) -> MapFunctions:
-    """The result Functions of a solved problem."""
-    surface = problem.surface
-    f = problem.f
-    image = dolfinx.fem.Function(problem.V, name="map")
-    image.x.array[:] = f.x.array
-    displacement = dolfinx.fem.Function(problem.V, name="displacement")
-    displacement.x.array[:] = f.x.array - problem.x.x.array
-    mu = dolfinx.fem.Function(problem.W, name="mu")
-    mu.x.array[:] = BeltramiEvaluator(f, problem.kinv, problem.W).compute().x.array
-    values = as_complex(cell_values(mu))
-    scalars = {}
-    for key, data in (("mu_abs", np.abs(values)), ("K", dilatation(values))):
-        scalars[key] = dolfinx.fem.Function(surface.dg0_space(), name=key)
-        set_cell_values(scalars[key], data[:, None])
+def _functions(problem: LSQCProblem, transfer: _Transfer | None, **extra: object) -> MapFunctions:
+    """The result Functions of a solved problem, on the user's mesh."""
+    surface, f = problem.surface, problem.f
+    mu = as_complex(cell_values(BeltramiEvaluator(f, problem.kinv, problem.W).compute()))
     dofs = problem.V.dofmap.list
-    k = dofs.shape[1]
     source = surface.local_cell_points().reshape(-1, 3)
     mapped = f.x.array.reshape(-1, 3)[dofs].reshape(-1, 3)
-    stretch = dolfinx.fem.Function(surface.dg0_space((3,)), name="stretch")
-    set_cell_values(
-        stretch, stretch_vectors(source, mapped, np.arange(source.shape[0]).reshape(-1, k))
-    )
-    return MapFunctions(
-        image, displacement, mu, scalars["mu_abs"], scalars["K"], stretch, problem, **extra
-    )
+    stretch = stretch_vectors(source, mapped, np.arange(source.shape[0]).reshape(dofs.shape))
+    cells = {
+        "mu": (np.c_[mu.real, mu.imag], (2,)),
+        "mu_abs": (np.abs(mu)[:, None], ()),
+        "K": (dilatation(mu)[:, None], ()),
+        "stretch": (stretch, (3,)),
+    }
+    image = f.x.array.reshape(-1, 3)
+    vertices = {"map": image, "displacement": image - problem.x.x.array.reshape(-1, 3)}
+    mesh = surface.mesh if transfer is None else transfer.user
+    V = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (3,)))
+    out = {}
+    for name, values in vertices.items():
+        out[name] = dolfinx.fem.Function(V, name=name)
+        if transfer is not None:
+            values = transfer.dofs_to_user(values, problem.V, V)
+        out[name].x.array[:] = values.ravel()
+    for name, (values, shape) in cells.items():
+        out[name] = dolfinx.fem.Function(
+            dolfinx.fem.functionspace(mesh, ("DG", 0, shape)), name=name
+        )
+        if transfer is None:
+            set_cell_values(out[name], values)
+            continue
+        owned = transfer.cells_to_user(values)
+        space = out[name].function_space
+        bs = space.dofmap.index_map_bs
+        out[name].x.array.reshape(-1, bs)[space.dofmap.list[: owned.shape[0], 0]] = owned
+        out[name].x.scatter_forward()
+    return MapFunctions(**out, problem=problem, **extra)
 
 
 def lsqc_map_functions(
@@ -396,14 +567,17 @@ def lsqc_map_functions(
         InputError: On every rank: a mesh qcfem cannot use, nothing
             prescribed on a surface without a constraint, ``|mu| >= 1``.
     """
-    problem = _problem(mesh, boundary, fixed, structure, constraint, eps, petsc_options)
+    problem, transfer = _problem(mesh, boundary, fixed, structure, constraint, eps, petsc_options)
     if mu is not None:
-        values = dolfinx.fem.Function(problem.W)
-        values.interpolate(mu)
+        if transfer is not None:
+            values = _on_copy(mu, transfer, ("DG", 0, (2,)))
+        else:
+            values = dolfinx.fem.Function(problem.W)
+            values.interpolate(mu)
         values.x.scatter_forward()
         problem.set_mu(as_complex(cell_values(values)))
     problem.solve()
-    return _functions(problem)
+    return _functions(problem, transfer)
 
 
 def teichmuller_map_functions(
@@ -430,7 +604,7 @@ def teichmuller_map_functions(
         The best iterate and its coefficient as Functions on ``mesh``, with
         the iteration history and stop reason.
     """
-    problem = _problem(mesh, boundary, fixed, structure, constraint, eps, petsc_options)
+    problem, transfer = _problem(mesh, boundary, fixed, structure, constraint, eps, petsc_options)
     outcome = QCIteration(
         problem,
         max_iter=max_iter,
@@ -440,4 +614,4 @@ def teichmuller_map_functions(
         area_weighted=area_weighted,
         callback=callback,
     ).run()
-    return _functions(problem, history=outcome.history, stop_reason=outcome.reason)
+    return _functions(problem, transfer, history=outcome.history, stop_reason=outcome.reason)

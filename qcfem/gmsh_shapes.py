@@ -136,16 +136,18 @@ def surface(name: str, size: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
     return points[used], renumber[cells]
 
 
-def dolfinx_mesh(name: str, size: float = 0.1, comm=None):
+def dolfinx_mesh(name: str, size: float = 0.1, comm=None, *, ghosted: bool = True):
     """The gmsh mesh of a shape as a distributed dolfinx mesh (collective).
 
-    The mesh is ghosted across shared edges
-    (``GhostMode.shared_facet``), as :mod:`qcfem.fenicsx` needs.
+    The mesh is ghosted across shared edges (``GhostMode.shared_facet``), as
+    :mod:`qcfem.fenicsx` needs; ``ghosted=False`` gives dolfinx's default
+    partitioning without ghosts (which :mod:`qcfem.fenicsx` copies).
 
     Args:
         name: A key of :data:`SHAPES`.
         size: Target edge length.
         comm: Communicator (default ``MPI.COMM_WORLD``).
+        ghosted: Ghost cells across shared edges.
 
     Returns:
         A :class:`dolfinx.mesh.Mesh` (triangles, gdim 3).
@@ -157,7 +159,8 @@ def dolfinx_mesh(name: str, size: float = 0.1, comm=None):
     from qcfem.mesh import run_on_root
 
     comm = MPI.COMM_WORLD if comm is None else comm
-    partitioner = dolfinx.mesh.create_cell_partitioner(dolfinx.mesh.GhostMode.shared_facet, 2)
+    mode = dolfinx.mesh.GhostMode.shared_facet if ghosted else dolfinx.mesh.GhostMode.none
+    partitioner = dolfinx.mesh.create_cell_partitioner(mode, 2)
     if comm.rank == 0:
         session = _Session()
         gmsh = session.__enter__()

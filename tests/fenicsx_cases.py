@@ -54,15 +54,28 @@ def gathered_cells(result: fenicsx.MapFunctions, name: str) -> np.ndarray | None
 
 
 def gathered_map(result: fenicsx.MapFunctions) -> np.ndarray | None:
-    """The mapped positions per global geometry node on rank 0."""
-    surface = result.problem.surface
-    return surface.gather_vertex_values(result.problem.V, result.map.x.array)
+    """The mapped positions per global geometry node of the map's mesh on rank 0."""
+    V = result.map.function_space
+    mesh = V.mesh
+    gmap = mesh.geometry.index_map()
+    node = np.empty(V.dofmap.index_map.size_local + V.dofmap.index_map.num_ghosts, np.int32)
+    node[V.dofmap.list] = mesh.geometry.dofmaps[0]
+    ids = gmap.local_to_global(node)
+    parts = mesh.comm.gather((ids, result.map.x.array.reshape(-1, 3)), root=0)
+    if mesh.comm.rank != 0:
+        return None
+    out = np.zeros((gmap.size_global, 3))
+    for index, values in parts:
+        out[index] = values
+    return out
 
 
-def compare_with_numpy_path(size: float = 0.25, max_iter: int = 6) -> dict | None:
+def compare_with_numpy_path(
+    size: float = 0.25, max_iter: int = 6, ghosted: bool = True
+) -> dict | None:
     """The gmsh cylinder: the dolfinx path and the numpy path give the same map (rank 0)."""
     comm = MPI.COMM_WORLD
-    mesh = gmsh_shapes.dolfinx_mesh("cylinder", size, comm)
+    mesh = gmsh_shapes.dolfinx_mesh("cylinder", size, comm, ghosted=ghosted)
     result = fenicsx.teichmuller_map_functions(mesh, boundary=lifted, max_iter=max_iter, tol=0)
     points, cells = gathered(mesh)
     target = lifted(points.T).T if comm.rank == 0 else None

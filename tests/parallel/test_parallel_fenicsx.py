@@ -8,7 +8,7 @@ data, itself the serial result up to solver round-off.
 
 import numpy as np
 import pytest
-from fenicsx_cases import compare_with_numpy_path, lifted
+from fenicsx_cases import compare_with_numpy_path, gathered, gathered_map, lifted
 from mpi4py import MPI
 
 from qcfem import fenicsx, gmsh_shapes
@@ -17,8 +17,11 @@ pytestmark = pytest.mark.parallel
 WORLD = MPI.COMM_WORLD
 
 
-def test_equals_the_numpy_path():
-    diff = WORLD.bcast(compare_with_numpy_path(), root=0)
+@pytest.mark.parametrize("ghosted", [True, False], ids=["ghosted", "unghosted"])
+def test_equals_the_numpy_path(ghosted):
+    """Ghosted mesh: used as it is; unghosted (dolfinx's default): solved on a ghosted
+    copy, the Functions sent back to the user's mesh."""
+    diff = WORLD.bcast(compare_with_numpy_path(ghosted=ghosted), root=0)
     assert diff["iterations"] == (6, 6) and diff["stop"] == ("max_iter", "max_iter")
     for key in ("map", "mu_abs", "mu", "K"):
         assert diff[key] < 1e-9, (key, diff[key])
@@ -34,3 +37,32 @@ def test_mesh_is_distributed_and_used_as_is():
     assert r.map.function_space.mesh is mesh and r.problem.surface.source is None
     total = WORLD.allreduce(float(r.mu_abs.x.array[:owned].sum()), op=MPI.SUM)
     assert np.isfinite(total) and total > 0
+
+
+def test_unghosted_mesh_gets_functions_on_it():
+    """An unghosted mesh: the Functions are on it; boundary data and mu given as Functions
+    of it reach the ghosted copy (the LSQC map equals the numpy path's)."""
+    import dolfinx.fem
+
+    import qcfem
+
+    mesh = gmsh_shapes.dolfinx_mesh("cylinder", 0.25, WORLD, ghosted=False)
+    assert not fenicsx.is_ghosted(mesh)
+    g = dolfinx.fem.Function(dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (3,))))
+    g.interpolate(lifted)
+    mu = dolfinx.fem.Function(dolfinx.fem.functionspace(mesh, ("DG", 0, (2,))))
+    mu.x.array[:] = np.tile([0.2, 0.1], mu.x.array.size // 2)
+    r = fenicsx.lsqc_map_functions(mesh, boundary=g, mu=mu)
+    for name in ("map", "displacement", "mu", "mu_abs", "K", "stretch"):
+        assert getattr(r, name).function_space.mesh is mesh
+    assert r.problem.surface.mesh is not mesh
+    x = dolfinx.fem.Function(r.map.function_space)
+    x.interpolate(lambda p: p)
+    assert np.allclose(r.displacement.x.array, r.map.x.array - x.x.array, atol=1e-12)
+    points, cells = gathered(mesh)
+    m = None if points is None else np.full(len(cells), 0.2 + 0.1j)
+    target = None if points is None else lifted(points.T).T
+    reference = qcfem.lsqc_map(points, cells, mu=m, target=target)
+    image = gathered_map(r)
+    if WORLD.rank == 0:
+        assert np.abs(image - reference.points).max() < 1e-9
