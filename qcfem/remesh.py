@@ -15,8 +15,8 @@ shapes close to the ideal ones, with the distortion spread evenly.  Then:
   between the source's own angles and the ideal ones
   (:class:`qcfem.structure.BlendedStructure`), starting from the ideal:
   the first weight in :data:`AUTO_WEIGHTS` whose projected result is
-  fold-free, does not lower the smallest angle of the input and improves the
-  smallest angle or the share of angles below 30 degrees is taken.  Each
+  fold-free, makes neither the smallest angle nor the share of angles below
+  30 degrees worse than the input's, and improves one of them is taken.  Each
   weight starts from ``mu = 0`` (the paper) and, if that result folds, from
   the input's own coefficient (``f_0`` is the identity, fold-free).
   Weight 0 is the native structure, whose result is the input itself, so
@@ -271,11 +271,11 @@ def remesh(
         return {"start": start, **run, **figures}, result.history, image
 
     def acceptable(figures: dict) -> bool:
-        """Fold-free, smallest angle not lower, and better somewhere (not the input again)."""
+        """Fold-free, neither figure worse than the input's, one of them better."""
         low, share = figures["output_min_angle_deg"], figures["output_share_below_30_deg"]
         low0, share0 = base["input_min_angle_deg"], base["input_share_below_30_deg"]
         better = low > low0 * (1 + 1e-6) or share < share0 - 1e-9  # not round-off
-        return figures["folds"] == 0 and low >= low0 and better
+        return figures["folds"] == 0 and low >= low0 and share <= share0 and better
 
     tried = []
     for weight in weights:
