@@ -46,7 +46,7 @@ Departures from the paper's Algorithm 1:
   ``lambda_hat = 0`` (the paper's line 9 initialises it so), where that term
   is zero; it is therefore dropped.
 * The sign of the regularisation: ``-eps M`` instead of the printed ``+eps M``
-  (``discrete-formulation.md``, "Constraints").
+  (``docs/conventions.md``, constraints).
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ step through the edges: every edge takes the mean of the phases of its cells,
 each moved into the edge's direction, and every cell takes back the mean over
 its edges.  A coefficient measured along a direction at angle ``theta`` from the
 first edge is ``exp(-2 i theta) mu`` (Lemma 3.4 with the convention of
-``discrete-formulation.md``, "Moving mu between frames").
+``docs/conventions.md``, moving mu between frames).
 
 Works on dolfinx topology: local cell-to-edge connectivity of owned and ghost
 cells.  The mesh is ghosted across shared edges, so every edge of an owned

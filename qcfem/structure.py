@@ -2,7 +2,7 @@
 
 A structure gives each cell target interior angles ``(a0, a1, a2)``; the cell
 is compared with the reference triangle ``w0 = 0, w1 = 1,
-w2 = (sin a1 / sin a2) exp(i a0)`` (``discrete-formulation.md``, "The
+w2 = (sin a1 / sin a2) exp(i a0)`` (``docs/conventions.md``, "The
 conformal structure of a cell").  Only the conformal class matters, so angles
 are all a user gives.
 
