@@ -16,7 +16,8 @@ shapes close to the ideal ones, with the distortion spread evenly.  Then:
   (:class:`qcfem.structure.BlendedStructure`), starting from the ideal:
   the first weight in :data:`AUTO_WEIGHTS` whose projected result is
   fold-free, makes neither the smallest angle nor the share of angles below
-  30 degrees worse than the input's, and improves one of them is taken.  Each
+  30 degrees worse than the input's, improves one of them, and keeps the
+  input within ``max_deviation`` (0.5% of its size) of the output is taken.  Each
   weight starts from ``mu = 0`` (the paper) and, if that result folds, from
   the input's own coefficient (``f_0`` is the identity, fold-free).
   Weight 0 is the native structure, whose result is the input itself, so
@@ -154,6 +155,41 @@ def repair_folds(
     return out, int(movable.sum())
 
 
+def restore_fidelity(
+    image: np.ndarray,
+    source: np.ndarray,
+    cells: np.ndarray,
+    movable: np.ndarray,
+    limit: float,
+) -> tuple[np.ndarray, int]:
+    """Put input vertices back where the input is farther than ``limit`` from the output.
+
+    A remeshed surface whose vertices lie on the input can still cut across
+    a sharp or strongly curved region, leaving input vertices off it.  Those
+    vertices (then their neighbours, ring by ring) get their input positions
+    back until every input vertex is within ``limit`` (a distance) of the
+    output; the input itself satisfies that, so the loop ends.
+
+    Returns:
+        The image and the number of vertices put back.
+    """
+    out = image.copy()
+    back = np.zeros(source.shape[0], dtype=bool)
+    while True:
+        far = closest_points(source, out, cells)[1] > limit
+        if not far.any():
+            return out, int(back.sum())
+        new = far & movable & ~back
+        if not new.any():  # grow by one ring around what is still far
+            new[cells[np.any(far[cells], axis=1)].ravel()] = True
+            new &= movable & ~back
+            if not new.any():
+                out[movable] = source[movable]
+                return out, int(movable.sum())
+        out[new] = source[new]
+        back |= new
+
+
 def _figures(surface: SurfaceMesh, image: np.ndarray) -> dict:
     """Quality of ``image`` against the input (rank 0)."""
     src = surface.source
@@ -191,6 +227,7 @@ def remesh(
     max_iter: int = 200,
     tol: float = 5e-3,
     project: bool = True,
+    max_deviation: float = 5e-3,
     petsc_options: dict | None = None,
     callback: Callable[[IterationRecord], None] | None = None,
     comm: MPI.Comm = MPI.COMM_WORLD,
@@ -208,6 +245,10 @@ def remesh(
             report says how far).
         max_iter, tol: QC Iteration limits (:func:`qcfem.teichmuller_map`).
         project: Project interior vertices onto the input surface.
+        max_deviation: With ``structure="auto"``, a blend is taken only if the
+            input is within this distance of the output (over the input's
+            size): where a strong remeshing cuts across curved or sharp
+            regions, a weaker blend is tried.
         petsc_options: Solver options.
         callback: Called with each iteration's record.
         comm: Communicator for a new mesh.
@@ -266,6 +307,11 @@ def remesh(
             if project and constraint == "normal":
                 image = project_to_surface(image, src.points, src.cells, movable)
             image, reverted = repair_folds(image, src.points, src.cells, movable)
+            if constraint == "normal" and max_deviation > 0:
+                limit = max_deviation * extent(src.points[src.used])
+                image, kept = restore_fidelity(image, src.points, src.cells, movable, limit)
+                image, again = repair_folds(image, src.points, src.cells, movable)
+                reverted += kept + again
         figures = comm.bcast(_figures(s, image) if comm.rank == 0 else None, root=0)
         run["vertices_put_back"] = comm.bcast(reverted, root=0)
         return {"start": start, **run, **figures}, result.history, image
@@ -275,7 +321,8 @@ def remesh(
         low, share = figures["output_min_angle_deg"], figures["output_share_below_30_deg"]
         low0, share0 = base["input_min_angle_deg"], base["input_share_below_30_deg"]
         better = low > low0 * (1 + 1e-6) or share < share0 - 1e-9  # not round-off
-        return figures["folds"] == 0 and low >= low0 and share <= share0 and better
+        close = figures["deviation_input_to_output"] <= max_deviation
+        return figures["folds"] == 0 and low >= low0 and share <= share0 and better and close
 
     tried = []
     for weight in weights:
