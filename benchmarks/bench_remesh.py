@@ -30,7 +30,7 @@ import qcfem
 from qcfem import metrics
 from qcfem.mesh import create_surface_mesh
 from qcfem.projection import centroid_tree, closest_points
-from qcfem.remesh import angle_statistics, remesh
+from qcfem.remesh import angle_statistics, neighbour_mean, remesh
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "meshes"
 
@@ -45,17 +45,6 @@ def vertex_normals(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
         np.add.at(out, cells[:, i], n)
     norm = np.linalg.norm(out, axis=1, keepdims=True)
     return np.divide(out, norm, out=np.zeros_like(out), where=norm > 0)
-
-
-def neighbour_centroids(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
-    """Mean of the edge neighbours of every vertex."""
-    a = cells.ravel()
-    b = np.roll(cells, -1, axis=1).ravel()
-    rows, cols = np.concatenate([a, b]), np.concatenate([b, a])
-    total = np.zeros_like(points)
-    np.add.at(total, rows, points[cols])
-    count = np.bincount(rows, minlength=len(points))[:, None]
-    return np.divide(total, count, out=points.copy(), where=count > 0)
 
 
 def tangential_smoothing(
@@ -73,7 +62,7 @@ def tangential_smoothing(
     x = points.copy()
     tree = centroid_tree(reference, cells)
     for _ in range(sweeps):
-        d = 0.5 * (neighbour_centroids(x, cells) - x)
+        d = 0.5 * (neighbour_mean(x, cells) - x)
         nrm = vertex_normals(x, cells)
         d -= np.einsum("ij,ij->i", d, nrm)[:, None] * nrm
         x[movable] += d[movable]

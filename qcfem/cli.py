@@ -409,10 +409,22 @@ class _Progress:
             self.bar.close()
 
 
+def _surface(args: argparse.Namespace, data, comm: MPI.Comm):
+    """The distributed surface of the mesh read on rank 0 (``data``, ``None`` elsewhere)."""
+    from qcfem.mesh import create_surface_mesh
+
+    return create_surface_mesh(
+        data.points if data else None,
+        data.cells if data else None,
+        comm,
+        name=os.path.basename(args.source),
+    )
+
+
 def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
     from qcfem import api
     from qcfem.io import holds_data, write_surface
-    from qcfem.mesh import create_surface_mesh, run_on_root
+    from qcfem.mesh import run_on_root
     from qcfem.output import map_fields
     from qcfem.structure import (
         AngleStructure,
@@ -426,12 +438,7 @@ def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
     run_on_root(comm, _check_outputs, args)  # unusable outputs: fail before computing
     inputs = run_on_root(comm, _read_inputs, args) or {}
     data = inputs.get("data")
-    surface = create_surface_mesh(
-        data.points if data else None,
-        data.cells if data else None,
-        comm,
-        name=os.path.basename(args.source),
-    )
+    surface = _surface(args, data, comm)
     for note in surface.summary.get("notes", []):
         log.info(note)
     if args.angles:
@@ -527,7 +534,7 @@ def _pictures(args: argparse.Namespace, data, result, source_mu: np.ndarray | No
 
 def _cmd_remesh(args: argparse.Namespace, comm: MPI.Comm) -> None:
     from qcfem.io import read_surface, write_surface
-    from qcfem.mesh import create_surface_mesh, run_on_root
+    from qcfem.mesh import run_on_root
     from qcfem.remesh import remesh
     from qcfem.structure import AngleStructure
 
@@ -544,12 +551,7 @@ def _cmd_remesh(args: argparse.Namespace, comm: MPI.Comm) -> None:
 
     inputs = run_on_root(comm, read) or {}
     data = inputs.get("data")
-    surface = create_surface_mesh(
-        data.points if data else None,
-        data.cells if data else None,
-        comm,
-        name=os.path.basename(args.source),
-    )
+    surface = _surface(args, data, comm)
     structure = args.structure
     if args.angles:
         structure = AngleStructure(inputs.get("angles"), name="angles")

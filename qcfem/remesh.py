@@ -102,7 +102,7 @@ def project_to_surface(
     return out
 
 
-def _neighbour_mean(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+def neighbour_mean(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Mean position of each vertex's edge neighbours (each edge counted per cell)."""
     a = cells.ravel()
     b = np.roll(cells, -1, axis=1).ravel()
@@ -146,7 +146,7 @@ def repair_folds(
         if not region.any():
             break
         if attempt < relax:
-            target = _neighbour_mean(out, cells)[region]
+            target = neighbour_mean(out, cells)[region]
             out[region] = closest_points(target, source, cells)[0]
         else:
             out[region] = source[region]
