@@ -18,7 +18,8 @@ stop rule, and with ``tol = 0`` for ``--reference`` iterations (the
 reference run's, and ``needed``: the first iteration after which the
 reference run's ``|mu|`` mean and max stay within 0.5% of its final values
 (what an oracle stop rule would have needed).  ``--levels`` selects a prefix
-of the levels (e.g. ``--levels 2`` for a quick run).
+of the levels (e.g. ``--levels 2`` for a quick run); ``--anderson M`` runs the stopped run with
+Anderson acceleration of depth M (the reference stays the paper's iteration).
 
 Run ``python benchmarks/bench_stopping.py`` (results in
 ``benchmarks/results/stopping.json``).
@@ -77,6 +78,9 @@ def main() -> None:
     )
     p.add_argument("--levels", type=int, default=4, help="number of levels per problem")
     p.add_argument("--reference", type=int, default=1000, help="iterations of the tol = 0 run")
+    p.add_argument(
+        "--anderson", type=int, default=0, help="Anderson depth of the stopped run (0: paper)"
+    )
     p.add_argument("--out", type=Path, default=common.RESULTS / "stopping.json")
     args = p.parse_args()
     comm = MPI.COMM_WORLD
@@ -85,7 +89,9 @@ def main() -> None:
     for name in args.problems:
         for level in LEVELS[name][: args.levels]:
             points, cells, target = case(name, level)
-            stopped, seconds = run(points, cells, target, max_iter=args.reference)
+            stopped, seconds = run(
+                points, cells, target, max_iter=args.reference, anderson=args.anderson
+            )
             ref, ref_seconds = run(points, cells, target, max_iter=args.reference, tol=0.0)
             row = {
                 "problem": name,

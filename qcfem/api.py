@@ -196,6 +196,7 @@ def teichmuller_map(
     clip: bool = False,
     area_weighted: bool = False,
     mu0: np.ndarray | None = None,
+    anderson: int = 0,
     eps: float = DEFAULT_EPS,
     petsc_options: dict | None = None,
     callback: Callable[[IterationRecord], None] | None = None,
@@ -219,6 +220,8 @@ def teichmuller_map(
         area_weighted: Area-weighted mean of ``|mu|`` in the smoothing.
         mu0: Starting coefficient ``(m,)`` per input cell (rank 0), as ``mu``
             of :func:`lsqc_map`; default 0 (the paper's start).
+        anderson: Anderson acceleration depth (:class:`qcfem.iteration.QCIteration`);
+            0 is the paper's iteration.
         callback: Called after each iteration with its record (all ranks).
     """
     t0 = time.perf_counter()
@@ -239,6 +242,7 @@ def teichmuller_map(
         tol=tol,
         window=window,
         clip=clip,
+        anderson=anderson,
         area_weighted=area_weighted,
         callback=callback,
     )

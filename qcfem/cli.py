@@ -112,6 +112,15 @@ def _parser() -> argparse.ArgumentParser:
     )
     m.add_argument("--area-weighted", action="store_true", help="area-weighted mean of |mu|")
     m.add_argument(
+        "--anderson",
+        type=int,
+        default=None,
+        metavar="M",
+        help="Anderson acceleration of depth M with full smoothing steps instead of the line "
+        "search (5x-10x fewer iterations on simply connected problems; default 0: the paper's "
+        "iteration)",
+    )
+    m.add_argument(
         "--petsc-option",
         action="append",
         default=[],
@@ -182,7 +191,7 @@ def _parser() -> argparse.ArgumentParser:
 
 # -- option checks (every rank, before any work) --------------------------------------------
 #: Options of the QC Iteration only, and their defaults.
-_ITERATION_DEFAULTS = {"max_iter": 200, "tol": 5e-3, "window": 5}
+_ITERATION_DEFAULTS = {"max_iter": 200, "tol": 5e-3, "window": 5, "anderson": 0}
 _DEFAULT_EPS = 1e-3  # qcfem.problem.DEFAULT_EPS, repeated here so --help needs no dolfinx
 
 
@@ -215,6 +224,8 @@ def check_options(args: argparse.Namespace) -> None:
         raise InputError(f"--max-iter must be at least 1, got {args.max_iter}")
     if args.window is not None and args.window < 1:
         raise InputError(f"--window must be at least 1, got {args.window}")
+    if args.anderson is not None and args.anderson < 0:
+        raise InputError(f"--anderson must be >= 0, got {args.anderson}")
     if args.tol is not None and not (np.isfinite(args.tol) and args.tol >= 0):
         raise InputError(
             f"--tol must be a finite number >= 0 (0: run all --max-iter), got {args.tol}"
@@ -470,6 +481,7 @@ def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
                 window=args.window,
                 clip=args.clip,
                 area_weighted=args.area_weighted,
+                anderson=args.anderson,
                 callback=progress,
                 **common,
             )

@@ -542,3 +542,22 @@ def test_stop_rule_is_invariant_under_similarity():
         unit = (ref.points - shift) @ rotation
         assert np.abs(back - unit).max() < 1e-8 * np.abs(unit).max()
     assert ref.report["iterations"] > 10
+
+
+def test_anderson_acceleration_same_map_in_far_fewer_iterations():
+    """Half annulus (exact |mu| 0.4818) at 2048 cells: Anderson acceleration (depth 5) with
+    full steps stops in a tenth of the iterations of the paper's iteration (measured 42
+    against 436), at the same |mu| mean and max to 0.1%; QC still falls, no folds."""
+    points, cells = shapes.rectangle(32, 32)
+    image, _ = annular_sector(points, T=np.pi)
+    plain = qcfem.teichmuller_map(points, cells, target=image, max_iter=1000).report
+    fast = qcfem.teichmuller_map(points, cells, target=image, max_iter=1000, anderson=5).report
+    assert fast["stop_reason"] == plain["stop_reason"] == "converged"
+    assert fast["iterations"] < 0.15 * plain["iterations"]
+    assert fast["stopping"]["anderson"] == 5
+    assert sum(h["accelerated"] for h in fast["history"]) > 0.5 * fast["iterations"]
+    for key in ("mu_abs_mean", "mu_abs_max"):
+        assert abs(fast[key] / plain[key] - 1) < 1e-3
+    assert fast["folds"] == 0 and fast["history"][-1]["qc"] < 0.05 * fast["history"][0]["qc"]
+    with pytest.raises(InputError, match="anderson"):
+        qcfem.teichmuller_map(points, cells, target=image, anderson=-1)

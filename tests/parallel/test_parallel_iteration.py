@@ -37,6 +37,7 @@ def relative(a: np.ndarray, b: np.ndarray) -> float:
     [
         ("cylinder", {}),  # the default stop rule
         ("sector", {"max_iter": 40, "tol": 0.0}),  # folded start, backtracks, best != last
+        ("cylinder", {"anderson": 5}),  # Anderson's inner products are reduced over ranks
     ],
 )
 def test_safeguarded_iteration_equals_serial(case, kw):
@@ -44,6 +45,8 @@ def test_safeguarded_iteration_equals_serial(case, kw):
     par = qcfem.teichmuller_map(points, cells, target=target, comm=WORLD, **kw)
     ser = qcfem.teichmuller_map(points, cells, target=target, comm=MPI.COMM_SELF, **kw)
     assert decisions(par.report) == decisions(ser.report)
+    if kw.get("anderson"):
+        assert any(h["accelerated"] for h in ser.report["history"])
     if case == "sector":
         assert ser.report["best_iteration"] < ser.report["iterations"] - 1
         assert any(ser.report["history"][i]["backtracks"] for i in range(40))
