@@ -415,6 +415,7 @@ def test_quick_start_stops_when_done():
         "mu_bound": MU_BOUND,
         "max_backtracks": 3,
         "clip": False,
+        "anderson": 0,
     }
 
 
