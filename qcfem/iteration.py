@@ -152,6 +152,11 @@ class IterationResult:
         return len(self.history)
 
 
+def _qc_along(qc: float, num: float, den: float, step: float) -> float:
+    """``QC_{mu_k + t d}(f_k) = qc - 4 t <P, R> + 2 t^2 |P|^2`` (Section 5.4)."""
+    return qc - 4.0 * step * num + 2.0 * step * step * den
+
+
 @dataclass
 class _Iterate:
     """Copies of the state of one iterate: map, multiplier, coefficient, its Beltrami."""
@@ -375,7 +380,15 @@ class QCIteration:
             t = time.perf_counter()
             qc, num, den, energy = self._sums()
             record = IterationRecord(
-                k, qc, qc, mu_max, mu_mean, folds, displacement, None, backtracks, seconds
+                k,
+                qc,
+                qc,
+                mu_max,
+                mu_mean,
+                folds=folds,
+                displacement=displacement,
+                backtracks=backtracks,
+                seconds=seconds,
             )
             if best.offer(k, folds, mu_max, qc):
                 saved = self._save(mu_b)
@@ -400,7 +413,7 @@ class QCIteration:
                     done = "stalled"  # mu unchanged: the next solve would repeat this one
                 else:
                     record.step = step
-                    record.qc_line_search = qc - 4.0 * step * num + 2.0 * step * step * den
+                    record.qc_line_search = _qc_along(qc, num, den, step)
                     self._set_mu(mu_k, direction, step)
                     if self.anderson.depth > 0 and step > 0:
                         self._accelerate(mu_k, record)
@@ -425,7 +438,7 @@ class QCIteration:
                 self._set_mu(mu_k, direction, step)
                 mu_b, folds, extra = self._solve()
                 self._add(seconds, extra)
-                record.qc_line_search = qc - 4.0 * step * num + 2.0 * step * step * den
+                record.qc_line_search = _qc_along(qc, num, den, step)
             if was_fold_free and folds > 0:  # try not to trade a fold-free map for a folded one
                 full = step
                 while folds > 0 and backtracks < self.max_backtracks:
@@ -441,7 +454,7 @@ class QCIteration:
                     self._add(seconds, extra)
                     record.folded_through = True
                 record.step = step  # the step actually taken
-                record.qc_line_search = qc - 4.0 * step * num + 2.0 * step * step * den
+                record.qc_line_search = _qc_along(qc, num, den, step)
 
         self._restore(saved)
         stopping = {

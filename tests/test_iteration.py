@@ -284,6 +284,9 @@ def test_stopping_and_report(square):
         "backtracks",
         "seconds",
     }
+    for h in report["history"]:  # every record carries its own phase times
+        assert set(h["seconds"]) >= {"assemble", "solve", "beltrami", "smooth", "line_search"}
+        assert h["folded_through"] is False and h["backtracks"] == 0
     timings = report["timings"]
     assert set(timings) == {"assemble", "solve", "beltrami", "smooth", "line_search", "total"}
     parts = sum(v for k, v in timings.items() if k != "total")
