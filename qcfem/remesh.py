@@ -34,13 +34,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from mpi4py import MPI
+from scipy.spatial import cKDTree
 
 from qcfem.api import Surface, as_surface, beltrami_coefficient, teichmuller_map
 from qcfem.errors import InputError
 from qcfem.iteration import MU_BOUND, IterationRecord
 from qcfem.mesh import SurfaceMesh
 from qcfem.metrics import distance_to_surface, extent, folds, interior_angles, mu_statistics
-from qcfem.projection import closest_points
+from qcfem.projection import centroid_tree, closest_points
 from qcfem.structure import (
     BlendedStructure,
     EquiangularStructure,
@@ -94,11 +95,19 @@ def angle_statistics(points: np.ndarray, cells: np.ndarray) -> dict[str, float]:
 
 
 def project_to_surface(
-    image: np.ndarray, source: np.ndarray, cells: np.ndarray, movable: np.ndarray
+    image: np.ndarray,
+    source: np.ndarray,
+    cells: np.ndarray,
+    movable: np.ndarray,
+    tree: cKDTree | None = None,
 ) -> np.ndarray:
-    """``image`` with the ``movable`` vertices moved to their closest points on the source."""
+    """``image`` with the ``movable`` vertices moved to their closest points on the source.
+
+    ``tree`` is the source's :func:`qcfem.projection.centroid_tree`, when projecting
+    repeatedly onto the same surface.
+    """
     out = image.copy()
-    out[movable] = closest_points(image[movable], source, cells)[0]
+    out[movable] = closest_points(image[movable], source, cells, tree=tree)[0]
     return out
 
 
@@ -119,6 +128,7 @@ def repair_folds(
     cells: np.ndarray,
     movable: np.ndarray,
     relax: int = 3,
+    tree: cKDTree | None = None,
 ) -> tuple[np.ndarray, int]:
     """Remove the folds of a remeshed image, locally.
 
@@ -129,9 +139,13 @@ def repair_folds(
     then gets its input positions back, ring by ring.  The input is
     fold-free, so the loop ends.
 
+    ``tree`` is the source's :func:`qcfem.projection.centroid_tree` (built here
+    when not given).
+
     Returns:
         The repaired image and the number of vertices moved by the repair.
     """
+    tree = centroid_tree(source, cells) if tree is None else tree
     out = image.copy()
     touched = np.zeros(source.shape[0], dtype=bool)
     region = np.zeros_like(touched)
@@ -147,7 +161,7 @@ def repair_folds(
             break
         if attempt < relax:
             target = neighbour_mean(out, cells)[region]
-            out[region] = closest_points(target, source, cells)[0]
+            out[region] = closest_points(target, source, cells, tree=tree)[0]
         else:
             out[region] = source[region]
         touched |= region
@@ -245,10 +259,11 @@ def remesh(
             report says how far).
         max_iter, tol: QC Iteration limits (:func:`qcfem.teichmuller_map`).
         project: Project interior vertices onto the input surface.
-        max_deviation: With ``structure="auto"``, a blend is taken only if the
-            input is within this distance of the output (over the input's
-            size): where a strong remeshing cuts across curved or sharp
-            regions, a weaker blend is tried.
+        max_deviation: Keep the input within this distance of the output
+            (over the input's size) under the normal constraint: vertices
+            where the remeshed surface cuts across a curved or sharp region
+            go back to their input positions (:func:`restore_fidelity`), and
+            with ``structure="auto"`` a blend must meet it.
         petsc_options: Solver options.
         callback: Called with each iteration's record.
         comm: Communicator for a new mesh.
@@ -279,7 +294,11 @@ def remesh(
     if comm.rank == 0:
         base = {f"input_{k}": v for k, v in angle_statistics(src.points, src.cells).items()}
     base = comm.bcast(base, root=0)
-    movable = None if comm.rank != 0 else src.used & ~src.boundary_vertices
+    movable = tree = limit = None
+    if comm.rank == 0:
+        movable = src.used & ~src.boundary_vertices
+        tree = centroid_tree(src.points, src.cells)
+        limit = max_deviation * extent(src.points[src.used])
 
     def attempt(structure_w: ReferenceStructure, start: str) -> tuple[dict, list, np.ndarray]:
         """One QC Iteration run and its projected, measured result."""
@@ -305,12 +324,11 @@ def remesh(
         image, reverted = result.points, 0
         if comm.rank == 0:
             if project and constraint == "normal":
-                image = project_to_surface(image, src.points, src.cells, movable)
-            image, reverted = repair_folds(image, src.points, src.cells, movable)
+                image = project_to_surface(image, src.points, src.cells, movable, tree)
+            image, reverted = repair_folds(image, src.points, src.cells, movable, tree=tree)
             if constraint == "normal" and max_deviation > 0:
-                limit = max_deviation * extent(src.points[src.used])
                 image, kept = restore_fidelity(image, src.points, src.cells, movable, limit)
-                image, again = repair_folds(image, src.points, src.cells, movable)
+                image, again = repair_folds(image, src.points, src.cells, movable, tree=tree)
                 reverted += kept + again
         figures = comm.bcast(_figures(s, image) if comm.rank == 0 else None, root=0)
         run["vertices_put_back"] = comm.bcast(reverted, root=0)
