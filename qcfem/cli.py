@@ -434,9 +434,7 @@ def _surface(args: argparse.Namespace, data, comm: MPI.Comm):
 
 def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
     from qcfem import api
-    from qcfem.io import holds_data, write_surface
     from qcfem.mesh import run_on_root
-    from qcfem.output import map_fields
     from qcfem.structure import (
         AngleStructure,
         EquiangularStructure,
@@ -497,19 +495,7 @@ def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
     report["source"] = args.source
     report["output"] = args.output
 
-    def write() -> None:
-        point_data, cell_data = map_fields(data.points, result.points, data.cells, result.mu)
-        write_surface(
-            args.output, result.points, data.cells, cell_data=cell_data, point_data=point_data
-        )
-        if not holds_data(args.output):
-            _write_npz(sidecar_path(args.output), {"mu": result.mu, **cell_data, **point_data})
-        if args.report:
-            _write_json(args.report, report)
-        if args.picture or args.histogram:
-            _pictures(args, data, result, source_mu)
-
-    run_on_root(comm, write)
+    run_on_root(comm, _write_outputs, args, data, result, report, source_mu)
     log.info(
         "%s map of %s: %d cells, QC %.3e, |mu| mean %.4f max %.4f, %d folds, %.1f s -> %s",
         method,
@@ -522,6 +508,28 @@ def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
         report["seconds"],
         args.output,
     )
+
+
+def _write_outputs(
+    args: argparse.Namespace, data, result, report: dict, source_mu: np.ndarray | None
+) -> None:
+    """The mapped mesh (with its sidecar), the report and the pictures (rank 0).
+
+    ``result`` has ``points`` and ``mu`` (a map's or a remesh's result).
+    """
+    from qcfem.io import holds_data, write_surface
+    from qcfem.output import map_fields
+
+    point_data, cell_data = map_fields(data.points, result.points, data.cells, result.mu)
+    write_surface(
+        args.output, result.points, data.cells, cell_data=cell_data, point_data=point_data
+    )
+    if not holds_data(args.output):
+        _write_npz(sidecar_path(args.output), {"mu": result.mu, **cell_data, **point_data})
+    if args.report:
+        _write_json(args.report, report)
+    if args.picture or args.histogram:
+        _pictures(args, data, result, source_mu)
 
 
 def _pictures(args: argparse.Namespace, data, result, source_mu: np.ndarray | None) -> None:
@@ -545,7 +553,7 @@ def _pictures(args: argparse.Namespace, data, result, source_mu: np.ndarray | No
 
 
 def _cmd_remesh(args: argparse.Namespace, comm: MPI.Comm) -> None:
-    from qcfem.io import read_surface, write_surface
+    from qcfem.io import read_surface
     from qcfem.mesh import run_on_root
     from qcfem.remesh import remesh
     from qcfem.structure import AngleStructure
@@ -582,35 +590,7 @@ def _cmd_remesh(args: argparse.Namespace, comm: MPI.Comm) -> None:
         progress.close()
     report = dict(result.report, source=args.source, output=args.output)
 
-    def write() -> None:
-        write_surface(
-            args.output,
-            result.points,
-            data.cells,
-            cell_data={"mu_abs": np.abs(result.mu)},
-            point_data={"source": data.points, "displacement": result.points - data.points},
-        )
-        if args.report:
-            _write_json(args.report, report)
-        if args.picture or args.histogram:
-            from qcfem import plot
-
-            name = os.path.basename(args.output)
-            source_name = os.path.basename(args.source)
-            if args.picture:
-                plot.render_surfaces(
-                    args.picture,
-                    [
-                        (data.points, data.cells, np.abs(result.input_mu), source_name),
-                        (result.points, data.cells, np.abs(result.mu), name),
-                    ],
-                )
-            if args.histogram:
-                plot.mu_histogram(
-                    args.histogram, [(result.input_mu, source_name), (result.mu, name)]
-                )
-
-    run_on_root(comm, write)
+    run_on_root(comm, _write_outputs, args, data, result, report, result.input_mu)
     log.info(
         "remesh of %s (%s): min angle %.2f -> %.2f deg, below 30 deg %.1f%% -> %.1f%%, "
         "%d folds, deviation %.2e, %.1f s -> %s",

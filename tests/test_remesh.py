@@ -116,6 +116,11 @@ def test_remesh_cli_report_and_pictures(tmp_path):
         assert key in report, key
     out = qcfem.read_surface(tmp_path / "out.vtu")
     assert np.array_equal(out.cells, cells)
+    meshio = pytest.importorskip("meshio")
+    vtu = meshio.read(tmp_path / "out.vtu")  # the same ParaView fields as qcfem map
+    assert {"source", "displacement"} <= set(vtu.point_data)
+    assert {"mu_re", "mu_im", "mu_abs", "K", "stretch"} <= set(vtu.cell_data)
+    assert np.allclose(vtu.point_data["displacement"], out.points - points, atol=1e-12)
     assert report["output_share_below_30_deg"] < report["input_share_below_30_deg"]
     assert report["output_min_angle_deg"] >= report["input_min_angle_deg"]
     image = pytest.importorskip("matplotlib.image")
@@ -136,3 +141,14 @@ def test_remesh_cli_report_and_pictures(tmp_path):
         )
         == 2
     )
+
+
+def test_remesh_cli_off_output_has_its_sidecar(tmp_path):
+    """-o x.off holds no cell data: the arrays go to x.npz, as for qcfem map."""
+    points, cells = jittered_torus(seed=5)
+    qcfem.write_surface(tmp_path / "in.off", points, cells)
+    assert main(["remesh", str(tmp_path / "in.off"), "-o", str(tmp_path / "x.off"), "--quiet"]) == 0
+    sidecar = np.load(tmp_path / "x.npz")
+    out = qcfem.read_surface(tmp_path / "x.off")
+    assert np.allclose(sidecar["displacement"], out.points - points, atol=1e-9)
+    assert sidecar["mu"].shape == (len(cells),) and np.abs(sidecar["mu"]).max() < 1
