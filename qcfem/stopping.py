@@ -79,6 +79,7 @@ class StopRule:
         if not 0 <= self.rate_max < 1:
             raise ValueError(f"rate_max must be in [0, 1), got {self.rate_max}")
         self.window = int(self.window)
+        self._rows = deque(maxlen=2 * self.window + 1)  # the two windows the rule compares
 
     def reset(self) -> None:
         """Forget every iterate (for a new run)."""
@@ -97,9 +98,7 @@ class StopRule:
         self._path += displacement
         self._rows.append((np.sqrt(max(qc, 0.0)), mu_mean, mu_max, self._path))
         w = self.window
-        while len(self._rows) > 2 * w + 1:
-            self._rows.popleft()
-        if self.tol == 0 or len(self._rows) < 2 * w + 1:
+        if self.tol == 0 or len(self._rows) < self._rows.maxlen:
             return False
         rows = np.asarray(self._rows)
         now = self._changes(rows[2 * w], rows[w])
