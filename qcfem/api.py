@@ -30,7 +30,8 @@ from qcfem.beltrami import (
 )
 from qcfem.errors import InputError, format_indices
 from qcfem.forms import qc as qcforms
-from qcfem.iteration import IterationRecord, QCIteration
+from qcfem.history import check_history_path, run_iteration
+from qcfem.iteration import IterationRecord
 from qcfem.mesh import SurfaceMesh, create_surface_mesh, load, run_on_root
 from qcfem.problem import DEFAULT_EPS, LSQCProblem
 from qcfem.report import map_report
@@ -200,6 +201,7 @@ def teichmuller_map(
     eps: float = DEFAULT_EPS,
     petsc_options: dict | None = None,
     callback: Callable[[IterationRecord], None] | None = None,
+    history_file: str | os.PathLike | None = None,
     comm: MPI.Comm = MPI.COMM_WORLD,
 ) -> MapResult:
     """A Teichmüller-type map by the quaternionic QC Iteration (Algorithm 2).
@@ -223,8 +225,13 @@ def teichmuller_map(
         anderson: Anderson acceleration depth (:class:`qcfem.iteration.QCIteration`);
             0 is the paper's iteration.
         callback: Called after each iteration with its record (all ranks).
+        history_file: Write every iterate (displacement, ``|mu|``, K, folds)
+            as a time series to this ``.xdmf`` or ``.bp`` file
+            (:class:`qcfem.history.HistoryWriter`), for ParaView.
     """
     t0 = time.perf_counter()
+    if history_file is not None:
+        history_file = check_history_path(history_file)
     problem = _problem(
         surface,
         cells,
@@ -236,8 +243,13 @@ def teichmuller_map(
         eps=eps,
         petsc_options=petsc_options,
     )
-    iteration = QCIteration(
+    start = None
+    if problem.surface.comm.bcast(mu0 is not None if problem.surface.comm.rank == 0 else None):
+        start = _checked_mu(problem.surface, mu0)
+    outcome = run_iteration(
         problem,
+        start,
+        history_file=history_file,
         max_iter=max_iter,
         tol=tol,
         window=window,
@@ -246,10 +258,6 @@ def teichmuller_map(
         area_weighted=area_weighted,
         callback=callback,
     )
-    start = None
-    if problem.surface.comm.bcast(mu0 is not None if problem.surface.comm.rank == 0 else None):
-        start = _checked_mu(problem.surface, mu0)
-    outcome = iteration.run(start)
     return _result(problem, "teichmuller", t0, outcome)
 
 

@@ -121,6 +121,12 @@ def _parser() -> argparse.ArgumentParser:
         "iteration)",
     )
     m.add_argument(
+        "--history-file",
+        metavar="SERIES",
+        help="write every iterate of the QC Iteration (displacement, |mu|, K, folded) as a time "
+        "series: SERIES.xdmf (XDMF/HDF5) or SERIES.bp (ADIOS2 VTX), for ParaView",
+    )
+    m.add_argument(
         "--petsc-option",
         action="append",
         default=[],
@@ -215,6 +221,7 @@ def check_options(args: argparse.Namespace) -> None:
     if method == "lsqc":
         given = [_flag(k) for k in _ITERATION_DEFAULTS if getattr(args, k) is not None]
         given += [_flag(k) for k in ("clip", "area_weighted") if getattr(args, k)]
+        given += ["--history-file"] if args.history_file else []
         if given:
             raise InputError(
                 f"{', '.join(given)} {'goes' if len(given) == 1 else 'go'} with --method "
@@ -222,6 +229,10 @@ def check_options(args: argparse.Namespace) -> None:
             )
     if args.max_iter is not None and args.max_iter < 1:
         raise InputError(f"--max-iter must be at least 1, got {args.max_iter}")
+    if args.history_file:
+        from qcfem.history import check_history_path
+
+        check_history_path(args.history_file)
     if args.window is not None and args.window < 1:
         raise InputError(f"--window must be at least 1, got {args.window}")
     if args.anderson is not None and args.anderson < 0:
@@ -358,6 +369,7 @@ def _check_outputs(args: argparse.Namespace) -> None:
         )
     outputs = [("-o", args.output), ("--report", args.report)]
     outputs += [("--picture", args.picture), ("--histogram", args.histogram)]
+    outputs += [("--history-file", getattr(args, "history_file", None))]
     for option, path in outputs:
         if path is None:
             continue
@@ -481,6 +493,7 @@ def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
                 area_weighted=args.area_weighted,
                 anderson=args.anderson,
                 callback=progress,
+                history_file=args.history_file,
                 **common,
             )
         finally:

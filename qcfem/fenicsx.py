@@ -37,6 +37,7 @@ on that frame.  See the conventions page of the documentation.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -49,7 +50,8 @@ from mpi4py import MPI
 
 from qcfem.beltrami import BeltramiEvaluator, as_complex, cell_values, set_cell_values
 from qcfem.errors import InputError
-from qcfem.iteration import IterationRecord, QCIteration
+from qcfem.history import check_history_path, run_iteration
+from qcfem.iteration import IterationRecord
 from qcfem.mesh import SurfaceMesh
 from qcfem.output import dilatation, stretch_vectors
 from qcfem.problem import DEFAULT_EPS, LSQCProblem
@@ -533,6 +535,19 @@ def _functions(problem: LSQCProblem, transfer: _Transfer | None, **extra: object
     return MapFunctions(**out, problem=problem, **extra)
 
 
+def _local_mu(
+    mu: dolfinx.fem.Function, problem: LSQCProblem, transfer: _Transfer | None
+) -> np.ndarray:
+    """``mu`` (a Function on the user's mesh) as complex values per local cell of ``problem``."""
+    if transfer is not None:
+        values = _on_copy(mu, transfer, ("DG", 0, (2,)))
+    else:
+        values = dolfinx.fem.Function(problem.W)
+        values.interpolate(mu)
+    values.x.scatter_forward()
+    return as_complex(cell_values(values))
+
+
 def lsqc_map_functions(
     mesh: dolfinx.mesh.Mesh | DolfinxSurface,
     boundary: Boundary | None = None,
@@ -569,13 +584,7 @@ def lsqc_map_functions(
     """
     problem, transfer = _problem(mesh, boundary, fixed, structure, constraint, eps, petsc_options)
     if mu is not None:
-        if transfer is not None:
-            values = _on_copy(mu, transfer, ("DG", 0, (2,)))
-        else:
-            values = dolfinx.fem.Function(problem.W)
-            values.interpolate(mu)
-        values.x.scatter_forward()
-        problem.set_mu(as_complex(cell_values(values)))
+        problem.set_mu(_local_mu(mu, problem, transfer))
     problem.solve()
     return _functions(problem, transfer)
 
@@ -592,26 +601,39 @@ def teichmuller_map_functions(
     window: int = 5,
     clip: bool = False,
     area_weighted: bool = False,
+    mu0: dolfinx.fem.Function | None = None,
+    anderson: int = 0,
     eps: float = DEFAULT_EPS,
     petsc_options: dict | None = None,
     callback: Callable[[IterationRecord], None] | None = None,
+    history_file: str | os.PathLike | None = None,
 ) -> MapFunctions:
     """A Teichmüller-type map of a distributed dolfinx mesh by the QC Iteration.
 
-    Arguments as :func:`lsqc_map_functions` and :func:`qcfem.teichmuller_map`.
+    Arguments as :func:`lsqc_map_functions` and :func:`qcfem.teichmuller_map`
+    (the same iteration options, checked by the test suite), with ``mu0`` a
+    Function as ``mu`` of :func:`lsqc_map_functions`.  The history file is
+    written on the mesh the iteration runs on (the ghosted copy, if one is
+    made).
 
     Returns:
         The best iterate and its coefficient as Functions on ``mesh``, with
         the iteration history and stop reason.
     """
+    if history_file is not None:
+        history_file = check_history_path(history_file)
     problem, transfer = _problem(mesh, boundary, fixed, structure, constraint, eps, petsc_options)
-    outcome = QCIteration(
+    start = None if mu0 is None else _local_mu(mu0, problem, transfer)
+    outcome = run_iteration(
         problem,
+        start,
+        history_file=history_file,
         max_iter=max_iter,
         tol=tol,
         window=window,
         clip=clip,
         area_weighted=area_weighted,
+        anderson=anderson,
         callback=callback,
-    ).run()
+    )
     return _functions(problem, transfer, history=outcome.history, stop_reason=outcome.reason)

@@ -22,7 +22,7 @@ def cylinder():
 
 def test_equals_the_numpy_path():
     """gmsh cylinder, lifted top: the Functions equal the numpy API's arrays."""
-    diff = compare_with_numpy_path()
+    diff = MPI.COMM_WORLD.bcast(compare_with_numpy_path())  # rank 0 compares
     assert diff["iterations"] == (6, 6) and diff["stop"] == ("max_iter", "max_iter")
     for key in ("map", "mu_abs", "mu", "K"):
         assert diff[key] < 1e-10, (key, diff[key])
@@ -113,3 +113,38 @@ def _mesh(points: np.ndarray, cells: np.ndarray, ghost_mode: str) -> dolfinx.mes
         points if rank0 else np.zeros((0, 3)),
         dolfinx.mesh.create_cell_partitioner(getattr(dolfinx.mesh.GhostMode, ghost_mode), 2),
     )
+
+
+def test_same_iteration_options_as_the_numpy_api():
+    """``teichmuller_map_functions`` takes every option of ``qcfem.teichmuller_map``.
+
+    Same names and defaults, apart from the arguments that say where the
+    surface and the boundary data come from.
+    """
+    import inspect
+
+    def options(f) -> dict:
+        return {k: p.default for k, p in inspect.signature(f).parameters.items()}
+
+    numpy_api = options(qcfem.teichmuller_map)
+    functions = options(fenicsx.teichmuller_map_functions)
+    for name in ("surface", "cells", "target", "comm"):  # numpy input
+        numpy_api.pop(name)
+    for name in ("mesh", "boundary"):  # dolfinx input
+        functions.pop(name)
+    assert functions == numpy_api
+
+
+def test_mu0_and_history_file(cylinder, tmp_path):
+    """``mu0`` starts the iteration; a history file is written.
+
+    Started from the coefficient the returned map was solved for, the first
+    solve gives that map back.
+    """
+    first = fenicsx.teichmuller_map_functions(cylinder, boundary=lifted, max_iter=8, tol=0)
+    path = tmp_path / "run.xdmf"
+    again = fenicsx.teichmuller_map_functions(
+        cylinder, boundary=lifted, max_iter=1, tol=0, mu0=first.problem.mu, history_file=path
+    )
+    assert np.abs(again.map.x.array - first.map.x.array).max() < 1e-9 * np.ptp(cylinder.geometry.x)
+    assert path.exists() and path.with_suffix(".h5").exists()
