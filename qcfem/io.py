@@ -6,9 +6,12 @@ the given vertex and cell order. The format is chosen by the file suffix, see
 :data:`SUPPORTED_SUFFIXES`.
 
 OFF, OBJ and XDMF (XML data) are read and written by this module; PLY, STL, VTU,
-VTK and gmsh MSH go through meshio. Every problem with a file, including errors
-raised by meshio, is reported as a :class:`~qcfem.errors.MeshError` whose message
-names the file. Nothing here needs dolfinx or MPI.
+VTK and gmsh MSH go through meshio.  meshio 5.3's OFF reader refuses
+quadrilaterals and its OBJ reader fails on texture coordinates and returns
+negative (relative) indices as they are, with no error for an index out of
+range (``benchmarks/bench_readers.py``); hence the own readers.  Every
+problem with a file, including errors raised by meshio, is reported as a
+:class:`~qcfem.errors.MeshError` whose message names the file. Nothing here needs dolfinx or MPI.
 """
 
 import os
