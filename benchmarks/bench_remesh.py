@@ -2,7 +2,7 @@
 
 For every triangle mesh of ``../shared/meshes`` (or ``--meshes``), in one
 process: :func:`qcfem.remesh.remesh` with its defaults, and the reference,
-:func:`tangential_smoothing`: each interior vertex moves half-way to the
+:func:`qcfem.polish.tangential_smoothing`: each interior vertex moves half-way to the
 centroid of its neighbours within its tangent plane (the plane of its
 area-weighted vertex normal), then every vertex is projected back onto the
 input triangles; sweeps ``1, 2, 4, ..., 256``, keeping the best sweep count
@@ -29,45 +29,10 @@ import numpy as np
 import qcfem
 from qcfem import metrics
 from qcfem.mesh import create_surface_mesh
-from qcfem.projection import centroid_tree, closest_points
-from qcfem.remesh import angle_statistics, neighbour_mean, remesh
+from qcfem.polish import tangential_smoothing
+from qcfem.remesh import angle_statistics, remesh
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "meshes"
-
-
-def vertex_normals(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals."""
-    n = np.cross(
-        points[cells[:, 1]] - points[cells[:, 0]], points[cells[:, 2]] - points[cells[:, 0]]
-    )
-    out = np.zeros_like(points)
-    for i in range(3):
-        np.add.at(out, cells[:, i], n)
-    norm = np.linalg.norm(out, axis=1, keepdims=True)
-    return np.divide(out, norm, out=np.zeros_like(out), where=norm > 0)
-
-
-def tangential_smoothing(
-    points: np.ndarray,
-    cells: np.ndarray,
-    movable: np.ndarray,
-    sweeps: int,
-    reference: np.ndarray | None = None,
-) -> np.ndarray:
-    """``sweeps`` tangential Laplacian sweeps (half-way), projected onto the input.
-
-    ``reference`` is the input surface (default ``points`` themselves).
-    """
-    reference = points if reference is None else reference
-    x = points.copy()
-    tree = centroid_tree(reference, cells)
-    for _ in range(sweeps):
-        d = 0.5 * (neighbour_mean(x, cells) - x)
-        nrm = vertex_normals(x, cells)
-        d -= np.einsum("ij,ij->i", d, nrm)[:, None] * nrm
-        x[movable] += d[movable]
-        x[movable] = closest_points(x[movable], reference, cells, tree=tree)[0]
-    return x
 
 
 def figures(source: np.ndarray, image: np.ndarray, cells: np.ndarray) -> dict:
@@ -128,6 +93,8 @@ def main() -> None:
             **figures(src.points, result.points, src.cells),
             "seconds": time.perf_counter() - t0,
             **{k: q[k] for k in ("structure", "iterations", "stop_reason", "mu_abs_mean")},
+            **{k: q.get(k) for k in ("map_min_angle_deg", "map_share_below_30_deg")},
+            **{k: q.get(k) for k in ("finish_sweeps", "finish_vertices_polished")},
             "mu_abs_max": q["mu_abs_max"],
         }
         row["smoother"] = best_smoothing(src.points, src.cells, movable)
@@ -140,7 +107,8 @@ def main() -> None:
         rows.append(row)
         print(
             f"{path.name:28s} {row['cells']:6d}  min angle {i['min_angle_deg']:6.2f} -> qcfem "
-            f"{q['min_angle_deg']:6.2f} / smoother {s['min_angle_deg']:6.2f}   <30: "
+            f"{q['min_angle_deg']:6.2f} (map {q['map_min_angle_deg']:6.2f}) / smoother "
+            f"{s['min_angle_deg']:6.2f}   <30: "
             f"{i['share_below_30_deg']:.3f} -> {q['share_below_30_deg']:.3f} / "
             f"{s['share_below_30_deg']:.3f}   dev in {q['deviation_input_to_output']:.1e} / "
             f"{s['deviation_input_to_output']:.1e}  folds {q['folds']}  "

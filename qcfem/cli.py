@@ -160,6 +160,12 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="do not project the interior vertices onto the input surface",
     )
+    r.add_argument(
+        "--no-finish",
+        action="store_true",
+        help="return the map's result without the finishing passes (tangential smoothing and "
+        "accept-if-better moves of the worst vertices, qcfem.polish)",
+    )
     r.add_argument("--report", help="write a JSON report")
     r.add_argument("--picture", help="PNG of input and output coloured by |mu|")
     r.add_argument("--histogram", help="PNG histogram of |mu|, input against output")
@@ -597,6 +603,7 @@ def _cmd_remesh(args: argparse.Namespace, comm: MPI.Comm) -> None:
             max_iter=args.max_iter,
             tol=args.tol,
             project=not args.no_project,
+            finish=not args.no_finish,
             callback=progress,
         )
     finally:

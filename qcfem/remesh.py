@@ -21,7 +21,14 @@ shapes close to the ideal ones, with the distortion spread evenly.  Then:
   weight starts from ``mu = 0`` (the paper) and, if that result folds, from
   the input's own coefficient (``f_0`` is the identity, fold-free).
   Weight 0 is the native structure, whose result is the input itself, so
-  the rule always ends.
+  the rule always ends;
+* *finishing* (``finish=True``, normal constraint): the map evens out the
+  distortion, not the worst cells.  Its result is finished by tangential
+  smoothing, with the best sweep count that folds nothing, keeps the input
+  within ``max_deviation`` and does not raise the share of angles below 30
+  degrees (0 sweeps when none helps), then by accept-if-better moves of
+  the vertices with the worst stars (:mod:`qcfem.polish`).  Each blend is
+  judged after its finishing; the report gives the map's own figures too.
 
 Boundary vertices keep their positions.
 """
@@ -41,6 +48,7 @@ from qcfem.errors import InputError
 from qcfem.iteration import MU_BOUND, IterationRecord
 from qcfem.mesh import SurfaceMesh
 from qcfem.metrics import distance_to_surface, extent, folds, interior_angles, mu_statistics
+from qcfem.polish import best_smoothing, neighbour_mean, polish_angles
 from qcfem.projection import centroid_tree, closest_points
 from qcfem.structure import (
     BlendedStructure,
@@ -109,17 +117,6 @@ def project_to_surface(
     out = image.copy()
     out[movable] = closest_points(image[movable], source, cells, tree=tree)[0]
     return out
-
-
-def neighbour_mean(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
-    """Mean position of each vertex's edge neighbours (each edge counted per cell)."""
-    a = cells.ravel()
-    b = np.roll(cells, -1, axis=1).ravel()
-    rows, cols = np.concatenate([a, b]), np.concatenate([b, a])
-    total = np.zeros_like(points)
-    np.add.at(total, rows, points[cols])
-    count = np.bincount(rows, minlength=points.shape[0])[:, None]
-    return np.divide(total, count, out=points.copy(), where=count > 0)
 
 
 def repair_folds(
@@ -242,6 +239,7 @@ def remesh(
     tol: float = 5e-3,
     project: bool = True,
     max_deviation: float = 5e-3,
+    finish: bool = True,
     petsc_options: dict | None = None,
     callback: Callable[[IterationRecord], None] | None = None,
     comm: MPI.Comm = MPI.COMM_WORLD,
@@ -264,6 +262,11 @@ def remesh(
             where the remeshed surface cuts across a curved or sharp region
             go back to their input positions (:func:`restore_fidelity`), and
             with ``structure="auto"`` a blend must meet it.
+        finish: Under the normal constraint, finish the map's result by
+            tangential smoothing (the best admissible sweep count, which may
+            be 0) and local accept-if-better moves of the worst vertices
+            (:mod:`qcfem.polish`); the report keeps the map's own figures
+            as ``map_min_angle_deg`` and ``map_share_below_30_deg``.
         petsc_options: Solver options.
         callback: Called with each iteration's record.
         comm: Communicator for a new mesh.
@@ -278,8 +281,9 @@ def remesh(
         used), ``weight`` (its blend weight), ``tried`` (every weight tried
         with its figures), ``iterations``, ``stop_reason``,
         ``best_iteration``, ``vertices_put_back`` (by :func:`repair_folds`),
-        ``input_mu_abs_*`` (the input's own ``|mu|`` against the structure)
-        and ``seconds``.
+        ``input_mu_abs_*`` (the input's own ``|mu|`` against the structure),
+        ``finish_sweeps`` and ``finish_vertices_polished`` (what ``finish``
+        did) and ``seconds``.
     """
     t0 = time.perf_counter()
     if constraint not in ("normal", "area"):
@@ -299,6 +303,39 @@ def remesh(
         movable = src.used & ~src.boundary_vertices
         tree = centroid_tree(src.points, src.cells)
         limit = max_deviation * extent(src.points[src.used])
+
+    finishing = finish and constraint == "normal" and project
+
+    def finished(image: np.ndarray) -> tuple[np.ndarray, dict]:
+        """The map's result after the finishing passes, and what they did (rank 0)."""
+        angles = angle_statistics(image, src.cells)
+        info = {
+            "map_min_angle_deg": angles["min_angle_deg"],
+            "map_share_below_30_deg": angles["share_below_30_deg"],
+            "finish_sweeps": 0,
+            "finish_vertices_polished": 0,
+        }
+        if not finishing:
+            return image, info
+        # smoothing then polishing, else polishing alone; each only if neither figure
+        # gets worse after the fidelity check puts vertices back
+        for smooth in (True, False):
+            out, sweeps = image, 0
+            if smooth:
+                out, sweeps = best_smoothing(out, src.points, src.cells, movable, limit, tree=tree)
+            out, polished = polish_angles(out, src.points, src.cells, movable, tree=tree)
+            out, kept = restore_fidelity(out, src.points, src.cells, movable, limit)
+            out, again = repair_folds(out, src.points, src.cells, movable, tree=tree)
+            figures = angle_statistics(out, src.cells)
+            if (
+                figures["min_angle_deg"] >= angles["min_angle_deg"]
+                and figures["share_below_30_deg"] <= angles["share_below_30_deg"]
+                and folds(src.points, out, src.cells).size == 0
+            ):
+                info.update(finish_sweeps=sweeps, finish_vertices_polished=polished)
+                info["finish_vertices_put_back"] = kept + again
+                return out, info
+        return image, info
 
     def attempt(structure_w: ReferenceStructure, start: str) -> tuple[dict, list, np.ndarray]:
         """One QC Iteration run and its projected, measured result."""
@@ -330,8 +367,10 @@ def remesh(
                 image, kept = restore_fidelity(image, src.points, src.cells, movable, limit)
                 image, again = repair_folds(image, src.points, src.cells, movable, tree=tree)
                 reverted += kept + again
+            image, info = finished(image)
         figures = comm.bcast(_figures(s, image) if comm.rank == 0 else None, root=0)
         run["vertices_put_back"] = comm.bcast(reverted, root=0)
+        run.update(comm.bcast(info if comm.rank == 0 else None, root=0))
         return {"start": start, **run, **figures}, result.history, image
 
     def acceptable(figures: dict) -> bool:
@@ -346,10 +385,13 @@ def remesh(
     for weight in weights:
         used_structure = BlendedStructure(ideal, weight) if len(weights) > 1 else ideal
         if weight == 0.0:  # the native structure maps the input onto itself
-            image = None if comm.rank != 0 else src.points.copy()
+            image = info = None
+            if comm.rank == 0:
+                image, info = finished(src.points.copy())
             figures = comm.bcast(_figures(s, image) if comm.rank == 0 else None, root=0)
             run = {"start": "input", "iterations": 0, "stop_reason": "native", "best_iteration": 0}
             run["vertices_put_back"] = 0
+            run.update(comm.bcast(info, root=0))
             history = []
             tried.append({"weight": weight, **run, **figures})
             break
@@ -366,6 +408,7 @@ def remesh(
         pick = max(good or candidates, key=lambda c: (-c[0]["folds"], c[0]["output_min_angle_deg"]))
         figures, history, image = pick
         keys = ("start", "iterations", "stop_reason", "best_iteration", "vertices_put_back")
+        keys += tuple(k for k in figures if k.startswith(("map_", "finish_")))
         run = {k: figures[k] for k in keys}
         if good or len(weights) == 1:
             break

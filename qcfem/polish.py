@@ -1,0 +1,263 @@
+"""Finishing passes of a remeshed surface: tangential smoothing and local polishing.
+
+The QC Iteration spreads the distortion of a remeshing map evenly over the
+surface (Section 6.2).  It minimises a mean, so the few worst cells of the
+result, which decide its smallest angle, are not what it looks at.  Two
+finishing passes, both keeping every vertex on the input surface, take
+care of them (:func:`qcfem.remesh.remesh` runs them after the map):
+
+* :func:`tangential_smoothing`: the smoother users would otherwise run.
+  Each interior vertex moves half-way to the centroid of its neighbours
+  within its tangent plane, then onto the input.  :func:`best_smoothing`
+  runs it from the map's result for 0, 1, 2, 4, ... sweeps and keeps the
+  sweep count with the largest smallest angle among those that fold
+  nothing, keep the input within the deviation limit and do not raise the
+  share of angles below 30 degrees above the map's.
+* :func:`polish_angles`: "smart" (accept-if-better) moves of single
+  vertices.  A vertex whose star holds a worse angle than the stars of its
+  neighbours tries a few positions towards the centroid of its neighbours,
+  each projected onto the input, and takes the best only if it raises the
+  smallest angle of its star, adds no angle below 30 degrees to it and
+  folds none of its cells.  The vertices that move in one round share no
+  cell, so each move is judged on its own star; a vertex that found no
+  better position waits until a neighbour moves.
+
+Nothing here needs dolfinx or MPI (rank 0 runs it on the input arrays).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from qcfem.metrics import distance_to_surface, folds, interior_angles
+from qcfem.projection import centroid_tree, closest_points
+
+__all__ = ["best_smoothing", "polish_angles", "tangential_smoothing", "vertex_normals"]
+
+#: Steps towards the neighbours' centroid that :func:`polish_angles` tries.
+STEPS = (1.0, 0.5, 0.25)
+
+#: Angles below this (degrees) are counted as bad, as in the remesh report.
+BAD_ANGLE = 30.0
+
+#: A move must raise the smallest angle of its star by this much (degrees).
+MIN_GAIN = 0.01
+
+#: Sweep counts :func:`best_smoothing` compares (each continues the previous).
+SWEEPS = (1, 2, 4, 8, 16, 32, 64, 128)
+
+
+def _edges(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Both directions of every cell edge (an edge of two cells appears twice)."""
+    a = cells.ravel()
+    b = np.roll(cells, -1, axis=1).ravel()
+    return np.concatenate([a, b]), np.concatenate([b, a])
+
+
+def neighbour_mean(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Mean position of each vertex's edge neighbours (each edge counted per cell)."""
+    rows, cols = _edges(cells)
+    total = np.zeros_like(points)
+    for i in range(3):
+        total[:, i] = np.bincount(rows, weights=points[cols, i], minlength=points.shape[0])
+    count = np.bincount(rows, minlength=points.shape[0])[:, None]
+    return np.divide(total, count, out=points.copy(), where=count > 0)
+
+
+def vertex_normals(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals."""
+    n = np.cross(
+        points[cells[:, 1]] - points[cells[:, 0]], points[cells[:, 2]] - points[cells[:, 0]]
+    )
+    out = np.zeros_like(points)
+    for i in range(3):
+        out[:, i] = np.bincount(cells.ravel(), weights=np.repeat(n[:, i], 3), minlength=len(out))
+    norm = np.linalg.norm(out, axis=1, keepdims=True)
+    return np.divide(out, norm, out=np.zeros_like(out), where=norm > 0)
+
+
+def tangential_smoothing(
+    points: np.ndarray,
+    cells: np.ndarray,
+    movable: np.ndarray,
+    sweeps: int,
+    reference: np.ndarray | None = None,
+    tree: cKDTree | None = None,
+) -> np.ndarray:
+    """``sweeps`` tangential Laplacian sweeps (half-way), projected onto the input.
+
+    Args:
+        points: ``(n, 3)`` start positions.
+        cells: ``(m, 3)`` triangles.
+        movable: ``(n,)`` bool, the vertices that move.
+        sweeps: Number of sweeps.
+        reference: Positions of the input surface (default ``points``).
+        tree: The input's :func:`qcfem.projection.centroid_tree`.
+    """
+    reference = points if reference is None else reference
+    tree = centroid_tree(reference, cells) if tree is None else tree
+    x = points.copy()
+    for _ in range(sweeps):
+        d = 0.5 * (neighbour_mean(x, cells) - x)
+        nrm = vertex_normals(x, cells)
+        d -= np.einsum("ij,ij->i", d, nrm)[:, None] * nrm
+        x[movable] += d[movable]
+        x[movable] = closest_points(x[movable], reference, cells, tree=tree)[0]
+    return x
+
+
+def _key(source: np.ndarray, image: np.ndarray, cells: np.ndarray) -> tuple[float, float]:
+    angles = np.degrees(interior_angles(image, cells))
+    return float(angles.min()), float(np.mean(angles < BAD_ANGLE))
+
+
+def best_smoothing(
+    image: np.ndarray,
+    source: np.ndarray,
+    cells: np.ndarray,
+    movable: np.ndarray,
+    limit: float,
+    *,
+    tree: cKDTree | None = None,
+    sweeps: tuple[int, ...] = SWEEPS,
+) -> tuple[np.ndarray, int]:
+    """:func:`tangential_smoothing` from ``image`` with the best admissible sweep count.
+
+    Admissible: no folded cell, every input vertex within ``limit`` (a
+    distance) of the result, and no larger share of angles below 30
+    degrees than ``image``'s.  Best: the largest smallest angle, then the
+    smallest share.  Zero sweeps (``image`` itself) compete too.
+
+    Returns:
+        The positions and the sweep count taken.
+    """
+    tree = centroid_tree(source, cells) if tree is None else tree
+    low0, share0 = _key(source, image, cells)
+    best, best_key, taken = image, (low0, -share0), 0
+    x, done = image.copy(), 0
+    for count in sweeps:
+        x = tangential_smoothing(x, cells, movable, count - done, reference=source, tree=tree)
+        done = count
+        low, share = _key(source, x, cells)
+        if share > share0 or (low, -share) <= best_key:
+            continue
+        if folds(source, x, cells).size or distance_to_surface(source, x, cells).max() > limit:
+            continue
+        best, best_key, taken = x.copy(), (low, -share), count
+    return best, taken
+
+
+class _Stars:
+    """Vertex stars of a triangle mesh: the cells around each vertex, contiguous."""
+
+    def __init__(self, cells: np.ndarray, n: int) -> None:
+        corners = cells.ravel()
+        order = np.argsort(corners, kind="stable")
+        self.cells = order // 3  # cell of each corner, grouped by vertex
+        self.degree = np.bincount(corners, minlength=n)
+        self.start = np.concatenate([[0], np.cumsum(self.degree)[:-1]])
+
+    def members(self, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The cells of the stars of ``vertices`` and the segment starts, star by star."""
+        deg = self.degree[vertices]
+        offsets = np.repeat(self.start[vertices] - np.cumsum(deg) + deg, deg)
+        index = np.arange(deg.sum()) + offsets
+        return self.cells[index], np.concatenate([[0], np.cumsum(deg)[:-1]])
+
+
+def _cell_figures(
+    points: np.ndarray, cells: np.ndarray, normals: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per cell: smallest angle (degrees), angles below 30 degrees, folded."""
+    angles = np.degrees(interior_angles(points, cells))
+    e1 = points[cells[:, 1]] - points[cells[:, 0]]
+    e2 = points[cells[:, 2]] - points[cells[:, 0]]
+    folded = (np.cross(e1, e2) * normals).sum(axis=1) <= 0.0
+    return angles.min(axis=1), (angles < BAD_ANGLE).sum(axis=1), folded.astype(np.int64)
+
+
+def polish_angles(
+    image: np.ndarray,
+    source: np.ndarray,
+    cells: np.ndarray,
+    movable: np.ndarray,
+    *,
+    tree: cKDTree | None = None,
+    max_rounds: int = 100,
+) -> tuple[np.ndarray, int]:
+    """Raise the smallest angles of ``image`` by local, accept-if-better moves.
+
+    Args:
+        image: ``(n, 3)`` positions on the input surface (a remeshing result).
+        source: ``(n, 3)`` input positions: the surface moves are projected onto.
+        cells: ``(m, 3)`` triangles.
+        movable: ``(n,)`` bool, the vertices that may move (interior ones).
+        tree: The input's :func:`qcfem.projection.centroid_tree`.
+        max_rounds: Limit on the rounds of independent moves.
+
+    Returns:
+        The polished positions and the number of vertices moved.  No cell is
+        folded that was not folded before, and no vertex's star gets a
+        smaller smallest angle or more angles below 30 degrees.
+    """
+    tree = centroid_tree(source, cells) if tree is None else tree
+    n = source.shape[0]
+    out = image.copy()
+    normals = np.cross(
+        source[cells[:, 1]] - source[cells[:, 0]], source[cells[:, 2]] - source[cells[:, 0]]
+    )
+    stars = _Stars(cells, n)
+    rows, cols = _edges(cells)
+    movable = movable & (stars.degree > 0)
+    waiting = ~movable
+    moved = np.zeros(n, dtype=bool)
+    for _ in range(max_rounds):
+        candidate = ~waiting
+        if not candidate.any():
+            break
+        cell_low, _, _ = _cell_figures(out, cells, normals)
+        low = np.full(n, np.inf)
+        np.minimum.at(low, cells.ravel(), np.repeat(cell_low, 3))
+        # the local minima of (smallest star angle, index) among the candidates move
+        both = candidate[rows] & candidate[cols]
+        r, c = rows[both], cols[both]
+        beaten = (low[c] < low[r]) | ((low[c] == low[r]) & (c < r))
+        active = candidate.copy()
+        active[r[beaten]] = False
+        idx = np.flatnonzero(active)
+        star, seg = stars.members(idx)
+        base_low, base_bad, base_flip = _cell_figures(out, cells[star], normals[star])
+        base = (
+            np.minimum.reduceat(base_low, seg),
+            np.add.reduceat(base_bad, seg),
+            np.add.reduceat(base_flip, seg),
+        )
+        target = neighbour_mean(out, cells)[idx]
+        best_low, best = base[0].copy(), out[idx].copy()
+        improved = np.zeros(idx.size, dtype=bool)
+        trial = out.copy()
+        for step in STEPS:
+            proposal = out[idx] + step * (target - out[idx])
+            trial[idx] = closest_points(proposal, source, cells, tree=tree)[0]
+            new_low, new_bad, new_flip = _cell_figures(trial, cells[star], normals[star])
+            low_s = np.minimum.reduceat(new_low, seg)
+            gain = (
+                (low_s > best_low + MIN_GAIN)
+                & (np.add.reduceat(new_bad, seg) <= base[1])
+                & (np.add.reduceat(new_flip, seg) <= base[2])
+            )
+            best_low = np.where(gain, low_s, best_low)
+            best[gain] = trial[idx[gain]]
+            improved |= gain
+        waiting[idx[~improved]] = True
+        go = idx[improved]
+        if go.size == 0:
+            continue
+        out[go] = best[improved]
+        moved[go] = True
+        # the neighbours of a moved vertex have a new star: they may try again
+        wake = np.zeros(n, dtype=bool)
+        wake[cols[np.isin(rows, go)]] = True
+        waiting &= ~(wake & movable)
+    return out, int(moved.sum())
