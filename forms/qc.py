@@ -131,6 +131,35 @@ def beltrami_coefficient(f: ufl.core.expr.Expr, kinv: ufl.core.expr.Expr) -> ufl
     return ufl.as_vector([m[0] / r, ufl.dot(m[1], N) / r])
 
 
+def beltrami_fit_terms(
+    f: ufl.core.expr.Expr,
+    kinv: ufl.core.expr.Expr,
+    w: ufl.core.expr.Expr,
+    dx: ufl.Measure,
+) -> ufl.Form:
+    """Per-cell sums of the least-squares Beltrami coefficient (Q1 cells).
+
+    On a Q1 cell ``F_x, F_y`` vary, and so does the pointwise coefficient of
+    Algorithm 3.  The cell's coefficient is the constant ``mu = mu1 + mu2 N``
+    minimising ``int_T |v- - mu v+|^2 dS_ref`` (the cell's share of
+    ``QC_mu(f)``, so the QC Iteration's Step 2 takes the coefficient the map is
+    closest to solving).  Since ``<v+, N v+> = 0`` and ``|N v+| = |v+|`` the
+    normal equations decouple:
+    ``mu1 = int <v-, v+> / int |v+|^2``, ``mu2 = int <v-, N v+> / int |v+|^2``,
+    i.e. the ``|v+|^2``-weighted mean of the pointwise coefficient
+    ``v- conj(v+) / |v+|^2``.  On a P1 triangle it is Algorithm 3's value.
+
+    Tested against a DG0 3-vector ``w``, the cell entries are
+    ``(int <v-, v+>, int <v-, N v+>, int |v+|^2)`` with the QC weight.
+    """
+    domain = ufl.domain.extract_unique_domain(kinv)
+    N = ufl.CellNormal(domain)
+    v_plus, v_minus = conformal_parts(f, kinv)
+    Nv = q.mul(q.vector(N), v_plus)
+    terms = ufl.as_vector([q.inner(v_minus, v_plus), q.inner(v_minus, Nv), q.norm2(v_plus)])
+    return ufl.inner(terms, w) * reference_measure_density(kinv) * dx
+
+
 def line_search_terms(
     f: ufl.core.expr.Expr,
     mu_k: ufl.core.expr.Expr,

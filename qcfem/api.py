@@ -34,7 +34,7 @@ from qcfem.iteration import IterationRecord, QCIteration
 from qcfem.mesh import SurfaceMesh, create_surface_mesh, load, run_on_root
 from qcfem.problem import DEFAULT_EPS, LSQCProblem
 from qcfem.report import map_report
-from qcfem.structure import NativeStructure, ReferenceStructure
+from qcfem.structure import QUADRATURE_DEGREE, NativeStructure, ReferenceStructure, kinv_expression
 
 __all__ = [
     "MapResult",
@@ -255,7 +255,7 @@ def teichmuller_map(
 
 def _map_functions(
     surface: SurfaceMesh, structure: ReferenceStructure | None, image: np.ndarray | None
-) -> tuple[dolfinx.fem.Function, dolfinx.fem.Function]:
+) -> tuple[dolfinx.fem.Function, ufl.core.expr.Expr]:
     """The P1 map to ``image`` (rank 0, input order) and the structure's DG0 ``K^-1``.
 
     Raises:
@@ -264,8 +264,7 @@ def _map_functions(
     """
     image = run_on_root(surface.comm, _checked_image, surface, image)
     frames = (structure or NativeStructure()).frames(surface)
-    kinv = dolfinx.fem.Function(surface.dg0_space((2, 2)), name="kinv")
-    set_cell_values(kinv, frames.kinv.reshape(-1, 4))
+    kinv, _ = kinv_expression(surface, frames)
     V = surface.p1_space((3,))
     f = dolfinx.fem.Function(V, name="f")
     f.x.array[:] = np.asarray(surface.local_vertex_values(V, image), dtype=np.float64).ravel()
@@ -362,6 +361,8 @@ def qc_distortion(
     m = dolfinx.fem.Function(s.dg0_space((2,)))
     if s.comm.bcast(mu is not None if s.comm.rank == 0 else None, root=0):
         set_cell_values(m, as_pairs(_checked_mu(s, mu)))
-    dx = ufl.Measure("dx", domain=s.mesh, metadata={"quadrature_degree": 1})
+    dx = ufl.Measure(
+        "dx", domain=s.mesh, metadata={"quadrature_degree": QUADRATURE_DEGREE[s.cell_type]}
+    )
     form = dolfinx.fem.form(qcforms.qc_distortion(f, m, kinv, dx))
     return float(s.comm.allreduce(dolfinx.fem.assemble_scalar(form), op=MPI.SUM))

@@ -11,35 +11,68 @@ conjugated, which keeps the normal-valued quaternion ``mu1 + mu2 N`` the same.
 from __future__ import annotations
 
 import dolfinx.fem
+import dolfinx.la
+import dolfinx.mesh
 import numpy as np
+import ufl
 
 from qcfem.forms import qc as qcforms
 from qcfem.mesh import SurfaceMesh
+
+#: Quadrature degree of the per-cell least-squares coefficient on Q1 cells (the
+#: QC forms' degree, :data:`qcfem.structure.QUADRATURE_DEGREE`: 2 x 2 Gauss).
+QUAD_FIT_DEGREE = 3
 
 
 class BeltramiEvaluator:
     """The Beltrami coefficient of a map, ``mu = v- conj(v+) / |v+|^2`` (Algorithm 3).
 
-    The UFL expression is compiled once; :meth:`compute` interpolates it into a
-    DG0 function at the cell midpoints (exact for P1 maps on triangles).
+    Triangles: the UFL expression is compiled once; :meth:`compute`
+    interpolates it into a DG0 function at the cell midpoints (exact for P1
+    maps).  Quadrilaterals: the coefficient varies inside a Q1 cell, and the
+    cell's value is the least-squares fit of :func:`qcfem.forms.qc.beltrami_fit_terms`
+    (the constant ``mu`` minimising the cell's ``int |v- - mu v+|^2 dS_ref``,
+    the ``|v+|^2``-weighted mean of the pointwise coefficient), assembled
+    with the QC forms' 2 x 2 Gauss rule.
 
     Args:
-        f: The map (a P1 vector function).
-        kinv: DG0 ``K^{-1}`` of the reference structure.
+        f: The map (a P1 or Q1 vector function).
+        kinv: ``K^{-1}`` of the reference structure
+            (:func:`qcfem.structure.kinv_expression`).
         W: DG0 space of shape ``(2,)`` for the result.
     """
 
     def __init__(
-        self, f: dolfinx.fem.Function, kinv: dolfinx.fem.Function, W: dolfinx.fem.FunctionSpace
+        self, f: dolfinx.fem.Function, kinv: ufl.core.expr.Expr, W: dolfinx.fem.FunctionSpace
     ) -> None:
-        self.expression = dolfinx.fem.Expression(
-            qcforms.beltrami_coefficient(f, kinv), W.element.interpolation_points
-        )
+        mesh = W.mesh
         self.mu = dolfinx.fem.Function(W, name="mu")
+        self.quadrilateral = mesh.topology.cell_type == dolfinx.mesh.CellType.quadrilateral
+        if not self.quadrilateral:
+            self.expression = dolfinx.fem.Expression(
+                qcforms.beltrami_coefficient(f, kinv), W.element.interpolation_points
+            )
+            return
+        S = dolfinx.fem.functionspace(mesh, ("DG", 0, (3,)))
+        dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": QUAD_FIT_DEGREE})
+        self.fit_form = dolfinx.fem.form(
+            qcforms.beltrami_fit_terms(f, kinv, ufl.TestFunction(S), dx)
+        )
+        self._cells = S.dofmap.list[:, 0]
 
     def compute(self) -> dolfinx.fem.Function:
         """Evaluate the coefficient of the current ``f`` (ghost cells included)."""
-        self.mu.interpolate(self.expression)
+        if not self.quadrilateral:
+            self.mu.interpolate(self.expression)
+            self.mu.x.scatter_forward()
+            return self.mu
+        b = dolfinx.fem.assemble_vector(self.fit_form)
+        b.scatter_reverse(dolfinx.la.InsertMode.add)
+        b.scatter_forward()
+        sums = b.array.reshape(-1, 3)[self._cells]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            values = sums[:, :2] / sums[:, 2:3]
+        set_cell_values(self.mu, values)
         self.mu.x.scatter_forward()
         return self.mu
 

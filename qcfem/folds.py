@@ -4,11 +4,19 @@ A cell of ``f`` is folded when its image is reversed or collapsed against the
 source cell's normal, ``N . (F_x x F_y) <= 0`` (:func:`qcfem.forms.qc.orientation`);
 for P1 triangles this is the sign of ``n_image . n_source`` that
 :func:`qcfem.metrics.folds` computes from positions.
+
+On a Q1 cell the sign is taken at the four corners: a cell is folded when it
+is not positive at every corner.  For a planar cell and a planar image the
+Jacobian determinant of a bilinear map is affine in the reference
+coordinates (the ``XY`` term cancels), so its minimum over the cell is at a
+corner and this is exact; on a surface it is the same test at the points
+where the cell's normal is that of its two corner edges.
 """
 
 from __future__ import annotations
 
 import dolfinx.fem
+import dolfinx.mesh
 import numpy as np
 from mpi4py import MPI
 
@@ -21,27 +29,31 @@ class FoldCounter:
 
     Args:
         surface: The source surface.
-        f: The map (a P1 vector function).
-        kinv: DG0 ``K^{-1}`` of the reference structure.
+        f: The map (a P1 or Q1 vector function).
+        kinv: ``K^{-1}`` of the reference structure
+            (:func:`qcfem.structure.kinv_expression`).
     """
 
-    def __init__(
-        self, surface: SurfaceMesh, f: dolfinx.fem.Function, kinv: dolfinx.fem.Function
-    ) -> None:
-        space = surface.dg0_space()
-        self.expression = dolfinx.fem.Expression(
-            qcforms.orientation(f, kinv), space.element.interpolation_points
-        )
-        self.values = dolfinx.fem.Function(space, name="orientation")
+    #: Reference-square corners where a Q1 cell's orientation is tested.
+    QUAD_POINTS = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+
+    def __init__(self, surface: SurfaceMesh, f: dolfinx.fem.Function, kinv) -> None:
+        mesh = surface.mesh
         self.comm = surface.comm
         self.num_owned = surface.num_owned_cells
-        self.cells = space.dofmap.list[: self.num_owned, 0]
+        self.mesh = mesh
+        self.owned = np.arange(self.num_owned, dtype=np.int32)
+        quad = mesh.topology.cell_type == dolfinx.mesh.CellType.quadrilateral
+        if quad:
+            points = self.QUAD_POINTS
+        else:
+            points = surface.dg0_space().element.interpolation_points
+        self.expression = dolfinx.fem.Expression(qcforms.orientation(f, kinv), points)
 
     def folded(self) -> np.ndarray:
         """Local indices of the owned cells folded by the current map."""
-        self.values.interpolate(self.expression)
-        d = self.values.x.array[self.cells]
-        return np.flatnonzero(~(d > 0.0))
+        d = self.expression.eval(self.mesh, self.owned).reshape(self.num_owned, -1)
+        return np.flatnonzero(~np.all(d > 0.0, axis=1))
 
     def count(self) -> int:
         """Folded cells on all ranks (collective)."""

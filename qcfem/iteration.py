@@ -235,7 +235,11 @@ class QCIteration:
         weights = None
         if area_weighted:
             x = p.surface.local_cell_points()
-            weights = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
+            if x.shape[1] == 4:  # tensor order (a, b, d, c): diagonals a -> d and b -> c
+                d1, d2 = x[:, 3] - x[:, 0], x[:, 2] - x[:, 1]
+            else:
+                d1, d2 = x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]
+            weights = 0.5 * np.linalg.norm(np.cross(d1, d2), axis=1)
         self.smoother = PhaseSmoother(p.surface, p.frames.edge_theta, weights)
         self.num_owned = self.smoother.num_owned
         self.anderson = AndersonMixing(int(anderson), self.comm, self.num_owned)

@@ -66,7 +66,13 @@ from qcfem.forms import constraints as cforms
 from qcfem.forms import qc as qcforms
 from qcfem.linear import LinearSystem
 from qcfem.mesh import SurfaceMesh, run_on_root
-from qcfem.structure import CellFrames, NativeStructure, ReferenceStructure
+from qcfem.structure import (
+    QUADRATURE_DEGREE,
+    CellFrames,
+    NativeStructure,
+    ReferenceStructure,
+    kinv_expression,
+)
 
 CONSTRAINTS = ("none", "normal", "area")
 
@@ -239,8 +245,8 @@ class LSQCProblem:
         # Per-cell data of the structure: DG0 kinv.
         self.frames: CellFrames = self.structure.frames(surface)
         self.W = surface.dg0_space((2,))
-        self.kinv = dolfinx.fem.Function(surface.dg0_space((2, 2)), name="kinv")
-        set_cell_values(self.kinv, self.frames.kinv.reshape(-1, 4))
+        # DG0 K^-1 on triangles; on Q1 cells an expression varying in the cell
+        self.kinv, self._reference_map = kinv_expression(surface, self.frames)
         self.mu = dolfinx.fem.Function(self.W, name="mu")
 
         # P1 map: source positions x, displacement v, result f = x + v.
@@ -251,8 +257,8 @@ class LSQCProblem:
         self.f = dolfinx.fem.Function(self.V, name="f")
         self.dof_input = surface.dof_input_index(self.V)
 
-        # P1 triangles: every integrand is constant per cell; Q1 quads need more.
-        degree = 1 if surface.cell_type == "triangle" else 3
+        # P1 triangles: every integrand is constant per cell; Q1 cells need more.
+        degree = QUADRATURE_DEGREE[surface.cell_type]
         dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": degree})
         self.dx = dx
         # The constraint blocks pair two P1 functions: a one-point rule would make
