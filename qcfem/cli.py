@@ -65,7 +65,8 @@ def _parser() -> argparse.ArgumentParser:
     )
     m.add_argument(
         "--angles",
-        help=".npy array (cells, 3) of target interior angles in radians: the reference "
+        help=".npy array (cells, 3) (quadrilaterals: (cells, 4)) of target interior angles in "
+        "radians: the reference "
         "structure (default: the native angles of SOURCE)",
     )
     m.add_argument(
@@ -145,7 +146,9 @@ def _parser() -> argparse.ArgumentParser:
         help="ideal cell shapes: 'auto' (default) blends paper Algorithm 5's valence angles "
         "with the input's own until the smallest angle does not get worse",
     )
-    r.add_argument("--angles", help=".npy (cells, 3) target angles in radians (overrides)")
+    r.add_argument(
+        "--angles", help=".npy (cells, 3) or (cells, 4) target angles in radians (overrides)"
+    )
     r.add_argument("--constraint", choices=["normal", "area"], default="normal")
     r.add_argument("--max-iter", type=int, default=200, help="QC Iteration limit (default 200)")
     r.add_argument("--tol", type=float, default=5e-3, help="QC Iteration stop rule (see map)")
@@ -293,8 +296,12 @@ def _read_inputs(args: argparse.Namespace) -> dict:
         out["fixed"] = fixed
     if args.angles:
         angles = _load_npy(args.angles, "--angles")
-        if angles.shape != (m, 3):
-            raise InputError(f"--angles {args.angles} must have shape ({m}, 3), got {angles.shape}")
+        k = data.cells.shape[1]
+        if angles.shape != (m, k):
+            raise InputError(
+                f"--angles {args.angles} must have shape ({m}, {k}) (one angle per corner of "
+                f"each {data.cell_type}), got {angles.shape}"
+            )
         out["angles"] = angles.astype(np.float64)
     return out
 

@@ -57,8 +57,17 @@ SHAPES: dict[str, Callable] = {
 }
 
 
-def _build(name: str, size: float) -> list[int]:
+#: gmsh 2D algorithm before recombination (5: Delaunay; unstructured, so the quads
+#: have vertices in 3 to 6 cells).
+_QUAD_ALGORITHM = 5
+
+
+def _build(name: str, size: float, quads: bool = False, structured: bool = False) -> list[int]:
     """Mesh shape ``name`` in the current gmsh model; one physical group of its surfaces.
+
+    ``quads`` recombines the triangles into quadrilaterals (Blossom, then
+    gmsh subdivides once, so the cells are about ``size / 2``); ``structured``
+    makes the square a transfinite grid of ``round(1 / size)`` cells a side.
 
     Returns:
         The tags of the surfaces of the shape.
@@ -83,6 +92,21 @@ def _build(name: str, size: float) -> list[int]:
     gmsh.option.setNumber("Mesh.MeshSizeMin", size)
     gmsh.option.setNumber("Mesh.MeshSizeMax", size)
     gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
+    if structured:
+        if name != "square":
+            raise InputError(f"a structured gmsh mesh is available for the square, not {name!r}")
+        n = max(1, int(round(1.0 / size)))
+        for _, curve in gmsh.model.getEntities(1):
+            gmsh.model.mesh.setTransfiniteCurve(curve, n + 1)
+        for tag in surfaces:
+            gmsh.model.mesh.setTransfiniteSurface(tag)
+            if quads:
+                gmsh.model.mesh.setRecombine(2, tag)
+    elif quads:
+        gmsh.option.setNumber("Mesh.Algorithm", _QUAD_ALGORITHM)
+        gmsh.option.setNumber("Mesh.RecombineAll", 1)
+        gmsh.option.setNumber("Mesh.RecombinationAlgorithm", 1)  # Blossom
+        gmsh.option.setNumber("Mesh.SubdivisionAlgorithm", 1)  # all quadrilaterals
     gmsh.model.mesh.generate(2)
     return surfaces
 
@@ -107,26 +131,42 @@ class _Session:
             gmsh.finalize()
 
 
-def surface(name: str, size: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+def surface(
+    name: str, size: float = 0.1, *, quads: bool = False, structured: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """The gmsh mesh of a shape as arrays.
 
     Args:
         name: A key of :data:`SHAPES`.
         size: Target edge length.
+        quads: Recombine into quadrilaterals (every cell a quadrilateral).
+        structured: A transfinite grid (the square only).
 
     Returns:
-        ``(n, 3)`` points and ``(m, 3)`` triangles (only the vertices the
-        triangles use, numbered in gmsh's order).
+        ``(n, 3)`` points and ``(m, 3)`` triangles or ``(m, 4)`` quadrilaterals
+        (only the vertices the cells use, numbered in gmsh's order).
 
     Raises:
-        InputError: Unknown shape or a size that is not positive.
+        InputError: Unknown shape, a size that is not positive, or a
+            recombination that left triangles.
     """
+    k = 4 if quads else 3
     with _Session() as gmsh:
-        surfaces = _build(name, size)
+        surfaces = _build(name, size, quads=quads, structured=structured)
         tags, x, _ = gmsh.model.mesh.getNodes()
-        nodes = [gmsh.model.mesh.getElements(2, tag)[2][0] for tag in surfaces]
+        blocks = [gmsh.model.mesh.getElements(2, tag) for tag in surfaces]
+    nodes = []
+    for types, _, block_nodes in blocks:
+        for kind, data in zip(types, block_nodes, strict=True):
+            corners = {2: 3, 3: 4}.get(int(kind))
+            if corners != k:
+                raise InputError(
+                    f"gmsh meshed {name} with cells of type {int(kind)}, not only "
+                    f"{'quadrilaterals' if quads else 'triangles'}"
+                )
+            nodes.append(data)
     points = np.asarray(x, dtype=np.float64).reshape(-1, 3)
-    cells = np.concatenate(nodes).astype(np.int64).reshape(-1, 3)
+    cells = np.concatenate(nodes).astype(np.int64).reshape(-1, k)
     index = np.full(int(np.max(tags)) + 1, -1, dtype=np.int64)
     index[np.asarray(tags, dtype=np.int64)] = np.arange(len(tags))
     cells = index[cells]

@@ -257,14 +257,27 @@ def _check_polygon_sizes(sizes: np.ndarray, name: str) -> int:
     if sizes.size == 0:
         raise MeshError(f"{name}: the file has no faces")
     if np.any(sizes != sizes[0]):
-        raise _mixed_error(name, int(np.sum(sizes == 3)), int(np.sum(sizes == 4)))
+        raise _mixed_error(name, sizes)
     return int(sizes[0])
 
 
-def _mixed_error(name: str, num_triangles: int, num_quads: int) -> MeshError:
+def _mixed_error(name: str, sizes: np.ndarray) -> MeshError:
+    """The error for a file mixing triangles and quadrilaterals, naming the fewer kind.
+
+    Args:
+        sizes: Number of corners of every cell, in file order (0-based cell indices).
+    """
+    tri, quad = np.flatnonzero(sizes == 3), np.flatnonzero(sizes == 4)
+    few = tri if tri.size <= quad.size else quad
+    listed = ", ".join(str(i) for i in few[:10]) + (", ..." if few.size > 10 else "")
+    cells = f"cell {listed}" if few.size == 1 else f"cells {listed}"
+    t_word = "triangle" if tri.size == 1 else "triangles"
+    q_word = "quadrilateral" if quad.size == 1 else "quadrilaterals"
+    t_part = f"{tri.size} {t_word}" + (f" ({cells})" if few is tri else "")
+    q_part = f"{quad.size} {q_word}" + (f" ({cells})" if few is quad else "")
     return MeshError(
-        f"{name} mixes {num_triangles} triangles and {num_quads} quadrilaterals; qcfem "
-        "reads meshes of a single cell type"
+        f"{name} mixes {t_part} and {q_part}; qcfem reads meshes of a single cell type "
+        "(split the quadrilaterals into triangles, or recombine the triangles)"
     )
 
 
@@ -618,6 +631,11 @@ def _read_meshio(path: Path, file_format: str) -> tuple[np.ndarray, np.ndarray, 
     return points, cells, cell_type
 
 
+def _is_surface_block(block_type: str, data: np.ndarray) -> bool:
+    """Whether a meshio block holds triangles or quadrilaterals."""
+    return block_type in ("triangle", "quad", "polygon") and np.asarray(data).shape[1] in (3, 4)
+
+
 def _cells_from_blocks(blocks: list[tuple[str, np.ndarray]], name: str) -> tuple[np.ndarray, str]:
     """Concatenate the triangle or quadrilateral blocks; ignore vertex and line blocks."""
     surface: dict[int, list[np.ndarray]] = {3: [], 4: []}
@@ -642,7 +660,8 @@ def _cells_from_blocks(blocks: list[tuple[str, np.ndarray]], name: str) -> tuple
         )
     num = {k: sum(len(d) for d in v) for k, v in surface.items()}
     if num[3] and num[4]:
-        raise _mixed_error(name, num[3], num[4])
+        sizes = [np.full(len(d), d.shape[1]) for _, d in blocks if _is_surface_block(_, d)]
+        raise _mixed_error(name, np.concatenate(sizes))
     k = 3 if num[3] else 4
     if not num[k]:
         raise MeshError(f"{name}: the file has no triangles or quadrilaterals")

@@ -11,11 +11,15 @@ import numpy as np
 from qcfem.projection import closest_points
 
 
-def _triangles(cells: np.ndarray) -> np.ndarray:
-    """Triangles of a triangle or quad mesh (quads split along 0-2)."""
+def triangulate(cells: np.ndarray) -> np.ndarray:
+    """Triangles of a triangle or quad mesh (quads split along 0-2), for
+    projections and distances; ``(m, 3)`` cells are returned as they are."""
     if cells.shape[1] == 3:
         return cells
     return np.concatenate([cells[:, [0, 1, 2]], cells[:, [0, 2, 3]]])
+
+
+_triangles = triangulate
 
 
 def cell_normals(points: np.ndarray, cells: np.ndarray) -> np.ndarray:

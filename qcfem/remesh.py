@@ -7,7 +7,8 @@ shapes close to the ideal ones, with the distortion spread evenly.  Then:
 
 * *surface fidelity*: the normal constraint is linearised at the source, so
   tangential moves leave a curved surface by a second-order amount.  Every
-  interior vertex of the result is projected onto the input triangles
+  interior vertex of the result is projected onto the input triangles (a
+  quadrilateral as its two triangles along the diagonal 0-2)
   (:func:`qcfem.projection.closest_points`) and folds are counted again;
 * *no folds*: folded cells of the projected result get their vertices back
   from the input, ring by ring, until none is left (:func:`repair_folds`);
@@ -40,7 +41,14 @@ from qcfem.api import Surface, as_surface, beltrami_coefficient, teichmuller_map
 from qcfem.errors import InputError
 from qcfem.iteration import MU_BOUND, IterationRecord
 from qcfem.mesh import SurfaceMesh
-from qcfem.metrics import distance_to_surface, extent, folds, interior_angles, mu_statistics
+from qcfem.metrics import (
+    distance_to_surface,
+    extent,
+    folds,
+    interior_angles,
+    mu_statistics,
+    triangulate,
+)
 from qcfem.projection import centroid_tree, closest_points
 from qcfem.structure import (
     BlendedStructure,
@@ -107,7 +115,7 @@ def project_to_surface(
     repeatedly onto the same surface.
     """
     out = image.copy()
-    out[movable] = closest_points(image[movable], source, cells, tree=tree)[0]
+    out[movable] = closest_points(image[movable], source, triangulate(cells), tree=tree)[0]
     return out
 
 
@@ -145,7 +153,7 @@ def repair_folds(
     Returns:
         The repaired image and the number of vertices moved by the repair.
     """
-    tree = centroid_tree(source, cells) if tree is None else tree
+    tree = centroid_tree(source, triangulate(cells)) if tree is None else tree
     out = image.copy()
     touched = np.zeros(source.shape[0], dtype=bool)
     region = np.zeros_like(touched)
@@ -161,7 +169,7 @@ def repair_folds(
             break
         if attempt < relax:
             target = neighbour_mean(out, cells)[region]
-            out[region] = closest_points(target, source, cells, tree=tree)[0]
+            out[region] = closest_points(target, source, triangulate(cells), tree=tree)[0]
         else:
             out[region] = source[region]
         touched |= region
@@ -190,7 +198,7 @@ def restore_fidelity(
     out = image.copy()
     back = np.zeros(source.shape[0], dtype=bool)
     while True:
-        far = closest_points(source, out, cells)[1] > limit
+        far = closest_points(source, out, triangulate(cells))[1] > limit
         if not far.any():
             return out, int(back.sum())
         new = far & movable & ~back
@@ -285,8 +293,6 @@ def remesh(
     if constraint not in ("normal", "area"):
         raise InputError(f"remeshing needs the normal or area constraint, got {constraint!r}")
     s = as_surface(surface, cells, comm)
-    if s.cell_type != "triangle":
-        raise InputError(f"{s.name}: remeshing is implemented for triangle meshes")
     ideal, weights = _ideal(structure)
     comm = s.comm
     src = s.source
@@ -297,7 +303,7 @@ def remesh(
     movable = tree = limit = None
     if comm.rank == 0:
         movable = src.used & ~src.boundary_vertices
-        tree = centroid_tree(src.points, src.cells)
+        tree = centroid_tree(src.points, triangulate(src.cells))
         limit = max_deviation * extent(src.points[src.used])
 
     def attempt(structure_w: ReferenceStructure, start: str) -> tuple[dict, list, np.ndarray]:

@@ -439,7 +439,9 @@ def valence_angles(
     angles[leader] = led[leader]
     if k == 4:
         top = angles.max(axis=1)
-        s = np.clip((top - QUAD_ANGLE_CAP) / (top - np.pi / 2), 0.0, 1.0)
+        over = top > QUAD_ANGLE_CAP
+        s = np.zeros_like(top)
+        s[over] = (top[over] - QUAD_ANGLE_CAP) / (top[over] - np.pi / 2)
         angles = (1.0 - s[:, None]) * angles + s[:, None] * (np.pi / 2)
     return angles
 

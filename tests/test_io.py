@@ -378,7 +378,7 @@ def write_text(tmp_path: Path, name: str, text: str) -> Path:
         (
             "mixed.obj",
             "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3\nf 1 2 3 4\n",
-            "mixed.obj mixes 1 triangles and 1 quadrilaterals",
+            r"mixed.obj mixes 1 triangle \(cell 0\) and 1 quadrilateral;",
         ),
         ("nofaces.obj", "v 0 0 0\nv 1 0 0\nl 1 2\n", "nofaces.obj: the file has no faces"),
         ("zero.obj", "v 0 0 0\nv 1 0 0\nv 1 1 0\nf 0 1 2\n", "face 0 of .*zero.obj uses .*0"),
@@ -424,7 +424,8 @@ def test_mixed_cell_blocks_are_rejected(tmp_path: Path) -> None:
     mesh = meshio.Mesh(points, [("quad", np.array([[0, 1, 2, 3]])), ("triangle", [[1, 4, 2]])])
     for suffix in (".vtu", ".ply"):
         meshio.write(tmp_path / f"mixed{suffix}", mesh)
-        with pytest.raises(MeshError, match="mixes 1 triangles and 1 quadrilaterals"):
+        # meshio may reorder blocks: either cell may be the one named
+        with pytest.raises(MeshError, match=r"mixes 1 triangle \(cell [01]\) and 1 quadrilateral;"):
             read_surface(tmp_path / f"mixed{suffix}")
 
 
