@@ -184,6 +184,23 @@ def test_valence_angles_of_quads_are_valid_everywhere() -> None:
     assert np.abs(a[inner] - np.pi / 2).max() < 1e-15
 
 
+def test_valence_angles_of_a_closed_quad_mesh_are_the_papers(data_meshes: Path) -> None:
+    """On a closed quad mesh (valences 3, 4, 5: every wish below pi) Algorithm 5 with
+    angle sum 2 pi is the paper's pseudo-code, unguarded; ValenceStructure's frames carry
+    those angles at the cyclic corners."""
+    from test_structure import algorithm5_literal
+
+    data = read_surface(data_meshes / "double-torus-quads.off")
+    surface = qcfem.create_surface_mesh(data.points, data.cells)
+    cells, boundary = surface.source.cells, surface.source.boundary_vertices
+    assert set(np.bincount(cells.ravel()).tolist()) == {3, 4, 5}
+    angles = valence_angles(cells, boundary)
+    literal = algorithm5_literal(cells, boundary, paper_boundary=False, guard=False)
+    assert np.abs(angles - literal).max() < 1e-14
+    frames = ValenceStructure().frames(surface)
+    assert np.abs(frames.angles - angles[surface.cell_input_index]).max() < 1e-12
+
+
 def test_identity_is_conformal_to_the_native_structure() -> None:
     """The native reference quadrilateral is the (planar) cell itself: the identity map of
     a perturbed grid rotated into R^3 has mu = 0; against squares it does not."""
@@ -325,6 +342,50 @@ def test_gmsh_recombined_square(tmp_path: Path) -> None:
     assert val.report["folds"] == 0
 
 
+@pytest.mark.parametrize("suffix", [".off", ".obj", ".vtu", ".msh"])
+def test_cli_remesh_on_quad_files(tmp_path: Path, suffix: str) -> None:
+    """``qcfem remesh`` on a jittered quad torus in each format: no folds, a smallest angle
+    not worse than the input's, quadrilaterals written back in the input's cell order."""
+    points, cells = quad_torus(20, 10)
+    points = points + 0.03 * np.random.default_rng(2).uniform(-1, 1, points.shape)
+    src = tmp_path / f"torus{suffix}"
+    write_surface(src, points, cells)
+    out, report = tmp_path / "out.vtu", tmp_path / "r.json"
+    args = ["remesh", str(src), "-o", str(out), "--report", str(report), "--max-iter", "30"]
+    assert main([*args, "--quiet"]) == 0
+    data = json.loads(report.read_text())
+    assert data["folds"] == 0
+    assert data["output_min_angle_deg"] >= data["input_min_angle_deg"]
+    back = read_surface(out)
+    assert back.cell_type == "quadrilateral" and np.array_equal(back.cells, cells)
+
+
+def test_cli_map_on_gmsh_recombined_file(tmp_path: Path) -> None:
+    """``qcfem map`` on a gmsh ``.msh`` square recombined into quadrilaterals."""
+    gmsh = pytest.importorskip("gmsh")
+    path = tmp_path / "square.msh"
+    gmsh.initialize(interruptible=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.model.add("square")
+        gmsh.model.occ.addRectangle(0, 0, 0, 1, 1)
+        gmsh.model.occ.synchronize()
+        gmsh.option.setNumber("Mesh.MeshSizeMax", 0.2)
+        gmsh.option.setNumber("Mesh.RecombineAll", 1)
+        gmsh.option.setNumber("Mesh.SubdivisionAlgorithm", 1)
+        gmsh.model.mesh.generate(2)
+        gmsh.write(str(path))
+    finally:
+        gmsh.finalize()
+    data = read_surface(path)
+    assert data.cell_type == "quadrilateral"
+    report = tmp_path / "r.json"
+    args = ["map", str(path), "--structure", "equiangular", "-o", str(tmp_path / "o.vtu")]
+    assert main([*args, "--report", str(report), "--quiet"]) == 0
+    r = json.loads(report.read_text())
+    assert r["cell_type"] == "quadrilateral" and r["folds"] == 0
+
+
 # -- constraints ----------------------------------------------------------------------------
 def quad_torus(n: int = 16, m: int = 8, R: float = 1.0, r: float = 0.4) -> tuple:
     """A torus of ``n x m`` quadrilaterals, outward."""
@@ -361,19 +422,33 @@ def test_constraints_on_a_quad_torus(constraint: str) -> None:
 
 # -- 3. remeshing the shared quad meshes ------------------------------------------------------
 @pytest.mark.parametrize(
-    "name, constraint",
-    [("double-torus-quads.off", "normal"), ("torus-with-boundary-quads.off", "normal")],
+    "name, constraint, max_deviation, improved",
+    [
+        ("double-torus-quads.off", "normal", 5e-3, 48.0),
+        ("double-torus-quads.off", "area", 0.1, 58.0),
+        ("torus-with-boundary-quads.off", "normal", 5e-3, 60.0),
+    ],
 )
-def test_remesh_shared_quads(shared_meshes: Path, name: str, constraint: str) -> None:
-    """The shared quad meshes remesh without folds and with a smallest angle not worse
-    than the input's (statistics in the issue note)."""
+def test_remesh_shared_quads(
+    shared_meshes: Path, name: str, constraint: str, max_deviation: float, improved: float
+) -> None:
+    """The shared quad meshes remesh (``structure="auto"``, 60 iterations) without folds,
+    with a larger smallest angle than the input's, the input within ``max_deviation``.
+
+    Measured: double-torus-quads (normal) weight 0.5, min angle 46.54 -> 48.53 deg,
+    deviation 0.48%; (area, the shape may round off: 10% allowed) weight 1, 46.54 ->
+    58.76 deg, deviation 6.1%; torus-with-boundary-quads (normal) weight 1,
+    52.11 -> 60.30 deg, deviation 0.30%.
+    """
     path = shared_meshes / name
     if not path.exists():
         pytest.skip(f"{name} is not in {shared_meshes}")
     from qcfem.remesh import remesh
 
-    result = remesh(path, constraint=constraint, max_iter=60)
+    result = remesh(path, constraint=constraint, max_iter=60, max_deviation=max_deviation)
     r = result.report
     assert r["folds"] == 0
+    assert r["weight"] > 0  # a remeshed surface, not the input handed back
     assert r["output_min_angle_deg"] >= r["input_min_angle_deg"]
-    assert r["deviation_input_to_output"] <= 5e-3
+    assert r["output_min_angle_deg"] > improved
+    assert r["deviation_input_to_output"] <= max_deviation
