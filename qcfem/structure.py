@@ -144,12 +144,12 @@ class CellFrames:
 
         Raises:
             InputError: When a reference quadrilateral is not strictly convex
-                (its bilinear map would not be invertible), naming the local cells.
+                (its bilinear map would not be invertible), naming the local
+                cells (:meth:`ReferenceStructure.frames` names the input cells).
         """
         z = (cyclic - cyclic[:, :1]) / (cyclic[:, 1:2] - cyclic[:, :1])
         angles = polygon_angles(z)
-        bad = np.flatnonzero(~(np.all((angles > 0) & (angles < np.pi), axis=1)))
-        bad = np.union1d(bad, np.flatnonzero(np.abs(angles.sum(axis=1) - 2 * np.pi) > 1e-8))
+        bad = nonconvex(angles)
         if bad.size:
             raise InputError(
                 f"{name}: the reference quadrilaterals of local cells {format_indices(bad)} "
@@ -169,6 +169,15 @@ class CellFrames:
             edge_theta=theta,
             corners=corners,
         )
+
+
+def nonconvex(angles: np.ndarray) -> np.ndarray:
+    """Rows of :func:`polygon_angles` that are not a strictly convex quadrilateral
+    (an angle outside ``(0, pi)``, or a sum other than ``2 pi``: reflex or crossed)."""
+    with np.errstate(invalid="ignore"):
+        ok = np.all((angles > 0) & (angles < np.pi), axis=1)
+        ok &= np.abs(angles.sum(axis=1) - 2 * np.pi) <= 1e-8
+    return np.flatnonzero(~ok)
 
 
 def polygon_angles(z: np.ndarray) -> np.ndarray:
@@ -296,9 +305,19 @@ class ReferenceStructure(ABC):
     def frames(self, surface: SurfaceMesh) -> CellFrames:
         """Per-cell frames of this structure on the local cells of ``surface``."""
         if surface.cell_type == "quadrilateral":
-            return CellFrames.from_quadrilaterals(
-                self.local_quadrilaterals(surface), name=surface.name
-            )
+            z = self.local_quadrilaterals(surface)
+            n = surface.num_owned_cells
+            with np.errstate(invalid="ignore", divide="ignore"):
+                local_bad = nonconvex(polygon_angles(z[:n] - z[:n, :1]))
+            bad = surface.cell_input_index[:n][local_bad]
+            bad = np.sort(np.concatenate(surface.comm.allgather(bad)))
+            if bad.size:
+                raise InputError(
+                    f"{surface.name}: the {self.name} reference quadrilaterals of cells "
+                    f"{format_indices(bad)} are not convex (every angle must lie in (0, pi); "
+                    "a non-convex input cell has no native reference quadrilateral)"
+                )
+            return CellFrames.from_quadrilaterals(z, name=surface.name)
         return CellFrames.from_angles(self.local_angles(surface))
 
 

@@ -247,7 +247,7 @@ def test_nonconvex_cell_is_named() -> None:
     """A non-convex (dart) cell has no native reference quadrilateral: an error naming it."""
     points, cells = quad_grid(3, 3)
     points[5, :2] = [0.62, 0.62]  # vertex (1, 1) pushed beyond the diagonal of cell 0
-    with pytest.raises(InputError, match="not convex"):
+    with pytest.raises(InputError, match="native reference quadrilaterals of cells 4 are not"):
         qcfem.beltrami_coefficient(points, cells, image=points)
 
 
