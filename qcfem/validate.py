@@ -202,7 +202,34 @@ def _check_points(points: np.ndarray, name: str) -> np.ndarray:
     return out
 
 
+def _check_mixed(cells, name: str) -> None:
+    """MeshError for a list of cells of different lengths (triangles and quadrilaterals
+    mixed), naming the cells of the fewer kind."""
+    if isinstance(cells, np.ndarray) or not hasattr(cells, "__len__"):
+        return
+    try:
+        sizes = np.array([len(c) for c in cells])
+    except TypeError:
+        return
+    if sizes.size == 0 or np.all(sizes == sizes[0]):
+        return
+    tri, quad = np.flatnonzero(sizes == 3), np.flatnonzero(sizes == 4)
+    other = np.flatnonzero((sizes != 3) & (sizes != 4))
+    if other.size:
+        raise MeshError(
+            f"{name}: {_named('cell', other)} {'has' if other.size == 1 else 'have'} neither "
+            "3 nor 4 vertices; qcfem reads triangle or quadrilateral meshes"
+        )
+    few, word = (tri, "triangle") if tri.size <= quad.size else (quad, "quadrilateral")
+    raise MeshError(
+        f"{name} mixes {_plural(tri.size, 'triangle')} and "
+        f"{_plural(quad.size, 'quadrilateral')} (the {word}s are {_named('cell', few)}); "
+        "qcfem reads meshes of a single cell type"
+    )
+
+
 def _check_cells(cells: np.ndarray, n: int, cell_type: str | None, name: str) -> np.ndarray:
+    _check_mixed(cells, name)
     cls = np.asarray(cells)
     if cls.ndim != 2 or cls.shape[1] not in (3, 4) or cls.dtype.kind not in "iu":
         raise MeshError(

@@ -303,6 +303,9 @@ def test_mixed_meshes_are_refused_naming_cells(tmp_path: Path) -> None:
     )
     with pytest.raises(MeshError, match=r"mixes 2 triangles and 1 quadrilateral \(cell 0\)"):
         read_surface(path)
+    points = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 0, 0], [2, 1, 0]], float)
+    with pytest.raises(MeshError, match=r"mixes 2 triangles .*quadrilaterals are cell 0\)"):
+        qcfem.create_surface_mesh(points, [[0, 1, 2, 3], [1, 4, 2], [4, 5, 2]])
     assert main(["map", str(path), "-o", str(tmp_path / "out.vtu"), "--quiet"]) == 2
 
 
