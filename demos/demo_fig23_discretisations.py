@@ -128,6 +128,12 @@ if comm.rank == 0:
 
 # %% [markdown]
 # ## Pictures and ParaView files (rank 0)
+#
+# `fig23_mu_abs.png`: the three images coloured by `|mu|`; `fig23_mu_re.png`:
+# the two quad images coloured by `mu_re` (the paper's right column; the real
+# part is relative to each cell's first edge, so it is comparable between the
+# two quad meshes, which share their cells, and not on the triangles);
+# `fig23_sources.png`: the three meshes; `fig23_hist.png`: `|mu|` histograms.
 
 # %%
 if comm.rank == 0:
@@ -154,9 +160,11 @@ if comm.rank == 0:
             [(results[n].points, meshes[n][1], np.abs(results[n].mu), n) for n in order],
             view="xy",
         )
+        # mu_re is relative to each cell's first edge in the reference structure: on
+        # the two quad meshes these frames correspond, on the triangles they do not
         plot.render_surfaces(
             out / "fig23_mu_re.png",
-            [(results[n].points, meshes[n][1], results[n].mu.real, n) for n in order],
+            [(results[n].points, meshes[n][1], results[n].mu.real, n) for n in ("Q1", "Q2")],
             scalar_name="mu_re",
             view="xy",
             cmap="coolwarm",
