@@ -524,11 +524,21 @@ class BlendedStructure(ReferenceStructure):
         """Quadrilaterals: the blend of the corners, both normalised to ``(0, 1, ., .)``.
 
         At ``w = 0`` this is the native structure (the cell itself), at ``w = 1``
-        the ideal quadrilateral; a blend of two convex quadrilaterals sharing
-        the edge ``[0, 1]`` is checked for convexity by :class:`CellFrames`.
+        the ideal quadrilateral.  Blending corners keeps the corners at ``z0`` and
+        ``z1`` convex (their conditions are linear in ``w``) but not always those
+        at ``z2`` and ``z3``; a cell whose blend is not convex takes the tangential
+        quadrilateral of the blended angles instead, which always exists (a blend
+        of angles in ``(0, pi)`` summing to ``2 pi`` is such a set).
         """
         native = NativeStructure().local_quadrilaterals(surface)
         if self.weight == 0.0:
             return native
         ideal = self.ideal.local_quadrilaterals(surface)
-        return (1.0 - self.weight) * native + self.weight * ideal
+        blend = (1.0 - self.weight) * native + self.weight * ideal
+        with np.errstate(invalid="ignore", divide="ignore"):
+            bad = nonconvex(polygon_angles(blend))
+        if bad.size:
+            angles = (1.0 - self.weight) * polygon_angles(native[bad])
+            angles += self.weight * polygon_angles(ideal[bad])
+            blend[bad] = tangential_quadrilateral(angles)
+        return blend

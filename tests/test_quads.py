@@ -20,6 +20,7 @@ from qcfem.structure import (
     QUAD_ANGLE_CAP,
     AngleStructure,
     EquiangularStructure,
+    NativeStructure,
     ValenceStructure,
     polygon_angles,
     tangential_quadrilateral,
@@ -455,3 +456,43 @@ def test_remesh_shared_quads(
     assert r["output_min_angle_deg"] >= r["input_min_angle_deg"]
     assert r["output_min_angle_deg"] > improved
     assert r["deviation_input_to_output"] <= max_deviation
+
+
+def test_blended_quadrilaterals_are_convex() -> None:
+    """Blends of a badly shaped cell with a square: convex at every weight (corner blend,
+    or the tangential quadrilateral of the blended angles where that blend is not)."""
+    from qcfem.structure import BlendedStructure, nonconvex
+
+    points, cells = quad_grid(4, 4, perturb=0.45, seed=11)
+    surface = qcfem.create_surface_mesh(points, cells)
+    native = NativeStructure().local_quadrilaterals(surface)
+    for w in np.linspace(0.0, 1.0, 11):
+        blend = BlendedStructure(EquiangularStructure(), w)
+        z = blend.local_quadrilaterals(surface)
+        assert nonconvex(polygon_angles(z)).size == 0
+        if w == 0.0:
+            assert np.abs(z - native).max() < 1e-15
+        blend.frames(surface)  # no error
+
+
+def test_nonconvex_corner_blend_falls_back_to_angles() -> None:
+    """Two convex quadrilaterals whose corner mean is not convex: the blend takes the
+    tangential quadrilateral of the mean angles."""
+    from qcfem.structure import BlendedStructure, ReferenceStructure, nonconvex
+
+    a = np.array([0, 1, -2.0983232 + 2.49885102j, -2.75748817 + 2.50537257j])
+    b = np.array([0, 1, -2.2781458 + 0.81484931j, -0.96766179 + 0.34197831j])
+    assert nonconvex(polygon_angles(np.stack([a, b]))).size == 0
+    assert nonconvex(polygon_angles(0.5 * (a + b)[None])).size == 1
+
+    class Given(ReferenceStructure):
+        def local_angles(self, surface):  # pragma: no cover - not used
+            raise NotImplementedError
+
+        def local_quadrilaterals(self, surface):
+            return b[None].copy()
+
+    surface = qcfem.create_surface_mesh(plane(a), np.array([[0, 1, 2, 3]]))
+    z = BlendedStructure(Given(), 0.5).local_quadrilaterals(surface)
+    expected = 0.5 * (polygon_angles(a[None]) + polygon_angles(b[None]))
+    assert np.abs(polygon_angles(z) - expected).max() < 1e-12
