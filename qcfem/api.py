@@ -256,7 +256,8 @@ def teichmuller_map(
 def _map_functions(
     surface: SurfaceMesh, structure: ReferenceStructure | None, image: np.ndarray | None
 ) -> tuple[dolfinx.fem.Function, ufl.core.expr.Expr]:
-    """The P1 map to ``image`` (rank 0, input order) and the structure's DG0 ``K^-1``.
+    """The P1 (Q1) map to ``image`` (rank 0, input order) and the structure's ``K^-1``
+    (:func:`qcfem.structure.kinv_expression`: DG0 on triangles, varying on quadrilaterals).
 
     Raises:
         InputError: When ``image`` does not have one position per vertex or a

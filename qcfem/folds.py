@@ -18,6 +18,7 @@ from __future__ import annotations
 import dolfinx.fem
 import dolfinx.mesh
 import numpy as np
+import ufl
 from mpi4py import MPI
 
 from qcfem.forms import qc as qcforms
@@ -37,7 +38,9 @@ class FoldCounter:
     #: Reference-square corners where a Q1 cell's orientation is tested.
     QUAD_POINTS = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
 
-    def __init__(self, surface: SurfaceMesh, f: dolfinx.fem.Function, kinv) -> None:
+    def __init__(
+        self, surface: SurfaceMesh, f: dolfinx.fem.Function, kinv: ufl.core.expr.Expr
+    ) -> None:
         mesh = surface.mesh
         self.comm = surface.comm
         self.num_owned = surface.num_owned_cells

@@ -136,6 +136,8 @@ def test_square_to_rectangle_quads(perturb: float) -> None:
     assert np.abs(result.points - target).max() < 1e-9
     assert result.report["folds"] == 0
     assert result.report["cell_type"] == "quadrilateral"
+    weighted = qcfem.teichmuller_map(points, cells, target=target, area_weighted=True)
+    assert np.abs(np.abs(weighted.mu) - 1.0 / 3.0).max() < 1e-9
 
 
 # -- reference quadrilaterals --------------------------------------------------------------
