@@ -498,3 +498,55 @@ def test_nonconvex_corner_blend_falls_back_to_angles() -> None:
     z = BlendedStructure(Given(), 0.5).local_quadrilaterals(surface)
     expected = 0.5 * (polygon_angles(a[None]) + polygon_angles(b[None]))
     assert np.abs(polygon_angles(z) - expected).max() < 1e-12
+
+
+def test_q1_formulas_match_an_independent_computation() -> None:
+    """On planar non-parallelogram cells and a non-affine Q1 map, the cell's mu (least-squares
+    fit) and QC_mu(f) equal a plain complex-analysis computation: bilinear reference map
+    ``W`` of the native quadrilateral, ``F = df/dX (dW/dX)^-1`` at the 2 x 2 Gauss points,
+    ``f_z = (F_x - i F_y) / 2``, ``f_zbar = (F_x + i F_y) / 2``,
+    ``mu_T = sum w f_zbar conj(f_z) / sum w |f_z|^2`` and
+    ``QC = sum w 2 |f_zbar - mu f_z|^2`` with ``w`` the Gauss weight times ``det dW/dX``."""
+    points, cells = quad_grid(3, 3, perturb=0.35, seed=8)
+    rng = np.random.default_rng(4)
+    image = points.copy()
+    image[:, :2] += 0.08 * rng.uniform(-1, 1, (len(points), 2))
+    mu_given = 0.3 * np.exp(2j * np.pi * rng.uniform(size=len(cells)))
+    zs = points[:, 0] + 1j * points[:, 1]
+    ws = image[:, 0] + 1j * image[:, 1]
+    g = (1 - 1 / np.sqrt(3)) / 2, (1 + 1 / np.sqrt(3)) / 2
+    X, Y = np.meshgrid(g, g)
+    X, Y = X.ravel(), Y.ravel()
+    tensor = cells[:, [0, 1, 3, 2]]  # dolfinx's vertex order
+
+    def d_dX(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Derivatives along the reference square's axes of the bilinear interpolant."""
+        a, b, c, d = (v[tensor[:, k]][:, None] for k in range(4))
+        return (b - a) * (1 - Y) + (d - c) * Y, (c - a) * (1 - X) + (d - b) * X
+
+    wx = np.empty((len(cells), 4), complex)
+    wy = np.empty_like(wx)
+    fx = np.empty_like(wx)
+    fy = np.empty_like(wx)
+    for c in range(len(cells)):  # plain loops: an independent computation
+        # the native reference quadrilateral: the cell in its own frame, p0 -> 0, p1 -> 1
+        local = (zs - zs[cells[c, 0]]) / (zs[cells[c, 1]] - zs[cells[c, 0]])
+        a, b = d_dX(local)
+        wx[c], wy[c] = a[c], b[c]
+        a, b = d_dX(ws)
+        fx[c], fy[c] = a[c], b[c]
+    # K = dW/dX as a real 2 x 2 matrix per point; F = [f_X f_Y] K^-1 in complex form
+    det = wx.real * wy.imag - wx.imag * wy.real
+    Fx = (fx * wy.imag - fy * wx.imag) / det
+    Fy = (-fx * wy.real + fy * wx.real) / det
+    f_z, f_zbar = (Fx - 1j * Fy) / 2, (Fx + 1j * Fy) / 2
+    weight = 0.25 * det
+    mu_fit = (weight * f_zbar * np.conj(f_z)).sum(1) / (weight * np.abs(f_z) ** 2).sum(1)
+    qc = (weight * 2 * np.abs(f_zbar - mu_given[:, None] * f_z) ** 2).sum()
+    mu = qcfem.beltrami_coefficient(points, cells, image=image)
+    assert np.abs(mu - mu_fit).max() < 1e-13
+    value = qcfem.qc_distortion(points, cells, image=image, mu=mu_given)
+    assert value == pytest.approx(qc, rel=1e-12)
+    # the cells are not parallelograms and the map is not affine: mu varies in each cell
+    pointwise = f_zbar / f_z
+    assert np.abs(pointwise - pointwise.mean(axis=1, keepdims=True)).max() > 1e-2
