@@ -7,7 +7,8 @@ shapes close to the ideal ones, with the distortion spread evenly.  Then:
 
 * *surface fidelity*: the normal constraint is linearised at the source, so
   tangential moves leave a curved surface by a second-order amount.  Every
-  interior vertex of the result is projected onto the input triangles
+  interior vertex of the result is projected onto the input triangles (a
+  quadrilateral as its two triangles along the diagonal 0-2)
   (:func:`qcfem.projection.closest_points`) and folds are counted again;
 * *no folds*: folded cells of the projected result get their vertices back
   from the input, ring by ring, until none is left (:func:`repair_folds`);
@@ -47,7 +48,14 @@ from qcfem.api import Surface, as_surface, beltrami_coefficient, teichmuller_map
 from qcfem.errors import InputError
 from qcfem.iteration import MU_BOUND, IterationRecord
 from qcfem.mesh import SurfaceMesh
-from qcfem.metrics import distance_to_surface, extent, folds, interior_angles, mu_statistics
+from qcfem.metrics import (
+    distance_to_surface,
+    extent,
+    folds,
+    interior_angles,
+    mu_statistics,
+    triangulate,
+)
 from qcfem.polish import best_smoothing, neighbour_mean, polish_angles
 from qcfem.projection import centroid_tree, closest_points
 from qcfem.structure import (
@@ -115,7 +123,7 @@ def project_to_surface(
     repeatedly onto the same surface.
     """
     out = image.copy()
-    out[movable] = closest_points(image[movable], source, cells, tree=tree)[0]
+    out[movable] = closest_points(image[movable], source, triangulate(cells), tree=tree)[0]
     return out
 
 
@@ -142,7 +150,7 @@ def repair_folds(
     Returns:
         The repaired image and the number of vertices moved by the repair.
     """
-    tree = centroid_tree(source, cells) if tree is None else tree
+    tree = centroid_tree(source, triangulate(cells)) if tree is None else tree
     out = image.copy()
     touched = np.zeros(source.shape[0], dtype=bool)
     region = np.zeros_like(touched)
@@ -158,7 +166,7 @@ def repair_folds(
             break
         if attempt < relax:
             target = neighbour_mean(out, cells)[region]
-            out[region] = closest_points(target, source, cells, tree=tree)[0]
+            out[region] = closest_points(target, source, triangulate(cells), tree=tree)[0]
         else:
             out[region] = source[region]
         touched |= region
@@ -187,7 +195,7 @@ def restore_fidelity(
     out = image.copy()
     back = np.zeros(source.shape[0], dtype=bool)
     while True:
-        far = closest_points(source, out, cells)[1] > limit
+        far = closest_points(source, out, triangulate(cells))[1] > limit
         if not far.any():
             return out, int(back.sum())
         new = far & movable & ~back
@@ -262,7 +270,7 @@ def remesh(
             where the remeshed surface cuts across a curved or sharp region
             go back to their input positions (:func:`restore_fidelity`), and
             with ``structure="auto"`` a blend must meet it.
-        finish: Under the normal constraint, finish the map's result by
+        finish: Under the normal constraint, on triangle meshes, finish the map's result by
             tangential smoothing (the best admissible sweep count, which may
             be 0) and local accept-if-better moves of the worst vertices
             (:mod:`qcfem.polish`); the report keeps the map's own figures
@@ -289,8 +297,6 @@ def remesh(
     if constraint not in ("normal", "area"):
         raise InputError(f"remeshing needs the normal or area constraint, got {constraint!r}")
     s = as_surface(surface, cells, comm)
-    if s.cell_type != "triangle":
-        raise InputError(f"{s.name}: remeshing is implemented for triangle meshes")
     ideal, weights = _ideal(structure)
     comm = s.comm
     src = s.source
@@ -301,10 +307,11 @@ def remesh(
     movable = tree = limit = None
     if comm.rank == 0:
         movable = src.used & ~src.boundary_vertices
-        tree = centroid_tree(src.points, src.cells)
+        tree = centroid_tree(src.points, triangulate(src.cells))
         limit = max_deviation * extent(src.points[src.used])
 
-    finishing = finish and constraint == "normal" and project
+    # the finishing passes are written for triangles
+    finishing = finish and constraint == "normal" and project and s.cell_type == "triangle"
 
     def finished(image: np.ndarray) -> tuple[np.ndarray, dict]:
         """The map's result after the finishing passes, and what they did (rank 0)."""
