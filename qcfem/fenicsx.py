@@ -13,14 +13,15 @@ Everything stays distributed: the mesh is used as it is (no copy on rank 0,
 no gathering), boundary data are a dolfinx Function or a callable of the
 coordinates, and the results are Functions on the same mesh.
 
-Requirements on the mesh: triangles, geometric dimension 3, affine (P1)
-geometry, consistently oriented.  The phase smoothing of the QC Iteration
-needs both cells of every edge of an owned cell on the same rank, i.e. a mesh
-**ghosted across shared edges**.  A mesh without those ghosts (dolfinx's
-default, ``GhostMode.none``) is copied, distributed, into a ghosted mesh for
-the solve, and the results are sent back to the ranks and the numbering of
-your mesh (no rank holds more than its part; the ``problem`` of the result
-lives on the copy).  To avoid the copy, create the mesh ghosted::
+Requirements on the mesh: triangles or quadrilaterals, geometric dimension
+3, affine (P1) or bilinear (Q1) geometry, consistently oriented. The phase
+smoothing of the QC Iteration needs both cells of every edge of an owned
+cell on the same rank, i.e. a mesh **ghosted across shared edges**. A mesh
+without those ghosts (dolfinx's default, ``GhostMode.none``) is copied,
+distributed, into a ghosted mesh for the solve, and the results are sent
+back to the ranks and the numbering of your mesh (no rank holds more than
+its part; the ``problem`` of the result lives on the copy). To avoid the
+copy, create the mesh ghosted::
 
     partitioner = dolfinx.mesh.create_cell_partitioner(dolfinx.mesh.GhostMode.shared_facet)
     mesh = dolfinx.io.gmsh.model_to_mesh(gmsh.model, comm, 0, gdim=3,
@@ -141,30 +142,51 @@ def _global_edge_counts(mesh: dolfinx.mesh.Mesh, cell_edges: np.ndarray) -> np.n
     return np.rint(counts.array).astype(np.int64)
 
 
+#: Per cell type: its name in qcfem, corners, and the start and end corner of
+#: each local edge (dolfinx's numbering) when the cell is traversed
+#: counter-clockwise: a triangle's edge ``i`` is opposite vertex ``i``; a
+#: quadrilateral (tensor order ``a, b, d, c``) has edges ``(0, 1), (0, 2),
+#: (1, 3), (2, 3)``, traversed ``0 -> 1 -> 3 -> 2 -> 0``.
+_CELLS = {
+    dolfinx.mesh.CellType.triangle: ("triangle", 3, [1, 2, 0], [2, 0, 1]),
+    dolfinx.mesh.CellType.quadrilateral: ("quadrilateral", 4, [0, 2, 1, 3], [1, 0, 3, 2]),
+}
+
+
+def _corners(mesh: dolfinx.mesh.Mesh) -> int:
+    """Vertices per cell: 3 or 4."""
+    return _CELLS[mesh.topology.cell_type][1]
+
+
 def _check_cells(mesh: dolfinx.mesh.Mesh, name: str) -> None:
-    """InputError unless the mesh has P1 triangles in R^3 (the same on every rank)."""
+    """InputError unless the mesh has P1 triangles or Q1 quadrilaterals in R^3 (every rank)."""
     topology = mesh.topology
     if topology.dim != 2 or mesh.geometry.dim != 3:
         raise InputError(
             f"{name}: a surface mesh has topological dimension 2 and geometric dimension 3, "
             f"got {topology.dim} and {mesh.geometry.dim}"
         )
-    if topology.cell_type != dolfinx.mesh.CellType.triangle:
-        raise InputError(f"{name}: qcfem solves on triangle meshes, got {topology.cell_type.name}")
+    if topology.cell_type not in _CELLS:
+        raise InputError(
+            f"{name}: qcfem solves on triangle or quadrilateral meshes, got "
+            f"{topology.cell_type.name}"
+        )
     if mesh.geometry.cmaps[0].degree != 1:
         raise InputError(
-            f"{name}: the geometry must be affine (P1), got degree {mesh.geometry.cmaps[0].degree}"
+            f"{name}: the geometry must be of degree 1 (P1 or Q1), got degree "
+            f"{mesh.geometry.cmaps[0].degree}"
         )
 
 
 def is_ghosted(mesh: dolfinx.mesh.Mesh) -> bool:
     """Whether every edge of every owned cell has all its cells on the rank (collective).
 
-    For a triangle mesh; :func:`ghosted_copy` makes one that is.
+    :func:`ghosted_copy` makes one that is.
     """
     topology = mesh.topology
     topology.create_connectivity(2, 1)
-    cell_edges = np.asarray(topology.connectivity(2, 1).array, dtype=np.int64).reshape(-1, 3)
+    k = _corners(mesh)
+    cell_edges = np.asarray(topology.connectivity(2, 1).array, dtype=np.int64).reshape(-1, k)
     num_edges = topology.index_map(1).size_local + topology.index_map(1).num_ghosts
     local_count = np.bincount(cell_edges.ravel(), minlength=num_edges)
     owned = np.unique(cell_edges[: topology.index_map(2).size_local])
@@ -173,7 +195,7 @@ def is_ghosted(mesh: dolfinx.mesh.Mesh) -> bool:
 
 
 def ghosted_copy(mesh: dolfinx.mesh.Mesh) -> dolfinx.mesh.Mesh:
-    """A copy of a P1 triangle mesh, distributed with ghosts across shared edges (collective).
+    """A copy of a surface mesh, distributed with ghosts across shared edges (collective).
 
     Each rank hands dolfinx its owned cells and nodes, numbered as in ``mesh``
     (so the copy's ``topology.original_cell_index`` and
@@ -187,8 +209,9 @@ def ghosted_copy(mesh: dolfinx.mesh.Mesh) -> dolfinx.mesh.Mesh:
     cells = np.asarray(gmap.local_to_global(dofmap.ravel().astype(np.int32)), dtype=np.int64)
     x = np.ascontiguousarray(mesh.geometry.x[: gmap.size_local], dtype=np.float64)
     partitioner = dolfinx.mesh.create_cell_partitioner(dolfinx.mesh.GhostMode.shared_facet, 2)
+    name, k = _CELLS[mesh.topology.cell_type][:2]
     return dolfinx.mesh.create_mesh(
-        mesh.comm, cells.reshape(-1, 3), _coordinate_element("triangle"), x, partitioner
+        mesh.comm, cells.reshape(-1, k), _coordinate_element(name), x, partitioner
     )
 
 
@@ -277,8 +300,9 @@ def surface_from_mesh(mesh: dolfinx.mesh.Mesh, name: str = "mesh") -> DolfinxSur
     """Check a distributed dolfinx mesh and wrap it as a :class:`DolfinxSurface` (collective).
 
     Args:
-        mesh: Triangle mesh, gdim 3, P1 geometry, consistently oriented,
-            ghosted across shared edges (see the module docstring).
+        mesh: Triangle or quadrilateral mesh, gdim 3, geometry of degree 1,
+            consistently oriented, ghosted across shared edges (see the
+            module docstring).
         name: A name for messages.
 
     Raises:
@@ -294,7 +318,8 @@ def surface_from_mesh(mesh: dolfinx.mesh.Mesh, name: str = "mesh") -> DolfinxSur
     topology.create_connectivity(2, 0)
     cells_imap = topology.index_map(2)
     num_owned = cells_imap.size_local
-    cell_edges = np.asarray(topology.connectivity(2, 1).array, dtype=np.int64).reshape(-1, 3)
+    cell_name, k, first, last = _CELLS[topology.cell_type]
+    cell_edges = np.asarray(topology.connectivity(2, 1).array, dtype=np.int64).reshape(-1, k)
     num_edges = topology.index_map(1).size_local + topology.index_map(1).num_ghosts
     local_count = np.bincount(cell_edges.ravel(), minlength=num_edges)
     global_count = _global_edge_counts(mesh, cell_edges)
@@ -314,10 +339,9 @@ def surface_from_mesh(mesh: dolfinx.mesh.Mesh, name: str = "mesh") -> DolfinxSur
         "this module make a ghosted copy themselves)",
     )
     # Orientation: the two cells at an interior edge traverse it in opposite directions.
-    c2v = np.asarray(topology.connectivity(2, 0).array, dtype=np.int32).reshape(-1, 3)
-    vglobal = np.asarray(topology.index_map(0).local_to_global(c2v.ravel())).reshape(-1, 3)
-    # edge i of a triangle is opposite vertex i: (1, 2), (2, 0), (0, 1) in traversal order
-    start, stop = vglobal[:, [1, 2, 0]], vglobal[:, [2, 0, 1]]
+    c2v = np.asarray(topology.connectivity(2, 0).array, dtype=np.int32).reshape(-1, k)
+    vglobal = np.asarray(topology.index_map(0).local_to_global(c2v.ravel())).reshape(-1, k)
+    start, stop = vglobal[:, first], vglobal[:, last]  # each local edge, traversal order
     sign = np.where(start < stop, 1, -1)
     total = np.bincount(cell_edges.ravel(), weights=sign.ravel(), minlength=num_edges)
     interior = owned_edges[global_count[owned_edges] == 2]
@@ -327,7 +351,10 @@ def surface_from_mesh(mesh: dolfinx.mesh.Mesh, name: str = "mesh") -> DolfinxSur
         "direction); reorient them, e.g. with gmsh.model.mesh.reverse on the offending surfaces",
     )
     x = mesh.geometry.x[mesh.geometry.dofmaps[0]]
-    area2 = np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
+    if k == 3:
+        area2 = np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
+    else:  # the diagonals a -> d and b -> c of the tensor order (a, b, d, c)
+        area2 = np.linalg.norm(np.cross(x[:, 3] - x[:, 0], x[:, 2] - x[:, 1]), axis=1)
     fail_everywhere(np.count_nonzero(area2[:num_owned] <= 0), "degenerate (zero-area) cells")
 
     boundary_edges = np.flatnonzero(global_count == 1).astype(np.int32)
@@ -337,7 +364,7 @@ def surface_from_mesh(mesh: dolfinx.mesh.Mesh, name: str = "mesh") -> DolfinxSur
         mesh=mesh,
         num_input_vertices=num_nodes,
         num_input_cells=cells_imap.size_global,
-        cell_type="triangle",
+        cell_type=cell_name,
         flipped=np.zeros(0, dtype=bool),
         boundary_vertices=np.zeros(0, dtype=bool),
         used_vertices=np.zeros(0, dtype=np.int64),
@@ -503,7 +530,10 @@ def _functions(problem: LSQCProblem, transfer: _Transfer | None, **extra: object
     dofs = problem.V.dofmap.list
     source = surface.local_cell_points().reshape(-1, 3)
     mapped = f.x.array.reshape(-1, 3)[dofs].reshape(-1, 3)
-    stretch = stretch_vectors(source, mapped, np.arange(source.shape[0]).reshape(dofs.shape))
+    corners = np.arange(source.shape[0]).reshape(dofs.shape)
+    if corners.shape[1] == 4:  # dolfinx's tensor order (a, b, d, c) -> cyclic (a, b, c, d)
+        corners = corners[:, [0, 1, 3, 2]]
+    stretch = stretch_vectors(source, mapped, corners)
     cells = {
         "mu": (np.c_[mu.real, mu.imag], (2,)),
         "mu_abs": (np.abs(mu)[:, None], ()),

@@ -176,7 +176,9 @@ def surface(
     return points[used], renumber[cells]
 
 
-def dolfinx_mesh(name: str, size: float = 0.1, comm=None, *, ghosted: bool = True):
+def dolfinx_mesh(
+    name: str, size: float = 0.1, comm=None, *, ghosted: bool = True, quads: bool = False
+):
     """The gmsh mesh of a shape as a distributed dolfinx mesh (collective).
 
     The mesh is ghosted across shared edges (``GhostMode.shared_facet``), as
@@ -188,9 +190,10 @@ def dolfinx_mesh(name: str, size: float = 0.1, comm=None, *, ghosted: bool = Tru
         size: Target edge length.
         comm: Communicator (default ``MPI.COMM_WORLD``).
         ghosted: Ghost cells across shared edges.
+        quads: Recombine into quadrilaterals (as :func:`surface`).
 
     Returns:
-        A :class:`dolfinx.mesh.Mesh` (triangles, gdim 3).
+        A :class:`dolfinx.mesh.Mesh` (triangles or quadrilaterals, gdim 3).
     """
     import dolfinx.io.gmsh
     import dolfinx.mesh
@@ -205,7 +208,7 @@ def dolfinx_mesh(name: str, size: float = 0.1, comm=None, *, ghosted: bool = Tru
         session = _Session()
         gmsh = session.__enter__()
     try:
-        run_on_root(comm, _build, name, size)
+        run_on_root(comm, _build, name, size, quads)
         data = dolfinx.io.gmsh.model_to_mesh(
             gmsh.model if comm.rank == 0 else None, comm, 0, gdim=3, partitioner=partitioner
         )

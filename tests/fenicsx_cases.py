@@ -17,19 +17,26 @@ def lifted(x: np.ndarray) -> np.ndarray:
 
 
 def gathered(mesh) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """The mesh as rank-0 arrays in dolfinx's global node and cell numbering (tests only)."""
+    """The mesh as rank-0 arrays in dolfinx's global node and cell numbering (tests only).
+
+    Quadrilaterals are listed cyclically, as files list them (dolfinx's tensor
+    order ``a, b, d, c`` becomes ``a, b, c, d``).
+    """
     comm = mesh.comm
     gmap, cmap = mesh.geometry.index_map(), mesh.topology.index_map(2)
     n, m = gmap.size_local, cmap.size_local
     nodes = gmap.local_to_global(np.arange(n, dtype=np.int32))
     dofmap = mesh.geometry.dofmaps[0][:m]
-    cells = gmap.local_to_global(dofmap.ravel().astype(np.int32)).reshape(-1, 3)
+    k = dofmap.shape[1]
+    cells = gmap.local_to_global(dofmap.ravel().astype(np.int32)).reshape(-1, k)
+    if k == 4:
+        cells = cells[:, [0, 1, 3, 2]]
     cell_ids = cmap.local_to_global(np.arange(m, dtype=np.int32))
     parts = comm.gather((nodes, mesh.geometry.x[:n], cell_ids, cells), root=0)
     if comm.rank != 0:
         return None, None
     points = np.zeros((gmap.size_global, 3))
-    topo = np.zeros((cmap.size_global, 3), dtype=np.int64)
+    topo = np.zeros((cmap.size_global, k), dtype=np.int64)
     for nid, x, cid, c in parts:
         points[nid] = x
         topo[cid] = c
@@ -71,11 +78,11 @@ def gathered_map(result: fenicsx.MapFunctions) -> np.ndarray | None:
 
 
 def compare_with_numpy_path(
-    size: float = 0.25, max_iter: int = 6, ghosted: bool = True
+    size: float = 0.25, max_iter: int = 6, ghosted: bool = True, quads: bool = False
 ) -> dict | None:
     """The gmsh cylinder: the dolfinx path and the numpy path give the same map (rank 0)."""
     comm = MPI.COMM_WORLD
-    mesh = gmsh_shapes.dolfinx_mesh("cylinder", size, comm, ghosted=ghosted)
+    mesh = gmsh_shapes.dolfinx_mesh("cylinder", size, comm, ghosted=ghosted, quads=quads)
     result = fenicsx.teichmuller_map_functions(mesh, boundary=lifted, max_iter=max_iter, tol=0)
     points, cells = gathered(mesh)
     target = lifted(points.T).T if comm.rank == 0 else None

@@ -20,9 +20,10 @@ def cylinder():
     return gmsh_shapes.dolfinx_mesh("cylinder", 0.25, MPI.COMM_WORLD)
 
 
-def test_equals_the_numpy_path():
+@pytest.mark.parametrize("quads", [False, True], ids=["triangles", "quadrilaterals"])
+def test_equals_the_numpy_path(quads):
     """gmsh cylinder, lifted top: the Functions equal the numpy API's arrays."""
-    diff = MPI.COMM_WORLD.bcast(compare_with_numpy_path())  # rank 0 compares
+    diff = MPI.COMM_WORLD.bcast(compare_with_numpy_path(quads=quads))  # rank 0 compares
     assert diff["iterations"] == (6, 6) and diff["stop"] == ("max_iter", "max_iter")
     for key in ("map", "mu_abs", "mu", "K"):
         assert diff[key] < 1e-10, (key, diff[key])
@@ -103,13 +104,29 @@ def test_meshes_qcfem_cannot_use():
         fenicsx.surface_from_mesh(_mesh(points, flipped, "shared_facet"))
 
 
+def test_quadrilateral_orientation():
+    """A quad grid (dolfinx's tensor order) is accepted; one mirrored cell is refused."""
+    x, y = np.meshgrid(np.linspace(0, 1, 5), np.linspace(0, 1, 5))
+    points = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    i, j = np.meshgrid(np.arange(4), np.arange(4))
+    a = (j * 5 + i).ravel()
+    cells = np.stack([a, a + 1, a + 5, a + 6], axis=1)  # tensor order (a, b, d, c)
+    surface = fenicsx.surface_from_mesh(_mesh(points, cells, "shared_facet"))
+    assert surface.cell_type == "quadrilateral" and not surface.is_closed
+    mirrored = cells.copy()
+    mirrored[5] = mirrored[5, [1, 0, 3, 2]]  # the same cell traversed the other way
+    with pytest.raises(qcfem.InputError, match="not consistently oriented"):
+        fenicsx.surface_from_mesh(_mesh(points, mirrored, "shared_facet"))
+
+
 def _mesh(points: np.ndarray, cells: np.ndarray, ghost_mode: str) -> dolfinx.mesh.Mesh:
-    """A dolfinx mesh of rank-0 arrays with the given ghost mode."""
+    """A dolfinx mesh of rank-0 arrays (triangles or tensor-order quads), given ghost mode."""
     rank0 = MPI.COMM_WORLD.rank == 0
+    k = cells.shape[1]
     return dolfinx.mesh.create_mesh(
         MPI.COMM_WORLD,
-        cells if rank0 else np.zeros((0, 3), np.int64),
-        _coordinate_element("triangle"),
+        cells if rank0 else np.zeros((0, k), np.int64),
+        _coordinate_element("triangle" if k == 3 else "quadrilateral"),
         points if rank0 else np.zeros((0, 3)),
         dolfinx.mesh.create_cell_partitioner(getattr(dolfinx.mesh.GhostMode, ghost_mode), 2),
     )

@@ -17,11 +17,12 @@ pytestmark = pytest.mark.parallel
 WORLD = MPI.COMM_WORLD
 
 
+@pytest.mark.parametrize("quads", [False, True], ids=["triangles", "quadrilaterals"])
 @pytest.mark.parametrize("ghosted", [True, False], ids=["ghosted", "unghosted"])
-def test_equals_the_numpy_path(ghosted):
+def test_equals_the_numpy_path(ghosted, quads):
     """Ghosted mesh: used as it is; unghosted (dolfinx's default): solved on a ghosted
     copy, the Functions sent back to the user's mesh."""
-    diff = WORLD.bcast(compare_with_numpy_path(ghosted=ghosted), root=0)
+    diff = WORLD.bcast(compare_with_numpy_path(ghosted=ghosted, quads=quads), root=0)
     assert diff["iterations"] == (6, 6) and diff["stop"] == ("max_iter", "max_iter")
     for key in ("map", "mu_abs", "mu", "K"):
         assert diff[key] < 1e-9, (key, diff[key])
