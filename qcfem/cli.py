@@ -171,7 +171,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--report", help="write a JSON report")
     r.add_argument("--picture", help="PNG of input and output coloured by |mu|")
-    r.add_argument("--histogram", help="PNG histogram of |mu|, input against output")
+    r.add_argument(
+        "--histogram", help="PNG histograms of |mu| and of the angles, input against output"
+    )
     r.add_argument("--quiet", action="store_true", help="no progress or messages")
 
     i = sub.add_parser("info", help="validate a mesh and print its topology")
@@ -575,7 +577,16 @@ def _pictures(args: argparse.Namespace, data, result, source_mu: np.ndarray | No
         series = [(result.mu, name)]
         if source_mu is not None:
             series.insert(0, (source_mu, os.path.basename(args.source)))
-        plot.mu_histogram(args.histogram, series)
+        if args.command == "remesh":  # and the angles, input against output
+            from qcfem.metrics import interior_angles
+
+            angles = [
+                (np.degrees(interior_angles(data.points, data.cells)), series[0][1]),
+                (np.degrees(interior_angles(result.points, data.cells)), name),
+            ]
+            plot.remesh_histograms(args.histogram, series, angles)
+        else:
+            plot.mu_histogram(args.histogram, series)
 
 
 def _cmd_remesh(args: argparse.Namespace, comm: MPI.Comm) -> None:

@@ -112,3 +112,48 @@ def mu_histogram(
     fig.tight_layout()
     fig.savefig(os.fspath(path), dpi=120)
     plt.close(fig)
+
+
+def remesh_histograms(
+    path: str | os.PathLike,
+    mu: list[tuple[np.ndarray, str]],
+    angles: list[tuple[np.ndarray, str]],
+    *,
+    bins: int = 50,
+) -> None:
+    """|mu| per cell and interior angles, input against output (paper Fig. 1, bottom).
+
+    Args:
+        path: PNG to write.
+        mu: ``(coefficients, label)`` per series: the input's own and the
+            result's ``mu`` against the same reference structure.
+        angles: ``(angles in degrees, label)`` per series; 30 degrees is marked.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.5))
+    hi = max(float(np.max(np.abs(v))) for v, _ in mu)
+    edges = np.linspace(0.0, max(hi, 1e-3) * 1.02, bins + 1)
+    for values, label in mu:
+        a = np.abs(values)
+        left.hist(a, bins=edges, weights=np.full(a.size, 100.0 / a.size), alpha=0.6, label=label)
+    left.set_xlabel("|mu|")
+    left.set_ylabel("% of cells")
+    left.set_title("|mu| per cell")
+    left.legend()
+    top = max(float(np.max(v)) for v, _ in angles)
+    edges = np.linspace(0.0, max(top, 90.0) * 1.01, bins + 1)
+    for values, label in angles:
+        a = np.asarray(values).ravel()
+        right.hist(a, bins=edges, weights=np.full(a.size, 100.0 / a.size), alpha=0.6, label=label)
+    right.axvline(30.0, color="k", lw=0.8, ls="--")
+    right.set_xlabel("interior angle (degrees)")
+    right.set_ylabel("% of angles")
+    right.set_title("angles (30 degrees dashed)")
+    right.legend()
+    fig.tight_layout()
+    fig.savefig(os.fspath(path), dpi=120)
+    plt.close(fig)

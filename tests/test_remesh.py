@@ -112,6 +112,10 @@ def test_remesh_cli_report_and_pictures(tmp_path):
         "mu_abs_max",
         "input_mu_abs_max",
         "tried",
+        "map_min_angle_deg",
+        "map_share_below_30_deg",
+        "finish_sweeps",
+        "finish_vertices_polished",
     ):
         assert key in report, key
     out = qcfem.read_surface(tmp_path / "out.vtu")
@@ -127,6 +131,7 @@ def test_remesh_cli_report_and_pictures(tmp_path):
     for name in ("p.png", "h.png"):
         pixels = image.imread(tmp_path / name)
         assert pixels.std() > 0.05  # not blank
+    assert image.imread(tmp_path / "h.png").shape[1] == 1200  # |mu| and angle panels
     assert (
         main(
             [
