@@ -232,6 +232,15 @@ class LSQCProblem:
                     "least-squares QC map is not unique (it collapses to a point); prescribe "
                     "boundary coordinates or choose a constraint (normal or area)"
                 )
+            components = int(surface.summary.get("components", 1))
+            if constraint == "area" and components > 1:
+                raise InputError(
+                    f"{surface.name}: nothing is prescribed on its {components} separate "
+                    "components, and the area constraint keeps only their total area: how "
+                    "the area is shared among them (and where each one sits) is not "
+                    "determined; map each component on its own, prescribe a vertex on each, "
+                    "or use the normal constraint"
+                )
             if constraint == "area" or not surface.is_closed:
                 # Remark 4.2: fix one vertex (the first one referenced by a cell).
                 if comm.rank == 0:

@@ -429,6 +429,8 @@ def remesh(
             "vertices": int(s.num_input_vertices),
             "cells": int(s.num_input_cells),
             "constraint": constraint,
+            "components": s.summary.get("components"),
+            "boundary_loops": s.summary.get("boundary_loops"),
             "structure": used_structure.name,
             "weight": weight,
             **base,

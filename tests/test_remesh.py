@@ -157,3 +157,19 @@ def test_remesh_cli_off_output_has_its_sidecar(tmp_path):
     out = qcfem.read_surface(tmp_path / "x.off")
     assert np.allclose(sidecar["displacement"], out.points - points, atol=1e-9)
     assert sidecar["mu"].shape == (len(cells),) and np.abs(sidecar["mu"]).max() < 1
+
+
+def test_two_components():
+    """Two separate tori: remeshed together under the normal constraint; the area
+    constraint cannot share the area between them and says so."""
+    p1, c1 = jittered_torus(seed=1)
+    p2, c2 = jittered_torus(seed=2)
+    points = np.vstack([p1, 0.5 * p2 + [3.0, 0.0, 0.0]])
+    cells = np.vstack([c1, c2 + len(p1)])
+    result = remesh(points, cells, max_iter=30)
+    r = result.report
+    assert r["components"] == 2 and r["boundary_loops"] == 0
+    assert r["folds"] == 0 and r["output_min_angle_deg"] > r["input_min_angle_deg"]
+    assert r["deviation_input_to_output"] <= 5e-3 and r["deviation_output_to_input"] < 1e-9
+    with pytest.raises(qcfem.InputError, match="2 separate components"):
+        remesh(points, cells, constraint="area", max_iter=5)
