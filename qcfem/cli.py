@@ -186,7 +186,29 @@ def _parser() -> argparse.ArgumentParser:
         f"default {DEFAULT_SIZE} for {', '.join(sorted(set(GMSH_EXAMPLES) - set(EXAMPLES)))}, "
         "which only gmsh makes)",
     )
+    _add_convergence_parser(sub)
     return parser
+
+
+def _add_convergence_parser(sub) -> None:
+    """``qcfem convergence PROBLEM --sizes H [H ...] [-o TABLE]`` (:mod:`qcfem.convergence`)."""
+    from qcfem.convergence import PROBLEMS
+
+    c = sub.add_parser(
+        "convergence",
+        help="run a problem with a known exact map over mesh sizes and tabulate the errors",
+        description="Refinement study (qcfem.convergence.study): mesh the problem with gmsh at "
+        "each size, compute its map, and print (and write, .json or .csv) the relative L2 "
+        "and H1 errors, |mu| mean/max, folds, iterations and seconds per level, with the "
+        "observed rates.  Problems: "
+        + "; ".join(f"{name}: {p.description}" for name, p in PROBLEMS.items()),
+    )
+    c.add_argument("problem", choices=sorted(PROBLEMS), metavar="PROBLEM", help="problem name")
+    c.add_argument(
+        "--sizes", type=float, nargs="+", required=True, help="gmsh mesh sizes, coarse to fine"
+    )
+    c.add_argument("-o", "--output", help="table file (.json with the rates, or .csv)")
+    c.add_argument("--quiet", action="store_true", help="print the table only")
 
 
 # -- option checks (every rank, before any work) --------------------------------------------
@@ -684,6 +706,21 @@ def _cmd_example(args: argparse.Namespace, comm: MPI.Comm) -> None:
     run_on_root(comm, write)
 
 
+def _cmd_convergence(args: argparse.Namespace, comm: MPI.Comm) -> None:
+    from qcfem import convergence
+    from qcfem.errors import InputError
+
+    if any(not (np.isfinite(h) and h > 0) for h in args.sizes):
+        raise InputError(f"--sizes must be positive numbers, got {args.sizes}")
+    if args.output and Path(args.output).suffix not in (".json", ".csv"):
+        raise InputError(f"--output must end in .json or .csv, got {args.output}")
+    study = convergence.study(
+        args.problem, args.sizes, output=args.output, comm=comm, verbose=not args.quiet
+    )
+    if comm.rank == 0:
+        print(study.table())
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``qcfem`` command."""
     args = _parser().parse_args(argv)  # --help and --version end here: no MPI, no dolfinx
@@ -703,6 +740,7 @@ def main(argv: list[str] | None = None) -> int:
             "remesh": _cmd_remesh,
             "info": _cmd_info,
             "example": _cmd_example,
+            "convergence": _cmd_convergence,
         }
         commands[args.command](args, comm)
     except QcfemError as exc:
