@@ -81,10 +81,10 @@ for name, sizes in levels.items():
 #
 # | relative error | half annulus, 66 -> 14772 cells | cylinder, 200 -> 11794 cells |
 # | --- | --- | --- |
-# | `|mu|` max | 27% -> 2.2%, rate 0.92 | 163% -> 36%, rate 0.8 |
+# | `|mu|` max | 27% -> 2.2%, rate 0.92 | 163% -> 36%, rate 0.79 |
 # | `|mu|` mean | 2.3% -> 0.04% | 2.8% -> 0.01% |
-# | map, L2 | 4.8% -> 0.42%, rate 0.75 | 3.7% -> 0.06%, rate 2.3 |
-# | map, H1 | 18% -> 1.9%, rate 0.74 | 12% -> 1.0%, rate 1.2 |
+# | map, L2 | 4.8% -> 0.42%, rate 0.75 | 3.7% -> 0.06%, rate 2.15 |
+# | map, H1 | 18% -> 1.9%, rate 0.74 | 12% -> 1.0%, rate 1.27 |
 #
 # * The `|mu|` mean converges to the exact value on both problems, fast.
 # * The `|mu|` max converges at first order: a few cells (at the corners of

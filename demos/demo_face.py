@@ -94,6 +94,7 @@ if comm.rank == 0:
                 (area.points, cells, np.abs(area.mu), "area constraint"),
             ],
             view="xy",
+            clim=(0.0, float(np.quantile(np.abs(normal.input_mu), 0.98))),
         )
         plot.mu_histogram(
             out / "face_hist.png",

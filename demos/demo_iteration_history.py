@@ -83,7 +83,7 @@ rows["face, equi-angular (Fig. 6)"] = [
 
 kitten = read("kitten-18-holes.off")
 rows["kitten, normal constraint (Fig. 20)"] = [
-    run(f"kitten, {name}", kitten, structure=s, constraint="normal")
+    run(f"kitten, {name}, normal constraint", kitten, structure=s, constraint="normal")
     for name, s in (("equi-angular", equi), ("Algorithm 5", qcfem.ValenceStructure()))
 ]
 
@@ -94,10 +94,14 @@ rows["double torus, Algorithm 5 (Fig. 21)"] = [
 ]
 
 # %% [markdown]
-# What the curves show: QC decreases at every iteration on every run (the
-# line search); `|mu|` max and mean approach each other closely on the
-# simply connected problems (the planar fold), less so on the multiply
-# connected ones and the remeshings, where a few cells keep the maximum.
+# What the curves show: QC decreases at every iteration of the unconstrained
+# runs (the line search).  Under the normal constraint it may rise by a few
+# parts in a million: the solve minimises QC plus the constraint's
+# regularisation (`eps`), not QC alone (measured on the kitten, whose map
+# keeps a folded cell: 42 rises of at most 2e-6 relative).  `|mu|` max and
+# mean approach each other closely on the simply connected planar fold
+# (within 2%), less so on the multiply connected surfaces and the
+# remeshings, where a few cells keep the maximum.
 
 # %%
 if comm.rank == 0:
@@ -105,12 +109,16 @@ if comm.rank == 0:
     for runs in rows.values():
         for label, history in runs:
             qc = np.array([h["qc"] for h in history])
-            # the line search never increases QC from one iterate to the next
-            # (up to round-off relative to the first value)
-            assert np.all(np.diff(qc) <= 1e-9 * qc[0]), label
+            rise = float(np.max(np.diff(qc) / qc[:-1], initial=0.0))
+            # the line search: QC never increases without a constraint (up to
+            # round-off), by at most a few parts in a million with one
+            assert rise <= (1e-9 if "constraint" not in label else 1e-4), (label, rise)
             last = history[-1]
             gaps[label] = last["mu_abs_max"] / last["mu_abs_mean"] - 1
-            print(f"{label:34s} |mu| max over mean - 1 at the end: {gaps[label]:.3f}")
+            print(
+                f"{label:34s} |mu| max over mean - 1 at the end: {gaps[label]:.3f}; "
+                f"largest relative rise of QC {rise:.1e}"
+            )
     if not fast:
         assert gaps["sector"] < 0.05
         assert gaps["sector"] < min(v for k, v in gaps.items() if k.startswith("kitten"))

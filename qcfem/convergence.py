@@ -489,6 +489,7 @@ def plot(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     fig, ax = plt.subplots(figsize=(6, 4.2))
     markers = "osd^v<>"
@@ -506,6 +507,7 @@ def plot(
         for p in slopes:
             ax.loglog(h, 0.5 * e0 * (h / h[0]) ** p, "k--", lw=0.8, alpha=0.6)
             ax.annotate(f"h^{p:g}", (h[-1], 0.5 * e0 * (h[-1] / h[0]) ** p), fontsize=8)
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.set_xlabel("h (mean edge length)")
     ax.set_ylabel("relative error")
     ax.set_title(title)
