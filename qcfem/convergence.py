@@ -81,6 +81,7 @@ __all__ = [
     "Study",
     "exact_mu",
     "map_errors",
+    "mean_edge",
     "observed_rates",
     "plot",
     "run_level",
@@ -401,9 +402,13 @@ class Study:
         head = f"{'cells':>7} {'h':>8} {'L2':>9} {'rate':>5} {'H1':>9} {'rate':>5} "
         head += f"{'|mu|mean':>8} {'|mu|max':>8} {'folds':>5} {'iter':>5} {'s':>6}"
         lines = [head]
+
+        def rate(key: str, i: int) -> str:
+            rates = self.pairwise.get(key)
+            return f"{rates[i - 1]:5.2f}" if i and rates else "     "
+
         for i, r in enumerate(self.rows):
-            l2r = f"{self.pairwise['l2'][i - 1]:5.2f}" if i else "     "
-            h1r = f"{self.pairwise['h1'][i - 1]:5.2f}" if i else "     "
+            l2r, h1r = rate("l2", i), rate("h1", i)
             lines.append(
                 f"{r['cells']:7d} {r['h']:8.4f} {r['l2']:9.3e} {l2r} {r['h1']:9.3e} {h1r} "
                 f"{r['mu_abs_mean']:8.4f} {r['mu_abs_max']:8.4f} {r['folds']:5d} "
