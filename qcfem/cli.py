@@ -164,6 +164,12 @@ def _parser() -> argparse.ArgumentParser:
         help="do not project the interior vertices onto the input surface",
     )
     r.add_argument(
+        "--slide-boundary",
+        action="store_true",
+        help="let boundary vertices slide along their boundary loop (corners stay; normal "
+        "constraint)",
+    )
+    r.add_argument(
         "--no-finish",
         action="store_true",
         help="return the map's result without the finishing passes (tangential smoothing and "
@@ -644,6 +650,7 @@ def _cmd_remesh(args: argparse.Namespace, comm: MPI.Comm) -> None:
             tol=args.tol,
             project=not args.no_project,
             finish=not args.no_finish,
+            slide_boundary=args.slide_boundary,
             callback=progress,
         )
     finally:

@@ -58,6 +58,7 @@ from qcfem.metrics import (
 )
 from qcfem.polish import best_smoothing, neighbour_mean, polish_angles
 from qcfem.projection import centroid_tree, closest_points
+from qcfem.sliding import BoundaryCurves
 from qcfem.structure import (
     BlendedStructure,
     EquiangularStructure,
@@ -209,6 +210,37 @@ def restore_fidelity(
         back |= new
 
 
+def _unslide_folds(
+    image: np.ndarray,
+    source: np.ndarray,
+    cells: np.ndarray,
+    curves: BoundaryCurves,
+    movable: np.ndarray,
+    tree: cKDTree,
+) -> tuple[np.ndarray, int]:
+    """Give sliding boundary vertices of still-folded cells their input positions back.
+
+    :func:`repair_folds` moves interior vertices only; a fold that a sliding
+    vertex causes is undone here, ring by ring, then repaired again.
+    """
+    out, back = image.copy(), np.zeros(source.shape[0], dtype=bool)
+    while True:
+        bad = folds(source, out, cells)
+        if bad.size == 0:
+            return out, int(back.sum())
+        near = np.zeros_like(back)
+        near[cells[bad].ravel()] = True
+        near[cells[np.any(near[cells], axis=1)].ravel()] = True
+        new = near & curves.sliding & ~back
+        if not new.any():
+            new = curves.sliding & ~back  # the last resort: every sliding vertex
+            if not new.any():
+                return out, int(back.sum())
+        out[new] = source[new]
+        back |= new
+        out, _ = repair_folds(out, source, cells, movable, tree=tree)
+
+
 def _figures(surface: SurfaceMesh, image: np.ndarray) -> dict:
     """Quality of ``image`` against the input (rank 0)."""
     src = surface.source
@@ -248,6 +280,7 @@ def remesh(
     project: bool = True,
     max_deviation: float = 5e-3,
     finish: bool = True,
+    slide_boundary: bool = False,
     petsc_options: dict | None = None,
     callback: Callable[[IterationRecord], None] | None = None,
     comm: MPI.Comm = MPI.COMM_WORLD,
@@ -275,6 +308,10 @@ def remesh(
             be 0) and local accept-if-better moves of the worst vertices
             (:mod:`qcfem.polish`); the report keeps the map's own figures
             as ``map_min_angle_deg`` and ``map_share_below_30_deg``.
+        slide_boundary: Let boundary vertices slide along their boundary
+            loop (:class:`qcfem.sliding.BoundaryCurves`: corners and two
+            vertices of a smooth loop stay fixed; under the normal
+            constraint).
         petsc_options: Solver options.
         callback: Called with each iteration's record.
         comm: Communicator for a new mesh.
@@ -304,11 +341,19 @@ def remesh(
     if comm.rank == 0:
         base = {f"input_{k}": v for k, v in angle_statistics(src.points, src.cells).items()}
     base = comm.bcast(base, root=0)
-    movable = tree = limit = None
+    if slide_boundary and constraint != "normal":
+        raise InputError("sliding boundary vertices need the normal constraint")
+    movable = tree = limit = curves = fixed = None
     if comm.rank == 0:
         movable = src.used & ~src.boundary_vertices
         tree = centroid_tree(src.points, triangulate(src.cells))
         limit = max_deviation * extent(src.points[src.used])
+        if slide_boundary:
+            curves = BoundaryCurves(src.points, src.boundary_edges)
+            fixed = curves.fixed
+    sliding = comm.bcast(
+        None if curves is None else [int(curves.fixed.sum()), int(curves.sliding.sum())], root=0
+    )
 
     # the finishing passes are written for triangles
     finishing = finish and constraint == "normal" and project and s.cell_type == "triangle"
@@ -359,6 +404,7 @@ def remesh(
             mu0=mu0,
             structure=structure_w,
             constraint=constraint,
+            fixed=fixed,
             max_iter=max_iter,
             tol=tol,
             petsc_options=petsc_options,
@@ -367,11 +413,17 @@ def remesh(
         run = {k: result.report[k] for k in ("iterations", "stop_reason", "best_iteration")}
         image, reverted = result.points, 0
         if comm.rank == 0:
+            if curves is not None:
+                image = curves.project(image)
             if project and constraint == "normal":
                 image = project_to_surface(image, src.points, src.cells, movable, tree)
             image, reverted = repair_folds(image, src.points, src.cells, movable, tree=tree)
+            if curves is not None:
+                image, back = _unslide_folds(image, src.points, src.cells, curves, movable, tree)
+                reverted += back
             if constraint == "normal" and max_deviation > 0:
-                image, kept = restore_fidelity(image, src.points, src.cells, movable, limit)
+                either = movable if curves is None else movable | curves.sliding
+                image, kept = restore_fidelity(image, src.points, src.cells, either, limit)
                 image, again = repair_folds(image, src.points, src.cells, movable, tree=tree)
                 reverted += kept + again
             image, info = finished(image)
@@ -430,6 +482,9 @@ def remesh(
             "cells": int(s.num_input_cells),
             "constraint": constraint,
             "components": s.summary.get("components"),
+            "slide_boundary": bool(slide_boundary),
+            "boundary_vertices_fixed": None if sliding is None else sliding[0],
+            "boundary_vertices_sliding": None if sliding is None else sliding[1],
             "boundary_loops": s.summary.get("boundary_loops"),
             "structure": used_structure.name,
             "weight": weight,

@@ -173,3 +173,45 @@ def test_two_components():
     assert r["deviation_input_to_output"] <= 5e-3 and r["deviation_output_to_input"] < 1e-9
     with pytest.raises(qcfem.InputError, match="2 separate components"):
         remesh(points, cells, constraint="area", max_iter=5)
+
+
+def test_slide_boundary():
+    """A square whose grid lines crowd towards two sides: fixed boundary vertices keep
+    their slivers (3.1 -> 3.3 deg); sliding along the sides evens them out (-> 33.1 deg),
+    with every boundary vertex on its side and the four corners where they were."""
+    from qcfem.sliding import BoundaryCurves
+    from qcfem.validate import validate_surface
+
+    points, cells = shapes.rectangle(12, 12)
+    points[:, 0] **= 2.0
+    points[:, 1] **= 1.6
+    fixed = remesh(points, cells, max_iter=60).report
+    result = remesh(points, cells, max_iter=60, slide_boundary=True)
+    r, out = result.report, result.points
+    assert r["folds"] == 0 and r["slide_boundary"]
+    assert r["output_min_angle_deg"] > 30.0 > fixed["output_min_angle_deg"]
+    assert r["boundary_vertices_fixed"] == 4 and r["boundary_vertices_sliding"] == 44
+    side = np.min(np.abs(np.stack([out[:, 0], out[:, 0] - 1, out[:, 1], out[:, 1] - 1])), axis=0)
+    curves = BoundaryCurves(points, validate_surface(points, cells).boundary_edges)
+    boundary = curves.fixed | curves.sliding
+    assert side[boundary].max() < 1e-12
+    assert np.array_equal(out[curves.fixed], points[curves.fixed])
+    assert np.abs(out[curves.sliding] - points[curves.sliding]).max() > 0.02  # they did slide
+
+
+def test_smooth_boundary_loop_keeps_two_vertices():
+    """A circle has no corner: two of its vertices stay, so it cannot turn."""
+    from qcfem.sliding import BoundaryCurves
+
+    t = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    points = np.c_[np.cos(t), np.sin(t), np.zeros_like(t)]
+    edges = np.c_[np.arange(40), (np.arange(40) + 1) % 40]
+    curves = BoundaryCurves(points, edges)
+    assert np.flatnonzero(curves.fixed).tolist() == [0, 20]
+    moved = points + 0.05 * np.c_[-np.sin(t), np.cos(t), np.zeros_like(t)]  # along the loop
+    back = curves.project(moved)
+    radius = np.linalg.norm(back[:, :2], axis=1)[curves.sliding]  # on the polygon's chords
+    assert radius.min() >= np.cos(np.pi / 40) - 1e-12 and radius.max() <= 1 + 1e-12
+    turned = np.angle(np.exp(1j * (np.arctan2(back[:, 1], back[:, 0]) - t)))[curves.sliding]
+    assert np.abs(turned - 0.05).max() < 5e-3  # each went 0.05 along the loop
+    assert np.array_equal(back[curves.fixed], moved[curves.fixed])  # fixed ones untouched

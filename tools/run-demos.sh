@@ -44,6 +44,7 @@ intersection_mu.png intersection_mu12.png fertility_mu.png fertility_hist.png mo
 kitten_equiangular_mu.png kitten_valence_mu.png double_torus_mu.png double_torus_mu1.png
 double_torus_hist.png history_1.png history_4.png convergence_lsqc.png
 convergence_teichmuller_mu.png convergence_teichmuller_map.png
+fig23_mu_abs.png fig23_mu_re.png fig24_mu_abs.png
 """.split()
 target.mkdir(parents=True, exist_ok=True)
 for name in names:
