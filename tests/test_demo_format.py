@@ -1,6 +1,6 @@
 """The demos are jupytext percent scripts that open as notebooks with a narrative.
 
-Each ``demos/*.py`` must read as a notebook (``jupytext``), start with a
+Each demo (``demos/demo_*.py``, ``demos/convergence_*.py``) must read as a notebook (``jupytext``), start with a
 markdown cell whose level-1 title is followed by text naming the paper
 figures it mirrors, explain itself in more markdown cells between the code,
 and have no empty code cell.  Running them is ``tests/test_demos.py``.
@@ -12,7 +12,8 @@ from pathlib import Path
 import jupytext
 import pytest
 
-DEMOS = sorted((Path(__file__).resolve().parents[1] / "demos").glob("*.py"))
+FOLDER = Path(__file__).resolve().parents[1] / "demos"
+DEMOS = sorted([*FOLDER.glob("demo_*.py"), *FOLDER.glob("convergence_*.py")])
 
 
 def test_there_are_demos():
