@@ -31,6 +31,7 @@ from qcfem.beltrami import (
 from qcfem.errors import InputError, format_indices
 from qcfem.forms import qc as qcforms
 from qcfem.iteration import IterationRecord, QCIteration
+from qcfem.linear import DEFAULT_SOLVER
 from qcfem.mesh import SurfaceMesh, create_surface_mesh, load, run_on_root
 from qcfem.problem import DEFAULT_EPS, LSQCProblem
 from qcfem.report import map_report
@@ -117,6 +118,7 @@ def lsqc_map(
     structure: ReferenceStructure | None = None,
     eps: float = DEFAULT_EPS,
     petsc_options: dict | None = None,
+    solver: str = DEFAULT_SOLVER,
     comm: MPI.Comm = MPI.COMM_WORLD,
 ) -> MapResult:
     """The least-squares quasiconformal map for a Beltrami coefficient (Algorithm 1).
@@ -137,6 +139,11 @@ def lsqc_map(
             :class:`qcfem.problem.LSQCProblem`.
         petsc_options: KSP options (default MUMPS LDL^T,
             :data:`qcfem.linear.DEFAULT_PETSC_OPTIONS`).
+        solver: ``"reuse"`` (default) keeps the last MUMPS factor as the
+            preconditioner of a Krylov method and refactorises when it needs
+            many iterations; ``"direct"`` refactorises on every solve
+            (:mod:`qcfem.linear`).  A single solve (:func:`lsqc_map`) costs the
+            same with both.
         comm: Communicator, when a new mesh is made.
 
     Returns:
@@ -153,6 +160,7 @@ def lsqc_map(
         target=target,
         eps=eps,
         petsc_options=petsc_options,
+        solver=solver,
     )
     comm = problem.surface.comm
     if comm.bcast(mu is not None if comm.rank == 0 else None, root=0):
@@ -199,6 +207,7 @@ def teichmuller_map(
     anderson: int = 0,
     eps: float = DEFAULT_EPS,
     petsc_options: dict | None = None,
+    solver: str = DEFAULT_SOLVER,
     callback: Callable[[IterationRecord], None] | None = None,
     comm: MPI.Comm = MPI.COMM_WORLD,
 ) -> MapResult:
@@ -235,6 +244,7 @@ def teichmuller_map(
         target=target,
         eps=eps,
         petsc_options=petsc_options,
+        solver=solver,
     )
     iteration = QCIteration(
         problem,

@@ -128,6 +128,14 @@ def _parser() -> argparse.ArgumentParser:
         help="PETSc option for the linear solver (repeatable), "
         "e.g. pc_factor_mat_solver_type=superlu_dist",
     )
+    m.add_argument(
+        "--solver",
+        choices=["reuse", "direct"],
+        default="reuse",
+        help="reuse (default): keep the last MUMPS factor as the preconditioner of CG "
+        "(FGMRES with a constraint), refactorise when it needs more than 6 iterations; "
+        "direct: refactorise on every solve",
+    )
     m.add_argument("--quiet", action="store_true", help="no progress bar or messages")
 
     r = sub.add_parser(
@@ -466,6 +474,7 @@ def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
         structure=structure,
         eps=args.eps,
         petsc_options=_petsc_options(args.petsc_option),
+        solver=args.solver,
     )
     if method == "lsqc":
         result = api.lsqc_map(surface, mu=inputs.get("mu") if comm.rank == 0 else None, **common)

@@ -6,18 +6,59 @@ once; :meth:`LinearSystem.assemble` and :meth:`LinearSystem.solve` are timed
 separately; the matrix keeps its nonzero pattern between assemblies, so that
 MUMPS reuses its symbolic analysis; a failed solve raises
 :class:`qcfem.errors.SolverError` instead of returning garbage.
+
+Solver strategies (``solver=``):
+
+* ``"direct"``: every solve refactorises the new matrix (MUMPS LDL^T,
+  :data:`DEFAULT_PETSC_OPTIONS`) and applies the factor once (KSP
+  ``preonly``).
+* ``"reuse"`` (the default, :data:`DEFAULT_SOLVER`): the QC Iteration
+  (paper, Algorithm 2) solves a sequence of systems whose matrices change
+  little from one iteration to the next (``mu`` moves by a line-search step).
+  The last MUMPS factor is kept as the preconditioner of a Krylov method
+  (:func:`krylov_type`: CG for the symmetric positive definite
+  unconstrained system, FGMRES for the symmetric indefinite saddle-point
+  systems of the normal and area constraints, for which MINRES would need a
+  positive definite preconditioner), warm-started from the previous
+  solution.  The policy (:class:`ReusePolicy`): a solve converges when
+  ``|A x - b| <= rtol |A x_ref - b|``, the unpreconditioned residual (so that
+  the tolerance means the same for both Krylov methods) against that of a
+  reference state ``x_ref`` (``reference``; for
+  :class:`qcfem.problem.LSQCProblem` the identity map, whose residual is
+  invariant under translations and scales with the units, unlike ``|b|``: a
+  copy of the mesh moved far from the origin gets the same solves); a solve
+  that needed more than ``refactor_after`` iterations makes the next one
+  refactorise first; a solve with a reused factor that has not
+  converged after ``max_iterations`` (or diverged, or fails the residual check
+  below) is done again at once with a new factorisation.  The first solve
+  always factorises.  With a factor of the current matrix the Krylov method
+  converges in one iteration, so a refactorising solve costs what a direct one
+  does plus a few matrix-vector products.
+
+Both strategies are guarded by the same checks: MUMPS null pivots
+(ICNTL(24)) and the relative residual ``|A x - b| / |b|`` against
+``residual_tolerance``, computed afresh after every solve.
+
+The strategy only applies to a factorising preconditioner (``pc_type`` ``lu``
+or ``cholesky``); with any other preconditioner (e.g. from
+``petsc_options``) each solve sets it up again, as ``"direct"`` does.  A
+``ksp_type`` given in ``petsc_options`` or under the options prefix in the
+PETSc database (e.g. ``-qcfem_1_ksp_type gmres`` on the command line) is
+honoured; ``preonly`` (the default options' type) is replaced by the Krylov
+method of :func:`krylov_type` under ``"reuse"``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import asdict, dataclass
 
 import dolfinx.fem
 import dolfinx.fem.petsc
 import numpy as np
 from petsc4py import PETSc
 
-from qcfem.errors import SolverError
+from qcfem.errors import InputError, SolverError
 
 #: The default direct solver: MUMPS symmetric LDL^T (all qcfem systems are
 #: symmetric; about 20% faster than LU), with null-pivot detection (ICNTL(24)) so
@@ -29,7 +70,97 @@ DEFAULT_PETSC_OPTIONS: dict[str, object] = {
     "mat_mumps_icntl_24": 1,
 }
 
+#: The solver strategies (module docstring).
+SOLVERS = ("direct", "reuse")
+
+#: The default strategy.
+DEFAULT_SOLVER = "reuse"
+
+_FACTOR_PCS = ("lu", "cholesky")
+
 _counter = 0
+
+
+@dataclass(frozen=True)
+class ReusePolicy:
+    """When the ``"reuse"`` strategy refactorises (module docstring).
+
+    Attributes:
+        rtol: The Krylov method stops at ``|A x - b| <= rtol |b|``.  Relative
+            to ``|b|``, so independent of units (the assembled blocks are
+            dimensionless, :mod:`qcfem.problem`).  Measured on the 100k-cell
+            benchmark cylinder over 20 QC iterations: the map within 1.3e-12
+            and 1.6e-9 of the direct solve's with 1e-12 and 1e-9, with 4 and 2
+            CG iterations per steady solve (3 with the default).
+        refactor_after: A solve that needed more iterations than this makes
+            the next solve refactorise.  One MUMPS factorisation costs about
+            10-20 preconditioned iterations here (100k-1M cells).
+        max_iterations: A solve with a reused factor that has not converged
+            after this many iterations is abandoned and done again with a new
+            factorisation.
+    """
+
+    rtol: float = 1e-10
+    refactor_after: int = 6
+    max_iterations: int = 20
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.rtol) and 0.0 < self.rtol < 1.0):
+            raise InputError(f"the reuse policy's rtol must be in (0, 1), got {self.rtol!r}")
+        if int(self.refactor_after) < 0 or int(self.max_iterations) < 1:
+            raise InputError(
+                "the reuse policy needs refactor_after >= 0 and max_iterations >= 1, got "
+                f"{self.refactor_after!r} and {self.max_iterations!r}"
+            )
+
+
+@dataclass
+class SolverStats:
+    """What the solves of a :class:`LinearSystem` did, summed over calls.
+
+    Attributes:
+        solves: Calls of :meth:`LinearSystem.solve` that returned a solution.
+        factorisations: Numerical factorisations (MUMPS refactorisations of
+            the assembled matrix; the first one also does the analysis).
+        krylov_iterations: Iterations of the Krylov method (0 with
+            ``preonly``), including those of abandoned attempts.
+        retries: Solves with a reused factor that did not converge and were
+            done again after refactorising.
+    """
+
+    solves: int = 0
+    factorisations: int = 0
+    krylov_iterations: int = 0
+    retries: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        """The counters as a dictionary."""
+        return asdict(self)
+
+
+def check_solver(solver: str) -> str:
+    """``solver`` if it is one of :data:`SOLVERS`, else :class:`InputError`."""
+    if solver not in SOLVERS:
+        raise InputError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+    return solver
+
+
+def krylov_type(blocked: bool) -> str:
+    """The Krylov method of the ``"reuse"`` strategy.
+
+    Args:
+        blocked: The system has a constraint block (a symmetric indefinite
+            saddle-point matrix, paper Sections 4.1-4.2).
+
+    Returns:
+        ``"cg"`` for the symmetric positive definite unconstrained system;
+        ``"fgmres"`` for a saddle-point system: its LDL^T factor is indefinite,
+        so CG and MINRES (which needs a positive definite preconditioner) do
+        not apply.  Flexible GMRES keeps the preconditioned vectors and so
+        needs no extra preconditioner application to form the solution, which
+        right-preconditioned GMRES does.
+    """
+    return "fgmres" if blocked else "cg"
 
 
 def _unique_prefix(base: str) -> str:
@@ -73,6 +204,26 @@ class LinearSystem:
             gives the same ``A`` and a scaled ``b``.
         constant_rhs: ``L`` does not change between solves: it is assembled
             once and only the boundary conditions are applied each time.
+        solver: ``"direct"`` or ``"reuse"`` (module docstring); default
+            :data:`DEFAULT_SOLVER`.
+        reuse: When ``"reuse"`` refactorises; default :class:`ReusePolicy`.
+        reference: The state ``x_ref`` whose residual ``|A x_ref - b|`` scales
+            the Krylov tolerance (a function, or one per block; fixed); default
+            0, i.e. ``|b|``.  The KSP's ``rtol`` and ``atol`` are set on every
+            solve from :attr:`ReusePolicy.rtol`.
+
+    Attributes:
+        A: The matrix of the system: the Krylov operator and the matrix of the
+            residual check.
+        P: The matrix that is factorised: ``A`` itself, except under
+            ``"reuse"`` for a single (unconstrained) system, where ``A`` is
+            assembled as BAIJ with the block size of the space (3: inserting
+            into AIJ takes half of the assembly time, measured 0.089 s against
+            0.205 s at 100k cells) and ``P`` as AIJ (MUMPS's Cholesky does
+            not take BAIJ) only when a refactorisation is due.
+        stats: :class:`SolverStats` of the solves so far.
+        reusing: The ``"reuse"`` strategy is in effect (it is asked for and
+            the preconditioner is a factorisation).
     """
 
     def __init__(
@@ -87,13 +238,19 @@ class LinearSystem:
         petsc_options_prefix: str | None = None,
         residual_tolerance: float = 1e-6,
         constant_rhs: bool = False,
+        solver: str = DEFAULT_SOLVER,
+        reuse: ReusePolicy | None = None,
+        reference: dolfinx.fem.Function | Sequence[dolfinx.fem.Function] | None = None,
     ) -> None:
+        self.solver = check_solver(solver)
+        self.policy = reuse if reuse is not None else ReusePolicy()
         self.a = dolfinx.fem.form(a)
         self.L = dolfinx.fem.form(L)
         self.u = u
         self.bcs = list(bcs)
         self.blocked = isinstance(self.L, Sequence)
         self.residual_tolerance = residual_tolerance
+        self.stats = SolverStats()
 
         self.A = dolfinx.fem.petsc.create_matrix(self.a, kind=kind)
         kind_vec = "nest" if self.A.getType() == PETSc.Mat.Type.NEST else kind
@@ -101,6 +258,10 @@ class LinearSystem:
         self.b = dolfinx.fem.petsc.create_vector(spaces, kind=kind_vec)
         self.x = dolfinx.fem.petsc.create_vector(spaces, kind=kind_vec)
         self.r = self.b.duplicate()
+        self._xref: PETSc.Vec | None = None
+        if reference is not None:
+            self._xref = self.x.duplicate()
+            dolfinx.fem.petsc.assign(reference, self._xref)
         self._b0: PETSc.Vec | None = None
         if constant_rhs:
             self._b0 = dolfinx.fem.petsc.create_vector(spaces, kind=kind_vec)
@@ -117,6 +278,13 @@ class LinearSystem:
         self.ksp.setOptionsPrefix(prefix)
         self.A.setOptionsPrefix(f"{prefix}A_")
         options = dict(DEFAULT_PETSC_OPTIONS if petsc_options is None else petsc_options)
+        if self.solver == "reuse" and str(options.get("pc_type", "")) in _FACTOR_PCS:
+            if str(options.get("ksp_type", "preonly")) == "preonly":
+                options["ksp_type"] = krylov_type(self.blocked)
+            options.setdefault("ksp_max_it", self.policy.max_iterations)
+            options.setdefault("ksp_norm_type", "unpreconditioned")
+            if str(options["ksp_type"]) in ("gmres", "fgmres"):
+                options.setdefault("ksp_pc_side", "right")
         # Options under this prefix (e.g. given on the command line) take precedence.
         # Ours stay in the database until the first solve, where the factorisation
         # reads the mat_mumps_* ones, and are removed then.
@@ -131,6 +299,22 @@ class LinearSystem:
             raise SolverError(
                 f"the PETSc solver options {options} are not usable: {_petsc_message(exc)}"
             ) from None
+        pc = self.ksp.getPC()
+        self.reusing = (
+            self.solver == "reuse"
+            and pc.getType() in _FACTOR_PCS
+            and self.ksp.getType() != PETSc.KSP.Type.PREONLY
+        )
+        self.P = self.A
+        if self.reusing:
+            self.ksp.setInitialGuessNonzero(True)  # warm start: x keeps the last solution
+            if not self.blocked and kind is None and self.A.getBlockSize() > 1:
+                self.A = dolfinx.fem.petsc.create_matrix(self.a, kind="baij")
+                self.ksp.setOperators(self.A, self.P)
+        self._refactor = True  # the next solve factorises
+        self._last_refactored = True
+        self._p_stale = False
+        self._factored_state: int | None = None  # the state of A when last factorised
 
     def __del__(self) -> None:
         """Remove this system's options from the PETSc database (not collective)."""
@@ -146,11 +330,15 @@ class LinearSystem:
         self._own_options = []
 
     def assemble(self) -> None:
-        """Assemble the matrix and the right-hand side with the current coefficients."""
-        A, b = self.A, self.b
-        A.zeroEntries()
-        dolfinx.fem.petsc.assemble_matrix(A, self.a, bcs=self.bcs)
-        A.assemble()
+        """Assemble the matrix and the right-hand side with the current coefficients.
+
+        The matrix ``P`` to be factorised, when it is not ``A``, only when the
+        next solve refactorises.
+        """
+        b = self.b
+        self._assemble_matrix(self.A)
+        if self.P is not self.A and self._refactor:
+            self._assemble_matrix(self.P)
         if self._b0 is None:
             self._assemble_rhs(b)
         else:  # copy with the ghost entries, which the reverse scatter below adds up
@@ -165,6 +353,13 @@ class LinearSystem:
             _ghost_update(b, PETSc.InsertMode.ADD, PETSc.ScatterMode.REVERSE)
             dolfinx.fem.petsc.set_bc(b, self.bcs)
 
+    def _assemble_matrix(self, A: PETSc.Mat) -> None:
+        A.zeroEntries()
+        dolfinx.fem.petsc.assemble_matrix(A, self.a, bcs=self.bcs)
+        A.assemble()
+        # P is behind A until it is assembled too
+        self._p_stale = self.P is not self.A and A is self.A
+
     def _assemble_rhs(self, b: PETSc.Vec) -> None:
         """``b = L`` (local form, before lifting and ghost accumulation)."""
         if b.getType() == PETSc.Vec.Type.NEST:
@@ -176,40 +371,39 @@ class LinearSystem:
                 loc.set(0.0)
         dolfinx.fem.petsc.assemble_vector(b, self.L)
 
+    def refactor_next(self) -> None:
+        """Make the next solve refactorise (``"reuse"``; ``"direct"`` always does)."""
+        self._refactor = True
+
     def solve(self) -> None:
         """Solve with the assembled operator; the solution goes into ``u``.
+
+        Under ``"reuse"`` the last factor is the preconditioner unless a
+        refactorisation is due (:class:`ReusePolicy`); a solve with a reused
+        factor that fails is done again with a new one before anything is
+        reported.
 
         Raises:
             SolverError: When the KSP diverges (e.g. MUMPS finds the matrix
                 singular) or the relative residual exceeds the tolerance.
         """
         try:
-            self.ksp.solve(self.b, self.x)
-        except PETSc.Error as exc:
-            raise SolverError(f"the linear solve failed: {_petsc_message(exc)}") from None
+            failure = self._attempt(refactor=self._refactor or not self.reusing)
+            if failure is not None and self.reusing and not self._last_refactored:
+                self.stats.retries += 1
+                if not np.isfinite(self.x.norm()):
+                    self.x.set(0.0)
+                failure = self._attempt(refactor=True)
         finally:
             self._clear_options()
-        reason = self.ksp.getConvergedReason()
-        if reason < 0:
-            raise SolverError(self._failure_message(reason))
-        null_pivots = self._mumps_null_pivots()
-        if null_pivots:
-            raise SolverError(
-                f"the linear system is singular ({null_pivots} null pivots in the MUMPS "
-                "factorisation): with these prescribed coordinates the map is not unique, or "
-                "the constraint has no free coordinates to act on; prescribe more coordinates "
-                "(e.g. all three on some vertices), or fewer when a constraint is used"
-            )
-        self.A.mult(self.x, self.r)
-        self.r.axpy(-1.0, self.b)
-        bnorm = self.b.norm()
-        rel = self.r.norm() / bnorm if bnorm > 0 else self.r.norm()
-        if not np.isfinite(rel) or rel > self.residual_tolerance:
-            raise SolverError(
-                f"the linear solve did not converge: relative residual {rel:.3e} "
-                f"(tolerance {self.residual_tolerance:.1e}); the system is probably singular "
-                "(too few prescribed coordinates, or a constraint is needed)"
-            )
+        if failure is not None:
+            self._refactor = True
+            if self.reusing:  # do not warm-start the next solve from a failed one
+                self.x.set(0.0)
+            raise SolverError(failure)
+        if self.reusing:
+            self._refactor = self.ksp.getIterationNumber() > self.policy.refactor_after
+        self.stats.solves += 1
         _ghost_update(self.x, PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
         dolfinx.fem.petsc.assign(self.x, self.u)
         if isinstance(self.u, Sequence):
@@ -218,10 +412,72 @@ class LinearSystem:
         else:
             self.u.x.scatter_forward()
 
+    def _attempt(self, refactor: bool) -> str | None:
+        """One KSP solve, refactorising or not; why it failed, or ``None``.
+
+        Raises:
+            SolverError: When PETSc itself raises (e.g. a MUMPS error).
+        """
+        pc = self.ksp.getPC()
+        if self.reusing:
+            pc.setReusePreconditioner(not refactor)
+            self.ksp.setTolerances(rtol=0.0, atol=self.policy.rtol * self._reference_norm())
+        self._last_refactored = refactor
+        if refactor and self._p_stale:
+            self._assemble_matrix(self.P)
+        state = self.P.stateGet()
+        factorises = refactor and state != self._factored_state
+        try:
+            self.ksp.solve(self.b, self.x)
+        except PETSc.Error as exc:
+            self._factored_state = None
+            raise SolverError(f"the linear solve failed: {_petsc_message(exc)}") from None
+        if factorises and pc.getType() in _FACTOR_PCS:
+            self.stats.factorisations += 1
+            self._factored_state = state
+        if self.ksp.getType() != PETSc.KSP.Type.PREONLY:
+            self.stats.krylov_iterations += self.ksp.getIterationNumber()
+        reason = self.ksp.getConvergedReason()
+        if reason < 0:
+            return self._failure_message(reason)
+        null_pivots = self._mumps_null_pivots()
+        if null_pivots:
+            return (
+                f"the linear system is singular ({null_pivots} null pivots in the MUMPS "
+                "factorisation): with these prescribed coordinates the map is not unique, or "
+                "the constraint has no free coordinates to act on; prescribe more coordinates "
+                "(e.g. all three on some vertices), or fewer when a constraint is used"
+            )
+        rel = self.relative_residual()
+        if not np.isfinite(rel) or rel > self.residual_tolerance:
+            return (
+                f"the linear solve did not converge: relative residual {rel:.3e} "
+                f"(tolerance {self.residual_tolerance:.1e}); the system is probably singular "
+                "(too few prescribed coordinates, or a constraint is needed)"
+            )
+        return None
+
+    def _reference_norm(self) -> float:
+        """``|A x_ref - b|`` (``|b|`` without a reference, or when it is 0; collective)."""
+        norm = 0.0
+        if self._xref is not None:
+            self.A.mult(self._xref, self.r)
+            self.r.axpy(-1.0, self.b)
+            norm = self.r.norm()
+        return norm if norm > 0 else self.b.norm()
+
+    def relative_residual(self) -> float:
+        """``|A x - b| / |b|`` of the current ``x`` (``|A x|`` when ``b = 0``; collective)."""
+        self.A.mult(self.x, self.r)
+        self.r.axpy(-1.0, self.b)
+        bnorm = self.b.norm()
+        rnorm = self.r.norm()
+        return rnorm / bnorm if bnorm > 0 else rnorm
+
     def _mumps_null_pivots(self) -> int:
         """Null pivots MUMPS found (INFOG(28)) when it detects them, else 0."""
         pc = self.ksp.getPC()
-        if pc.getType() not in ("lu", "cholesky") or pc.getFactorSolverType() != "mumps":
+        if pc.getType() not in _FACTOR_PCS or pc.getFactorSolverType() != "mumps":
             return 0
         F = pc.getFactorMatrix()
         if F.getMumpsIcntl(24) != 1:
@@ -246,6 +502,8 @@ class LinearSystem:
     def destroy(self) -> None:
         """Destroy the PETSc objects (collective)."""
         self._clear_options()
-        for obj in (self.ksp, self.A, self.b, self.x, self.r, self._b0):
+        for obj in (self.ksp, self.A, self.b, self.x, self.r, self._b0, self._xref):
             if obj is not None:
                 obj.destroy()
+        if self.P is not self.A:
+            self.P.destroy()

@@ -52,7 +52,7 @@ Departures from the paper's Algorithm 1:
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import basix.ufl
 import dolfinx.fem
@@ -64,7 +64,7 @@ from qcfem.beltrami import set_cell_values
 from qcfem.errors import InputError, format_indices
 from qcfem.forms import constraints as cforms
 from qcfem.forms import qc as qcforms
-from qcfem.linear import LinearSystem
+from qcfem.linear import DEFAULT_SOLVER, LinearSystem, ReusePolicy, SolverStats
 from qcfem.mesh import SurfaceMesh, run_on_root
 from qcfem.structure import CellFrames, NativeStructure, ReferenceStructure
 
@@ -76,7 +76,13 @@ DEFAULT_EPS = 1e-3
 
 @dataclass
 class Timings:
-    """Seconds spent in each phase, summed over calls."""
+    """Seconds spent in each phase, summed over calls.
+
+    Attributes:
+        solver: What the linear solves did (factorisations, Krylov iterations,
+            retries; :class:`qcfem.linear.SolverStats`): the problem's
+            system's counters, not part of :meth:`as_dict`.
+    """
 
     assemble: float = 0.0
     solve: float = 0.0
@@ -84,6 +90,7 @@ class Timings:
     smooth: float = 0.0
     line_search: float = 0.0
     setup: float = 0.0
+    solver: SolverStats = field(default_factory=SolverStats)
 
     def as_dict(self) -> dict[str, float]:
         """Phase timings with their total (set-up excluded from the total)."""
@@ -174,6 +181,11 @@ class LSQCProblem:
         petsc_options: KSP options (default MUMPS LDL^T,
             :data:`qcfem.linear.DEFAULT_PETSC_OPTIONS`).
         petsc_options_prefix: PETSc options prefix for the solver.
+        solver: ``"reuse"`` (default): keep the last MUMPS factor as the
+            preconditioner of CG (FGMRES with a constraint) and refactorise
+            when the Krylov method needs many iterations; ``"direct"``:
+            refactorise on every solve (:mod:`qcfem.linear`).
+        reuse: The ``"reuse"`` policy (:class:`qcfem.linear.ReusePolicy`).
 
     Attributes:
         eps: The relative regularisation as given.
@@ -202,6 +214,8 @@ class LSQCProblem:
         eps: float = DEFAULT_EPS,
         petsc_options: dict | None = None,
         petsc_options_prefix: str | None = None,
+        solver: str = DEFAULT_SOLVER,
+        reuse: ReusePolicy | None = None,
     ) -> None:
         t0 = time.perf_counter()
         if constraint not in CONSTRAINTS:
@@ -276,6 +290,9 @@ class LSQCProblem:
                 constant_rhs=True,
                 petsc_options=petsc_options,
                 petsc_options_prefix=petsc_options_prefix,
+                solver=solver,
+                reuse=reuse,
+                reference=self.x,
             )
         else:
             if constraint == "normal":
@@ -309,8 +326,13 @@ class LSQCProblem:
                 constant_rhs=True,
                 petsc_options=petsc_options,
                 petsc_options_prefix=petsc_options_prefix,
+                solver=solver,
+                reuse=reuse,
+                # the identity map: its residual is translation invariant
+                reference=[self.x, dolfinx.fem.Function(self.multiplier.function_space)],
             )
 
+        self.timings.solver = self.system.stats
         self.qc_form = dolfinx.fem.form(qcforms.qc_distortion(self.f, self.mu, self.kinv, dx))
         # squares of P1 functions: integrated exactly by the degree-2 rule
         self._normal_forms = [dolfinx.fem.form(g) for g in cforms.normal_residual(self.v, dx2)]

@@ -299,11 +299,15 @@ def test_qc_distortion_matches_doc_formula_in_3d():
 
 
 def test_problem_reuse_matches_fresh_problems(square, affine):
-    """One LSQCProblem solved for three mu equals three fresh problems; the KSP is kept."""
+    """One LSQCProblem solved for three mu equals three fresh problems; the KSP is kept.
+
+    With the direct solver, to round-off (the default "reuse" solver agrees to
+    its Krylov tolerance: tests/test_solver_reuse.py).
+    """
     points, cells = square
     image, _ = affine
     surface = qcfem.create_surface_mesh(points, cells)
-    problem = LSQCProblem(surface, target=image)
+    problem = LSQCProblem(surface, target=image, solver="direct")
     ksp, matrix = problem.system.ksp, problem.system.A.handle
     rng = np.random.default_rng(5)
     m = len(cells)

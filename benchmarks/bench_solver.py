@@ -1,0 +1,285 @@
+"""The solver strategies of the QC Iteration: refactorise every solve or reuse the factor.
+
+Worker mode (default, one strategy and one constraint per process, so that the
+peak memory is that of the configuration): ``--iterations`` iterations
+(``tol = 0``) of the QC Iteration on the perturbed benchmark cylinder
+(``common.cylinder_case``, ``perturb = 0.3``) for each of ``--sizes``, with
+``--solver direct|reuse`` and ``--constraint none|normal|area``.  Per size it
+records the phases of :class:`qcfem.problem.Timings` per iteration (slowest
+rank), the wall time of each iteration, the factorisations and Krylov
+iterations of each iteration (:class:`qcfem.linear.SolverStats`), the PETSc
+events (MUMPS factorisation, triangular solves, products), the peak resident
+memory, and writes the final map to ``results/solver_map_*.npy`` (rank 0)::
+
+    python benchmarks/bench_solver.py --sizes 100000 --solver reuse --constraint normal
+    mpiexec -n 2 python benchmarks/bench_solver.py --sizes 100000 --solver reuse
+
+Driver mode (``--driver``): runs a worker for every strategy of ``--solvers``
+and constraint of ``--constraints`` under the venv's ``mpiexec -n P`` for every
+``P`` of ``--np``, one after the other, compares each strategy's final map with
+that of ``direct``, prints the table and writes ``results/solver.json``::
+
+    python benchmarks/bench_solver.py --driver --sizes 100000 400000
+
+"Steady" figures are means over iterations 2 .. n-1 (the first solve does
+MUMPS's analysis; the last iteration has no smoothing or line search).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import common
+import numpy as np
+from mpi4py import MPI
+
+PHASES = ("assemble", "solve", "beltrami", "smooth", "line_search")
+EVENTS = ("MatCholFctrNum", "MatLUFactorNum", "MatSolve", "MatMult")
+PERTURB = 0.3
+
+
+def _name(args, n: int, size: int, solver: str, constraint: str) -> str:
+    extra = "".join(f"_{x.replace('=', '-')}" for x in args.petsc or [])
+    return f"{constraint}_{solver}_{n}{extra}_np{size}"
+
+
+def policy(args) -> dict:
+    """The :class:`qcfem.linear.ReusePolicy` fields given on the command line."""
+    fields = ("rtol", "refactor_after", "max_iterations")
+    return {k: getattr(args, k) for k in fields if getattr(args, k) is not None}
+
+
+def bench_size(n: int, args, comm: MPI.Comm) -> dict:
+    """One worker row: ``--iterations`` iterations at about ``n`` cells."""
+    from qcfem.iteration import QCIteration
+    from qcfem.linear import ReusePolicy
+    from qcfem.problem import LSQCProblem
+
+    t0 = time.perf_counter()
+    case = common.cylinder_case(n, comm=comm, perturb=PERTURB)
+    surface = common.surface_of(case, comm)
+    mesh_seconds = common.max_over_ranks(time.perf_counter() - t0, comm)
+    problem = LSQCProblem(
+        surface,
+        constraint=args.constraint,
+        fixed=case.fixed,
+        target=case.target,
+        petsc_options=common.petsc_options(args),
+        solver=args.solver,
+        reuse=ReusePolicy(**policy(args)),
+    )
+    setup = common.max_over_ranks(problem.timings.setup, comm)
+    stats = problem.timings.solver
+    events = common.PetscEvents()
+    stamps: list[float] = []
+    counts: list[tuple[int, int, int]] = []
+
+    def callback(record) -> None:
+        stamps.append(time.perf_counter())
+        counts.append((stats.factorisations, stats.krylov_iterations, stats.retries))
+
+    iteration = QCIteration(problem, max_iter=args.iterations, tol=0.0, callback=callback)
+    comm.Barrier()
+    events.start()
+    start = time.perf_counter()
+    result = iteration.run()
+    comm.Barrier()
+    total = common.max_over_ranks(time.perf_counter() - start, comm)
+    petsc = events.stop()
+    walls = [common.max_over_ranks(w, comm) for w in np.diff([start, *stamps])]
+    per_iter = [
+        common.max_dict({ph: rec.seconds.get(ph, 0.0) for ph in PHASES}, comm)
+        for rec in result.history
+    ]
+    previous = (0, 0, 0)
+    factorisations, krylov, retries = [], [], []
+    for c in counts:
+        factorisations.append(c[0] - previous[0])
+        krylov.append(c[1] - previous[1])
+        retries.append(c[2] - previous[2])
+        previous = c
+    steady = slice(1, len(per_iter) - 1)
+    row = {
+        "cells": case.num_cells,
+        "vertices": case.num_vertices,
+        "problem": {**case.describe(), "perturb": PERTURB},
+        "solver": args.solver,
+        "constraint": args.constraint,
+        "krylov": problem.system.ksp.getType(),
+        "reusing": problem.system.reusing,
+        "policy": policy(args),
+        "mesh": mesh_seconds,
+        "setup": setup,
+        "iterations": len(result.history),
+        "run": total,
+        "wall_first": walls[0],
+        "wall_steady": float(np.mean(walls[steady])),
+        "wall_steady_median": float(np.median(walls[steady])),
+        "steady_mean": {ph: float(np.mean([it[ph] for it in per_iter[steady]])) for ph in PHASES},
+        "totals": {ph: float(sum(it[ph] for it in per_iter)) for ph in PHASES},
+        "stats": stats.as_dict(),
+        "factorisations_per_iteration": factorisations,
+        "krylov_per_iteration": krylov,
+        "retries_per_iteration": retries,
+        "walls": walls,
+        "per_iteration": per_iter,
+        "petsc_events": {k: v for k, v in petsc.items() if v["count"]},
+        "final_mu_abs_mean": result.history[-1].mu_abs_mean,
+        "memory_mb": common.peak_rss_mb(comm),
+    }
+    image = problem.image()
+    if comm.rank == 0:
+        path = (
+            common.RESULTS
+            / f"solver_map_{_name(args, n, comm.size, args.solver, args.constraint)}.npy"
+        )
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.save(path, image)
+        row["map_file"] = str(path)
+    problem.destroy()
+    return row
+
+
+def worker(args) -> int:
+    comm = MPI.COMM_WORLD
+    warm = common.warm_up(args.constraint, comm=comm)
+    machine = common.machine_info(comm)
+    rows = []
+    for n in args.sizes:
+        rows.append(bench_size(n, args, comm))
+        r = rows[-1]
+        common.rprint(
+            f"{r['constraint']:>6} {r['solver']:>6} {r['cells']:>8} cells, {comm.size} proc: "
+            f"steady {r['wall_steady']:.3f} s/iter (solve {r['steady_mean']['solve']:.3f}, "
+            f"assemble {r['steady_mean']['assemble']:.3f}), {r['stats']['factorisations']} "
+            f"factorisations, {r['stats']['krylov_iterations']} Krylov its, "
+            f"peak {r['memory_mb']['max_rank']:.0f} MB/rank"
+        )
+    name = f"solver_{args.constraint}_{args.solver}" + (f"_np{comm.size}" if comm.size > 1 else "")
+    out = args.out or common.RESULTS / f"{name}.json"
+    common.write_json(
+        out,
+        {
+            "benchmark": "solver",
+            "solver": args.solver,
+            "constraint": args.constraint,
+            "petsc_options": common.petsc_options(args),
+            "iterations": args.iterations,
+            "warm_up_seconds": warm,
+            "machine": machine,
+            "rows": rows,
+        },
+        comm,
+    )
+    return 0
+
+
+def driver(args) -> int:
+    if MPI.COMM_WORLD.size > 1:
+        raise SystemExit("--driver launches mpiexec itself: run it as a plain python process")
+    mpiexec = args.mpiexec or str(Path(sys.executable).parent / "mpiexec")
+    results = []
+    for p in args.np:
+        for constraint in args.constraints:
+            for solver in args.solvers:
+                out = common.RESULTS / f"solver_{constraint}_{solver}_np{p}.json"
+                cmd = [mpiexec, "-n", str(p), sys.executable, str(Path(__file__).resolve())]
+                cmd += ["--solver", solver, "--constraint", constraint, "--out", str(out)]
+                cmd += ["--iterations", str(args.iterations), "--sizes", *map(str, args.sizes)]
+                if args.petsc:
+                    cmd += ["--petsc", *args.petsc]
+                for key, value in policy(args).items():
+                    cmd += [f"--{key.replace('_', '-')}", str(value)]
+                subprocess.run(cmd, env=dict(os.environ), check=True)
+                data = json.loads(out.read_text())
+                if data["machine"]["mpi_size"] != p:
+                    raise SystemExit(f"worker ran with {data['machine']['mpi_size']} != {p}")
+                results.extend({**row, "np": p} for row in data["rows"])
+    table = []
+    for r in results:
+        ref = next(
+            q
+            for q in results
+            if q["solver"] == "direct"
+            and q["constraint"] == r["constraint"]
+            and q["cells"] == r["cells"]
+            and q["np"] == r["np"]
+        )
+        a, b = np.load(r["map_file"]), np.load(ref["map_file"])
+        r["map_vs_direct"] = float(np.abs(a - b).max() / np.abs(b).max())
+        r["speedup_steady"] = ref["wall_steady"] / r["wall_steady"]
+        table.append(
+            {
+                "cells": r["cells"],
+                "constraint": r["constraint"],
+                "solver": r["solver"],
+                "np": r["np"],
+                "steady": r["wall_steady"],
+                "solve": r["steady_mean"]["solve"],
+                "assemble": r["steady_mean"]["assemble"],
+                "fact": r["stats"]["factorisations"],
+                "krylov": r["stats"]["krylov_iterations"],
+                "retries": r["stats"]["retries"],
+                "mem": r["memory_mb"]["max_rank"],
+                "speedup": r["speedup_steady"],
+                "diff": r["map_vs_direct"],
+            }
+        )
+    common.table(
+        table,
+        [
+            ("cells", "cells", "d"),
+            ("constraint", "constraint", "s"),
+            ("solver", "solver", "s"),
+            ("np", "np", "d"),
+            ("steady", "s/iter", ".3f"),
+            ("solve", "solve", ".3f"),
+            ("assemble", "assemble", ".3f"),
+            ("fact", "factorisations", "d"),
+            ("krylov", "Krylov its", "d"),
+            ("retries", "retries", "d"),
+            ("mem", "peak MB/rank", ".0f"),
+            ("speedup", "speed-up", ".2f"),
+            ("diff", "map vs direct", ".1e"),
+        ],
+    )
+    common.write_json(
+        args.out or common.RESULTS / "solver.json",
+        {
+            "benchmark": "solver",
+            "iterations": args.iterations,
+            "np": args.np,
+            "machine": common.machine_info(),
+            "table": table,
+            "rows": results,
+        },
+    )
+    return 0
+
+
+def main() -> int:
+    p = common.parser("solver", __doc__.splitlines()[0], [100000])
+    common.add_constraint(p)
+    p.add_argument("--solver", choices=("direct", "reuse"), default="reuse", help="(worker)")
+    p.add_argument("--iterations", type=int, default=20, help="iterations per size (tol = 0)")
+    p.add_argument("--rtol", type=float, default=None, help="ReusePolicy.rtol")
+    p.add_argument("--refactor-after", type=int, default=None, help="ReusePolicy.refactor_after")
+    p.add_argument("--max-iterations", type=int, default=None, help="ReusePolicy.max_iterations")
+    p.add_argument("--driver", action="store_true", help="run every configuration")
+    p.add_argument("--solvers", nargs="+", default=["direct", "reuse"], help="(driver)")
+    p.add_argument("--constraints", nargs="+", default=["none", "normal", "area"], help="(driver)")
+    p.add_argument("--np", type=int, nargs="+", default=[1], help="(driver) process counts")
+    p.add_argument("--mpiexec", default=None, help="(driver) MPI launcher")
+    args = p.parse_args()
+    if args.iterations < 3:
+        p.error("--iterations must be at least 3")
+    return driver(args) if args.driver else worker(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
