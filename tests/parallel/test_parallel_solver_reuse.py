@@ -1,0 +1,99 @@
+"""The "reuse" solver strategy under MPI: the map of the direct path, and the same map
+as a serial run.
+
+Run under ``mpiexec -n 2 python -m mpi4py -m pytest -m parallel``.  The decisions
+of the strategy (refactorise or not) depend only on Krylov iteration counts and
+reduced norms, so they are the same on every rank.
+"""
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import qcfem
+from qcfem import examples, shapes
+from qcfem.beltrami import mu_from_input
+from qcfem.problem import LSQCProblem
+
+pytestmark = pytest.mark.parallel
+WORLD = MPI.COMM_WORLD
+
+
+def on_root(value) -> float:
+    """A figure computed on rank 0, on every rank."""
+    return WORLD.bcast(value if WORLD.rank == 0 else None, root=0)
+
+
+def relative(a, b) -> float | None:
+    if WORLD.rank != 0:
+        return None
+    return float(np.abs(a - b).max() / np.abs(b).max())
+
+
+def smooth_mu(points: np.ndarray, cells: np.ndarray, modulus: float = 0.3) -> np.ndarray:
+    c = points[cells].mean(axis=1)
+    return modulus * np.sin(2 * c[:, 0] + c[:, 2]) * np.exp(1j * (c[:, 1] + 0.5 * c[:, 2]))
+
+
+def run(case: str, constraint: str, solver: str, comm) -> qcfem.MapResult:
+    """40 QC iterations (tol = 0), as in tests/test_solver_reuse.py."""
+    if case == "cylinder":
+        points, cells, target = examples.cylinder()
+        kwargs = {"target": target}
+    else:
+        points, cells = shapes.torus()
+        kwargs = {"mu0": smooth_mu(points, cells)}
+    return qcfem.teichmuller_map(
+        points,
+        cells,
+        constraint=constraint,
+        max_iter=40,
+        tol=0.0,
+        solver=solver,
+        comm=comm,
+        **kwargs,
+    )
+
+
+@pytest.mark.parametrize(
+    ("case", "constraint"),
+    [("cylinder", "none"), ("cylinder", "normal"), ("cylinder", "area"), ("torus", "normal")],
+)
+def test_parallel_reuse_gives_the_direct_map(case, constraint):
+    """On 2 processes: reuse equals direct to 1e-8 and the serial reuse run to 1e-8."""
+    reuse = run(case, constraint, "reuse", WORLD)
+    direct = run(case, constraint, "direct", WORLD)
+    serial = run(case, constraint, "reuse", MPI.COMM_SELF)
+    assert on_root(relative(reuse.points, direct.points)) < 1e-8
+    assert on_root(relative(reuse.points, serial.points)) < 1e-8
+    stats = reuse.problem.timings.solver
+    counts = (stats.solves, stats.factorisations, stats.krylov_iterations, stats.retries)
+    assert WORLD.allgather(counts) == [counts] * WORLD.size  # collective decisions
+    assert 1 <= stats.factorisations < stats.solves // 2
+    assert direct.problem.timings.solver.factorisations == stats.solves
+
+
+def test_parallel_mu_jump_refactorises():
+    """A jump of mu on 2 processes: the reused factor fails, the solve refactorises
+    (on every rank), and the map equals the direct solve's."""
+    points, cells, target = examples.cylinder()
+    surface = qcfem.create_surface_mesh(points, cells, WORLD)
+    problem = LSQCProblem(surface, target=target if WORLD.rank == 0 else None)
+    direct = LSQCProblem(surface, target=target if WORLD.rank == 0 else None, solver="direct")
+    assert problem.system.A.getType() == PETSc.Mat.Type.MPIBAIJ
+    assert problem.system.P.getType() == PETSc.Mat.Type.MPIAIJ
+    stats = problem.timings.solver
+    mu = smooth_mu(points, cells, 0.2)
+    rng = np.random.default_rng(3)
+    jump = 0.9 * rng.uniform(size=len(cells)) * np.exp(2j * np.pi * rng.uniform(size=len(cells)))
+    for m in (mu, 1.02 * mu, jump):
+        local = mu_from_input(surface, m if WORLD.rank == 0 else None)
+        for p in (problem, direct):
+            p.set_mu(local)
+            p.solve()
+        assert on_root(relative(problem.image(), direct.image())) < 1e-8
+    assert (stats.factorisations, stats.retries) == (2, 1)
+    assert WORLD.allgather(stats.krylov_iterations) == [stats.krylov_iterations] * WORLD.size
+    problem.destroy()
+    direct.destroy()

@@ -1,0 +1,228 @@
+"""The "reuse" solver strategy (qcfem.linear): the last MUMPS factor as a preconditioner.
+
+The QC Iteration (paper, Algorithm 2) solved with a reused factor must give the
+map of the direct path (a refactorisation on every solve) to 1e-8 relative
+over 40 iterations, without and with each constraint (Sections 4.1-4.2), and
+refactorise when the Krylov method stops converging quickly.
+"""
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import qcfem
+from qcfem import examples, shapes
+from qcfem.beltrami import mu_from_input
+from qcfem.cli import main
+from qcfem.linear import ReusePolicy, krylov_type
+from qcfem.problem import LSQCProblem
+
+CONSTRAINTS = ("none", "normal", "area")
+
+
+def relative(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.abs(a - b).max() / np.abs(b).max())
+
+
+def smooth_mu(points: np.ndarray, cells: np.ndarray, modulus: float = 0.3) -> np.ndarray:
+    """A smooth coefficient of the cell centroids, ``|mu| <= modulus``."""
+    c = points[cells].mean(axis=1)
+    return modulus * np.sin(2 * c[:, 0] + c[:, 2]) * np.exp(1j * (c[:, 1] + 0.5 * c[:, 2]))
+
+
+def run(case: str, constraint: str, solver: str, comm=MPI.COMM_WORLD) -> qcfem.MapResult:
+    """40 QC iterations (tol = 0) of the lifted cylinder, or of a closed torus from a mu0.
+
+    The README cylinder (1536 cells) is still moving at iteration 40.  A coarser
+    one (640 cells) reaches its fixed point by iteration 30, where the
+    line-search step ``<P, R> / |P|^2`` is a ratio of two vanishing numbers: it
+    amplifies any difference of the solves (1e-11 becomes 1e-6 of the map at
+    iteration 34), whichever solver makes it.
+    """
+    if case == "cylinder":
+        points, cells, target = examples.cylinder()
+        return qcfem.teichmuller_map(
+            points,
+            cells,
+            target=target,
+            constraint=constraint,
+            max_iter=40,
+            tol=0.0,
+            solver=solver,
+            comm=comm,
+        )
+    points, cells = shapes.torus()
+    return qcfem.teichmuller_map(
+        points,
+        cells,
+        constraint=constraint,
+        mu0=smooth_mu(points, cells),
+        max_iter=40,
+        tol=0.0,
+        solver=solver,
+        comm=comm,
+    )
+
+
+@pytest.mark.parametrize(
+    ("case", "constraint"),
+    [("cylinder", c) for c in CONSTRAINTS] + [("torus", "normal"), ("torus", "area")],
+)
+def test_reuse_gives_the_direct_map(case, constraint):
+    """40 iterations: the same map and mu as refactorising every solve, with far
+    fewer factorisations; the Krylov method is CG without and FGMRES with a constraint."""
+    direct = run(case, constraint, "direct")
+    reuse = run(case, constraint, "reuse")
+    assert reuse.report["iterations"] == direct.report["iterations"] == 40
+    assert relative(reuse.points, direct.points) < 1e-8
+    # mu is a derivative of the map: its differences are larger by about 1 / h
+    assert np.abs(reuse.mu - direct.mu).max() < 1e-7
+    d, r = direct.problem.timings.solver, reuse.problem.timings.solver
+    assert d.solves == d.factorisations >= 40
+    assert d.krylov_iterations == 0
+    assert r.solves == d.solves
+    assert 1 <= r.factorisations < r.solves // 2
+    assert r.krylov_iterations >= r.solves
+    ksp = reuse.problem.system.ksp
+    assert ksp.getType() == krylov_type(constraint != "none")
+    assert ksp.getType() == ("cg" if constraint == "none" else "fgmres")
+    assert direct.problem.system.ksp.getType() == "preonly"
+
+
+def cylinder_problem(solver: str, **kwargs) -> tuple[LSQCProblem, np.ndarray, np.ndarray]:
+    points, cells, target = examples.cylinder(32, 10)
+    surface = qcfem.create_surface_mesh(points, cells)
+    problem = LSQCProblem(surface, target=target, solver=solver, **kwargs)
+    return problem, points, cells
+
+
+def solve_for(problem: LSQCProblem, mu: np.ndarray) -> np.ndarray:
+    problem.set_mu(mu_from_input(problem.surface, mu))
+    problem.solve()
+    return problem.image()
+
+
+def test_mu_jump_refactorises_and_is_right():
+    """A small change of mu reuses the factor; a jump to a very different mu makes the
+    reused factor fail (the Krylov method does not converge in max_iterations), so the
+    solve refactorises at once; each map equals the direct solve's."""
+    problem, points, cells = cylinder_problem("reuse")
+    direct, _, _ = cylinder_problem("direct")
+    stats = problem.timings.solver
+    assert problem.system.reusing
+    mu = smooth_mu(points, cells, 0.2)
+    rng = np.random.default_rng(3)
+    jump = 0.9 * rng.uniform(size=len(cells)) * np.exp(2j * np.pi * rng.uniform(size=len(cells)))
+    expected = []
+    for m in (mu, 1.02 * mu, jump):
+        expected.append(solve_for(direct, m))
+    solve_for(problem, mu)
+    assert (stats.factorisations, stats.retries) == (1, 0)
+
+    got = solve_for(problem, 1.02 * mu)  # the old factor is a good preconditioner
+    assert (stats.factorisations, stats.retries) == (1, 0)
+    assert 1 <= problem.system.ksp.getIterationNumber() <= ReusePolicy().refactor_after
+    assert relative(got, expected[1]) < 1e-8
+
+    its = stats.krylov_iterations
+    got = solve_for(problem, jump)
+    assert (stats.factorisations, stats.retries) == (2, 1)
+    # the abandoned attempt used every allowed iteration, the refactorised one converged at once
+    assert stats.krylov_iterations - its == ReusePolicy().max_iterations + 1
+    assert relative(got, expected[2]) < 1e-8
+    assert problem.system.relative_residual() < 1e-10
+    problem.destroy()
+    direct.destroy()
+
+
+def test_many_iterations_refactorise_the_next_solve():
+    """A solve that converges with more than refactor_after iterations makes the next
+    solve refactorise (and converge in one iteration)."""
+    policy = ReusePolicy(refactor_after=1, max_iterations=50)
+    problem, points, cells = cylinder_problem("reuse", reuse=policy)
+    direct, _, _ = cylinder_problem("direct")
+    stats = problem.timings.solver
+    mu = smooth_mu(points, cells, 0.2)
+    solve_for(problem, mu)
+    got = solve_for(problem, 1.5 * mu)
+    its = problem.system.ksp.getIterationNumber()
+    assert its > 1
+    assert (stats.factorisations, stats.retries) == (1, 0)
+    assert relative(got, solve_for(direct, 1.5 * mu)) < 1e-8
+    got = solve_for(problem, 1.6 * mu)
+    assert (stats.factorisations, stats.retries) == (2, 0)
+    assert problem.system.ksp.getIterationNumber() == 1
+    assert relative(got, solve_for(direct, 1.6 * mu)) < 1e-8
+    problem.destroy()
+    direct.destroy()
+
+
+def test_matrices_of_the_strategies():
+    """Reuse without a constraint: the Krylov operator is BAIJ (block size 3), the
+    factorised matrix AIJ with the same entries; direct and constrained: one matrix."""
+    problem, points, cells = cylinder_problem("reuse")
+    system = problem.system
+    assert system.A.getType() == PETSc.Mat.Type.SEQBAIJ and system.A.getBlockSize() == 3
+    assert system.P.getType() == PETSc.Mat.Type.SEQAIJ
+    solve_for(problem, smooth_mu(points, cells))
+    x, y, z = system.x.duplicate(), system.x.duplicate(), system.x.duplicate()
+    x.setRandom()
+    system.A.mult(x, y)
+    system.P.mult(x, z)
+    assert (y - z).norm() <= 1e-14 * y.norm()
+    for obj in (x, y, z):
+        obj.destroy()
+    assert system.ksp.getOperators()[0].handle == system.A.handle
+    assert system.ksp.getOperators()[1].handle == system.P.handle
+    problem.destroy()
+    direct, _, _ = cylinder_problem("direct")
+    assert direct.system.P is direct.system.A
+    assert direct.system.A.getType() == PETSc.Mat.Type.SEQAIJ
+    direct.destroy()
+
+
+def test_reuse_needs_a_factorisation():
+    """With a preconditioner that is no factorisation, "reuse" sets it up every solve
+    (as "direct"); a bad strategy name is an InputError."""
+    problem, points, cells = cylinder_problem(
+        "reuse",
+        petsc_options={"ksp_type": "cg", "pc_type": "jacobi", "ksp_rtol": 1e-12},
+    )
+    assert not problem.system.reusing
+    assert problem.system.P is problem.system.A
+    got = solve_for(problem, smooth_mu(points, cells))
+    direct, _, _ = cylinder_problem("direct")
+    assert relative(got, solve_for(direct, smooth_mu(points, cells))) < 1e-8
+    assert problem.timings.solver.factorisations == 0
+    problem.destroy()
+    direct.destroy()
+    with pytest.raises(qcfem.InputError, match="solver must be one of direct, reuse"):
+        cylinder_problem("lu")
+    with pytest.raises(qcfem.InputError, match="rtol"):
+        ReusePolicy(rtol=0.0)
+
+
+def test_singular_system_is_reported_under_reuse():
+    """Only x prescribed: the null pivots of the first factorisation are a SolverError."""
+    points, cells = shapes.rectangle(6, 6)
+    surface = qcfem.create_surface_mesh(points, cells)
+    fixed = np.zeros(points.shape, dtype=bool)
+    fixed[surface.boundary_vertices, 0] = True
+    with pytest.raises(qcfem.SolverError, match="singular"):
+        qcfem.lsqc_map(surface, fixed=fixed, solver="reuse")
+
+
+def test_cli_solver_option(tmp_path):
+    """--solver direct and the default give the same map."""
+    points, cells, target = examples.cylinder(16, 6)
+    qcfem.write_surface(tmp_path / "s.off", points, cells)
+    qcfem.write_surface(tmp_path / "t.off", target, cells)
+    common = ["map", str(tmp_path / "s.off"), "--target", str(tmp_path / "t.off"), "--quiet"]
+    common += ["--max-iter", "10", "--tol", "0"]
+    assert main([*common, "-o", str(tmp_path / "a.off")]) == 0
+    assert main([*common, "-o", str(tmp_path / "b.off"), "--solver", "direct"]) == 0
+    a = qcfem.read_surface(tmp_path / "a.off")
+    b = qcfem.read_surface(tmp_path / "b.off")
+    assert relative(a.points, b.points) < 1e-8
+    assert relative(a.points, points) > 1e-3  # the map moved the vertices
