@@ -21,8 +21,12 @@ that of ``direct``, prints the table and writes ``results/solver.json``::
 
     python benchmarks/bench_solver.py --driver --sizes 100000 400000
 
-"Steady" figures are means over iterations 2 .. n-1 (the first solve does
-MUMPS's analysis; the last iteration has no smoothing or line search).
+"Steady" figures are over iterations 2 .. n-1 (the first solve does MUMPS's
+analysis; the last iteration has no smoothing or line search); the table's
+``s/iter`` and ``speed-up`` use the median wall time of a steady iteration, which
+resists the other jobs on the machine's two cores.  ``1 factor`` and
+``1 MatSolve`` are the mean seconds of one MUMPS numerical factorisation and of
+one forward and backward substitution (PETSc events).
 """
 
 from __future__ import annotations
@@ -187,7 +191,8 @@ def driver(args) -> int:
     for p in args.np:
         for constraint in args.constraints:
             for solver in args.solvers:
-                out = common.RESULTS / f"solver_{constraint}_{solver}_np{p}.json"
+                extra = "".join(f"_{x.replace('=', '-')}" for x in args.petsc or [])
+                out = common.RESULTS / f"solver_{constraint}_{solver}{extra}_np{p}.json"
                 cmd = [mpiexec, "-n", str(p), sys.executable, str(Path(__file__).resolve())]
                 cmd += ["--solver", solver, "--constraint", constraint, "--out", str(out)]
                 cmd += ["--iterations", str(args.iterations), "--sizes", *map(str, args.sizes)]
@@ -203,23 +208,33 @@ def driver(args) -> int:
     table = []
     for r in results:
         ref = next(
-            q
-            for q in results
-            if q["solver"] == "direct"
-            and q["constraint"] == r["constraint"]
-            and q["cells"] == r["cells"]
-            and q["np"] == r["np"]
+            (
+                q
+                for q in results
+                if q["solver"] == "direct"
+                and q["constraint"] == r["constraint"]
+                and q["cells"] == r["cells"]
+                and q["np"] == r["np"]
+            ),
+            None,
         )
-        a, b = np.load(r["map_file"]), np.load(ref["map_file"])
-        r["map_vs_direct"] = float(np.abs(a - b).max() / np.abs(b).max())
-        r["speedup_steady"] = ref["wall_steady"] / r["wall_steady"]
+        r["map_vs_direct"] = r["speedup_steady"] = None
+        if ref is not None:
+            a, b = np.load(r["map_file"]), np.load(ref["map_file"])
+            r["map_vs_direct"] = float(np.abs(a - b).max() / np.abs(b).max())
+            r["speedup_steady"] = ref["wall_steady_median"] / r["wall_steady_median"]
+        events = r["petsc_events"]
+        factor = events.get("MatCholFctrNum", events.get("MatLUFactorNum", {}))
+        solve = events.get("MatSolve", {})
         table.append(
             {
                 "cells": r["cells"],
                 "constraint": r["constraint"],
                 "solver": r["solver"],
                 "np": r["np"],
-                "steady": r["wall_steady"],
+                "steady": r["wall_steady_median"],
+                "factor_s": factor.get("seconds", 0.0) / max(factor.get("count", 0), 1),
+                "msolve_s": solve.get("seconds", 0.0) / max(solve.get("count", 0), 1),
                 "solve": r["steady_mean"]["solve"],
                 "assemble": r["steady_mean"]["assemble"],
                 "fact": r["stats"]["factorisations"],
@@ -238,6 +253,8 @@ def driver(args) -> int:
             ("solver", "solver", "s"),
             ("np", "np", "d"),
             ("steady", "s/iter", ".3f"),
+            ("factor_s", "1 factor", ".3f"),
+            ("msolve_s", "1 MatSolve", ".4f"),
             ("solve", "solve", ".3f"),
             ("assemble", "assemble", ".3f"),
             ("fact", "factorisations", "d"),
