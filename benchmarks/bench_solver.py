@@ -25,7 +25,9 @@ that of ``direct``, prints the table and writes ``results/solver.json``::
 analysis; the last iteration has no smoothing or line search); the table's
 ``s/iter`` and ``speed-up`` use the median wall time of a steady iteration, which
 resists the other jobs on the machine's two cores.  ``1 factor`` and
-``1 MatSolve`` are the mean seconds of one MUMPS numerical factorisation and of
+``cpu s/iter`` is the median CPU time of the process (slowest rank) in a steady
+iteration: on a loaded machine it is closer to what the iteration costs than the
+wall time.  ``1 MatSolve`` are the mean seconds of one MUMPS numerical factorisation and of
 one forward and backward substitution (PETSc events).
 """
 
@@ -81,21 +83,24 @@ def bench_size(n: int, args, comm: MPI.Comm) -> dict:
     stats = problem.timings.solver
     events = common.PetscEvents()
     stamps: list[float] = []
+    cpu: list[float] = []
     counts: list[tuple[int, int, int]] = []
 
     def callback(record) -> None:
         stamps.append(time.perf_counter())
+        cpu.append(time.process_time())
         counts.append((stats.factorisations, stats.krylov_iterations, stats.retries))
 
     iteration = QCIteration(problem, max_iter=args.iterations, tol=0.0, callback=callback)
     comm.Barrier()
     events.start()
-    start = time.perf_counter()
+    start, cpu0 = time.perf_counter(), time.process_time()
     result = iteration.run()
     comm.Barrier()
     total = common.max_over_ranks(time.perf_counter() - start, comm)
     petsc = events.stop()
     walls = [common.max_over_ranks(w, comm) for w in np.diff([start, *stamps])]
+    cpus = [common.max_over_ranks(c, comm) for c in np.diff([cpu0, *cpu])]
     per_iter = [
         common.max_dict({ph: rec.seconds.get(ph, 0.0) for ph in PHASES}, comm)
         for rec in result.history
@@ -124,6 +129,8 @@ def bench_size(n: int, args, comm: MPI.Comm) -> dict:
         "wall_first": walls[0],
         "wall_steady": float(np.mean(walls[steady])),
         "wall_steady_median": float(np.median(walls[steady])),
+        "cpu_steady_median": float(np.median(cpus[steady])),
+        "cpu": cpus,
         "steady_mean": {ph: float(np.mean([it[ph] for it in per_iter[steady]])) for ph in PHASES},
         "totals": {ph: float(sum(it[ph] for it in per_iter)) for ph in PHASES},
         "stats": stats.as_dict(),
@@ -233,6 +240,7 @@ def driver(args) -> int:
                 "solver": r["solver"],
                 "np": r["np"],
                 "steady": r["wall_steady_median"],
+                "cpu": r["cpu_steady_median"],
                 "factor_s": factor.get("seconds", 0.0) / max(factor.get("count", 0), 1),
                 "msolve_s": solve.get("seconds", 0.0) / max(solve.get("count", 0), 1),
                 "solve": r["steady_mean"]["solve"],
@@ -253,6 +261,7 @@ def driver(args) -> int:
             ("solver", "solver", "s"),
             ("np", "np", "d"),
             ("steady", "s/iter", ".3f"),
+            ("cpu", "cpu s/iter", ".3f"),
             ("factor_s", "1 factor", ".3f"),
             ("msolve_s", "1 MatSolve", ".4f"),
             ("solve", "solve", ".3f"),

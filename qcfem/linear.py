@@ -33,7 +33,9 @@ Solver strategies (``solver=``):
   below) is done again at once with a new factorisation.  The first solve
   always factorises.  With a factor of the current matrix the Krylov method
   converges in one iteration, so a refactorising solve costs what a direct one
-  does plus a few matrix-vector products.
+  does plus a few matrix-vector products; it is allowed 4 iterations, and if
+  the tolerance is below what it reaches (it is never below ``100 eps |b|``, the
+  round-off of a residual) the residual check decides, as for ``"direct"``.
 
 Both strategies are guarded by the same checks: MUMPS null pivots
 (ICNTL(24)) and the relative residual ``|A x - b| / |b|`` against
@@ -77,6 +79,13 @@ SOLVERS = ("direct", "reuse")
 DEFAULT_SOLVER = "reuse"
 
 _FACTOR_PCS = ("lu", "cholesky")
+
+#: Iterations allowed with a new factor: it is the exact factor of the matrix, so it
+#: converges at once unless the tolerance is below round-off.
+_REFINE_ITERATIONS = 4
+
+#: The smallest Krylov tolerance relative to ``|b|`` (module docstring).
+_ROUND_OFF = 100 * float(np.finfo(np.float64).eps)
 
 _counter = 0
 
@@ -306,6 +315,7 @@ class LinearSystem:
             and self.ksp.getType() != PETSc.KSP.Type.PREONLY
         )
         self.P = self.A
+        self._max_it = int(self.ksp.getTolerances()[3])
         if self.reusing:
             self.ksp.setInitialGuessNonzero(True)  # warm start: x keeps the last solution
             if not self.blocked and kind is None and self.A.getBlockSize() > 1:
@@ -421,7 +431,9 @@ class LinearSystem:
         pc = self.ksp.getPC()
         if self.reusing:
             pc.setReusePreconditioner(not refactor)
-            self.ksp.setTolerances(rtol=0.0, atol=self.policy.rtol * self._reference_norm())
+            # a new factor solves to round-off in one or two iterations: more do not help
+            max_it = min(self._max_it, _REFINE_ITERATIONS) if refactor else self._max_it
+            self.ksp.setTolerances(rtol=0.0, atol=self._tolerance(), max_it=max_it)
         self._last_refactored = refactor
         if refactor and self._p_stale:
             self._assemble_matrix(self.P)
@@ -438,6 +450,10 @@ class LinearSystem:
         if self.ksp.getType() != PETSc.KSP.Type.PREONLY:
             self.stats.krylov_iterations += self.ksp.getIterationNumber()
         reason = self.ksp.getConvergedReason()
+        if self.reusing and refactor and reason == PETSc.KSP.ConvergedReason.DIVERGED_MAX_IT:
+            # the tolerance is below what the new factor reaches: the residual check decides,
+            # as for a direct solve
+            reason = PETSc.KSP.ConvergedReason.CONVERGED_ITS
         if reason < 0:
             return self._failure_message(reason)
         null_pivots = self._mumps_null_pivots()
@@ -457,14 +473,21 @@ class LinearSystem:
             )
         return None
 
-    def _reference_norm(self) -> float:
-        """``|A x_ref - b|`` (``|b|`` without a reference, or when it is 0; collective)."""
-        norm = 0.0
+    def _tolerance(self) -> float:
+        """The Krylov method's absolute tolerance: ``rtol |A x_ref - b|`` (collective).
+
+        Without a reference ``rtol |b|``.  At least ``100 eps |b|``: a residual
+        ``b - A x`` is not computed more accurately than that (e.g. when ``x_ref``
+        solves the system, as the identity does for ``mu = 0`` and unchanged
+        prescribed positions).
+        """
+        bnorm = self.b.norm()
+        norm = bnorm
         if self._xref is not None:
             self.A.mult(self._xref, self.r)
             self.r.axpy(-1.0, self.b)
             norm = self.r.norm()
-        return norm if norm > 0 else self.b.norm()
+        return max(self.policy.rtol * norm, _ROUND_OFF * bnorm)
 
     def relative_residual(self) -> float:
         """``|A x - b| / |b|`` of the current ``x`` (``|A x|`` when ``b = 0``; collective)."""
