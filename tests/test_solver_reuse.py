@@ -226,3 +226,15 @@ def test_cli_solver_option(tmp_path):
     b = qcfem.read_surface(tmp_path / "b.off")
     assert relative(a.points, b.points) < 1e-8
     assert relative(a.points, points) > 1e-3  # the map moved the vertices
+
+
+@pytest.mark.parametrize("constraint", CONSTRAINTS)
+def test_identity_solves_the_system(constraint):
+    """mu = 0 with unmoved prescribed vertices: the identity map (the Krylov reference)
+    solves the system, so the tolerance relative to its residual would be 0; the
+    round-off floor and the residual check accept the new factor's solution."""
+    points, cells, _ = examples.cylinder(16, 6)
+    fixed = np.isclose(points[:, 2], 0.0)
+    result = qcfem.lsqc_map(points, cells, fixed=fixed, constraint=constraint, solver="reuse")
+    assert np.abs(result.points - points).max() < 1e-10
+    assert result.problem.timings.solver.factorisations == 1
