@@ -60,6 +60,29 @@ def policy(args) -> dict:
     return {k: getattr(args, k) for k in fields if getattr(args, k) is not None}
 
 
+def memory_breakdown(problem, comm: MPI.Comm) -> dict:
+    """Where the bytes go: MUMPS's factorisation memory and the PETSc matrices, in MB."""
+    from petsc4py import PETSc
+
+    system = problem.system
+    out: dict = {}
+    pc = system.ksp.getPC()
+    if pc.getType() in ("lu", "cholesky") and pc.getFactorSolverType() == "mumps":
+        F = pc.getFactorMatrix()
+        out["mumps_factor_entries"] = int(F.getMumpsInfog(29))
+        out["mumps_memory_max_rank_mb"] = int(F.getMumpsInfog(21))
+        out["mumps_memory_total_mb"] = int(F.getMumpsInfog(22))
+    mats = {"A": system.A} if system.P is system.A else {"A": system.A, "P": system.P}
+    for name, M in mats.items():
+        info = M.getInfo(PETSc.Mat.InfoType.GLOBAL_SUM)
+        bs = M.getBlockSize() if "baij" in M.getType() else 1
+        nz = info["nz_allocated"]
+        # values, column indices (per block for BAIJ), row pointers
+        nbytes = 8 * nz + 4 * nz / (bs * bs) + 4 * M.getSize()[0] / bs
+        out[f"matrix_{name}_{M.getType()}_mb"] = nbytes / 2**20
+    return out
+
+
 def bench_size(n: int, args, comm: MPI.Comm) -> dict:
     """One worker row: ``--iterations`` iterations at about ``n`` cells."""
     from qcfem.iteration import QCIteration
@@ -142,6 +165,7 @@ def bench_size(n: int, args, comm: MPI.Comm) -> dict:
         "petsc_events": {k: v for k, v in petsc.items() if v["count"]},
         "final_mu_abs_mean": result.history[-1].mu_abs_mean,
         "memory_mb": common.peak_rss_mb(comm),
+        "memory_breakdown": memory_breakdown(problem, comm),
     }
     image = problem.image()
     if comm.rank == 0:
