@@ -21,6 +21,11 @@ that of ``direct``, prints the table and writes ``results/solver.json``::
 
     python benchmarks/bench_solver.py --driver --sizes 100000 400000
 
+``--compare-factorisations``: MUMPS LDL^T against LU on the unconstrained
+matrix, alternating in one process (``results/solver_factorisations.json``)::
+
+    python benchmarks/bench_solver.py --compare-factorisations --sizes 100000
+
 "Steady" figures are over iterations 2 .. n-1 (the first solve does MUMPS's
 analysis; the last iteration has no smoothing or line search); the table's
 ``s/iter`` and ``speed-up`` use the median wall time of a steady iteration, which
@@ -180,6 +185,75 @@ def bench_size(n: int, args, comm: MPI.Comm) -> dict:
     return row
 
 
+def compare_factorisations(args) -> int:
+    """MUMPS LDL^T against LU on the unconstrained matrix, alternating, in one process.
+
+    For each size: the matrix of the benchmark cylinder with a smooth ``mu``, factorised
+    ``--repeats`` times by each (after one analysis each), best wall and CPU seconds
+    of one numerical factorisation and of one forward and backward substitution.
+    LDL^T (``pc_type cholesky``) calls the BLAS routine ``dgemmt`` in its symmetric
+    updates when MUMPS was built with ``-DGEMMT_AVAILABLE``; LU does not.
+    """
+    from petsc4py import PETSc
+
+    from qcfem.problem import LSQCProblem
+
+    comm = MPI.COMM_WORLD
+    rows = []
+    for n in args.sizes:
+        case = common.cylinder_case(n, comm=comm, perturb=PERTURB)
+        surface = common.surface_of(case, comm)
+        problem = LSQCProblem(surface, fixed=case.fixed, target=case.target, solver="direct")
+        problem.set_mu(np.full(problem.frames.angles.shape[0], 0.2 + 0.1j))
+        system = problem.system
+        system.assemble()
+        kinds = {}
+        for pc_type in ("cholesky", "lu"):
+            ksp = PETSc.KSP().create(comm)
+            ksp.setOperators(system.P)
+            ksp.setType("preonly")
+            pc = ksp.getPC()
+            pc.setType(pc_type)
+            pc.setFactorSolverType("mumps")
+            ksp.setUp()
+            kinds[pc_type] = ksp
+        x = system.x.duplicate()
+        times: dict = {k: {"factor": [], "factor_cpu": [], "solve": []} for k in kinds}
+        for _ in range(args.repeats):
+            for pc_type, ksp in kinds.items():
+                system.P.stateIncrease()  # a new matrix state: numerical refactorisation
+                comm.Barrier()
+                t, c = time.perf_counter(), time.process_time()
+                ksp.getPC().setUp()
+                times[pc_type]["factor"].append(common.max_over_ranks(time.perf_counter() - t))
+                times[pc_type]["factor_cpu"].append(common.max_over_ranks(time.process_time() - c))
+                t = time.perf_counter()
+                ksp.solve(system.b, x)
+                times[pc_type]["solve"].append(common.max_over_ranks(time.perf_counter() - t))
+        row = {"cells": case.num_cells}
+        for pc_type, ksp in kinds.items():
+            F = ksp.getPC().getFactorMatrix()
+            row[pc_type] = {k: float(min(v)) for k, v in times[pc_type].items()}
+            row[pc_type]["factor_entries"] = int(F.getMumpsInfog(29))
+            row[pc_type]["flops"] = float(F.getMumpsRinfog(3))
+            ksp.destroy()
+        x.destroy()
+        problem.destroy()
+        rows.append(row)
+        common.rprint(
+            f"{row['cells']} cells: LDL^T factor {row['cholesky']['factor']:.3f} s "
+            f"(cpu {row['cholesky']['factor_cpu']:.3f}), solve {row['cholesky']['solve']:.4f} s; "
+            f"LU factor {row['lu']['factor']:.3f} s (cpu {row['lu']['factor_cpu']:.3f}), "
+            f"solve {row['lu']['solve']:.4f} s"
+        )
+    common.write_json(
+        args.out or common.RESULTS / "solver_factorisations.json",
+        {"benchmark": "solver_factorisations", "machine": common.machine_info(comm), "rows": rows},
+        comm,
+    )
+    return 0
+
+
 def worker(args) -> int:
     comm = MPI.COMM_WORLD
     warm = common.warm_up(args.constraint, comm=comm)
@@ -321,6 +395,12 @@ def main() -> int:
     p.add_argument("--refactor-after", type=int, default=None, help="ReusePolicy.refactor_after")
     p.add_argument("--max-iterations", type=int, default=None, help="ReusePolicy.max_iterations")
     p.add_argument("--driver", action="store_true", help="run every configuration")
+    p.add_argument(
+        "--compare-factorisations",
+        action="store_true",
+        help="time MUMPS LDL^T against LU on the unconstrained matrix instead",
+    )
+    p.add_argument("--repeats", type=int, default=3, help="(--compare-factorisations)")
     p.add_argument("--solvers", nargs="+", default=["direct", "reuse"], help="(driver)")
     p.add_argument("--constraints", nargs="+", default=["none", "normal", "area"], help="(driver)")
     p.add_argument("--np", type=int, nargs="+", default=[1], help="(driver) process counts")
@@ -328,6 +408,8 @@ def main() -> int:
     args = p.parse_args()
     if args.iterations < 3:
         p.error("--iterations must be at least 3")
+    if args.compare_factorisations:
+        return compare_factorisations(args)
     return driver(args) if args.driver else worker(args)
 
 
