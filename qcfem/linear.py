@@ -320,11 +320,13 @@ class LinearSystem:
             self.ksp.setInitialGuessNonzero(True)  # warm start: x keeps the last solution
             if not self.blocked and kind is None and self.A.getBlockSize() > 1:
                 self.A = dolfinx.fem.petsc.create_matrix(self.a, kind="baij")
+                self.A.setOptionsPrefix(f"{prefix}A_")
+                self.P.setOptionsPrefix(f"{prefix}P_")
                 self.ksp.setOperators(self.A, self.P)
         self._refactor = True  # the next solve factorises
         self._last_refactored = True
         self._p_stale = False
-        self._factored_state: int | None = None  # the state of A when last factorised
+        self._factored_state: int | None = None  # the state of P when last factorised
 
     def __del__(self) -> None:
         """Remove this system's options from the PETSc database (not collective)."""
