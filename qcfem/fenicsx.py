@@ -53,6 +53,7 @@ from qcfem.beltrami import BeltramiEvaluator, as_complex, cell_values, set_cell_
 from qcfem.errors import InputError
 from qcfem.history import check_history_path, run_iteration
 from qcfem.iteration import IterationRecord
+from qcfem.linear import DEFAULT_SOLVER
 from qcfem.mesh import SurfaceMesh
 from qcfem.output import dilatation, stretch_vectors
 from qcfem.problem import DEFAULT_EPS, LSQCProblem
@@ -507,6 +508,7 @@ def _problem(
     constraint: str,
     eps: float,
     petsc_options: dict | None,
+    solver: str = DEFAULT_SOLVER,
 ) -> tuple[_FunctionBoundaryProblem, _Transfer | None]:
     surface, transfer = _prepare(mesh)
     if transfer is not None and isinstance(boundary, dolfinx.fem.Function):
@@ -519,6 +521,7 @@ def _problem(
         constraint=constraint,
         eps=eps,
         petsc_options=petsc_options,
+        solver=solver,
     )
     return problem, transfer
 
@@ -588,6 +591,7 @@ def lsqc_map_functions(
     structure: ReferenceStructure | None = None,
     eps: float = DEFAULT_EPS,
     petsc_options: dict | None = None,
+    solver: str = DEFAULT_SOLVER,
 ) -> MapFunctions:
     """The least-squares quasiconformal map of a distributed dolfinx mesh (Algorithm 1).
 
@@ -602,7 +606,7 @@ def lsqc_map_functions(
         fixed: Which coordinates are prescribed: ``x -> (N,)`` bool (all
             three coordinates of the marked vertices) or ``(3, N)``; default
             all coordinates of the boundary vertices.
-        constraint, structure, eps, petsc_options: As
+        constraint, structure, eps, petsc_options, solver: As
             :func:`qcfem.lsqc_map`.
 
     Returns:
@@ -612,7 +616,9 @@ def lsqc_map_functions(
         InputError: On every rank: a mesh qcfem cannot use, nothing
             prescribed on a surface without a constraint, ``|mu| >= 1``.
     """
-    problem, transfer = _problem(mesh, boundary, fixed, structure, constraint, eps, petsc_options)
+    problem, transfer = _problem(
+        mesh, boundary, fixed, structure, constraint, eps, petsc_options, solver
+    )
     if mu is not None:
         problem.set_mu(_local_mu(mu, problem, transfer))
     problem.solve()
@@ -635,6 +641,7 @@ def teichmuller_map_functions(
     anderson: int = 0,
     eps: float = DEFAULT_EPS,
     petsc_options: dict | None = None,
+    solver: str = DEFAULT_SOLVER,
     callback: Callable[[IterationRecord], None] | None = None,
     history_file: str | os.PathLike | None = None,
 ) -> MapFunctions:
@@ -652,7 +659,9 @@ def teichmuller_map_functions(
     """
     if history_file is not None:
         history_file = check_history_path(history_file)
-    problem, transfer = _problem(mesh, boundary, fixed, structure, constraint, eps, petsc_options)
+    problem, transfer = _problem(
+        mesh, boundary, fixed, structure, constraint, eps, petsc_options, solver
+    )
     start = None if mu0 is None else _local_mu(mu0, problem, transfer)
     outcome = run_iteration(
         problem,

@@ -1,9 +1,10 @@
 """The demos are jupytext percent scripts that open as notebooks with a narrative.
 
-Each demo (``demos/demo_*.py``, ``demos/convergence_*.py``) must read as a notebook (``jupytext``), start with a
-markdown cell whose level-1 title is followed by text naming the paper
-figures it mirrors, explain itself in more markdown cells between the code,
-and have no empty code cell.  Running them is ``tests/test_demos.py``.
+Each demo (``demos/demo_*.py``, ``demos/convergence_*.py``) must read as a
+notebook (``jupytext``), start with a markdown cell whose level-1 title is
+followed by text naming the paper figures it mirrors, explain itself in more
+markdown cells between the code, and have no empty code cell.  Running them
+is ``tests/test_demos.py``.
 """
 
 import re
