@@ -86,6 +86,19 @@ def render_surfaces(
     plotter.close()
 
 
+def _mu_panel(ax, series: list[tuple[np.ndarray, str]], bins: int, title: str) -> None:
+    """|mu| histograms of ``series`` on one axis (percentage of cells per bin)."""
+    hi = max(float(np.max(np.abs(v))) for v, _ in series)
+    edges = np.linspace(0.0, max(hi, 1e-3) * 1.02, bins + 1)
+    for values, label in series:
+        a = np.abs(values)
+        ax.hist(a, bins=edges, weights=np.full(a.size, 100.0 / a.size), alpha=0.6, label=label)
+    ax.set_xlabel("|mu|")
+    ax.set_ylabel("% of cells")
+    ax.set_title(title)
+    ax.legend()
+
+
 def mu_histogram(
     path: str | os.PathLike,
     series: list[tuple[np.ndarray, str]],
@@ -100,15 +113,7 @@ def mu_histogram(
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    hi = max(float(np.max(np.abs(v))) for v, _ in series)
-    edges = np.linspace(0.0, max(hi, 1e-3) * 1.02, bins + 1)
-    for values, label in series:
-        a = np.abs(values)
-        ax.hist(a, bins=edges, weights=np.full(a.size, 100.0 / a.size), alpha=0.6, label=label)
-    ax.set_xlabel("|mu|")
-    ax.set_ylabel("% of cells")
-    ax.set_title(title)
-    ax.legend()
+    _mu_panel(ax, series, bins, title)
     fig.tight_layout()
     fig.savefig(os.fspath(path), dpi=120)
     plt.close(fig)
@@ -135,15 +140,7 @@ def remesh_histograms(
     import matplotlib.pyplot as plt
 
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.5))
-    hi = max(float(np.max(np.abs(v))) for v, _ in mu)
-    edges = np.linspace(0.0, max(hi, 1e-3) * 1.02, bins + 1)
-    for values, label in mu:
-        a = np.abs(values)
-        left.hist(a, bins=edges, weights=np.full(a.size, 100.0 / a.size), alpha=0.6, label=label)
-    left.set_xlabel("|mu|")
-    left.set_ylabel("% of cells")
-    left.set_title("|mu| per cell")
-    left.legend()
+    _mu_panel(left, mu, bins, "|mu| per cell")
     top = max(float(np.max(v)) for v, _ in angles)
     edges = np.linspace(0.0, max(top, 90.0) * 1.01, bins + 1)
     for values, label in angles:
