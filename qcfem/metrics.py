@@ -50,6 +50,21 @@ def interior_angles(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     return np.arctan2(cross, dot)
 
 
+#: Angles below this (degrees) count as bad in the remeshing figures.
+BAD_ANGLE_DEG = 30.0
+
+
+def angle_statistics(points: np.ndarray, cells: np.ndarray) -> dict[str, float]:
+    """Smallest, largest, spread and share below 30 degrees of the interior angles."""
+    angles = np.degrees(interior_angles(points, cells))
+    return {
+        "min_angle_deg": float(angles.min()),
+        "max_angle_deg": float(angles.max()),
+        "angle_std_deg": float(angles.std()),
+        "share_below_30_deg": float(np.mean(angles < BAD_ANGLE_DEG)),
+    }
+
+
 def surface_area(points: np.ndarray, cells: np.ndarray) -> float:
     """Total area (quads as two triangles)."""
     tri = _triangles(cells)

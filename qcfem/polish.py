@@ -30,16 +30,20 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from qcfem.metrics import distance_to_surface, folds, interior_angles
+from qcfem.metrics import (
+    BAD_ANGLE_DEG,
+    angle_statistics,
+    cell_normals,
+    distance_to_surface,
+    folds,
+    interior_angles,
+)
 from qcfem.projection import centroid_tree, closest_points
 
 __all__ = ["best_smoothing", "polish_angles", "tangential_smoothing", "vertex_normals"]
 
 #: Steps towards the neighbours' centroid that :func:`polish_angles` tries.
 STEPS = (1.0, 0.5, 0.25)
-
-#: Angles below this (degrees) are counted as bad, as in the remesh report.
-BAD_ANGLE = 30.0
 
 #: A move must raise the smallest angle of its star by this much (degrees).
 MIN_GAIN = 0.01
@@ -67,9 +71,7 @@ def neighbour_mean(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
 
 def vertex_normals(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals."""
-    n = np.cross(
-        points[cells[:, 1]] - points[cells[:, 0]], points[cells[:, 2]] - points[cells[:, 0]]
-    )
+    n = cell_normals(points, cells)
     out = np.zeros_like(points)
     for i in range(3):
         out[:, i] = np.bincount(cells.ravel(), weights=np.repeat(n[:, i], 3), minlength=len(out))
@@ -107,9 +109,10 @@ def tangential_smoothing(
     return x
 
 
-def _key(source: np.ndarray, image: np.ndarray, cells: np.ndarray) -> tuple[float, float]:
-    angles = np.degrees(interior_angles(image, cells))
-    return float(angles.min()), float(np.mean(angles < BAD_ANGLE))
+def _key(image: np.ndarray, cells: np.ndarray) -> tuple[float, float]:
+    """Smallest angle (degrees) and share of angles below 30 degrees."""
+    figures = angle_statistics(image, cells)
+    return figures["min_angle_deg"], figures["share_below_30_deg"]
 
 
 def best_smoothing(
@@ -133,13 +136,13 @@ def best_smoothing(
         The positions and the sweep count taken.
     """
     tree = centroid_tree(source, cells) if tree is None else tree
-    low0, share0 = _key(source, image, cells)
+    low0, share0 = _key(image, cells)
     best, best_key, taken = image, (low0, -share0), 0
     x, done = image.copy(), 0
     for count in sweeps:
         x = tangential_smoothing(x, cells, movable, count - done, reference=source, tree=tree)
         done = count
-        low, share = _key(source, x, cells)
+        low, share = _key(x, cells)
         if share > share0 or (low, -share) <= best_key:
             continue
         if folds(source, x, cells).size or distance_to_surface(source, x, cells).max() > limit:
@@ -171,10 +174,8 @@ def _cell_figures(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per cell: smallest angle (degrees), angles below 30 degrees, folded."""
     angles = np.degrees(interior_angles(points, cells))
-    e1 = points[cells[:, 1]] - points[cells[:, 0]]
-    e2 = points[cells[:, 2]] - points[cells[:, 0]]
-    folded = (np.cross(e1, e2) * normals).sum(axis=1) <= 0.0
-    return angles.min(axis=1), (angles < BAD_ANGLE).sum(axis=1), folded.astype(np.int64)
+    folded = (cell_normals(points, cells) * normals).sum(axis=1) <= 0.0
+    return angles.min(axis=1), (angles < BAD_ANGLE_DEG).sum(axis=1), folded.astype(np.int64)
 
 
 def polish_angles(
@@ -204,9 +205,7 @@ def polish_angles(
     tree = centroid_tree(source, cells) if tree is None else tree
     n = source.shape[0]
     out = image.copy()
-    normals = np.cross(
-        source[cells[:, 1]] - source[cells[:, 0]], source[cells[:, 2]] - source[cells[:, 0]]
-    )
+    normals = cell_normals(source, cells)
     stars = _Stars(cells, n)
     rows, cols = _edges(cells)
     movable = movable & (stars.degree > 0)
@@ -216,7 +215,7 @@ def polish_angles(
         candidate = ~waiting
         if not candidate.any():
             break
-        cell_low, _, _ = _cell_figures(out, cells, normals)
+        cell_low, cell_bad, cell_flip = _cell_figures(out, cells, normals)
         low = np.full(n, np.inf)
         np.minimum.at(low, cells.ravel(), np.repeat(cell_low, 3))
         # the local minima of (smallest star angle, index) among the candidates move
@@ -227,14 +226,10 @@ def polish_angles(
         active[r[beaten]] = False
         idx = np.flatnonzero(active)
         star, seg = stars.members(idx)
-        base_low, base_bad, base_flip = _cell_figures(out, cells[star], normals[star])
-        base = (
-            np.minimum.reduceat(base_low, seg),
-            np.add.reduceat(base_bad, seg),
-            np.add.reduceat(base_flip, seg),
-        )
+        base_bad = np.add.reduceat(cell_bad[star], seg)
+        base_flip = np.add.reduceat(cell_flip[star], seg)
         target = neighbour_mean(out, cells)[idx]
-        best_low, best = base[0].copy(), out[idx].copy()
+        best_low, best = low[idx], out[idx].copy()
         improved = np.zeros(idx.size, dtype=bool)
         trial = out.copy()
         for step in STEPS:
@@ -244,8 +239,8 @@ def polish_angles(
             low_s = np.minimum.reduceat(new_low, seg)
             gain = (
                 (low_s > best_low + MIN_GAIN)
-                & (np.add.reduceat(new_bad, seg) <= base[1])
-                & (np.add.reduceat(new_flip, seg) <= base[2])
+                & (np.add.reduceat(new_bad, seg) <= base_bad)
+                & (np.add.reduceat(new_flip, seg) <= base_flip)
             )
             best_low = np.where(gain, low_s, best_low)
             best[gain] = trial[idx[gain]]
@@ -257,7 +252,9 @@ def polish_angles(
         out[go] = best[improved]
         moved[go] = True
         # the neighbours of a moved vertex have a new star: they may try again
+        went = np.zeros(n, dtype=bool)
+        went[go] = True
         wake = np.zeros(n, dtype=bool)
-        wake[cols[np.isin(rows, go)]] = True
+        wake[cols[went[rows]]] = True
         waiting &= ~(wake & movable)
     return out, int(moved.sum())

@@ -49,10 +49,10 @@ from qcfem.errors import InputError
 from qcfem.iteration import MU_BOUND, IterationRecord
 from qcfem.mesh import SurfaceMesh
 from qcfem.metrics import (
+    angle_statistics,
     distance_to_surface,
     extent,
     folds,
-    interior_angles,
     mu_statistics,
     triangulate,
 )
@@ -98,17 +98,6 @@ class RemeshResult:
     report: dict
     input_mu: np.ndarray | None = None
     history: list[IterationRecord] = field(default_factory=list)
-
-
-def angle_statistics(points: np.ndarray, cells: np.ndarray) -> dict[str, float]:
-    """Smallest, largest, spread and share below 30 degrees of the interior angles."""
-    angles = np.degrees(interior_angles(points, cells))
-    return {
-        "min_angle_deg": float(angles.min()),
-        "max_angle_deg": float(angles.max()),
-        "angle_std_deg": float(angles.std()),
-        "share_below_30_deg": float(np.mean(angles < 30.0)),
-    }
 
 
 def project_to_surface(
