@@ -78,6 +78,14 @@ def memory_breakdown(problem, comm: MPI.Comm) -> dict:
         out["mumps_memory_max_rank_mb"] = int(F.getMumpsInfog(21))
         out["mumps_memory_total_mb"] = int(F.getMumpsInfog(22))
     mats = {"A": system.A} if system.P is system.A else {"A": system.A, "P": system.P}
+    if system.A.getType() == PETSc.Mat.Type.NEST:  # its own blocks, each counted
+        rows, cols = system.A.getNestSize()
+        del mats["A"]
+        for i in range(rows):
+            for j in range(cols):
+                block = system.A.getNestSubMatrix(i, j)
+                if block is not None and block.handle:
+                    mats[f"A{i}{j}"] = block
     for name, M in mats.items():
         info = M.getInfo(PETSc.Mat.InfoType.GLOBAL_SUM)
         bs = M.getBlockSize() if "baij" in M.getType() else 1

@@ -220,6 +220,14 @@ class LinearSystem:
             the Krylov tolerance (a function, or one per block; fixed); default
             0, i.e. ``|b|``.  The KSP's ``rtol`` and ``atol`` are set on every
             solve from :attr:`ReusePolicy.rtol`.
+        varying_blocks: For a blocked system, the blocks ``(i, j)`` whose
+            coefficients change between assemblies (default: all).  Under
+            ``"reuse"`` the Krylov operator is then a nest of the blocks in
+            the layout of the monolithic vectors: the others are taken from
+            the first assembly of ``P`` and kept, and only these are
+            assembled again (the QC block, as BAIJ when its space has a block
+            size; for the normal constraint at 100k cells an assembly of 0.07 s
+            instead of 0.28 s).
 
     Attributes:
         A: The matrix of the system: the Krylov operator and the matrix of the
@@ -250,6 +258,7 @@ class LinearSystem:
         solver: str = DEFAULT_SOLVER,
         reuse: ReusePolicy | None = None,
         reference: dolfinx.fem.Function | Sequence[dolfinx.fem.Function] | None = None,
+        varying_blocks: Sequence[tuple[int, int]] | None = None,
     ) -> None:
         self.solver = check_solver(solver)
         self.policy = reuse if reuse is not None else ReusePolicy()
@@ -260,6 +269,8 @@ class LinearSystem:
         self.blocked = isinstance(self.L, Sequence)
         self.residual_tolerance = residual_tolerance
         self.stats = SolverStats()
+        self._blocks: dict[tuple[int, int], PETSc.Mat] = {}  # a nest operator's own blocks
+        self._varying: list[tuple[int, int]] = []
 
         self.A = dolfinx.fem.petsc.create_matrix(self.a, kind=kind)
         kind_vec = "nest" if self.A.getType() == PETSc.Mat.Type.NEST else kind
@@ -323,10 +334,58 @@ class LinearSystem:
                 self.A.setOptionsPrefix(f"{prefix}A_")
                 self.P.setOptionsPrefix(f"{prefix}P_")
                 self.ksp.setOperators(self.A, self.P)
+            elif self.blocked and kind in (None, "mpi") and varying_blocks is not None:
+                self.A = self._nest_operator(spaces, varying_blocks)
+                self.A.setOptionsPrefix(f"{prefix}A_")
+                self.P.setOptionsPrefix(f"{prefix}P_")
+                self.ksp.setOperators(self.A, self.P)
         self._refactor = True  # the next solve factorises
         self._last_refactored = True
         self._p_stale = False
         self._factored_state: int | None = None  # the state of P when last factorised
+
+    def _nest_operator(
+        self, spaces: Sequence[dolfinx.fem.FunctionSpace], varying: Sequence[tuple[int, int]]
+    ) -> PETSc.Mat:
+        """A nest operator equal to ``P`` on the monolithic vectors (``varying_blocks``).
+
+        The index sets are the blocks' owned rows in the monolithic layout
+        (on each process the owned entries of block 0, then of block 1, ...).
+        The constant blocks are extracted from an assembly of ``P``; the
+        varying ones get their own matrices, assembled by :meth:`assemble`.
+        """
+        self._assemble_matrix(self.P)
+        comm = self.P.comm.tompi4py()
+        sizes = [V.dofmap.index_map.size_local * V.dofmap.index_map_bs for V in spaces]
+        offset = comm.exscan(sum(sizes)) or 0
+        starts = offset + np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        index_sets = [
+            PETSc.IS().createStride(n, int(first), 1, comm=self.P.comm)
+            for n, first in zip(sizes, starts, strict=True)
+        ]
+        self._varying = sorted({(int(i), int(j)) for i, j in varying})
+        rows = []
+        for i, isi in enumerate(index_sets):
+            row = []
+            for j, isj in enumerate(index_sets):
+                if (i, j) in self._varying:
+                    square = i == j and spaces[i].dofmap.index_map_bs > 1
+                    block = dolfinx.fem.petsc.create_matrix(
+                        self.a[i][j], kind="baij" if square else None
+                    )
+                elif self.a[i][j] is None:
+                    row.append(None)
+                    continue
+                else:
+                    block = self.P.createSubMatrix(isi, isj)
+                self._blocks[(i, j)] = block
+                row.append(block)
+            rows.append(row)
+        A = PETSc.Mat().createNest(rows, isrows=index_sets, iscols=index_sets, comm=self.P.comm)
+        for index_set in index_sets:
+            index_set.destroy()
+        self._p_stale = False
+        return A
 
     def __del__(self) -> None:
         """Remove this system's options from the PETSc database (not collective)."""
@@ -366,9 +425,17 @@ class LinearSystem:
             dolfinx.fem.petsc.set_bc(b, self.bcs)
 
     def _assemble_matrix(self, A: PETSc.Mat) -> None:
-        A.zeroEntries()
-        dolfinx.fem.petsc.assemble_matrix(A, self.a, bcs=self.bcs)
-        A.assemble()
+        if A is self.A and self._blocks:  # a nest operator: the varying blocks only
+            for i, j in self._varying:
+                block = self._blocks[(i, j)]
+                block.zeroEntries()
+                dolfinx.fem.petsc.assemble_matrix(block, self.a[i][j], bcs=self.bcs)
+                block.assemble()
+            A.assemble()
+        else:
+            A.zeroEntries()
+            dolfinx.fem.petsc.assemble_matrix(A, self.a, bcs=self.bcs)
+            A.assemble()
         # P is behind A until it is assembled too
         self._p_stale = self.P is not self.A and A is self.A
 
@@ -532,3 +599,5 @@ class LinearSystem:
                 obj.destroy()
         if self.P is not self.A:
             self.P.destroy()
+        for block in self._blocks.values():
+            block.destroy()

@@ -345,6 +345,7 @@ class LSQCProblem:
                 reuse=reuse,
                 # the identity map: its residual is translation invariant
                 reference=[self.x, dolfinx.fem.Function(self.multiplier.function_space)],
+                varying_blocks=[(0, 0)],  # the constraint blocks do not depend on mu
             )
 
         self.timings.solver = self.system.stats

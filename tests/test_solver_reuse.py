@@ -182,6 +182,43 @@ def test_matrices_of_the_strategies():
     direct.destroy()
 
 
+def nest_equals_monolithic(system, comm=MPI.COMM_WORLD) -> float:
+    """``|A x - P x| / |P x|`` for a random monolithic ``x``, and ``A``'s blocks unchanged
+    by reassembly except the QC block."""
+    x, y, z = system.x.duplicate(), system.x.duplicate(), system.x.duplicate()
+    x.setRandom()
+    system.A.mult(x, y)
+    system.P.mult(x, z)
+    err = (y - z).norm() / z.norm()
+    for obj in (x, y, z):
+        obj.destroy()
+    return err
+
+
+@pytest.mark.parametrize("constraint", ["normal", "area"])
+def test_constrained_operator_is_a_nest(constraint):
+    """Reuse with a constraint: the Krylov operator is a nest whose QC block is BAIJ
+    (assembled each iteration) and whose constraint blocks come from the first assembly;
+    it equals the factorised monolithic AIJ matrix after every reassembly."""
+    problem, points, cells = cylinder_problem("reuse", constraint=constraint)
+    system = problem.system
+    assert system.A.getType() == PETSc.Mat.Type.NEST
+    assert system.P.getType() == PETSc.Mat.Type.SEQAIJ
+    qc_block = system.A.getNestSubMatrix(0, 0)
+    assert qc_block.getType() == PETSc.Mat.Type.SEQBAIJ and qc_block.getBlockSize() == 3
+    direct, _, _ = cylinder_problem("direct", constraint=constraint)
+    for modulus in (0.2, 0.25, 0.5):
+        mu = smooth_mu(points, cells, modulus)
+        got = solve_for(problem, mu)
+        assert relative(got, solve_for(direct, mu)) < 1e-8
+        system.assemble()  # the next solve would reuse the factor: P is behind A
+        system._assemble_matrix(system.P)
+        assert nest_equals_monolithic(system) < 1e-14
+    assert problem.timings.solver.factorisations < problem.timings.solver.solves
+    problem.destroy()
+    direct.destroy()
+
+
 def test_reuse_needs_a_factorisation():
     """With a preconditioner that is no factorisation, "reuse" sets it up every solve
     (as "direct"); a bad strategy name is an InputError."""

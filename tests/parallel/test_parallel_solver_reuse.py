@@ -97,3 +97,31 @@ def test_parallel_mu_jump_refactorises():
     assert WORLD.allgather(stats.krylov_iterations) == [stats.krylov_iterations] * WORLD.size
     problem.destroy()
     direct.destroy()
+
+
+@pytest.mark.parametrize("constraint", ["normal", "area"])
+def test_parallel_nest_operator_equals_the_monolithic_matrix(constraint):
+    """On 2 processes the constrained nest operator (QC block MPIBAIJ) multiplies the
+    monolithic vectors as the factorised MPIAIJ matrix does: the index sets follow the
+    monolithic layout of each process."""
+    points, cells, target = examples.cylinder()
+    surface = qcfem.create_surface_mesh(points, cells, WORLD)
+    problem = LSQCProblem(
+        surface, target=target if WORLD.rank == 0 else None, constraint=constraint
+    )
+    system = problem.system
+    assert system.A.getType() == PETSc.Mat.Type.NEST
+    assert system.A.getNestSubMatrix(0, 0).getType() == PETSc.Mat.Type.MPIBAIJ
+    local = mu_from_input(surface, smooth_mu(points, cells) if WORLD.rank == 0 else None)
+    problem.set_mu(local)
+    problem.solve()
+    system.assemble()
+    system._assemble_matrix(system.P)
+    x, y, z = system.x.duplicate(), system.x.duplicate(), system.x.duplicate()
+    x.setRandom()
+    system.A.mult(x, y)
+    system.P.mult(x, z)
+    assert (y - z).norm() <= 1e-14 * z.norm()
+    for obj in (x, y, z):
+        obj.destroy()
+    problem.destroy()
