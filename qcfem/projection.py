@@ -4,13 +4,20 @@ For each query point the exact closest point on the ``k`` triangles whose
 centroids are nearest (a k-d tree from SciPy), by the vectorised
 point-triangle routine of Ericson, *Real-Time Collision Detection*, 5.1.5.
 Exact for points near the surface, such as the vertices of a remeshed or
-normal-constrained image, which is what it is for.
+normal-constrained image, which is what it is for; a point far from a surface
+whose cells differ much in size can miss a large triangle whose centroid is
+farther than ``k`` others.  The points are processed in chunks of
+:data:`CHUNK`, so the memory is that of ``CHUNK * k`` candidates, not of
+``k`` times the number of points (24 GB for 1M points).
 """
 
 from __future__ import annotations
 
 import numpy as np
 from scipy.spatial import cKDTree
+
+#: Query points per chunk of :func:`closest_points`.
+CHUNK = 32768
 
 
 def closest_point_on_triangles(
@@ -84,14 +91,18 @@ def closest_points(
     """
     tree = centroid_tree(surf_points, triangles) if tree is None else tree
     k = min(k, triangles.shape[0])
-    _, near = tree.query(points, k=k)
-    near = near.reshape(points.shape[0], k)
-    t = triangles[near.ravel()]
-    rep = np.repeat(points, k, axis=0)
-    q = closest_point_on_triangles(
-        rep, surf_points[t[:, 0]], surf_points[t[:, 1]], surf_points[t[:, 2]]
-    ).reshape(points.shape[0], k, 3)
-    d = np.linalg.norm(q - points[:, None], axis=2)
-    best = d.argmin(axis=1)
-    rows = np.arange(points.shape[0])
-    return q[rows, best], d[rows, best]
+    closest = np.empty((points.shape[0], 3))
+    dist = np.empty(points.shape[0])
+    for start in range(0, points.shape[0], CHUNK):
+        chunk = points[start : start + CHUNK]
+        near = tree.query(chunk, k=k)[1].reshape(chunk.shape[0], k)
+        t = triangles[near.ravel()]
+        a, b, c = (surf_points[t[:, i]] for i in range(3))
+        q = closest_point_on_triangles(np.repeat(chunk, k, axis=0), a, b, c)
+        q = q.reshape(chunk.shape[0], k, 3)
+        d = np.linalg.norm(q - chunk[:, None], axis=2)
+        best = d.argmin(axis=1)
+        rows = np.arange(chunk.shape[0])
+        closest[start : start + CHUNK] = q[rows, best]
+        dist[start : start + CHUNK] = d[rows, best]
+    return closest, dist

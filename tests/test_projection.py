@@ -1,0 +1,50 @@
+"""Closest points on a triangle surface (qcfem.projection): near the surface, the
+search among the triangles of the nearest centroids equals a brute-force search over
+every triangle, also when the points are processed in several chunks."""
+
+import numpy as np
+import pytest
+
+import qcfem
+from qcfem import projection, shapes
+from qcfem.metrics import triangulate
+from qcfem.projection import centroid_tree, closest_point_on_triangles, closest_points
+
+
+def brute_force(points: np.ndarray, surf: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """The distance from each point to the nearest of all triangles."""
+    best = np.full(points.shape[0], np.inf)
+    for t in triangles:
+        a, b, c = (np.broadcast_to(surf[i], points.shape) for i in t)
+        q = closest_point_on_triangles(points, a, b, c)
+        best = np.minimum(best, np.linalg.norm(q - points, axis=1))
+    return best
+
+
+@pytest.mark.parametrize("offset", [1e-3, 3e-2])
+def test_closest_points_equal_brute_force(offset, monkeypatch):
+    """Points near a torus with anisotropic cells, in chunks of 64 points."""
+    monkeypatch.setattr(projection, "CHUNK", 64)
+    rng = np.random.default_rng(1)
+    points, cells = shapes.torus(24, 12)
+    points = points * np.array([1.4, 0.6, 1.0])  # anisotropic cells
+    size = np.ptp(points, axis=0).max()
+    query = points[rng.choice(len(points), 150)] + offset * size * rng.normal(size=(150, 3))
+    q, d = closest_points(query, points, cells)
+    assert np.abs(d - brute_force(query, points, cells)).max() <= 1e-12 * size
+    assert np.allclose(np.linalg.norm(q - query, axis=1), d, rtol=1e-12, atol=0)
+    tree = centroid_tree(points, cells)  # reused, one chunk: the same answer
+    monkeypatch.setattr(projection, "CHUNK", 10**6)
+    assert np.array_equal(closest_points(query, points, cells, tree=tree)[0], q)
+
+
+def test_real_mesh_points_near_the_surface(data_meshes):
+    """The vertices of a real mesh, perturbed and projected: the brute-force distances."""
+    surface = qcfem.read_surface(data_meshes / "intersection.off")
+    triangles = triangulate(surface.cells)
+    rng = np.random.default_rng(3)
+    size = np.ptp(surface.points, axis=0).max()
+    idx = rng.choice(len(surface.points), 100)
+    query = surface.points[idx] + 1e-3 * size * rng.normal(size=(100, 3))
+    d = closest_points(query, surface.points, triangles)[1]
+    assert np.abs(d - brute_force(query, surface.points, triangles)).max() <= 1e-12 * size
