@@ -317,7 +317,9 @@ def remesh(
         ``best_iteration``, ``vertices_put_back`` (by :func:`repair_folds`),
         ``input_mu_abs_*`` (the input's own ``|mu|`` against the structure),
         ``finish_sweeps`` and ``finish_vertices_polished`` (what ``finish``
-        did) and ``seconds``.
+        did), ``seconds``, and of them ``seconds_map`` (the QC Iterations) and
+        ``seconds_finish`` (the finishing passes; the rest is projection,
+        repairs and figures).
     """
     t0 = time.perf_counter()
     if constraint not in ("normal", "area"):
@@ -346,6 +348,7 @@ def remesh(
 
     # the finishing passes are written for triangles
     finishing = finish and constraint == "normal" and project and s.cell_type == "triangle"
+    clock = {"map": 0.0, "finish": 0.0}  # seconds spent in the maps and in finishing
 
     def finished(image: np.ndarray) -> tuple[np.ndarray, dict]:
         """The map's result after the finishing passes, and what they did (rank 0)."""
@@ -358,6 +361,13 @@ def remesh(
         }
         if not finishing:
             return image, info
+        t_finish = time.perf_counter()
+        out, info = _finish(image, angles, info)
+        clock["finish"] += time.perf_counter() - t_finish
+        return out, info
+
+    def _finish(image: np.ndarray, angles: dict, info: dict) -> tuple[np.ndarray, dict]:
+        """:func:`finished`'s passes, given the map's angle figures."""
         # smoothing then polishing, else polishing alone; each only if neither figure
         # gets worse after the fidelity check puts vertices back
         for smooth in (True, False):
@@ -388,6 +398,7 @@ def remesh(
             if comm.rank == 0:
                 modulus = np.abs(mu0)
                 mu0 = np.where(modulus > MU_BOUND, mu0 * MU_BOUND / modulus, mu0)
+        t_map = time.perf_counter()
         result = teichmuller_map(
             s,
             mu0=mu0,
@@ -399,6 +410,7 @@ def remesh(
             petsc_options=petsc_options,
             callback=callback,
         )
+        clock["map"] += time.perf_counter() - t_map
         run = {k: result.report[k] for k in ("iterations", "stop_reason", "best_iteration")}
         image, reverted = result.points, 0
         if comm.rank == 0:
@@ -487,4 +499,6 @@ def remesh(
         }
     report = comm.bcast(report, root=0)
     report["seconds"] = time.perf_counter() - t0
+    report["seconds_map"] = clock["map"]
+    report["seconds_finish"] = comm.bcast(clock["finish"], root=0)
     return RemeshResult(image, mu, report, input_mu, history)

@@ -41,7 +41,11 @@ def map_report(
         ``max_angle_deg``, ``area_ratio``, ``max_deviation`` (largest distance
         from an output vertex to the input surface over the input's size,
         :func:`qcfem.metrics.extent`: rotation-invariant, unlike a bounding
-        box diagonal), ``normal_residual``, ``seconds``, ``processes``;
+        box diagonal), ``normal_residual``, ``seconds``, ``processes``,
+        ``solver`` (the strategy, ``"direct"`` or ``"reuse"``, with its
+        counters: ``solves``, ``factorisations``, ``krylov_iterations``,
+        ``retries``, :class:`qcfem.linear.SolverStats`, and the Krylov
+        method);
         Teichmüller maps add ``iterations``, ``stop_reason`` (a key of
         :data:`qcfem.stopping.REASONS`) with its meaning ``stop_detail``,
         ``best_iteration`` (the returned iterate: fewest folds, then lowest
@@ -73,6 +77,11 @@ def map_report(
             "setup_seconds": problem.timings.setup,
             "processes": comm.size,
             "mesh": dict(surface.summary),
+            "solver": {
+                "strategy": problem.system.solver,
+                "krylov": problem.system.ksp.getType() if problem.system.reusing else None,
+                **problem.timings.solver.as_dict(),
+            },
         }
         if iteration is not None:
             report["iterations"] = iteration.iterations

@@ -127,6 +127,9 @@ def test_remesh_cli_report_and_pictures(tmp_path):
     assert np.allclose(vtu.point_data["displacement"], out.points - points, atol=1e-12)
     assert report["output_share_below_30_deg"] < report["input_share_below_30_deg"]
     assert report["output_min_angle_deg"] >= report["input_min_angle_deg"]
+    # where the time went: the maps and the finishing passes, within the whole
+    assert 0 < report["seconds_map"] and 0 < report["seconds_finish"]
+    assert report["seconds_map"] + report["seconds_finish"] < report["seconds"]
     image = pytest.importorskip("matplotlib.image")
     for name in ("p.png", "h.png"):
         pixels = image.imread(tmp_path / name)

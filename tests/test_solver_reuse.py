@@ -6,6 +6,8 @@ over 40 iterations, without and with each constraint (Sections 4.1-4.2), and
 refactorise when the Krylov method stops converging quickly.
 """
 
+import json
+
 import numpy as np
 import pytest
 from mpi4py import MPI
@@ -251,14 +253,24 @@ def test_singular_system_is_reported_under_reuse():
 
 
 def test_cli_solver_option(tmp_path):
-    """--solver direct and the default give the same map."""
+    """--solver direct and the default give the same map; the JSON reports count what
+    the solves did."""
     points, cells, target = examples.cylinder(16, 6)
     qcfem.write_surface(tmp_path / "s.off", points, cells)
     qcfem.write_surface(tmp_path / "t.off", target, cells)
     common = ["map", str(tmp_path / "s.off"), "--target", str(tmp_path / "t.off"), "--quiet"]
     common += ["--max-iter", "10", "--tol", "0"]
-    assert main([*common, "-o", str(tmp_path / "a.off")]) == 0
-    assert main([*common, "-o", str(tmp_path / "b.off"), "--solver", "direct"]) == 0
+    assert main([*common, "-o", str(tmp_path / "a.off"), "--report", str(tmp_path / "a.json")]) == 0
+    direct = ["--solver", "direct", "--report", str(tmp_path / "b.json")]
+    assert main([*common, "-o", str(tmp_path / "b.off"), *direct]) == 0
+    reuse = json.loads((tmp_path / "a.json").read_text())["solver"]
+    refactorise = json.loads((tmp_path / "b.json").read_text())["solver"]
+    assert (reuse["strategy"], reuse["krylov"]) == ("reuse", "cg")
+    assert (refactorise["strategy"], refactorise["krylov"]) == ("direct", None)
+    assert refactorise["solves"] == refactorise["factorisations"] == reuse["solves"] >= 10
+    assert 1 <= reuse["factorisations"] < reuse["solves"] // 2
+    assert reuse["krylov_iterations"] >= reuse["solves"]
+    assert refactorise["krylov_iterations"] == reuse["retries"] == 0
     a = qcfem.read_surface(tmp_path / "a.off")
     b = qcfem.read_surface(tmp_path / "b.off")
     assert relative(a.points, b.points) < 1e-8
