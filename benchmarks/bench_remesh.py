@@ -19,6 +19,7 @@ Results in ``benchmarks/results/remesh.json``.
 from __future__ import annotations
 
 import argparse
+import json
 import resource
 import time
 from pathlib import Path
@@ -71,11 +72,24 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--meshes", nargs="+", type=Path, default=None)
     p.add_argument("--out", type=Path, default=common.RESULTS / "remesh.json")
+    p.add_argument("--max-iter", type=int, default=None, help="remesh's max_iter (its default)")
+    p.add_argument(
+        "--smoother-from",
+        type=Path,
+        default=None,
+        help="take the smoother's rows from this earlier results file (it does not "
+        "depend on qcfem's map) instead of running it again",
+    )
     args = p.parse_args()
     files = args.meshes or sorted(
         f for f in SHARED.glob("*") if f.suffix in (".off", ".obj") and "quads" not in f.name
     )
     common.warm_up()
+    earlier = {}
+    if args.smoother_from is not None:
+        earlier = {
+            r["mesh"]: r["smoother"] for r in json.loads(args.smoother_from.read_text())["rows"]
+        }
     rows = []
     for path in files:
         data = qcfem.read_surface(path)
@@ -87,17 +101,22 @@ def main() -> None:
         row = {"mesh": path.name, "cells": int(src.cells.shape[0])}
         row["input"] = figures(src.points, src.points, src.cells)
         t0 = time.perf_counter()
-        result = remesh(surface)
+        options = {} if args.max_iter is None else {"max_iter": args.max_iter}
+        result = remesh(surface, **options)
         q = result.report
         row["qcfem"] = {
             **figures(src.points, result.points, src.cells),
             "seconds": time.perf_counter() - t0,
             **{k: q[k] for k in ("structure", "iterations", "stop_reason", "mu_abs_mean")},
+            **{k: q.get(k) for k in ("seconds_map", "seconds_finish")},
             **{k: q.get(k) for k in ("map_min_angle_deg", "map_share_below_30_deg")},
             **{k: q.get(k) for k in ("finish_sweeps", "finish_vertices_polished")},
             "mu_abs_max": q["mu_abs_max"],
         }
-        row["smoother"] = best_smoothing(src.points, src.cells, movable)
+        if path.name in earlier:
+            row["smoother"] = dict(earlier[path.name], from_file=str(args.smoother_from))
+        else:
+            row["smoother"] = best_smoothing(src.points, src.cells, movable)
         row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         q, s, i = row["qcfem"], row["smoother"], row["input"]
         row["qcfem_at_least_as_good"] = bool(

@@ -3,6 +3,9 @@
 For each query point the exact closest point on the ``k`` triangles whose
 centroids are nearest (a k-d tree from SciPy), by the vectorised
 point-triangle routine of Ericson, *Real-Time Collision Detection*, 5.1.5.
+The triangle of the nearest centroid is measured first; of the others, only
+those that can be nearer (centroid distance minus the triangle's radius below
+that distance: on a remeshed image, about 6 of 24) are measured.
 Exact for points near the surface, such as the vertices of a remeshed or
 normal-constrained image, which is what it is for; a point far from a surface
 whose cells differ much in size can miss a large triangle whose centroid is
@@ -65,9 +68,25 @@ def closest_point_on_triangles(
     return out
 
 
-def centroid_tree(surf_points: np.ndarray, triangles: np.ndarray) -> cKDTree:
-    """The k-d tree of the triangle centroids, for repeated :func:`closest_points`."""
-    return cKDTree(surf_points[triangles].mean(axis=1))
+class CentroidTree(cKDTree):
+    """The k-d tree of a surface's triangle centroids, with each triangle's radius.
+
+    Attributes:
+        radii: ``(m,)`` the largest distance of each triangle's corners from its
+            centroid: a triangle whose centroid is ``d`` from a point is at
+            least ``d - radius`` from it.
+    """
+
+    def __init__(self, surf_points: np.ndarray, triangles: np.ndarray) -> None:
+        corners = surf_points[triangles]
+        centroids = corners.mean(axis=1)
+        super().__init__(centroids)
+        self.radii = np.linalg.norm(corners - centroids[:, None], axis=2).max(axis=1)
+
+
+def centroid_tree(surf_points: np.ndarray, triangles: np.ndarray) -> CentroidTree:
+    """The :class:`CentroidTree` of a surface, for repeated :func:`closest_points`."""
+    return CentroidTree(surf_points, triangles)
 
 
 def closest_points(
@@ -95,14 +114,28 @@ def closest_points(
     dist = np.empty(points.shape[0])
     for start in range(0, points.shape[0], CHUNK):
         chunk = points[start : start + CHUNK]
-        near = tree.query(chunk, k=k)[1].reshape(chunk.shape[0], k)
-        t = triangles[near.ravel()]
-        a, b, c = (surf_points[t[:, i]] for i in range(3))
-        q = closest_point_on_triangles(np.repeat(chunk, k, axis=0), a, b, c)
-        q = q.reshape(chunk.shape[0], k, 3)
-        d = np.linalg.norm(q - chunk[:, None], axis=2)
+        n = chunk.shape[0]
+        d_centroid, near = tree.query(chunk, k=k)
+        d_centroid, near = d_centroid.reshape(n, k), near.reshape(n, k)
+        d = np.full((n, k), np.inf)
+        q = np.empty((n, k, 3))
+        q[:, 0] = _on_triangles(chunk, surf_points, triangles[near[:, 0]])
+        d[:, 0] = np.linalg.norm(q[:, 0] - chunk, axis=1)
+        if k > 1:
+            maybe = np.ones((n, k - 1), dtype=bool)  # a plain k-d tree: measure all
+            if isinstance(tree, CentroidTree):
+                maybe = d_centroid[:, 1:] - tree.radii[near[:, 1:]] <= d[:, :1]
+            rows, cols = np.nonzero(maybe)
+            cols += 1
+            q[rows, cols] = _on_triangles(chunk[rows], surf_points, triangles[near[rows, cols]])
+            d[rows, cols] = np.linalg.norm(q[rows, cols] - chunk[rows], axis=1)
         best = d.argmin(axis=1)
-        rows = np.arange(chunk.shape[0])
-        closest[start : start + CHUNK] = q[rows, best]
-        dist[start : start + CHUNK] = d[rows, best]
+        index = np.arange(n)
+        closest[start : start + CHUNK] = q[index, best]
+        dist[start : start + CHUNK] = d[index, best]
     return closest, dist
+
+
+def _on_triangles(points: np.ndarray, surf_points: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Closest points to ``points`` on the triangles ``t`` ``(m, 3)``, row by row."""
+    return closest_point_on_triangles(points, *(surf_points[t[:, i]] for i in range(3)))

@@ -4,6 +4,7 @@ every triangle, also when the points are processed in several chunks."""
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 import qcfem
 from qcfem import projection, shapes
@@ -36,6 +37,19 @@ def test_closest_points_equal_brute_force(offset, monkeypatch):
     tree = centroid_tree(points, cells)  # reused, one chunk: the same answer
     monkeypatch.setattr(projection, "CHUNK", 10**6)
     assert np.array_equal(closest_points(query, points, cells, tree=tree)[0], q)
+
+
+@pytest.mark.parametrize("offset", [1e-4, 1e-2])
+def test_pruned_candidates_give_the_same_points(offset, data_meshes):
+    """Measuring only the candidates that can be nearer than the nearest centroid's
+    triangle gives exactly the closest points of measuring all 24 (a plain k-d tree)."""
+    surface = qcfem.read_surface(data_meshes / "gpp-kitten.nf20k.off")
+    points, triangles = surface.points, triangulate(surface.cells)
+    rng = np.random.default_rng(4)
+    query = points + offset * np.ptp(points) * rng.normal(size=points.shape)
+    pruned = closest_points(query, points, triangles, tree=centroid_tree(points, triangles))
+    plain = closest_points(query, points, triangles, tree=cKDTree(points[triangles].mean(axis=1)))
+    assert np.array_equal(pruned[0], plain[0]) and np.array_equal(pruned[1], plain[1])
 
 
 def test_real_mesh_points_near_the_surface(data_meshes):
