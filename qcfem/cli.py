@@ -32,6 +32,9 @@ if TYPE_CHECKING:  # pragma: no cover
 
 log = logging.getLogger("qcfem")
 
+#: qcfem.remesh.REMESH_MAX_ITER, without importing dolfinx for --help (a test checks it).
+_REMESH_MAX_ITER = 50
+
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -164,7 +167,12 @@ def _parser() -> argparse.ArgumentParser:
         "--angles", help=".npy (cells, 3) or (cells, 4) target angles in radians (overrides)"
     )
     r.add_argument("--constraint", choices=["normal", "area"], default="normal")
-    r.add_argument("--max-iter", type=int, default=200, help="QC Iteration limit (default 200)")
+    r.add_argument(
+        "--max-iter",
+        type=int,
+        default=_REMESH_MAX_ITER,
+        help=f"QC Iteration limit (default {_REMESH_MAX_ITER})",
+    )
     r.add_argument("--tol", type=float, default=5e-3, help="QC Iteration stop rule (see map)")
     r.add_argument(
         "--no-project",

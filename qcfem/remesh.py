@@ -67,6 +67,14 @@ from qcfem.structure import (
     ValenceStructure,
 )
 
+#: The QC Iteration limit of a remeshing run.  The map's ``|mu|`` keeps moving
+#: towards the Teichmüller map for hundreds of iterations, but the finished
+#: remeshed cells do not improve with it: on the 18 shared triangle meshes
+#: (``benchmarks/bench_remesh.py --max-iter 50``, against 200) the output's
+#: smallest angle and share below 30 degrees were within a few percent either
+#: way, and the 18 runs took 488 s instead of 3420 s.
+REMESH_MAX_ITER = 50
+
 #: Weights of the ideal structure tried by ``structure="auto"``, in order.
 AUTO_WEIGHTS = (1.0, 0.5, 0.25, 0.0)
 
@@ -264,7 +272,7 @@ def remesh(
     *,
     structure: str | ReferenceStructure = "auto",
     constraint: str = "normal",
-    max_iter: int = 200,
+    max_iter: int = REMESH_MAX_ITER,
     tol: float = 5e-3,
     project: bool = True,
     max_deviation: float = 5e-3,

@@ -218,3 +218,15 @@ def test_smooth_boundary_loop_keeps_two_vertices():
     turned = np.angle(np.exp(1j * (np.arctan2(back[:, 1], back[:, 0]) - t)))[curves.sliding]
     assert np.abs(turned - 0.05).max() < 5e-3  # each went 0.05 along the loop
     assert np.array_equal(back[curves.fixed], moved[curves.fixed])  # fixed ones untouched
+
+
+def test_remesh_iteration_limit_is_the_same_in_the_cli():
+    """qcfem remesh's --max-iter default is the Python default (written twice so that
+    --help does not import dolfinx)."""
+    from qcfem import cli
+    from qcfem.remesh import REMESH_MAX_ITER
+
+    assert cli._REMESH_MAX_ITER == REMESH_MAX_ITER
+    assert (
+        cli._parser().parse_args(["remesh", "in.off", "-o", "out.off"]).max_iter == REMESH_MAX_ITER
+    )
