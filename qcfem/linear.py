@@ -27,10 +27,8 @@ Solver strategies (``solver=``):
   :class:`qcfem.problem.LSQCProblem` the identity map, whose residual is
   invariant under translations and scales with the units, unlike ``|b|``: a
   copy of the mesh moved far from the origin gets the same solves); a solve
-  that took longer than the average solve since the last factorisation (the
-  factorisation included) makes the next one refactorise first (or, with
-  ``refactor_after``, a solve that needed more iterations than that); a
-  solve with a reused factor that has not
+  that needed more than ``refactor_after`` iterations makes the next one
+  refactorise first; a solve with a reused factor that has not
   converged after ``max_iterations`` (or diverged, or fails the residual check
   below) is done again at once with a new factorisation.  The first solve
   always factorises.  With a factor of the current matrix the Krylov method
@@ -54,14 +52,12 @@ method of :func:`krylov_type` under ``"reuse"``.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import dolfinx.fem
 import dolfinx.fem.petsc
 import numpy as np
-from mpi4py import MPI
 from petsc4py import PETSc
 
 from qcfem.errors import InputError, SolverError
@@ -99,43 +95,31 @@ class ReusePolicy:
     """When the ``"reuse"`` strategy refactorises (module docstring).
 
     Attributes:
-        rtol: The Krylov method stops at ``|A x - b| <= rtol |A x_ref - b|``
-            (module docstring).  Measured on the 100k-cell benchmark cylinder
-            over 20 QC iterations: the map within 1.3e-12 and 1.6e-9 of the
-            direct solve's with 1e-12 and 1e-9, with 4 and 2 CG iterations per
-            steady solve (3 with the default).
-        refactor_after: ``None`` (the default): the cost rule.  Since the last
-            factorisation, the solves have cost on average (the factorisation
-            included) ``(t_factor + t_1 + ... + t_k) / (k + 1)`` seconds; a
-            solve that took longer than that average makes the next one
-            refactorise.  While a reused factor gets worse and its solves
-            longer, that is when refactorising starts to lower the average
-            cost per solve.  The times are the slowest process's, so that
-            every process decides alike; they only decide when to
-            refactorise, so the maps differ from run to run by the Krylov
-            tolerance at most.  An integer: the count rule, a solve that
-            needed more Krylov iterations than this makes the next solve
-            refactorise (deterministic).  Measured on an 80k-cell kitten scan
-            remeshed under the normal constraint, 30 iterations: the count
-            rule with 6 refactorised 12 times (solves 31.0 s in all), with 15
-            once (36.3 s; 13 iterations per solve).
+        rtol: The Krylov method stops at ``|A x - b| <= rtol |b|``.  Relative
+            to ``|b|``, so independent of units (the assembled blocks are
+            dimensionless, :mod:`qcfem.problem`).  Measured on the 100k-cell
+            benchmark cylinder over 20 QC iterations: the map within 1.3e-12
+            and 1.6e-9 of the direct solve's with 1e-12 and 1e-9, with 4 and 2
+            CG iterations per steady solve (3 with the default).
+        refactor_after: A solve that needed more iterations than this makes
+            the next solve refactorise.  One MUMPS factorisation costs about
+            10-20 preconditioned iterations here (100k-1M cells).
         max_iterations: A solve with a reused factor that has not converged
             after this many iterations is abandoned and done again with a new
             factorisation.
     """
 
     rtol: float = 1e-10
-    refactor_after: int | None = None
+    refactor_after: int = 6
     max_iterations: int = 20
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.rtol) and 0.0 < self.rtol < 1.0):
             raise InputError(f"the reuse policy's rtol must be in (0, 1), got {self.rtol!r}")
-        bad_count = self.refactor_after is not None and int(self.refactor_after) < 0
-        if bad_count or int(self.max_iterations) < 1:
+        if int(self.refactor_after) < 0 or int(self.max_iterations) < 1:
             raise InputError(
-                "the reuse policy needs refactor_after >= 0 (or None) and max_iterations >= 1, "
-                f"got {self.refactor_after!r} and {self.max_iterations!r}"
+                "the reuse policy needs refactor_after >= 0 and max_iterations >= 1, got "
+                f"{self.refactor_after!r} and {self.max_iterations!r}"
             )
 
 
@@ -357,7 +341,6 @@ class LinearSystem:
                 self.ksp.setOperators(self.A, self.P)
         self._refactor = True  # the next solve factorises
         self._last_refactored = True
-        self._cycle = [0.0, 0]  # seconds and solves since the last factorisation (cost rule)
         self._p_stale = False
         self._factored_state: int | None = None  # the state of P when last factorised
 
@@ -483,14 +466,12 @@ class LinearSystem:
             SolverError: When the KSP diverges (e.g. MUMPS finds the matrix
                 singular) or the relative residual exceeds the tolerance.
         """
-        t0 = time.perf_counter()
         try:
             failure = self._attempt(refactor=self._refactor or not self.reusing)
             if failure is not None and self.reusing and not self._last_refactored:
                 self.stats.retries += 1
                 if not np.isfinite(self.x.norm()):
                     self.x.set(0.0)
-                t0 = time.perf_counter()  # the cycle of the new factor starts here
                 failure = self._attempt(refactor=True)
         finally:
             self._clear_options()
@@ -500,7 +481,7 @@ class LinearSystem:
                 self.x.set(0.0)
             raise SolverError(failure)
         if self.reusing:
-            self._refactor = self._refactor_due(time.perf_counter() - t0)
+            self._refactor = self.ksp.getIterationNumber() > self.policy.refactor_after
         self.stats.solves += 1
         _ghost_update(self.x, PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
         dolfinx.fem.petsc.assign(self.x, self.u)
@@ -509,18 +490,6 @@ class LinearSystem:
                 ui.x.scatter_forward()
         else:
             self.u.x.scatter_forward()
-
-    def _refactor_due(self, seconds: float) -> bool:
-        """Whether the next solve refactorises, after a solve that took ``seconds``."""
-        if self.policy.refactor_after is not None:  # the count rule
-            return self.ksp.getIterationNumber() > self.policy.refactor_after
-        seconds = self.A.comm.tompi4py().allreduce(seconds, op=MPI.MAX)
-        if self._last_refactored:
-            self._cycle = [seconds, 1]
-            return False
-        self._cycle[0] += seconds
-        self._cycle[1] += 1
-        return seconds > self._cycle[0] / self._cycle[1]
 
     def _attempt(self, refactor: bool) -> str | None:
         """One KSP solve, refactorising or not; why it failed, or ``None``.

@@ -124,7 +124,7 @@ def test_mu_jump_refactorises_and_is_right():
 
     got = solve_for(problem, 1.02 * mu)  # the old factor is a good preconditioner
     assert (stats.factorisations, stats.retries) == (1, 0)
-    assert 1 <= problem.system.ksp.getIterationNumber() < ReusePolicy().max_iterations
+    assert 1 <= problem.system.ksp.getIterationNumber() <= ReusePolicy().refactor_after
     assert relative(got, expected[1]) < 1e-8
 
     its = stats.krylov_iterations
@@ -138,24 +138,9 @@ def test_mu_jump_refactorises_and_is_right():
     direct.destroy()
 
 
-def test_cost_rule():
-    """The default policy refactorises after a solve slower than the average solve since
-    the last factorisation, the factorisation's solve included."""
-    problem, _, _ = cylinder_problem("reuse")
-    system = problem.system
-    assert ReusePolicy().refactor_after is None
-    system._last_refactored = True
-    assert not system._refactor_due(1.0)  # a factorising solve starts the cycle
-    system._last_refactored = False
-    for seconds in (0.1, 0.1, 0.2, 0.3):  # the averages: 0.55, 0.4, 0.35, 0.34
-        assert not system._refactor_due(seconds)
-    assert system._refactor_due(0.5)  # above the average 2.2 / 6
-    problem.destroy()
-
-
 def test_many_iterations_refactorise_the_next_solve():
-    """The count rule: a solve that converges with more than refactor_after iterations
-    makes the next solve refactorise (and converge in one iteration)."""
+    """A solve that converges with more than refactor_after iterations makes the next
+    solve refactorise (and converge in one iteration)."""
     policy = ReusePolicy(refactor_after=1, max_iterations=50)
     problem, points, cells = cylinder_problem("reuse", reuse=policy)
     direct, _, _ = cylinder_problem("direct")
