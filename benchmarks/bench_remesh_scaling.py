@@ -39,33 +39,15 @@ from mpi4py import MPI
 KITTEN = Path(__file__).resolve().parents[1] / "data" / "meshes" / "gpp-kitten.nf20k.off"
 
 
-def subdivide(points: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One midpoint subdivision: each triangle into four, new vertices at edge midpoints."""
-    edges = np.sort(np.concatenate([cells[:, [0, 1]], cells[:, [1, 2]], cells[:, [2, 0]]]), axis=1)
-    unique, inverse = np.unique(edges, axis=0, return_inverse=True)
-    mid = points.shape[0] + inverse.reshape(3, -1).T  # midpoints of edges 01, 12, 20
-    new_points = np.vstack([points, 0.5 * (points[unique[:, 0]] + points[unique[:, 1]])])
-    a, b, c = cells.T
-    m01, m12, m20 = mid.T
-    new_cells = np.concatenate(
-        [
-            np.stack([a, m01, m20], axis=1),
-            np.stack([m01, b, m12], axis=1),
-            np.stack([m20, m12, c], axis=1),
-            np.stack([m01, m12, m20], axis=1),
-        ]
-    )
-    return new_points, new_cells
-
-
 def kitten(level: int) -> tuple[np.ndarray, np.ndarray]:
     """The kitten scan after ``level`` midpoint subdivisions."""
     import qcfem
+    from qcfem.shapes import midpoint_subdivision
 
     data = qcfem.read_surface(KITTEN)
     points, cells = data.points, data.cells
     for _ in range(level):
-        points, cells = subdivide(points, cells)
+        points, cells = midpoint_subdivision(points, cells)
     return points, cells
 
 

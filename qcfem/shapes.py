@@ -95,6 +95,24 @@ def torus(
     return points, _grid_cells(n_major, n_minor, periodic_x=True, periodic_y=True)
 
 
+def midpoint_subdivision(points: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each triangle into four, with new vertices at the edge midpoints (same orientation).
+
+    The new cells keep their parent's angles; the vertices are the old ones
+    followed by one per edge.
+    """
+    edges = np.sort(np.concatenate([cells[:, [0, 1]], cells[:, [1, 2]], cells[:, [2, 0]]]), 1)
+    unique, inverse = np.unique(edges, axis=0, return_inverse=True)
+    mid = points.shape[0] + inverse.reshape(3, -1).T  # midpoints of edges 01, 12, 20
+    points = np.concatenate([points, 0.5 * (points[unique[:, 0]] + points[unique[:, 1]])])
+    a, b, c = cells.T
+    ab, bc, ca = mid.T
+    cells = np.concatenate(
+        [np.stack(t, 1) for t in ((a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca))]
+    )
+    return points, cells
+
+
 def icosphere(subdivisions: int = 3, radius: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Sphere from a subdivided icosahedron, outward normals."""
     p = (1 + 5**0.5) / 2
@@ -141,14 +159,6 @@ def icosphere(subdivisions: int = 3, radius: float = 1.0) -> tuple[np.ndarray, n
         dtype=np.int64,
     )
     for _ in range(subdivisions):
-        edges = np.sort(np.concatenate([cells[:, [0, 1]], cells[:, [1, 2]], cells[:, [2, 0]]]), 1)
-        unique, inverse = np.unique(edges, axis=0, return_inverse=True)
-        mid = points.shape[0] + inverse.reshape(3, -1).T  # midpoints of edges 01, 12, 20
-        points = np.concatenate([points, 0.5 * (points[unique[:, 0]] + points[unique[:, 1]])])
-        a, b, c = cells.T
-        ab, bc, ca = mid.T
-        cells = np.concatenate(
-            [np.stack(t, 1) for t in ((a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca))]
-        )
+        points, cells = midpoint_subdivision(points, cells)
     points = radius * points / np.linalg.norm(points, axis=1, keepdims=True)
     return points, cells

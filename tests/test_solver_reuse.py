@@ -160,33 +160,9 @@ def test_many_iterations_refactorise_the_next_solve():
     direct.destroy()
 
 
-def test_matrices_of_the_strategies():
-    """Reuse without a constraint: the Krylov operator is BAIJ (block size 3), the
-    factorised matrix AIJ with the same entries; direct and constrained: one matrix."""
-    problem, points, cells = cylinder_problem("reuse")
-    system = problem.system
-    assert system.A.getType() == PETSc.Mat.Type.SEQBAIJ and system.A.getBlockSize() == 3
-    assert system.P.getType() == PETSc.Mat.Type.SEQAIJ
-    solve_for(problem, smooth_mu(points, cells))
-    x, y, z = system.x.duplicate(), system.x.duplicate(), system.x.duplicate()
-    x.setRandom()
-    system.A.mult(x, y)
-    system.P.mult(x, z)
-    assert (y - z).norm() <= 1e-14 * y.norm()
-    for obj in (x, y, z):
-        obj.destroy()
-    assert system.ksp.getOperators()[0].handle == system.A.handle
-    assert system.ksp.getOperators()[1].handle == system.P.handle
-    problem.destroy()
-    direct, _, _ = cylinder_problem("direct")
-    assert direct.system.P is direct.system.A
-    assert direct.system.A.getType() == PETSc.Mat.Type.SEQAIJ
-    direct.destroy()
-
-
-def nest_equals_monolithic(system, comm=MPI.COMM_WORLD) -> float:
-    """``|A x - P x| / |P x|`` for a random monolithic ``x``, and ``A``'s blocks unchanged
-    by reassembly except the QC block."""
+def operator_difference(system) -> float:
+    """``|A x - P x| / |P x|`` for a random ``x``: the Krylov operator against the
+    factorised matrix."""
     x, y, z = system.x.duplicate(), system.x.duplicate(), system.x.duplicate()
     x.setRandom()
     system.A.mult(x, y)
@@ -195,6 +171,24 @@ def nest_equals_monolithic(system, comm=MPI.COMM_WORLD) -> float:
     for obj in (x, y, z):
         obj.destroy()
     return err
+
+
+def test_matrices_of_the_strategies():
+    """Reuse without a constraint: the Krylov operator is BAIJ (block size 3), the
+    factorised matrix AIJ with the same entries; direct and constrained: one matrix."""
+    problem, points, cells = cylinder_problem("reuse")
+    system = problem.system
+    assert system.A.getType() == PETSc.Mat.Type.SEQBAIJ and system.A.getBlockSize() == 3
+    assert system.P.getType() == PETSc.Mat.Type.SEQAIJ
+    solve_for(problem, smooth_mu(points, cells))
+    assert operator_difference(system) <= 1e-14
+    assert system.ksp.getOperators()[0].handle == system.A.handle
+    assert system.ksp.getOperators()[1].handle == system.P.handle
+    problem.destroy()
+    direct, _, _ = cylinder_problem("direct")
+    assert direct.system.P is direct.system.A
+    assert direct.system.A.getType() == PETSc.Mat.Type.SEQAIJ
+    direct.destroy()
 
 
 @pytest.mark.parametrize("constraint", ["normal", "area"])
@@ -215,7 +209,7 @@ def test_constrained_operator_is_a_nest(constraint):
         assert relative(got, solve_for(direct, mu)) < 1e-8
         system.assemble()  # the next solve would reuse the factor: P is behind A
         system._assemble_matrix(system.P)
-        assert nest_equals_monolithic(system) < 1e-14
+        assert operator_difference(system) < 1e-14
     assert problem.timings.solver.factorisations < problem.timings.solver.solves
     problem.destroy()
     direct.destroy()
