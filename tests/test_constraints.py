@@ -214,8 +214,8 @@ def test_area_constraint_is_second_order(request, closed_surfaces, name):
 def dense_matrix(problem: LSQCProblem) -> np.ndarray:
     """The assembled (serial) system matrix as a dense array."""
     problem.system.assemble()
-    indptr, indices, values = problem.system.A.getValuesCSR()
-    n = problem.system.A.getSize()[0]
+    indptr, indices, values = problem.system.P.getValuesCSR()  # the monolithic matrix
+    n = problem.system.P.getSize()[0]
     dense = np.zeros((n, n))
     for i in range(n):
         dense[i, indices[indptr[i] : indptr[i + 1]]] = values[indptr[i] : indptr[i + 1]]
