@@ -72,6 +72,19 @@ DEFAULT_PETSC_OPTIONS: dict[str, object] = {
     "mat_mumps_icntl_24": 1,
 }
 
+#: Under ``"reuse"``, systems with at least this many unknowns get MUMPS's block
+#: low-rank factorisation (:data:`BLR_OPTIONS`): the factor is only the Krylov
+#: method's preconditioner there, so compressing it to 1e-8 changes no result
+#: beyond the Krylov tolerance.  Measured on the benchmark cylinder, 10 QC
+#: iterations: at 400k cells (600k and 800k unknowns) 1.22x faster without and
+#: 1.24x with the normal constraint, 6% less memory, maps within 2e-13 of the
+#: uncompressed ones; at 100k cells (150k and 200k unknowns) no gain.
+BLR_MIN_UNKNOWNS = 400_000
+
+#: MUMPS block low-rank factorisation and solve (ICNTL(35) = 2) with dropping
+#: tolerance CNTL(7) = 1e-8.
+BLR_OPTIONS: dict[str, object] = {"mat_mumps_icntl_35": 2, "mat_mumps_cntl_7": 1e-8}
+
 #: The solver strategies (module docstring).
 SOLVERS = ("direct", "reuse")
 
@@ -305,6 +318,10 @@ class LinearSystem:
             options.setdefault("ksp_norm_type", "unpreconditioned")
             if str(options["ksp_type"]) in ("gmres", "fgmres"):
                 options.setdefault("ksp_pc_side", "right")
+            mumps = str(options.get("pc_factor_mat_solver_type", "")) == "mumps"
+            if mumps and self.A.getSize()[0] >= BLR_MIN_UNKNOWNS:
+                for key, value in BLR_OPTIONS.items():
+                    options.setdefault(key, value)
         # Options under this prefix (e.g. given on the command line) take precedence.
         # Ours stay in the database until the first solve, where the factorisation
         # reads the mat_mumps_* ones, and are removed then.

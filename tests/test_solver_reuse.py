@@ -215,6 +215,27 @@ def test_constrained_operator_is_a_nest(constraint):
     direct.destroy()
 
 
+@pytest.mark.parametrize("constraint", ["none", "normal"])
+def test_large_systems_get_a_compressed_factor(constraint, monkeypatch):
+    """From BLR_MIN_UNKNOWNS unknowns (here lowered to 0) the reused factor is MUMPS's
+    block low-rank one (ICNTL(35) = 2); the maps still equal the direct solve's, which
+    keeps the full factor."""
+    from qcfem import linear
+
+    monkeypatch.setattr(linear, "BLR_MIN_UNKNOWNS", 0)
+    problem, points, cells = cylinder_problem("reuse", constraint=constraint)
+    direct, _, _ = cylinder_problem("direct", constraint=constraint)
+    for modulus in (0.2, 0.25):
+        mu = smooth_mu(points, cells, modulus)
+        assert relative(solve_for(problem, mu), solve_for(direct, mu)) < 1e-8
+    factor = problem.system.ksp.getPC().getFactorMatrix()
+    assert factor.getMumpsIcntl(35) == 2
+    assert factor.getMumpsCntl(7) == pytest.approx(1e-8)
+    assert direct.system.ksp.getPC().getFactorMatrix().getMumpsIcntl(35) == 0
+    problem.destroy()
+    direct.destroy()
+
+
 def test_reuse_needs_a_factorisation():
     """With a preconditioner that is no factorisation, "reuse" sets it up every solve
     (as "direct"); a bad strategy name is an InputError."""
