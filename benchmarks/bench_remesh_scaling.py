@@ -101,7 +101,7 @@ def worker(args: argparse.Namespace) -> None:
 
 def driver(args: argparse.Namespace) -> None:
     """Every level and process count, each in its own worker; one JSON of all rows."""
-    mpiexec = args.mpiexec or str(Path(sys.executable).with_name("mpiexec"))
+    mpiexec = common.launcher(args)
     rows = []
     out = Path(args.out or common.RESULTS / "remesh_scaling.json")
     for nproc in args.np:

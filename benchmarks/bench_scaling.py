@@ -111,11 +111,7 @@ def worker(args) -> int:
 
 
 def driver(args) -> int:
-    if MPI.COMM_WORLD.size > 1:
-        raise SystemExit("--driver launches mpiexec itself: run it as a plain python process")
-    mpiexec = args.mpiexec or str(Path(sys.executable).parent / "mpiexec")
-    if not Path(mpiexec).exists():
-        raise SystemExit(f"no mpiexec at {mpiexec}; pass --mpiexec")
+    mpiexec = common.launcher(args)
     outdir = args.out.parent if args.out else common.RESULTS
     env = dict(os.environ)
     env.setdefault("OMP_NUM_THREADS", "1")  # pure MPI scaling: no hidden threads

@@ -297,9 +297,7 @@ def worker(args) -> int:
 
 
 def driver(args) -> int:
-    if MPI.COMM_WORLD.size > 1:
-        raise SystemExit("--driver launches mpiexec itself: run it as a plain python process")
-    mpiexec = args.mpiexec or str(Path(sys.executable).parent / "mpiexec")
+    mpiexec = common.launcher(args)
     results = []
     for p in args.np:
         for constraint in args.constraints:

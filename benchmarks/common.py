@@ -338,6 +338,20 @@ def machine_info(comm: MPI.Comm = MPI.COMM_WORLD) -> dict:
     }
 
 
+def launcher(args: argparse.Namespace) -> str:
+    """The MPI launcher of a ``--driver`` run: ``--mpiexec`` or the venv's own ``mpiexec``.
+
+    Raises:
+        SystemExit: When the driver itself runs under MPI, or there is no launcher.
+    """
+    if MPI.COMM_WORLD.size > 1:
+        raise SystemExit("--driver launches mpiexec itself: run it as a plain python process")
+    mpiexec = args.mpiexec or str(Path(sys.executable).parent / "mpiexec")
+    if not Path(mpiexec).exists():
+        raise SystemExit(f"no mpiexec at {mpiexec}; pass --mpiexec")
+    return mpiexec
+
+
 def write_json(path: str | os.PathLike, data: dict, comm: MPI.Comm = MPI.COMM_WORLD) -> None:
     """Write ``data`` as JSON on rank 0, atomically (temporary file + rename)."""
     if comm.rank == 0:
