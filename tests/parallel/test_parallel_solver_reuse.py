@@ -6,15 +6,21 @@ of the strategy (refactorise or not) depend only on Krylov iteration counts and
 reduced norms, so they are the same on every rank.
 """
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 from mpi4py import MPI
 from petsc4py import PETSc
 
 import qcfem
-from qcfem import examples, shapes
+from qcfem import examples
 from qcfem.beltrami import mu_from_input
 from qcfem.problem import LSQCProblem
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from test_solver_reuse import run, smooth_mu  # noqa: E402  (40 QC iterations, tol = 0)
 
 pytestmark = pytest.mark.parallel
 WORLD = MPI.COMM_WORLD
@@ -29,31 +35,6 @@ def relative(a, b) -> float | None:
     if WORLD.rank != 0:
         return None
     return float(np.abs(a - b).max() / np.abs(b).max())
-
-
-def smooth_mu(points: np.ndarray, cells: np.ndarray, modulus: float = 0.3) -> np.ndarray:
-    c = points[cells].mean(axis=1)
-    return modulus * np.sin(2 * c[:, 0] + c[:, 2]) * np.exp(1j * (c[:, 1] + 0.5 * c[:, 2]))
-
-
-def run(case: str, constraint: str, solver: str, comm) -> qcfem.MapResult:
-    """40 QC iterations (tol = 0), as in tests/test_solver_reuse.py."""
-    if case == "cylinder":
-        points, cells, target = examples.cylinder()
-        kwargs = {"target": target}
-    else:
-        points, cells = shapes.torus()
-        kwargs = {"mu0": smooth_mu(points, cells)}
-    return qcfem.teichmuller_map(
-        points,
-        cells,
-        constraint=constraint,
-        max_iter=40,
-        tol=0.0,
-        solver=solver,
-        comm=comm,
-        **kwargs,
-    )
 
 
 @pytest.mark.parametrize(
