@@ -86,6 +86,7 @@ def tangential_smoothing(
     sweeps: int,
     reference: np.ndarray | None = None,
     tree: cKDTree | None = None,
+    feet: np.ndarray | None = None,
 ) -> np.ndarray:
     """``sweeps`` tangential Laplacian sweeps (half-way), projected onto the input.
 
@@ -96,16 +97,23 @@ def tangential_smoothing(
         sweeps: Number of sweeps.
         reference: Positions of the input surface (default ``points``).
         tree: The input's :func:`qcfem.projection.centroid_tree`.
+        feet: ``(n,)`` int, the input triangle of each vertex's last closest
+            point (-1: not known), where the next projection starts
+            (:func:`qcfem.projection.closest_points`); updated in place, so
+            that passing the same array again continues the sweeps.
     """
     reference = points if reference is None else reference
     tree = centroid_tree(reference, cells) if tree is None else tree
+    feet = np.full(points.shape[0], -1, dtype=np.int64) if feet is None else feet
     x = points.copy()
     for _ in range(sweeps):
         d = 0.5 * (neighbour_mean(x, cells) - x)
         nrm = vertex_normals(x, cells)
         d -= np.einsum("ij,ij->i", d, nrm)[:, None] * nrm
         x[movable] += d[movable]
-        x[movable] = closest_points(x[movable], reference, cells, tree=tree)[0]
+        x[movable], _, feet[movable] = closest_points(
+            x[movable], reference, cells, tree=tree, start=feet[movable], return_triangles=True
+        )
     return x
 
 
@@ -139,8 +147,11 @@ def best_smoothing(
     low0, share0 = _key(image, cells)
     best, best_key, taken = image, (low0, -share0), 0
     x, done = image.copy(), 0
+    feet = np.full(image.shape[0], -1, dtype=np.int64)
     for count in sweeps:
-        x = tangential_smoothing(x, cells, movable, count - done, reference=source, tree=tree)
+        x = tangential_smoothing(
+            x, cells, movable, count - done, reference=source, tree=tree, feet=feet
+        )
         done = count
         low, share = _key(x, cells)
         if share > share0 or (low, -share) <= best_key:
@@ -151,22 +162,28 @@ def best_smoothing(
     return best, taken
 
 
-class _Stars:
-    """Vertex stars of a triangle mesh: the cells around each vertex, contiguous."""
+class _Groups:
+    """Values grouped by a vertex key, contiguous: a vertex's cells, or its neighbours."""
 
-    def __init__(self, cells: np.ndarray, n: int) -> None:
-        corners = cells.ravel()
-        order = np.argsort(corners, kind="stable")
-        self.cells = order // 3  # cell of each corner, grouped by vertex
-        self.degree = np.bincount(corners, minlength=n)
+    def __init__(self, keys: np.ndarray, values: np.ndarray, n: int) -> None:
+        order = np.argsort(keys, kind="stable")
+        self.values = values[order]
+        self.degree = np.bincount(keys, minlength=n)
         self.start = np.concatenate([[0], np.cumsum(self.degree)[:-1]])
 
     def members(self, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The cells of the stars of ``vertices`` and the segment starts, star by star."""
+        """The values of ``vertices`` and the segment starts, vertex by vertex."""
         deg = self.degree[vertices]
         offsets = np.repeat(self.start[vertices] - np.cumsum(deg) + deg, deg)
         index = np.arange(deg.sum()) + offsets
-        return self.cells[index], np.concatenate([[0], np.cumsum(deg)[:-1]])
+        return self.values[index], np.concatenate([[0], np.cumsum(deg)[:-1]])
+
+    def minimum(self, values: np.ndarray) -> np.ndarray:
+        """Per vertex, the smallest of ``values`` over its group (inf for none)."""
+        out = np.full(self.degree.size, np.inf)
+        has = self.degree > 0
+        out[has] = np.minimum.reduceat(values[self.values], self.start[has])
+        return out
 
 
 def _cell_figures(
@@ -206,18 +223,19 @@ def polish_angles(
     n = source.shape[0]
     out = image.copy()
     normals = cell_normals(source, cells)
-    stars = _Stars(cells, n)
+    stars = _Groups(cells.ravel(), np.repeat(np.arange(cells.shape[0]), 3), n)
     rows, cols = _edges(cells)
+    neighbours = _Groups(rows, cols, n)
     movable = movable & (stars.degree > 0)
     waiting = ~movable
     moved = np.zeros(n, dtype=bool)
+    _, _, feet = closest_points(out, source, cells, tree=tree, return_triangles=True)
+    cell_low, cell_bad, cell_flip = _cell_figures(out, cells, normals)
     for _ in range(max_rounds):
         candidate = ~waiting
         if not candidate.any():
             break
-        cell_low, cell_bad, cell_flip = _cell_figures(out, cells, normals)
-        low = np.full(n, np.inf)
-        np.minimum.at(low, cells.ravel(), np.repeat(cell_low, 3))
+        low = stars.minimum(cell_low)
         # the local minima of (smallest star angle, index) among the candidates move
         both = candidate[rows] & candidate[cols]
         r, c = rows[both], cols[both]
@@ -228,13 +246,18 @@ def polish_angles(
         star, seg = stars.members(idx)
         base_bad = np.add.reduceat(cell_bad[star], seg)
         base_flip = np.add.reduceat(cell_flip[star], seg)
-        target = neighbour_mean(out, cells)[idx]
+        around, around_seg = neighbours.members(idx)  # each edge counted per cell
+        target = np.add.reduceat(out[around], around_seg) / neighbours.degree[idx, None]
         best_low, best = low[idx], out[idx].copy()
+        best_feet = feet[idx]
         improved = np.zeros(idx.size, dtype=bool)
         trial = out.copy()
+        start = feet[idx]
         for step in STEPS:
             proposal = out[idx] + step * (target - out[idx])
-            trial[idx] = closest_points(proposal, source, cells, tree=tree)[0]
+            trial[idx], _, start = closest_points(
+                proposal, source, cells, tree=tree, start=start, return_triangles=True
+            )
             new_low, new_bad, new_flip = _cell_figures(trial, cells[star], normals[star])
             low_s = np.minimum.reduceat(new_low, seg)
             gain = (
@@ -244,13 +267,19 @@ def polish_angles(
             )
             best_low = np.where(gain, low_s, best_low)
             best[gain] = trial[idx[gain]]
+            best_feet[gain] = start[gain]
             improved |= gain
         waiting[idx[~improved]] = True
         go = idx[improved]
         if go.size == 0:
             continue
         out[go] = best[improved]
+        feet[go] = best_feet[improved]
         moved[go] = True
+        # the cells around a moved vertex have new figures
+        touched = np.unique(stars.members(go)[0])
+        figures = _cell_figures(out, cells[touched], normals[touched])
+        cell_low[touched], cell_bad[touched], cell_flip[touched] = figures
         # the neighbours of a moved vertex have a new star: they may try again
         went = np.zeros(n, dtype=bool)
         went[go] = True

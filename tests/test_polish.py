@@ -77,3 +77,19 @@ def test_neighbour_mean_of_an_interior_grid_vertex(jittered):
     source, _, cells, movable = jittered
     mean = neighbour_mean(source, cells)
     assert np.allclose(mean[movable], source[movable], atol=1e-12 * np.ptp(source))
+
+
+def test_sweeps_from_the_last_triangles_equal_the_tree_projection(data_meshes, monkeypatch):
+    """On a real scan, smoothing sweeps that start each projection from the vertex's
+    last triangle (a walk) give exactly the positions of projecting by the k-d tree."""
+    import qcfem
+    from qcfem import projection
+
+    surface = qcfem.read_surface(data_meshes / "gpp-kitten.nf20k.off")
+    points, cells = surface.points, surface.cells
+    movable = np.ones(len(points), dtype=bool)
+    feet = np.full(len(points), -1, dtype=np.int64)
+    walked = tangential_smoothing(points, cells, movable, 8, feet=feet)
+    assert (feet >= 0).all()
+    monkeypatch.setattr(projection, "WALK_STEPS", 0)  # the walk settles nothing
+    assert np.array_equal(walked, tangential_smoothing(points, cells, movable, 8))

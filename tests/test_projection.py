@@ -62,3 +62,58 @@ def test_real_mesh_points_near_the_surface(data_meshes):
     query = surface.points[idx] + 1e-3 * size * rng.normal(size=(100, 3))
     d = closest_points(query, surface.points, triangles)[1]
     assert np.abs(d - brute_force(query, surface.points, triangles)).max() <= 1e-12 * size
+
+
+def test_edge_adjacency_pairs_the_triangles_of_each_edge():
+    """Across each edge, the triangle that shares it; at the boundary, the triangle."""
+    points, cells = shapes.rectangle(5, 4)
+    triangles = triangulate(cells)
+    adjacency = projection.edge_adjacency(triangles)
+    for t, row in enumerate(adjacency):
+        for i, other in enumerate(row):
+            edge = {triangles[t, i], triangles[t, (i + 1) % 3]}
+            if other == t:  # a boundary edge: no other triangle has it
+                assert sum(edge <= set(u) for u in triangles) == 1
+            else:
+                assert edge <= set(triangles[other]) and t in adjacency[other]
+    assert (adjacency == np.arange(len(triangles))[:, None]).sum() == 2 * (5 + 4)
+
+
+@pytest.fixture(scope="module")
+def kitten(data_meshes):
+    surface = qcfem.read_surface(data_meshes / "gpp-kitten.nf20k.off")
+    return surface.points, triangulate(surface.cells)
+
+
+@pytest.mark.parametrize("offset", [1e-4, 3e-3])
+def test_walk_from_the_previous_triangles_gives_the_tree_search(offset, kitten):
+    """Points moved from their closest points: starting from the previous triangles
+    gives exactly the closest points and triangles of the k-d tree search."""
+    points, triangles = kitten
+    tree = centroid_tree(points, triangles)
+    rng = np.random.default_rng(5)
+    size = np.ptp(points, axis=0).max()
+    before = points + 1e-4 * size * rng.normal(size=points.shape)
+    _, _, feet = closest_points(before, points, triangles, tree=tree, return_triangles=True)
+    query = before + offset * size * rng.normal(size=points.shape)
+    walked = closest_points(query, points, triangles, tree=tree, start=feet, return_triangles=True)
+    searched = closest_points(query, points, triangles, tree=tree, return_triangles=True)
+    for a, b in zip(walked, searched, strict=True):
+        assert np.array_equal(a, b)
+    # the triangles are those of the closest points
+    on = closest_point_on_triangles(query, *(points[triangles[walked[2], i]] for i in range(3)))
+    assert np.array_equal(on, walked[0])
+
+
+def test_walk_from_wrong_triangles_falls_back_to_the_tree(kitten):
+    """Start triangles far from the points: the walk does not settle there, the
+    tree search decides, and the answer is the same."""
+    points, triangles = kitten
+    tree = centroid_tree(points, triangles)
+    rng = np.random.default_rng(6)
+    query = points + 1e-3 * np.ptp(points) * rng.normal(size=points.shape)
+    start = rng.integers(0, len(triangles), len(query))
+    start[::7] = -1  # no start: the tree
+    walked = closest_points(query, points, triangles, tree=tree, start=start)
+    searched = closest_points(query, points, triangles, tree=tree)
+    assert np.array_equal(walked[0], searched[0]) and np.array_equal(walked[1], searched[1])
