@@ -33,7 +33,7 @@ if TYPE_CHECKING:  # pragma: no cover
 log = logging.getLogger("qcfem")
 
 #: qcfem.remesh.REMESH_MAX_ITER, without importing dolfinx for --help (a test checks it).
-_REMESH_MAX_ITER = 50
+_REMESH_MAX_ITER = 20
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -69,11 +69,15 @@ from qcfem.structure import (
 
 #: The QC Iteration limit of a remeshing run.  The map's ``|mu|`` keeps moving
 #: towards the Teichmüller map for hundreds of iterations, but the finished
-#: remeshed cells do not improve with it: on the 18 shared triangle meshes
-#: (``benchmarks/bench_remesh.py --max-iter 50``, against 200) the output's
-#: smallest angle and share below 30 degrees were within a few percent either
-#: way, and the 18 runs took 488 s instead of 3420 s.
-REMESH_MAX_ITER = 50
+#: remeshed cells do not improve with it; on the kitten scan they get worse
+#: (80k cells, smallest angle 20.40, 20.32, 20.17, 20.07 degrees after 10, 20,
+#: 30, 50 iterations).  On the 18 shared triangle meshes
+#: (``benchmarks/bench_remesh.py --max-iter 20``, against 50) both figures
+#: (smallest angle, share below 30 degrees) were at least as good on 12, the
+#: smallest angle better on 7 and worse on 5 (by at most 0.65 degrees), the
+#: share better on 9 and worse on 2; 200 iterations had taken 7x as long as 50
+#: for figures within a few percent either way.
+REMESH_MAX_ITER = 20
 
 #: Weights of the ideal structure tried by ``structure="auto"``, in order.
 AUTO_WEIGHTS = (1.0, 0.5, 0.25, 0.0)
