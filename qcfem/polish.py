@@ -28,6 +28,7 @@ Nothing here needs dolfinx or MPI (rank 0 runs it on the input arrays).
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse
 from scipy.spatial import cKDTree
 
 from qcfem.metrics import (
@@ -79,6 +80,19 @@ def vertex_normals(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     return np.divide(out, norm, out=np.zeros_like(out), where=norm > 0)
 
 
+def _sweep_operators(
+    cells: np.ndarray, n: int
+) -> tuple[scipy.sparse.csr_matrix, np.ndarray, scipy.sparse.csr_matrix]:
+    """Sparse :func:`neighbour_mean` (without its vertices of no cell, which are
+    returned too) and vertex-cell incidence (for :func:`vertex_normals`)."""
+    rows, cols = _edges(cells)
+    count = np.bincount(rows, minlength=n)
+    mean = scipy.sparse.csr_matrix((1.0 / count[rows], (rows, cols)), shape=(n, n))
+    m = cells.shape[0]
+    corners = (np.ones(cells.size), (cells.ravel(), np.repeat(np.arange(m), cells.shape[1])))
+    return mean, count == 0, scipy.sparse.csr_matrix(corners, shape=(n, m))
+
+
 def tangential_smoothing(
     points: np.ndarray,
     cells: np.ndarray,
@@ -105,10 +119,15 @@ def tangential_smoothing(
     reference = points if reference is None else reference
     tree = centroid_tree(reference, cells) if tree is None else tree
     feet = np.full(points.shape[0], -1, dtype=np.int64) if feet is None else feet
+    mean, lonely, incidence = _sweep_operators(cells, points.shape[0])
     x = points.copy()
     for _ in range(sweeps):
-        d = 0.5 * (neighbour_mean(x, cells) - x)
-        nrm = vertex_normals(x, cells)
+        target = mean @ x
+        target[lonely] = x[lonely]
+        d = 0.5 * (target - x)
+        nrm = incidence @ cell_normals(x, cells)  # area-weighted vertex normals
+        norm = np.linalg.norm(nrm, axis=1, keepdims=True)
+        nrm = np.divide(nrm, norm, out=np.zeros_like(nrm), where=norm > 0)
         d -= np.einsum("ij,ij->i", d, nrm)[:, None] * nrm
         x[movable] += d[movable]
         x[movable], _, feet[movable] = closest_points(

@@ -14,9 +14,10 @@ farther than ``k`` others.  The points are processed in chunks of
 ``k`` times the number of points (24 GB for 1M points).
 
 Repeated projections of slowly moving points (the sweeps of a smoother) can
-start from the triangles of the previous closest points (``start``): a walk
-over edge-adjacent triangles (each step measures a triangle and its three
-neighbours, at most :data:`WALK_STEPS` steps).  A point is taken from the walk
+start from the triangles of the previous closest points (``start``): the start
+triangle is measured first, then a walk over edge-adjacent triangles (each
+step measures a triangle and its three neighbours, at most
+:data:`WALK_STEPS` steps) takes the points it does not settle.  A point is taken from the walk
 when the closest point it found is interior to its triangle and farther from
 the triangle's edges (within its plane) than twice the point's distance ``d``:
 then any nearer surface point would lie within ``2 d`` of that closest point
@@ -239,6 +240,13 @@ def _walk(
     current = start.copy()
     todo = np.flatnonzero(start >= 0)
     settled: list[tuple[np.ndarray, ...]] = []
+    if WALK_STEPS > 0 and todo.size:  # the start triangle alone settles most points
+        p = points[todo]
+        q, margin = _measure(p, current[todo], surf_points, triangles, tree)
+        d = np.linalg.norm(q - p, axis=1)
+        good = margin > 2.0 * d
+        settled.append((todo[good], q[good], d[good], current[todo[good]]))
+        todo = todo[~good]
     for _ in range(WALK_STEPS):
         if todo.size == 0:
             break
