@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from qcfem.projection import closest_points
+from qcfem.projection import closest_points, vertex_triangles
 
 
 def triangulate(cells: np.ndarray) -> np.ndarray:
@@ -72,10 +72,24 @@ def surface_area(points: np.ndarray, cells: np.ndarray) -> float:
 
 
 def distance_to_surface(
-    points: np.ndarray, surf_points: np.ndarray, surf_cells: np.ndarray, k: int = 24
+    points: np.ndarray,
+    surf_points: np.ndarray,
+    surf_cells: np.ndarray,
+    k: int = 24,
+    *,
+    near: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Distance from each point to a triangulated surface (:mod:`qcfem.projection`)."""
-    return closest_points(points, surf_points, _triangles(surf_cells), k=k)[1]
+    """Distance from each point to a triangulated surface (:mod:`qcfem.projection`).
+
+    ``near``: ``(len(points),)`` a vertex of the surface near each point (e.g.
+    the same vertex of a remeshed image: each projection starts from a
+    triangle of it); the distances are the same, found faster.
+    """
+    triangles = _triangles(surf_cells)
+    start = None
+    if near is not None:
+        start = vertex_triangles(triangles, surf_points.shape[0])[near]
+    return closest_points(points, surf_points, triangles, k=k, start=start)[1]
 
 
 def extent(points: np.ndarray) -> float:
@@ -118,7 +132,7 @@ def map_quality(
     fold_cells = folds(source, image, cells)
     angles = np.degrees(interior_angles(image, cells))
     size = extent(source[used])
-    dev = distance_to_surface(image[used], source, cells)
+    dev = distance_to_surface(image[used], source, cells, near=np.flatnonzero(used))
     return {
         "folds": int(fold_cells.size),
         "fold_cells": fold_cells[:100].tolist(),

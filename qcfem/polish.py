@@ -175,7 +175,9 @@ def best_smoothing(
         low, share = _key(x, cells)
         if share > share0 or (low, -share) <= best_key:
             continue
-        if folds(source, x, cells).size or distance_to_surface(source, x, cells).max() > limit:
+        if folds(source, x, cells).size:
+            continue
+        if distance_to_surface(source, x, cells, near=np.arange(source.shape[0])).max() > limit:
             continue
         best, best_key, taken = x.copy(), (low, -share), count
     return best, taken

@@ -175,6 +175,14 @@ def edge_adjacency(triangles: np.ndarray) -> np.ndarray:
     return adjacency.reshape(m, 3)
 
 
+def vertex_triangles(triangles: np.ndarray, n: int) -> np.ndarray:
+    """``(n,)`` a triangle of each vertex (-1 for a vertex of none): where to start
+    projecting a point that is near that vertex (:func:`closest_points`)."""
+    out = np.full(n, -1, dtype=np.int64)
+    out[triangles[::-1].ravel()] = np.repeat(np.arange(triangles.shape[0])[::-1], 3)
+    return out
+
+
 def centroid_tree(surf_points: np.ndarray, triangles: np.ndarray) -> CentroidTree:
     """The :class:`CentroidTree` of a surface, for repeated :func:`closest_points`."""
     return CentroidTree(surf_points, triangles)

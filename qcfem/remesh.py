@@ -196,8 +196,9 @@ def restore_fidelity(
     """
     out = image.copy()
     back = np.zeros(source.shape[0], dtype=bool)
+    near = np.arange(source.shape[0])
     while True:
-        far = closest_points(source, out, triangulate(cells))[1] > limit
+        far = distance_to_surface(source, out, cells, near=near) > limit
         if not far.any():
             return out, int(back.sum())
         new = far & movable & ~back
@@ -250,10 +251,12 @@ def _figures(surface: SurfaceMesh, image: np.ndarray) -> dict:
     out = {f"output_{k}": v for k, v in angle_statistics(image, src.cells).items()}
     out["folds"] = int(folds(src.points, image, src.cells).size)
     out["deviation_output_to_input"] = float(
-        distance_to_surface(image[used], src.points, src.cells).max() / size
+        distance_to_surface(image[used], src.points, src.cells, near=np.flatnonzero(used)).max()
+        / size
     )
     out["deviation_input_to_output"] = float(
-        distance_to_surface(src.points[used], image, src.cells).max() / size
+        distance_to_surface(src.points[used], image, src.cells, near=np.flatnonzero(used)).max()
+        / size
     )
     return out
 

@@ -117,3 +117,17 @@ def test_walk_from_wrong_triangles_falls_back_to_the_tree(kitten):
     walked = closest_points(query, points, triangles, tree=tree, start=start)
     searched = closest_points(query, points, triangles, tree=tree)
     assert np.array_equal(walked[0], searched[0]) and np.array_equal(walked[1], searched[1])
+
+
+def test_distances_from_near_vertices_equal_the_tree_search(kitten):
+    """A surface's vertices, moved, measured against it starting from a triangle of
+    each vertex (``near``): the distances of the k-d tree search."""
+    from qcfem.metrics import distance_to_surface
+
+    points, triangles = kitten
+    start = projection.vertex_triangles(triangles, len(points))
+    assert all(v in triangles[t] for v, t in enumerate(start))
+    rng = np.random.default_rng(7)
+    moved = points + 3e-3 * np.ptp(points) * rng.normal(size=points.shape)
+    d = distance_to_surface(moved, points, triangles, near=np.arange(len(points)))
+    assert np.array_equal(d, distance_to_surface(moved, points, triangles))
