@@ -179,7 +179,7 @@ def vertex_triangles(triangles: np.ndarray, n: int) -> np.ndarray:
     """``(n,)`` a triangle of each vertex (-1 for a vertex of none): where to start
     projecting a point that is near that vertex (:func:`closest_points`)."""
     out = np.full(n, -1, dtype=np.int64)
-    out[triangles[::-1].ravel()] = np.repeat(np.arange(triangles.shape[0])[::-1], 3)
+    out[triangles.ravel()] = np.repeat(np.arange(triangles.shape[0]), 3)  # any of them
     return out
 
 
@@ -224,7 +224,9 @@ def closest_points(
         walked = _walk(points, np.asarray(start, dtype=np.int64), surf_points, triangles, tree)
         done, q, d, t = walked
         closest[done], dist[done], feet[done] = q, d, t
-        search = np.flatnonzero(~np.isin(search, done, assume_unique=True))
+        left = np.ones(points.shape[0], dtype=bool)
+        left[done] = False
+        search = np.flatnonzero(left)
     if search.size:
         q, d, t = _tree_search(points[search], surf_points, triangles, k, tree)
         closest[search], dist[search], feet[search] = q, d, t
