@@ -17,15 +17,15 @@ Repeated projections of slowly moving points (the sweeps of a smoother) can
 start from the triangles of the previous closest points (``start``): the start
 triangle is measured first, then a walk over edge-adjacent triangles (each
 step measures a triangle and its three neighbours, at most
-:data:`WALK_STEPS` steps) takes the points it does not settle.  A point is taken from the walk
-when the closest point it found is interior to its triangle and farther from
-the triangle's edges (within its plane) than twice the point's distance ``d``:
-then any nearer surface point would lie within ``2 d`` of that closest point
-yet off the triangle, which takes another sheet of the surface (or a fold)
-within ``2 d``.  The other points go to the k-d tree search.  On the 128
-smoothing sweeps of the 80k-cell kitten scan the walk takes all but 0.3% of
-the points, the result is exactly the tree's, and the sweeps take 11.5 s
-instead of 32.7 s.
+:data:`WALK_STEPS` steps) takes the points it does not settle.  A point is
+taken from the walk when the closest point it found is interior to its
+triangle and farther from the triangle's edges (within its plane) than twice
+the point's distance ``d``: then any nearer surface point would lie within
+``2 d`` of that closest point yet off the triangle, which takes another sheet
+of the surface (or a fold) within ``2 d``.  The other points go to the k-d
+tree search.  On the 128 smoothing sweeps of the 80k-cell kitten scan's map
+the walk takes all but 0.3% of the points and the positions are exactly the
+tree's; the sweeps take 7.3 s, against 32.7 s projecting by the tree alone.
 """
 
 from __future__ import annotations
