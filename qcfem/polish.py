@@ -60,37 +60,46 @@ def _edges(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate([a, b]), np.concatenate([b, a])
 
 
+class _VertexOperators:
+    """A mesh's sparse neighbour mean and vertex-cell incidence, built once.
+
+    Args:
+        cells: ``(m, k)`` cells.
+        n: Number of vertices.
+    """
+
+    def __init__(self, cells: np.ndarray, n: int) -> None:
+        rows, cols = _edges(cells)
+        count = np.bincount(rows, minlength=n)
+        self.cells = cells
+        self.mean = scipy.sparse.csr_matrix((1.0 / count[rows], (rows, cols)), shape=(n, n))
+        self.lonely = count == 0  # vertices of no cell
+        m = cells.shape[0]
+        corners = (cells.ravel(), np.repeat(np.arange(m), cells.shape[1]))
+        self.incidence = scipy.sparse.csr_matrix((np.ones(cells.size), corners), shape=(n, m))
+
+    def neighbour_mean(self, points: np.ndarray) -> np.ndarray:
+        """:func:`neighbour_mean` of ``points``."""
+        out = self.mean @ points
+        out[self.lonely] = points[self.lonely]
+        return out
+
+    def vertex_normals(self, points: np.ndarray) -> np.ndarray:
+        """:func:`vertex_normals` of ``points``."""
+        out = self.incidence @ cell_normals(points, self.cells)
+        norm = np.linalg.norm(out, axis=1, keepdims=True)
+        return np.divide(out, norm, out=np.zeros_like(out), where=norm > 0)
+
+
 def neighbour_mean(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
-    """Mean position of each vertex's edge neighbours (each edge counted per cell)."""
-    rows, cols = _edges(cells)
-    total = np.zeros_like(points)
-    for i in range(3):
-        total[:, i] = np.bincount(rows, weights=points[cols, i], minlength=points.shape[0])
-    count = np.bincount(rows, minlength=points.shape[0])[:, None]
-    return np.divide(total, count, out=points.copy(), where=count > 0)
+    """Mean position of each vertex's edge neighbours (each edge counted per cell;
+    a vertex of no cell stays where it is)."""
+    return _VertexOperators(cells, points.shape[0]).neighbour_mean(points)
 
 
 def vertex_normals(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals."""
-    n = cell_normals(points, cells)
-    out = np.zeros_like(points)
-    for i in range(3):
-        out[:, i] = np.bincount(cells.ravel(), weights=np.repeat(n[:, i], 3), minlength=len(out))
-    norm = np.linalg.norm(out, axis=1, keepdims=True)
-    return np.divide(out, norm, out=np.zeros_like(out), where=norm > 0)
-
-
-def _sweep_operators(
-    cells: np.ndarray, n: int
-) -> tuple[scipy.sparse.csr_matrix, np.ndarray, scipy.sparse.csr_matrix]:
-    """Sparse :func:`neighbour_mean` (without its vertices of no cell, which are
-    returned too) and vertex-cell incidence (for :func:`vertex_normals`)."""
-    rows, cols = _edges(cells)
-    count = np.bincount(rows, minlength=n)
-    mean = scipy.sparse.csr_matrix((1.0 / count[rows], (rows, cols)), shape=(n, n))
-    m = cells.shape[0]
-    corners = (np.ones(cells.size), (cells.ravel(), np.repeat(np.arange(m), cells.shape[1])))
-    return mean, count == 0, scipy.sparse.csr_matrix(corners, shape=(n, m))
+    return _VertexOperators(cells, points.shape[0]).vertex_normals(points)
 
 
 def tangential_smoothing(
@@ -119,15 +128,11 @@ def tangential_smoothing(
     reference = points if reference is None else reference
     tree = centroid_tree(reference, cells) if tree is None else tree
     feet = np.full(points.shape[0], -1, dtype=np.int64) if feet is None else feet
-    mean, lonely, incidence = _sweep_operators(cells, points.shape[0])
+    operators = _VertexOperators(cells, points.shape[0])
     x = points.copy()
     for _ in range(sweeps):
-        target = mean @ x
-        target[lonely] = x[lonely]
-        d = 0.5 * (target - x)
-        nrm = incidence @ cell_normals(x, cells)  # area-weighted vertex normals
-        norm = np.linalg.norm(nrm, axis=1, keepdims=True)
-        nrm = np.divide(nrm, norm, out=np.zeros_like(nrm), where=norm > 0)
+        d = 0.5 * (operators.neighbour_mean(x) - x)
+        nrm = operators.vertex_normals(x)
         d -= np.einsum("ij,ij->i", d, nrm)[:, None] * nrm
         x[movable] += d[movable]
         x[movable], _, feet[movable] = closest_points(
@@ -183,27 +188,28 @@ def best_smoothing(
     return best, taken
 
 
-class _Groups:
-    """Values grouped by a vertex key, contiguous: a vertex's cells, or its neighbours."""
+class _Stars:
+    """Vertex stars of a triangle mesh: the cells around each vertex, contiguous."""
 
-    def __init__(self, keys: np.ndarray, values: np.ndarray, n: int) -> None:
-        order = np.argsort(keys, kind="stable")
-        self.values = values[order]
-        self.degree = np.bincount(keys, minlength=n)
+    def __init__(self, cells: np.ndarray, n: int) -> None:
+        corners = cells.ravel()
+        order = np.argsort(corners, kind="stable")
+        self.cells = order // 3  # cell of each corner, grouped by vertex
+        self.degree = np.bincount(corners, minlength=n)
         self.start = np.concatenate([[0], np.cumsum(self.degree)[:-1]])
 
     def members(self, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The values of ``vertices`` and the segment starts, vertex by vertex."""
+        """The cells of the stars of ``vertices`` and the segment starts, star by star."""
         deg = self.degree[vertices]
         offsets = np.repeat(self.start[vertices] - np.cumsum(deg) + deg, deg)
         index = np.arange(deg.sum()) + offsets
-        return self.values[index], np.concatenate([[0], np.cumsum(deg)[:-1]])
+        return self.cells[index], np.concatenate([[0], np.cumsum(deg)[:-1]])
 
     def minimum(self, values: np.ndarray) -> np.ndarray:
-        """Per vertex, the smallest of ``values`` over its group (inf for none)."""
+        """Per vertex, the smallest of the per-cell ``values`` over its star (inf for none)."""
         out = np.full(self.degree.size, np.inf)
         has = self.degree > 0
-        out[has] = np.minimum.reduceat(values[self.values], self.start[has])
+        out[has] = np.minimum.reduceat(values[self.cells], self.start[has])
         return out
 
 
@@ -244,9 +250,9 @@ def polish_angles(
     n = source.shape[0]
     out = image.copy()
     normals = cell_normals(source, cells)
-    stars = _Groups(cells.ravel(), np.repeat(np.arange(cells.shape[0]), 3), n)
+    stars = _Stars(cells, n)
     rows, cols = _edges(cells)
-    neighbours = _Groups(rows, cols, n)
+    mean = _VertexOperators(cells, n).mean
     movable = movable & (stars.degree > 0)
     waiting = ~movable
     moved = np.zeros(n, dtype=bool)
@@ -267,8 +273,7 @@ def polish_angles(
         star, seg = stars.members(idx)
         base_bad = np.add.reduceat(cell_bad[star], seg)
         base_flip = np.add.reduceat(cell_flip[star], seg)
-        around, around_seg = neighbours.members(idx)  # each edge counted per cell
-        target = np.add.reduceat(out[around], around_seg) / neighbours.degree[idx, None]
+        target = mean[idx] @ out  # the neighbours' mean (idx are vertices of cells)
         best_low, best = low[idx], out[idx].copy()
         best_feet = feet[idx]
         improved = np.zeros(idx.size, dtype=bool)

@@ -250,13 +250,12 @@ def _figures(surface: SurfaceMesh, image: np.ndarray) -> dict:
     size = extent(src.points[used])
     out = {f"output_{k}": v for k, v in angle_statistics(image, src.cells).items()}
     out["folds"] = int(folds(src.points, image, src.cells).size)
+    near = np.flatnonzero(used)  # each vertex is near its own image
     out["deviation_output_to_input"] = float(
-        distance_to_surface(image[used], src.points, src.cells, near=np.flatnonzero(used)).max()
-        / size
+        distance_to_surface(image[used], src.points, src.cells, near=near).max() / size
     )
     out["deviation_input_to_output"] = float(
-        distance_to_surface(src.points[used], image, src.cells, near=np.flatnonzero(used)).max()
-        / size
+        distance_to_surface(src.points[used], image, src.cells, near=near).max() / size
     )
     return out
 
