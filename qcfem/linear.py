@@ -108,12 +108,13 @@ class ReusePolicy:
     """When the ``"reuse"`` strategy refactorises (module docstring).
 
     Attributes:
-        rtol: The Krylov method stops at ``|A x - b| <= rtol |b|``.  Relative
-            to ``|b|``, so independent of units (the assembled blocks are
-            dimensionless, :mod:`qcfem.problem`).  Measured on the 100k-cell
-            benchmark cylinder over 20 QC iterations: the map within 1.3e-12
-            and 1.6e-9 of the direct solve's with 1e-12 and 1e-9, with 4 and 2
-            CG iterations per steady solve (3 with the default).
+        rtol: The Krylov method stops at ``|A x - b| <= rtol |A x_ref - b|``
+            (``reference`` of :class:`LinearSystem`, module docstring; at
+            least ``100 eps |b|``), so independent of units and position.
+            Measured on the 100k-cell benchmark cylinder over 20 QC
+            iterations: the map within 1.3e-12 and 1.6e-9 of the direct
+            solve's with 1e-12 and 1e-9, with 4 and 2 CG iterations per
+            steady solve (3 with the default).
         refactor_after: A solve that needed more iterations than this makes
             the next solve refactorise.  One MUMPS factorisation costs about
             10-20 preconditioned iterations here (100k-1M cells).
