@@ -208,7 +208,9 @@ def closest_points(
         tree: :func:`centroid_tree` of the surface, when projecting repeatedly.
         start: ``(n,)`` a triangle near each point's closest point, e.g. from a
             previous call with ``return_triangles``, to walk from (module
-            docstring; a negative entry: none).
+            docstring; a negative entry: none).  It needs ``tree`` to be a
+            :class:`CentroidTree` (or none: one is built), which has the
+            triangles' adjacency; with a plain k-d tree it is not used.
         return_triangles: Also return the triangle of each closest point.
 
     Returns:
