@@ -29,6 +29,7 @@ import numpy as np
 
 import qcfem
 from qcfem import metrics
+from qcfem.linear import ReusePolicy
 from qcfem.mesh import create_surface_mesh
 from qcfem.polish import tangential_smoothing
 from qcfem.remesh import angle_statistics, remesh
@@ -74,6 +75,9 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=common.RESULTS / "remesh.json")
     p.add_argument("--max-iter", type=int, default=None, help="remesh's max_iter (its default)")
     p.add_argument(
+        "--rtol", type=float, default=None, help="remesh's Krylov tolerance (its default)"
+    )
+    p.add_argument(
         "--smoother-from",
         type=Path,
         default=None,
@@ -102,6 +106,8 @@ def main() -> None:
         row["input"] = figures(src.points, src.points, src.cells)
         t0 = time.perf_counter()
         options = {} if args.max_iter is None else {"max_iter": args.max_iter}
+        if args.rtol is not None:
+            options["reuse"] = ReusePolicy(rtol=args.rtol)
         result = remesh(surface, **options)
         q = result.report
         row["qcfem"] = {

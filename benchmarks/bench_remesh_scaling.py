@@ -64,7 +64,12 @@ def worker(args: argparse.Namespace) -> None:
     t0 = time.perf_counter()
     surface = qcfem.create_surface_mesh(points, cells, comm)
     mesh_seconds = time.perf_counter() - t0
-    result = remesh(surface, **({} if args.max_iter is None else {"max_iter": args.max_iter}))
+    options = {} if args.max_iter is None else {"max_iter": args.max_iter}
+    if args.rtol is not None:
+        from qcfem.linear import ReusePolicy
+
+        options["reuse"] = ReusePolicy(rtol=args.rtol)
+    result = remesh(surface, **options)
     r = result.report
     keys = (
         "cells",
@@ -84,6 +89,7 @@ def worker(args: argparse.Namespace) -> None:
         "deviation_output_to_input",
         "finish_sweeps",
         "processes",
+        "solver",
     )
     row = {"level": args.level, "mesh_seconds": mesh_seconds, **{k: r.get(k) for k in keys}}
     row["tried"] = [
@@ -110,6 +116,7 @@ def driver(args: argparse.Namespace) -> None:
             cmd = [mpiexec, "-n", str(nproc), sys.executable, __file__, "--level", str(level)]
             cmd += ["--out", str(part)]
             cmd += [] if args.max_iter is None else ["--max-iter", str(args.max_iter)]
+            cmd += [] if args.rtol is None else ["--rtol", str(args.rtol)]
             cmd += ["--smoother"] if args.smoother else []
             subprocess.run(cmd, env=dict(os.environ), check=True)
             row = json.loads(part.read_text())["row"]
@@ -142,6 +149,7 @@ def main() -> int:
     p.add_argument("--mpiexec", default=None)
     p.add_argument("--level", type=int, default=0, help="(worker) subdivisions")
     p.add_argument("--max-iter", type=int, default=None, help="default: remesh's own")
+    p.add_argument("--rtol", type=float, default=None, help="default: remesh's Krylov tolerance")
     p.add_argument("--smoother", action="store_true", help="also run the tangential smoother")
     p.add_argument("--out", default=None)
     args = p.parse_args()

@@ -32,7 +32,7 @@ from qcfem.errors import InputError, format_indices
 from qcfem.forms import qc as qcforms
 from qcfem.history import check_history_path, run_iteration
 from qcfem.iteration import IterationRecord
-from qcfem.linear import DEFAULT_SOLVER
+from qcfem.linear import DEFAULT_SOLVER, ReusePolicy
 from qcfem.mesh import SurfaceMesh, create_surface_mesh, load, run_on_root
 from qcfem.problem import DEFAULT_EPS, LSQCProblem
 from qcfem.report import map_report
@@ -120,6 +120,7 @@ def lsqc_map(
     eps: float = DEFAULT_EPS,
     petsc_options: dict | None = None,
     solver: str = DEFAULT_SOLVER,
+    reuse: ReusePolicy | None = None,
     comm: MPI.Comm = MPI.COMM_WORLD,
 ) -> MapResult:
     """The least-squares quasiconformal map for a Beltrami coefficient (Algorithm 1).
@@ -145,6 +146,9 @@ def lsqc_map(
             many iterations; ``"direct"`` refactorises on every solve
             (:mod:`qcfem.linear`).  A single solve (:func:`lsqc_map`) costs the
             same with both.
+        reuse: When ``"reuse"`` refactorises and how accurately its Krylov
+            method solves (:class:`qcfem.linear.ReusePolicy`; default
+            ``ReusePolicy()``, ``rtol = 1e-10``).
         comm: Communicator, when a new mesh is made.
 
     Returns:
@@ -162,6 +166,7 @@ def lsqc_map(
         eps=eps,
         petsc_options=petsc_options,
         solver=solver,
+        reuse=reuse,
     )
     comm = problem.surface.comm
     if comm.bcast(mu is not None if comm.rank == 0 else None, root=0):
@@ -209,6 +214,7 @@ def teichmuller_map(
     eps: float = DEFAULT_EPS,
     petsc_options: dict | None = None,
     solver: str = DEFAULT_SOLVER,
+    reuse: ReusePolicy | None = None,
     callback: Callable[[IterationRecord], None] | None = None,
     history_file: str | os.PathLike | None = None,
     comm: MPI.Comm = MPI.COMM_WORLD,
@@ -252,6 +258,7 @@ def teichmuller_map(
         eps=eps,
         petsc_options=petsc_options,
         solver=solver,
+        reuse=reuse,
     )
     start = None
     if problem.surface.comm.bcast(mu0 is not None if problem.surface.comm.rank == 0 else None):

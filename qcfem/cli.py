@@ -35,6 +35,28 @@ log = logging.getLogger("qcfem")
 #: qcfem.remesh.REMESH_MAX_ITER, without importing dolfinx for --help (a test checks it).
 _REMESH_MAX_ITER = 20
 
+#: The Krylov tolerances of the reuse solver: qcfem.linear.ReusePolicy().rtol for a map
+#: and qcfem.remesh.REMESH_REUSE.rtol for remeshing (repeated for --help; a test checks).
+_MAP_RTOL = 1e-10
+_REMESH_RTOL = 1e-6
+
+
+def _add_krylov_rtol(parser: argparse.ArgumentParser, default: float, what: str) -> None:
+    parser.add_argument(
+        "--krylov-rtol",
+        type=float,
+        default=default,
+        metavar="RTOL",
+        help="tolerance of the reuse solver's Krylov method, relative to the identity map's "
+        f"residual (default {default:g} for {what}); the residual check of every solve "
+        "stays in force",
+    )
+
+
+def _check_krylov_rtol(rtol: float) -> None:
+    if not (np.isfinite(rtol) and 0.0 < rtol < 1.0):
+        raise InputError(f"--krylov-rtol must be in (0, 1), got {rtol}")
+
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -146,6 +168,7 @@ def _parser() -> argparse.ArgumentParser:
         "(FGMRES with a constraint), refactorise when it needs more than 6 iterations; "
         "direct: refactorise on every solve",
     )
+    _add_krylov_rtol(m, _MAP_RTOL, "a map")
     m.add_argument("--quiet", action="store_true", help="no progress bar or messages")
 
     r = sub.add_parser(
@@ -191,6 +214,7 @@ def _parser() -> argparse.ArgumentParser:
         help="return the map's result without the finishing passes (tangential smoothing and "
         "accept-if-better moves of the worst vertices, qcfem.polish)",
     )
+    _add_krylov_rtol(r, _REMESH_RTOL, "remeshing, whose result is measured in degrees")
     r.add_argument("--report", help="write a JSON report")
     r.add_argument("--picture", help="PNG of input and output coloured by |mu|")
     r.add_argument(
@@ -284,6 +308,7 @@ def check_options(args: argparse.Namespace) -> None:
             )
     if args.max_iter is not None and args.max_iter < 1:
         raise InputError(f"--max-iter must be at least 1, got {args.max_iter}")
+    _check_krylov_rtol(args.krylov_rtol)
     if args.history_file:
         from qcfem.history import check_history_path
 
@@ -505,6 +530,7 @@ def _surface(args: argparse.Namespace, data, comm: MPI.Comm):
 
 def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
     from qcfem import api
+    from qcfem.linear import ReusePolicy
     from qcfem.mesh import run_on_root
     from qcfem.structure import (
         AngleStructure,
@@ -538,6 +564,7 @@ def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
         eps=args.eps,
         petsc_options=_petsc_options(args.petsc_option),
         solver=args.solver,
+        reuse=ReusePolicy(rtol=args.krylov_rtol),
     )
     if method == "lsqc":
         result = api.lsqc_map(surface, mu=inputs.get("mu") if comm.rank == 0 else None, **common)
@@ -636,6 +663,7 @@ def _pictures(args: argparse.Namespace, data, result, source_mu: np.ndarray | No
 
 def _cmd_remesh(args: argparse.Namespace, comm: MPI.Comm) -> None:
     from qcfem.io import read_surface
+    from qcfem.linear import ReusePolicy
     from qcfem.mesh import run_on_root
     from qcfem.remesh import remesh
     from qcfem.structure import AngleStructure
@@ -644,6 +672,7 @@ def _cmd_remesh(args: argparse.Namespace, comm: MPI.Comm) -> None:
         raise InputError(f"--max-iter must be at least 1, got {args.max_iter}")
     if not (args.tol >= 0 and np.isfinite(args.tol)):
         raise InputError(f"--tol must be a finite number >= 0, got {args.tol}")
+    _check_krylov_rtol(args.krylov_rtol)
     run_on_root(comm, _check_outputs, args)
 
     def read() -> dict:
@@ -668,6 +697,7 @@ def _cmd_remesh(args: argparse.Namespace, comm: MPI.Comm) -> None:
             project=not args.no_project,
             finish=not args.no_finish,
             slide_boundary=args.slide_boundary,
+            reuse=ReusePolicy(rtol=args.krylov_rtol),
             callback=progress,
         )
     finally:

@@ -23,7 +23,8 @@ Solver strategies (``solver=``):
   solution.  The policy (:class:`ReusePolicy`): a solve converges when
   ``|A x - b| <= rtol |A x_ref - b|``, the unpreconditioned residual (so that
   the tolerance means the same for both Krylov methods) against that of a
-  reference state ``x_ref`` (``reference``; for
+  reference state ``x_ref`` (and at most a tenth of the residual check's
+  ``residual_tolerance |b|``) (``reference``; for
   :class:`qcfem.problem.LSQCProblem` the identity map, whose residual is
   invariant under translations and scales with the units, unlike ``|b|``: a
   copy of the mesh moved far from the origin gets the same solves); a solve
@@ -563,10 +564,12 @@ class LinearSystem:
     def _tolerance(self) -> float:
         """The Krylov method's absolute tolerance: ``rtol |A x_ref - b|`` (collective).
 
-        Without a reference ``rtol |b|``.  At least ``100 eps |b|``: a residual
-        ``b - A x`` is not computed more accurately than that (e.g. when ``x_ref``
-        solves the system, as the identity does for ``mu = 0`` and unchanged
-        prescribed positions).
+        Without a reference ``rtol |b|``.  At most a tenth of what the residual
+        check allows (``residual_tolerance |b|``), so that a converged solve is
+        never rejected by it; at least ``100 eps |b|``: a residual ``b - A x`` is
+        not computed more accurately than that (e.g. when ``x_ref`` solves the
+        system, as the identity does for ``mu = 0`` and unchanged prescribed
+        positions).
         """
         bnorm = self.b.norm()
         norm = bnorm
@@ -574,7 +577,8 @@ class LinearSystem:
             self.A.mult(self._xref, self.r)
             self.r.axpy(-1.0, self.b)
             norm = self.r.norm()
-        return max(self.policy.rtol * norm, _ROUND_OFF * bnorm)
+        target = min(self.policy.rtol * norm, 0.1 * self.residual_tolerance * bnorm)
+        return max(target, _ROUND_OFF * bnorm)
 
     def relative_residual(self) -> float:
         """``|A x - b| / |b|`` of the current ``x`` (``|A x|`` when ``b = 0``; collective)."""

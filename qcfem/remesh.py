@@ -47,6 +47,7 @@ from scipy.spatial import cKDTree
 from qcfem.api import Surface, as_surface, beltrami_coefficient, teichmuller_map
 from qcfem.errors import InputError
 from qcfem.iteration import MU_BOUND, IterationRecord
+from qcfem.linear import ReusePolicy
 from qcfem.mesh import SurfaceMesh
 from qcfem.metrics import (
     angle_statistics,
@@ -78,6 +79,14 @@ from qcfem.structure import (
 #: share better on 9 and worse on 2; 200 iterations had taken 7x as long as 50
 #: for figures within a few percent either way.
 REMESH_MAX_ITER = 20
+
+#: The linear solves of a remeshing run (:class:`qcfem.linear.ReusePolicy`):
+#: Krylov tolerance ``1e-6`` relative to the identity map's residual instead of
+#: the ``1e-10`` of a map.  The result is a mesh, projected onto the input and
+#: measured in degrees, not a map compared to round-off; with the reused factor
+#: the looser tolerance needs about half the Krylov iterations and a third of
+#: the factorisations (measurements in ``benchmarks/README.md``).
+REMESH_REUSE = ReusePolicy(rtol=1e-6)
 
 #: Weights of the ideal structure tried by ``structure="auto"``, in order.
 AUTO_WEIGHTS = (1.0, 0.5, 0.25, 0.0)
@@ -285,6 +294,7 @@ def remesh(
     finish: bool = True,
     slide_boundary: bool = False,
     petsc_options: dict | None = None,
+    reuse: ReusePolicy | None = REMESH_REUSE,
     callback: Callable[[IterationRecord], None] | None = None,
     comm: MPI.Comm = MPI.COMM_WORLD,
 ) -> RemeshResult:
@@ -316,6 +326,8 @@ def remesh(
             vertices of a smooth loop stay fixed; under the normal
             constraint).
         petsc_options: Solver options.
+        reuse: The linear solves' reuse policy (default :data:`REMESH_REUSE`:
+            Krylov tolerance ``1e-6``; ``None`` is that of a map, ``1e-10``).
         callback: Called with each iteration's record.
         comm: Communicator for a new mesh.
 
@@ -327,7 +339,8 @@ def remesh(
         largest distance of a vertex of one to the other surface over the
         input's size, :func:`qcfem.metrics.extent`), ``structure`` (the one
         used), ``weight`` (its blend weight), ``tried`` (every weight tried
-        with its figures), ``iterations``, ``stop_reason``,
+        with its figures), ``iterations``, ``stop_reason``, ``solver`` (what
+        the accepted run's linear solves did, as in a map's report),
         ``best_iteration``, ``vertices_put_back`` (by :func:`repair_folds`),
         ``input_mu_abs_*`` (the input's own ``|mu|`` against the structure),
         ``finish_sweeps`` and ``finish_vertices_polished`` (what ``finish``
@@ -422,10 +435,12 @@ def remesh(
             max_iter=max_iter,
             tol=tol,
             petsc_options=petsc_options,
+            reuse=reuse,
             callback=callback,
         )
         clock["map"] += time.perf_counter() - t_map
-        run = {k: result.report[k] for k in ("iterations", "stop_reason", "best_iteration")}
+        keys = ("iterations", "stop_reason", "best_iteration", "solver")
+        run = {k: result.report[k] for k in keys}
         image, reverted = result.points, 0
         if comm.rank == 0:
             if curves is not None:
@@ -464,7 +479,7 @@ def remesh(
                 image, info = finished(src.points.copy())
             figures = comm.bcast(_figures(s, image) if comm.rank == 0 else None, root=0)
             run = {"start": "input", "iterations": 0, "stop_reason": "native", "best_iteration": 0}
-            run["vertices_put_back"] = 0
+            run["vertices_put_back"], run["solver"] = 0, None  # no map, no solve
             run.update(comm.bcast(info, root=0))
             history = []
             tried.append({"weight": weight, **run, **figures})
@@ -482,6 +497,7 @@ def remesh(
         pick = max(good or candidates, key=lambda c: (-c[0]["folds"], c[0]["output_min_angle_deg"]))
         figures, history, image = pick
         keys = ("start", "iterations", "stop_reason", "best_iteration", "vertices_put_back")
+        keys += ("solver",)
         keys += tuple(k for k in figures if k.startswith(("map_", "finish_")))
         run = {k: figures[k] for k in keys}
         if good or len(weights) == 1:

@@ -230,3 +230,16 @@ def test_remesh_iteration_limit_is_the_same_in_the_cli():
     assert (
         cli._parser().parse_args(["remesh", "in.off", "-o", "out.off"]).max_iter == REMESH_MAX_ITER
     )
+
+
+def test_krylov_tolerances_are_the_same_in_the_cli():
+    """--krylov-rtol defaults to the Python defaults of a map and of remeshing."""
+    from qcfem import cli
+    from qcfem.linear import ReusePolicy
+    from qcfem.remesh import REMESH_REUSE
+
+    parser = cli._parser()
+    assert parser.parse_args(["map", "in.off", "-o", "out.vtu"]).krylov_rtol == ReusePolicy().rtol
+    remesh_args = parser.parse_args(["remesh", "in.off", "-o", "out.off"])
+    assert remesh_args.krylov_rtol == REMESH_REUSE.rtol
+    assert REMESH_REUSE.rtol > ReusePolicy().rtol

@@ -160,6 +160,35 @@ def test_many_iterations_refactorise_the_next_solve():
     direct.destroy()
 
 
+@pytest.mark.parametrize("constraint", CONSTRAINTS)
+def test_loose_tolerance_stays_within_the_residual_check(constraint):
+    """A Krylov tolerance far above the residual check (rtol 0.5 of the identity's
+    residual) is capped at a tenth of it: every solve with a reused factor converges
+    below 1e-7 |b| without a retry, and the map is within that of the direct one."""
+    points, cells, target = examples.cylinder(32, 10)
+    mu = smooth_mu(points, cells, 0.2)
+    maps, systems = [], []
+    for solver, policy in (("reuse", ReusePolicy(rtol=0.5)), ("direct", None)):
+        problem = LSQCProblem(
+            qcfem.create_surface_mesh(points, cells),
+            target=target,
+            constraint=constraint,
+            solver=solver,
+            reuse=policy,
+        )
+        solve_for(problem, mu)
+        maps.append(solve_for(problem, 1.3 * mu))
+        systems.append(problem)
+    reuse = systems[0]
+    stats = reuse.timings.solver
+    assert (stats.factorisations, stats.retries) == (1, 0)
+    assert reuse.system.ksp.getIterationNumber() >= 1  # not solved by the warm start alone
+    assert 1e-12 < reuse.system.relative_residual() <= 1e-7
+    assert relative(maps[0], maps[1]) < 1e-5
+    for problem in systems:
+        problem.destroy()
+
+
 def operator_difference(system) -> float:
     """``|A x - P x| / |P x|`` for a random ``x``: the Krylov operator against the
     factorised matrix."""
