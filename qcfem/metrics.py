@@ -78,18 +78,22 @@ def distance_to_surface(
     k: int = 24,
     *,
     near: np.ndarray | None = None,
+    within: float | None = None,
 ) -> np.ndarray:
     """Distance from each point to a triangulated surface (:mod:`qcfem.projection`).
 
     ``near``: ``(len(points),)`` a vertex of the surface near each point (e.g.
     the same vertex of a remeshed image: each projection starts from a
-    triangle of it); the distances are the same, found faster.
+    triangle of it); the distances are the same, found faster.  ``within``
+    (with ``near``): distances of at most ``within`` may be upper bounds
+    (:func:`qcfem.projection.closest_points`); which points are farther is
+    exact, and so are their distances.
     """
     triangles = _triangles(surf_cells)
     start = None
     if near is not None:
         start = vertex_triangles(triangles, surf_points.shape[0])[near]
-    return closest_points(points, surf_points, triangles, k=k, start=start)[1]
+    return closest_points(points, surf_points, triangles, k=k, start=start, within=within)[1]
 
 
 def extent(points: np.ndarray) -> float:

@@ -182,7 +182,8 @@ def best_smoothing(
             continue
         if folds(source, x, cells).size:
             continue
-        if distance_to_surface(source, x, cells, near=np.arange(source.shape[0])).max() > limit:
+        near = np.arange(source.shape[0])
+        if distance_to_surface(source, x, cells, near=near, within=limit).max() > limit:
             continue
         best, best_key, taken = x.copy(), (low, -share), count
     return best, taken

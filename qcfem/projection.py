@@ -197,6 +197,7 @@ def closest_points(
     *,
     start: np.ndarray | None = None,
     return_triangles: bool = False,
+    within: float | None = None,
 ) -> tuple[np.ndarray, ...]:
     """Closest points on a triangle surface and their distances.
 
@@ -212,6 +213,11 @@ def closest_points(
             :class:`CentroidTree` (or none: one is built), which has the
             triangles' adjacency; with a plain k-d tree it is not used.
         return_triangles: Also return the triangle of each closest point.
+        within: With ``start``: a point for which the walk finds a surface
+            point at most this far is settled by it, closest or not.  Its
+            distance is then an upper bound (at most ``within``) and its point
+            a surface point that near; the others are exact.  For tests of
+            distances against a limit, which need no more.
 
     Returns:
         ``(n, 3)`` closest points, ``(n,)`` distances and, with
@@ -223,7 +229,9 @@ def closest_points(
     feet = np.empty(points.shape[0], dtype=np.int64)
     search = np.arange(points.shape[0])
     if start is not None and isinstance(tree, CentroidTree):
-        walked = _walk(points, np.asarray(start, dtype=np.int64), surf_points, triangles, tree)
+        start = np.asarray(start, dtype=np.int64)
+        bound = -np.inf if within is None else float(within)
+        walked = _walk(points, start, surf_points, triangles, tree, bound)
         done, q, d, t = walked
         closest[done], dist[done], feet[done] = q, d, t
         left = np.ones(points.shape[0], dtype=bool)
@@ -241,8 +249,10 @@ def _walk(
     surf_points: np.ndarray,
     triangles: np.ndarray,
     tree: CentroidTree,
+    within: float = -np.inf,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The points that a walk from ``start`` settles (module docstring).
+    """The points that a walk from ``start`` settles (module docstring), or that it
+    finds a surface point for at most ``within`` away (:func:`closest_points`).
 
     Returns:
         The indices of the settled points, their closest points, distances and
@@ -256,7 +266,7 @@ def _walk(
         p = points[todo]
         q, margin = _measure(p, current[todo], surf_points, triangles, tree)
         d = np.linalg.norm(q - p, axis=1)
-        good = margin > 2.0 * d
+        good = (margin > 2.0 * d) | (d <= within)
         settled.append((todo[good], q[good], d[good], current[todo[good]]))
         todo = todo[~good]
     for _ in range(WALK_STEPS):
@@ -271,7 +281,7 @@ def _walk(
         chosen = candidates[rows, best]
         flat = 4 * rows + best
         nearest = d[rows, best]
-        good = margin[flat] > 2.0 * nearest
+        good = (margin[flat] > 2.0 * nearest) | (nearest <= within)
         settled.append((todo[good], q[flat[good]], nearest[good], chosen[good]))
         on = ~good & (chosen != current[todo])  # walk on; stuck ones go to the tree
         current[todo[on]] = chosen[on]

@@ -207,7 +207,7 @@ def restore_fidelity(
     back = np.zeros(source.shape[0], dtype=bool)
     near = np.arange(source.shape[0])
     while True:
-        far = distance_to_surface(source, out, cells, near=near) > limit
+        far = distance_to_surface(source, out, cells, near=near, within=limit) > limit
         if not far.any():
             return out, int(back.sum())
         new = far & movable & ~back
