@@ -24,10 +24,14 @@ _triangles = triangulate
 
 def cell_normals(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Unnormalised normals ``(p1 - p0) x (p2 - p0)`` (quads: of the diagonals)."""
-    p = points[cells]
-    if cells.shape[1] == 3:
-        return np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-    return np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 1])
+    return corner_normals(points[cells])
+
+
+def corner_normals(p: np.ndarray) -> np.ndarray:
+    """:func:`cell_normals` of cells given by their corner positions ``(m, k, 3)``."""
+    if p.shape[1] == 3:
+        return np.stack(_cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=-1)
+    return np.stack(_cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 1]), axis=-1)
 
 
 def folds(source: np.ndarray, image: np.ndarray, cells: np.ndarray) -> np.ndarray:
@@ -42,12 +46,23 @@ def folds(source: np.ndarray, image: np.ndarray, cells: np.ndarray) -> np.ndarra
 
 def interior_angles(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Interior angles ``(m, k)`` in radians."""
-    p = points[cells]
+    return corner_angles(points[cells])
+
+
+def corner_angles(p: np.ndarray) -> np.ndarray:
+    """:func:`interior_angles` of cells given by their corner positions ``(m, k, 3)``."""
     a = np.roll(p, -1, axis=1) - p
     b = np.roll(p, 1, axis=1) - p
-    cross = np.linalg.norm(np.cross(a, b), axis=2)
-    dot = np.einsum("ijk,ijk->ij", a, b)
-    return np.arctan2(cross, dot)
+    cross = np.sqrt(sum(c * c for c in _cross(a, b)))
+    return np.arctan2(cross, np.einsum("ijk,ijk->ij", a, b))
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The components of ``np.cross(a, b)`` (the same arithmetic, 3x faster on the
+    small last axis of corner arrays)."""
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
 
 
 #: Angles below this (degrees) count as bad in the remeshing figures.

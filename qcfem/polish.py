@@ -35,9 +35,10 @@ from qcfem.metrics import (
     BAD_ANGLE_DEG,
     angle_statistics,
     cell_normals,
+    corner_angles,
+    corner_normals,
     distance_to_surface,
     folds,
-    interior_angles,
 )
 from qcfem.projection import centroid_tree, closest_points
 
@@ -218,9 +219,24 @@ def _cell_figures(
     points: np.ndarray, cells: np.ndarray, normals: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per cell: smallest angle (degrees), angles below 30 degrees, folded."""
-    angles = np.degrees(interior_angles(points, cells))
-    folded = (cell_normals(points, cells) * normals).sum(axis=1) <= 0.0
+    return _corner_figures(points[cells], normals)
+
+
+def _corner_figures(
+    corners: np.ndarray, normals: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_cell_figures` of cells given by their corner positions ``(m, 3, 3)``."""
+    angles = np.degrees(corner_angles(corners))
+    folded = (corner_normals(corners) * normals).sum(axis=1) <= 0.0
     return angles.min(axis=1), (angles < BAD_ANGLE_DEG).sum(axis=1), folded.astype(np.int64)
+
+
+def _unique_edges(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every edge of the cells once, as ``(u, v)`` with ``u < v``."""
+    rows, cols = _edges(cells)
+    keep = rows < cols
+    pairs = np.unique(np.stack([rows[keep], cols[keep]], axis=1), axis=0)
+    return pairs[:, 0], pairs[:, 1]
 
 
 def polish_angles(
@@ -252,40 +268,58 @@ def polish_angles(
     out = image.copy()
     normals = cell_normals(source, cells)
     stars = _Stars(cells, n)
-    rows, cols = _edges(cells)
+    u, v = _unique_edges(cells)
     mean = _VertexOperators(cells, n).mean
     movable = movable & (stars.degree > 0)
     waiting = ~movable
     moved = np.zeros(n, dtype=bool)
+    steps = np.asarray(STEPS)[:, None, None]
     _, _, feet = closest_points(out, source, cells, tree=tree, return_triangles=True)
     cell_low, cell_bad, cell_flip = _cell_figures(out, cells, normals)
+    low = stars.minimum(cell_low)  # per vertex, kept up to date
     for _ in range(max_rounds):
         candidate = ~waiting
         if not candidate.any():
             break
-        low = stars.minimum(cell_low)
-        # the local minima of (smallest star angle, index) among the candidates move
-        both = candidate[rows] & candidate[cols]
-        r, c = rows[both], cols[both]
-        beaten = (low[c] < low[r]) | ((low[c] == low[r]) & (c < r))
+        # the local minima of (smallest star angle, index) among the candidates move:
+        # of two neighbouring candidates u < v, v is beaten unless u's star is worse
+        both = candidate[u] & candidate[v]
+        eu, ev = u[both], v[both]
+        u_beaten = low[ev] < low[eu]
         active = candidate.copy()
-        active[r[beaten]] = False
+        active[eu[u_beaten]] = False
+        active[ev[~u_beaten]] = False
         idx = np.flatnonzero(active)
         star, seg = stars.members(idx)
         base_bad = np.add.reduceat(cell_bad[star], seg)
         base_flip = np.add.reduceat(cell_flip[star], seg)
+        here = out[idx]
         target = mean[idx] @ out  # the neighbours' mean (idx are vertices of cells)
-        best_low, best = low[idx], out[idx].copy()
+        # every step's proposal at once, each projected from the vertex's triangle
+        proposals = (here + steps * (target - here)).reshape(-1, 3)
+        projected, _, landed = closest_points(
+            proposals,
+            source,
+            cells,
+            tree=tree,
+            start=np.tile(feet[idx], len(STEPS)),
+            return_triangles=True,
+        )
+        projected = projected.reshape(len(STEPS), idx.size, 3)
+        landed = landed.reshape(len(STEPS), idx.size)
+        # each star's cells with its centre vertex at each proposal (stars share no cell)
+        owner = np.repeat(np.arange(idx.size), np.diff(np.append(seg, star.size)))
+        corners = out[cells[star]]
+        centre = cells[star] == idx[owner][:, None]
+        centre = centre[..., None]
+        figures = [
+            _corner_figures(np.where(centre, q[owner][:, None, :], corners), normals[star])
+            for q in projected
+        ]
+        best_low, best = low[idx], here.copy()
         best_feet = feet[idx]
         improved = np.zeros(idx.size, dtype=bool)
-        trial = out.copy()
-        start = feet[idx]
-        for step in STEPS:
-            proposal = out[idx] + step * (target - out[idx])
-            trial[idx], _, start = closest_points(
-                proposal, source, cells, tree=tree, start=start, return_triangles=True
-            )
-            new_low, new_bad, new_flip = _cell_figures(trial, cells[star], normals[star])
+        for (new_low, new_bad, new_flip), q, t in zip(figures, projected, landed, strict=True):
             low_s = np.minimum.reduceat(new_low, seg)
             gain = (
                 (low_s > best_low + MIN_GAIN)
@@ -293,8 +327,8 @@ def polish_angles(
                 & (np.add.reduceat(new_flip, seg) <= base_flip)
             )
             best_low = np.where(gain, low_s, best_low)
-            best[gain] = trial[idx[gain]]
-            best_feet[gain] = start[gain]
+            best[gain] = q[gain]
+            best_feet[gain] = t[gain]
             improved |= gain
         waiting[idx[~improved]] = True
         go = idx[improved]
@@ -303,14 +337,18 @@ def polish_angles(
         out[go] = best[improved]
         feet[go] = best_feet[improved]
         moved[go] = True
-        # the cells around a moved vertex have new figures
+        # the cells around a moved vertex have new figures, and their vertices new stars
         touched = np.unique(stars.members(go)[0])
         figures = _cell_figures(out, cells[touched], normals[touched])
         cell_low[touched], cell_bad[touched], cell_flip[touched] = figures
+        renew = np.unique(cells[touched])
+        members, offsets = stars.members(renew)
+        low[renew] = np.minimum.reduceat(cell_low[members], offsets)
         # the neighbours of a moved vertex have a new star: they may try again
         went = np.zeros(n, dtype=bool)
         went[go] = True
         wake = np.zeros(n, dtype=bool)
-        wake[cols[went[rows]]] = True
+        wake[v[went[u]]] = True
+        wake[u[went[v]]] = True
         waiting &= ~(wake & movable)
     return out, int(moved.sum())

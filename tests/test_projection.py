@@ -131,3 +131,24 @@ def test_distances_from_near_vertices_equal_the_tree_search(kitten):
     moved = points + 3e-3 * np.ptp(points) * rng.normal(size=points.shape)
     d = distance_to_surface(moved, points, triangles, near=np.arange(len(points)))
     assert np.array_equal(d, distance_to_surface(moved, points, triangles))
+
+
+def test_distances_within_a_bound_are_exact_beyond_it(kitten):
+    """``within``: a distance at most the bound may be an upper bound of the exact one
+    (a surface point that near); every distance beyond it is exact, so the points
+    farther than the bound are exactly those of the exact search."""
+    from qcfem.metrics import distance_to_surface
+
+    points, triangles = kitten
+    rng = np.random.default_rng(8)
+    moved = points + 3e-3 * np.ptp(points) * rng.normal(size=points.shape)
+    near = np.arange(len(points))
+    exact = distance_to_surface(moved, points, triangles, near=near)
+    bound = float(np.median(exact))
+    got = distance_to_surface(moved, points, triangles, near=near, within=bound)
+    far = exact > bound
+    assert 0.3 < far.mean() < 0.7
+    assert np.array_equal(got > bound, far)
+    assert np.array_equal(got[far], exact[far])
+    assert np.all(got[~far] >= exact[~far]) and np.all(got[~far] <= bound)
+    assert np.any(got[~far] > exact[~far])  # some are bounds, not distances: less work
