@@ -24,7 +24,7 @@ _triangles = triangulate
 
 def cell_normals(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Unnormalised normals ``(p1 - p0) x (p2 - p0)`` (quads: of the diagonals)."""
-    return corner_normals(points[cells])
+    return corner_normals(np.take(points, cells, axis=0))  # 2-3x faster than points[cells]
 
 
 def corner_normals(p: np.ndarray) -> np.ndarray:
@@ -46,7 +46,7 @@ def folds(source: np.ndarray, image: np.ndarray, cells: np.ndarray) -> np.ndarra
 
 def interior_angles(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Interior angles ``(m, k)`` in radians."""
-    return corner_angles(points[cells])
+    return corner_angles(np.take(points, cells, axis=0))
 
 
 def corner_angles(p: np.ndarray) -> np.ndarray:

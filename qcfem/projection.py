@@ -80,8 +80,8 @@ def _closest_on_triangles(
     va = d3 * d6 - d5 * d4
     vb = d5 * d2 - d1 * d6
     vc = d1 * d4 - d3 * d2
-    # Voronoi regions in Ericson's order (the first that holds); each is computed
-    # on its rows only
+    # Voronoi regions in Ericson's order (the first that holds); the corner and edge
+    # regions are computed on their rows only
     regions = [
         (d1 <= 0) & (d2 <= 0),
         (d3 >= 0) & (d4 <= d3),
@@ -90,37 +90,41 @@ def _closest_on_triangles(
         (vb <= 0) & (d2 >= 0) & (d6 <= 0),
         (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0),
     ]
-    done = np.zeros(p.shape[0], dtype=bool)
-    out = np.empty_like(p)
     with np.errstate(divide="ignore", invalid="ignore"):
+        # the interior (most rows) on every row, then the other regions over it; the
+        # margin: barycentric coordinate times the height over the opposite edge
+        denom = va + vb + vc
+        v, w = vb / denom, vc / denom
+        out = a + ab * v[:, None] + ac * w[:, None]
+        twice_area = np.sqrt(np.maximum(gram[:, 0] * gram[:, 1] - gram[:, 2] ** 2, 0.0))
+        edges = np.sqrt(
+            np.stack([gram[:, 0] + gram[:, 1] - 2 * gram[:, 2], gram[:, 1], gram[:, 0]], axis=1)
+        )
+        bary = np.stack([1.0 - v - w, v, w], axis=1)
+        margin = (bary * twice_area[:, None] / edges).min(axis=1)
+        done = np.zeros(p.shape[0], dtype=bool)
         for region, mask in enumerate(regions):
             rows = np.flatnonzero(mask & ~done)
+            if rows.size == 0:
+                continue
             done[rows] = True
+            a_r = np.take(a, rows, axis=0)
             if region == 0:
-                out[rows] = a[rows]
+                out[rows] = a_r
             elif region < 3:
-                out[rows] = a[rows] + (ab, ac)[region - 1][rows]
+                out[rows] = a_r + np.take((ab, ac)[region - 1], rows, axis=0)
             elif region == 3:
                 t = d1[rows] / (d1[rows] - d3[rows])
-                out[rows] = a[rows] + ab[rows] * t[:, None]
+                out[rows] = a_r + np.take(ab, rows, axis=0) * t[:, None]
             elif region == 4:
                 t = d2[rows] / (d2[rows] - d6[rows])
-                out[rows] = a[rows] + ac[rows] * t[:, None]
+                out[rows] = a_r + np.take(ac, rows, axis=0) * t[:, None]
             else:
                 e, f = d4[rows] - d3[rows], d5[rows] - d6[rows]
-                b = a[rows] + ab[rows]
-                out[rows] = b + (ac[rows] - ab[rows]) * (e / (e + f))[:, None]
-        rows = np.flatnonzero(~done)
-        denom = va[rows] + vb[rows] + vc[rows]
-        v, w = vb[rows] / denom, vc[rows] / denom
-        out[rows] = a[rows] + ab[rows] * v[:, None] + ac[rows] * w[:, None]
-        # barycentric coordinate times the height over the opposite edge
-        g = gram[rows]
-        twice_area = np.sqrt(np.maximum(g[:, 0] * g[:, 1] - g[:, 2] ** 2, 0.0))
-        edges = np.sqrt(np.stack([g[:, 0] + g[:, 1] - 2 * g[:, 2], g[:, 1], g[:, 0]], axis=1))
-        bary = np.stack([1.0 - v - w, v, w], axis=1)
-        margin = np.zeros(p.shape[0])
-        margin[rows] = (bary * twice_area[:, None] / edges).min(axis=1)
+                ab_r = np.take(ab, rows, axis=0)
+                b = a_r + ab_r
+                out[rows] = b + (np.take(ac, rows, axis=0) - ab_r) * (e / (e + f))[:, None]
+        margin[done] = 0.0
     return out, margin
 
 
@@ -238,7 +242,7 @@ def closest_points(
         left[done] = False
         search = np.flatnonzero(left)
     if search.size:
-        q, d, t = _tree_search(points[search], surf_points, triangles, k, tree)
+        q, d, t = _tree_search(np.take(points, search, axis=0), surf_points, triangles, k, tree)
         closest[search], dist[search], feet[search] = q, d, t
     return (closest, dist, feet) if return_triangles else (closest, dist)
 
@@ -263,17 +267,18 @@ def _walk(
     todo = np.flatnonzero(start >= 0)
     settled: list[tuple[np.ndarray, ...]] = []
     if WALK_STEPS > 0 and todo.size:  # the start triangle alone settles most points
-        p = points[todo]
+        p = np.take(points, todo, axis=0)
         q, margin = _measure(p, current[todo], surf_points, triangles, tree)
         d = np.linalg.norm(q - p, axis=1)
         good = (margin > 2.0 * d) | (d <= within)
-        settled.append((todo[good], q[good], d[good], current[todo[good]]))
+        settled.append((todo[good], np.compress(good, q, axis=0), d[good], current[todo[good]]))
         todo = todo[~good]
     for _ in range(WALK_STEPS):
         if todo.size == 0:
             break
-        candidates = np.concatenate([current[todo, None], adjacency[current[todo]]], axis=1)
-        p = np.repeat(points[todo], 4, axis=0)
+        here = current[todo]
+        candidates = np.concatenate([here[:, None], np.take(adjacency, here, axis=0)], axis=1)
+        p = np.repeat(np.take(points, todo, axis=0), 4, axis=0)
         q, margin = _measure(p, candidates.ravel(), surf_points, triangles, tree)
         d = np.linalg.norm(q - p, axis=1).reshape(-1, 4)
         best = d.argmin(axis=1)
@@ -337,7 +342,7 @@ def _measure(
     margins (:func:`_closest_on_triangles`; from the :class:`CentroidTree`'s
     geometry if it has it)."""
     if isinstance(tree, CentroidTree):
-        g = tree.geometry[index]
+        g = np.take(tree.geometry, index, axis=0)  # 2-3x faster than g[index] here
         return _closest_on_triangles(points, g[:, 0:3], g[:, 3:6], g[:, 6:9], g[:, 9:12])
     a, b, c = (surf_points[triangles[index, i]] for i in range(3))
     ab, ac = b - a, c - a
