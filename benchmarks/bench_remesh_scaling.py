@@ -69,6 +69,10 @@ def worker(args: argparse.Namespace) -> None:
         from qcfem.linear import ReusePolicy
 
         options["reuse"] = ReusePolicy(rtol=args.rtol)
+    if args.out_of_core:
+        from qcfem.linear import DEFAULT_PETSC_OPTIONS, OUT_OF_CORE_OPTIONS
+
+        options["petsc_options"] = {**DEFAULT_PETSC_OPTIONS, **OUT_OF_CORE_OPTIONS}
     result = remesh(surface, **options)
     r = result.report
     keys = (
@@ -117,6 +121,7 @@ def driver(args: argparse.Namespace) -> None:
             cmd += ["--out", str(part)]
             cmd += [] if args.max_iter is None else ["--max-iter", str(args.max_iter)]
             cmd += [] if args.rtol is None else ["--rtol", str(args.rtol)]
+            cmd += ["--out-of-core"] if args.out_of_core else []
             cmd += ["--smoother"] if args.smoother else []
             subprocess.run(cmd, env=dict(os.environ), check=True)
             row = json.loads(part.read_text())["row"]
@@ -150,6 +155,7 @@ def main() -> int:
     p.add_argument("--level", type=int, default=0, help="(worker) subdivisions")
     p.add_argument("--max-iter", type=int, default=None, help="default: remesh's own")
     p.add_argument("--rtol", type=float, default=None, help="default: remesh's Krylov tolerance")
+    p.add_argument("--out-of-core", action="store_true", help="MUMPS factor on disk")
     p.add_argument("--smoother", action="store_true", help="also run the tangential smoother")
     p.add_argument("--out", default=None)
     args = p.parse_args()

@@ -53,6 +53,15 @@ def _add_krylov_rtol(parser: argparse.ArgumentParser, default: float, what: str)
     )
 
 
+def _add_solver_memory_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--out-of-core",
+        action="store_true",
+        help="keep the MUMPS factor on disk (in $MUMPS_OOC_TMPDIR, else /tmp) instead of in "
+        "memory: a third less peak memory for large meshes, the map about 15%% slower",
+    )
+
+
 def _check_krylov_rtol(rtol: float) -> None:
     if not (np.isfinite(rtol) and 0.0 < rtol < 1.0):
         raise InputError(f"--krylov-rtol must be in (0, 1), got {rtol}")
@@ -169,6 +178,7 @@ def _parser() -> argparse.ArgumentParser:
         "direct: refactorise on every solve",
     )
     _add_krylov_rtol(m, _MAP_RTOL, "a map")
+    _add_solver_memory_options(m)
     m.add_argument("--quiet", action="store_true", help="no progress bar or messages")
 
     r = sub.add_parser(
@@ -215,6 +225,14 @@ def _parser() -> argparse.ArgumentParser:
         "accept-if-better moves of the worst vertices, qcfem.polish)",
     )
     _add_krylov_rtol(r, _REMESH_RTOL, "remeshing, whose result is measured in degrees")
+    r.add_argument(
+        "--petsc-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="PETSc option for the linear solver (repeatable), as for map",
+    )
+    _add_solver_memory_options(r)
     r.add_argument("--report", help="write a JSON report")
     r.add_argument("--picture", help="PNG of input and output coloured by |mu|")
     r.add_argument(
@@ -401,12 +419,14 @@ def _load_npy(path: str, option: str) -> np.ndarray:
         raise InputError(f"{option} {path}: cannot read a .npy array ({exc})") from exc
 
 
-def _petsc_options(pairs: list[str]) -> dict | None:
-    if not pairs:
+def _petsc_options(pairs: list[str], out_of_core: bool = False) -> dict | None:
+    if not pairs and not out_of_core:
         return None
-    from qcfem.linear import DEFAULT_PETSC_OPTIONS
+    from qcfem.linear import DEFAULT_PETSC_OPTIONS, OUT_OF_CORE_OPTIONS
 
     options = dict(DEFAULT_PETSC_OPTIONS)
+    if out_of_core:
+        options.update(OUT_OF_CORE_OPTIONS)
     for pair in pairs:
         key, sep, value = pair.partition("=")
         if not key:
@@ -562,7 +582,7 @@ def _cmd_map(args: argparse.Namespace, comm: MPI.Comm) -> None:
         constraint=args.constraint,
         structure=structure,
         eps=args.eps,
-        petsc_options=_petsc_options(args.petsc_option),
+        petsc_options=_petsc_options(args.petsc_option, args.out_of_core),
         solver=args.solver,
         reuse=ReusePolicy(rtol=args.krylov_rtol),
     )
@@ -697,6 +717,7 @@ def _cmd_remesh(args: argparse.Namespace, comm: MPI.Comm) -> None:
             project=not args.no_project,
             finish=not args.no_finish,
             slide_boundary=args.slide_boundary,
+            petsc_options=_petsc_options(args.petsc_option, args.out_of_core),
             reuse=ReusePolicy(rtol=args.krylov_rtol),
             callback=progress,
         )

@@ -86,6 +86,13 @@ BLR_MIN_UNKNOWNS = 400_000
 #: tolerance CNTL(7) = 1e-8.
 BLR_OPTIONS: dict[str, object] = {"mat_mumps_icntl_35": 2, "mat_mumps_cntl_7": 1e-8}
 
+#: MUMPS out-of-core factorisation (ICNTL(22) = 1): the factor is written to files in
+#: ``$MUMPS_OOC_TMPDIR`` (else ``/tmp``) and read back by each triangular solve.
+#: Measured on the 320k-cell kitten remesh map (20 iterations, normal constraint,
+#: 640k unknowns, Krylov tolerance 1e-6): peak resident memory 2330 -> 1560 MB,
+#: 85.7 -> 99.3 s.  ``qcfem map/remesh --out-of-core``.
+OUT_OF_CORE_OPTIONS: dict[str, object] = {"mat_mumps_icntl_22": 1}
+
 #: The solver strategies (module docstring).
 SOLVERS = ("direct", "reuse")
 
