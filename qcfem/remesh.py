@@ -439,6 +439,9 @@ def remesh(
             callback=callback,
         )
         clock["map"] += time.perf_counter() - t_map
+        # the factor and matrices are not needed again: free them before the finishing
+        # passes (collective; out of core, this removes the factor's files)
+        result.problem.destroy()
         keys = ("iterations", "stop_reason", "best_iteration", "solver")
         run = {k: result.report[k] for k in keys}
         image, reverted = result.points, 0

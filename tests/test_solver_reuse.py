@@ -331,3 +331,42 @@ def test_identity_solves_the_system(constraint):
     result = qcfem.lsqc_map(points, cells, fixed=fixed, constraint=constraint, solver="reuse")
     assert np.abs(result.points - points).max() < 1e-10
     assert result.problem.timings.solver.factorisations == 1
+
+
+def test_out_of_core_factor_gives_the_same_map(tmp_path, monkeypatch):
+    """``--out-of-core`` (MUMPS ICNTL(22) = 1): the factor lives in files of
+    $MUMPS_OOC_TMPDIR while the problem does, which are gone after ``destroy``; the
+    maps of a reused factor equal those of the in-core one."""
+    from qcfem.linear import DEFAULT_PETSC_OPTIONS, OUT_OF_CORE_OPTIONS
+
+    ooc = tmp_path / "ooc"
+    ooc.mkdir()
+    monkeypatch.setenv("MUMPS_OOC_TMPDIR", str(ooc))
+    points, cells, target = examples.cylinder(32, 10)
+    mu = smooth_mu(points, cells, 0.2)
+    maps = []
+    for options in (None, {**DEFAULT_PETSC_OPTIONS, **OUT_OF_CORE_OPTIONS}):
+        problem = LSQCProblem(
+            qcfem.create_surface_mesh(points, cells, MPI.COMM_SELF),
+            target=target,
+            constraint="normal",
+            petsc_options=options,
+        )
+        maps.append([solve_for(problem, mu), solve_for(problem, 1.1 * mu)])
+        assert bool(list(ooc.iterdir())) == (options is not None)
+        problem.destroy()
+    assert not list(ooc.iterdir())
+    for got, expected in zip(maps[1], maps[0], strict=True):
+        assert relative(got, expected) < 1e-10
+
+
+def test_cli_out_of_core_option():
+    """``qcfem map/remesh --out-of-core`` adds ICNTL(22) = 1 to the default options."""
+    from qcfem import cli
+
+    for command in (["map", "in.off", "-o", "out.vtu"], ["remesh", "in.off", "-o", "out.off"]):
+        args = cli._parser().parse_args([*command, "--out-of-core"])
+        options = cli._petsc_options(args.petsc_option, args.out_of_core)
+        assert options["mat_mumps_icntl_22"] == 1
+        assert options["pc_factor_mat_solver_type"] == "mumps"
+        assert cli._petsc_options([], False) is None
