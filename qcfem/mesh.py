@@ -15,6 +15,7 @@ local numbering and the input numbering, so that everything a user sees
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -29,6 +30,25 @@ from qcfem.errors import InputError, QcfemError
 from qcfem.validate import ValidSurface, validate_surface
 
 _CELL_TYPES = {3: "triangle", 4: "quadrilateral"}
+
+
+def wait_for_root(comm: MPI.Comm, poll: float = 1e-3) -> None:
+    """Wait until rank 0 gets here, sleeping rather than spinning (collective).
+
+    MPICH waits in a blocking call by polling, which keeps a core busy: while rank
+    0 works alone (reading and checking the input, the finishing passes of
+    remeshing), the others would take the cores it could use and the memory
+    bandwidth it shares.  Here they test a non-blocking barrier every ``poll``
+    seconds instead.
+    """
+    if comm.size == 1:
+        return
+    request = comm.Ibarrier()
+    if comm.rank == 0:
+        request.Wait()
+        return
+    while not request.Test():
+        time.sleep(poll)
 
 
 def run_on_root(comm: MPI.Comm, func, *args, broadcast: bool = False, **kwargs):
@@ -47,6 +67,7 @@ def run_on_root(comm: MPI.Comm, func, *args, broadcast: bool = False, **kwargs):
             result = func(*args, **kwargs)
         except QcfemError as exc:
             error = exc
+    wait_for_root(comm)
     error = comm.bcast(error, root=0)
     if error is not None:
         raise error

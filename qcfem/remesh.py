@@ -48,7 +48,7 @@ from qcfem.api import Surface, as_surface, beltrami_coefficient, teichmuller_map
 from qcfem.errors import InputError
 from qcfem.iteration import MU_BOUND, IterationRecord
 from qcfem.linear import ReusePolicy
-from qcfem.mesh import SurfaceMesh
+from qcfem.mesh import SurfaceMesh, wait_for_root
 from qcfem.metrics import (
     angle_statistics,
     distance_to_surface,
@@ -460,7 +460,9 @@ def remesh(
                 image, again = repair_folds(image, src.points, src.cells, movable, tree=tree)
                 reverted += kept + again
             image, info = finished(image)
-        figures = comm.bcast(_figures(s, image) if comm.rank == 0 else None, root=0)
+        figures = _figures(s, image) if comm.rank == 0 else None
+        wait_for_root(comm)  # the other ranks sleep through rank 0's passes
+        figures = comm.bcast(figures, root=0)
         run["vertices_put_back"] = comm.bcast(reverted, root=0)
         run.update(comm.bcast(info if comm.rank == 0 else None, root=0))
         return {"start": start, **run, **figures}, result.history, image
@@ -477,10 +479,12 @@ def remesh(
     for weight in weights:
         used_structure = BlendedStructure(ideal, weight) if len(weights) > 1 else ideal
         if weight == 0.0:  # the native structure maps the input onto itself
-            image = info = None
+            image = info = figures = None
             if comm.rank == 0:
                 image, info = finished(src.points.copy())
-            figures = comm.bcast(_figures(s, image) if comm.rank == 0 else None, root=0)
+                figures = _figures(s, image)
+            wait_for_root(comm)
+            figures = comm.bcast(figures, root=0)
             run = {"start": "input", "iterations": 0, "stop_reason": "native", "best_iteration": 0}
             run["vertices_put_back"], run["solver"] = 0, None  # no map, no solve
             run.update(comm.bcast(info, root=0))

@@ -86,3 +86,23 @@ def test_eps_error_on_every_rank():
     points, cells, _ = torus()
     with pytest.raises(qcfem.InputError, match="eps must be a positive number"):
         qcfem.lsqc_map(on_root(points), on_root(cells), constraint="normal", eps=0.0, comm=WORLD)
+
+
+def test_other_ranks_sleep_while_rank_0_works():
+    """``wait_for_root``: while rank 0 works alone for 0.6 s, the other ranks wait in
+    it using a small part of that in CPU time (a blocking MPICH call would spin)."""
+    import time
+
+    from qcfem.mesh import wait_for_root
+
+    WORLD.Barrier()
+    wall, cpu = time.perf_counter(), time.process_time()
+    if WORLD.rank == 0:
+        end = time.perf_counter() + 0.6
+        while time.perf_counter() < end:
+            pass
+    wait_for_root(WORLD)
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    if WORLD.rank != 0:
+        assert wall >= 0.55
+        assert cpu < 0.25 * wall
