@@ -53,7 +53,7 @@ from qcfem.beltrami import BeltramiEvaluator, as_complex, cell_values, set_cell_
 from qcfem.errors import InputError
 from qcfem.history import check_history_path, run_iteration
 from qcfem.iteration import IterationRecord
-from qcfem.linear import DEFAULT_SOLVER
+from qcfem.linear import DEFAULT_SOLVER, ReusePolicy
 from qcfem.mesh import SurfaceMesh
 from qcfem.output import dilatation, stretch_vectors
 from qcfem.problem import DEFAULT_EPS, LSQCProblem
@@ -509,6 +509,7 @@ def _problem(
     eps: float,
     petsc_options: dict | None,
     solver: str = DEFAULT_SOLVER,
+    reuse: ReusePolicy | None = None,
 ) -> tuple[_FunctionBoundaryProblem, _Transfer | None]:
     surface, transfer = _prepare(mesh)
     if transfer is not None and isinstance(boundary, dolfinx.fem.Function):
@@ -522,6 +523,7 @@ def _problem(
         eps=eps,
         petsc_options=petsc_options,
         solver=solver,
+        reuse=reuse,
     )
     return problem, transfer
 
@@ -592,6 +594,7 @@ def lsqc_map_functions(
     eps: float = DEFAULT_EPS,
     petsc_options: dict | None = None,
     solver: str = DEFAULT_SOLVER,
+    reuse: ReusePolicy | None = None,
 ) -> MapFunctions:
     """The least-squares quasiconformal map of a distributed dolfinx mesh (Algorithm 1).
 
@@ -606,7 +609,7 @@ def lsqc_map_functions(
         fixed: Which coordinates are prescribed: ``x -> (N,)`` bool (all
             three coordinates of the marked vertices) or ``(3, N)``; default
             all coordinates of the boundary vertices.
-        constraint, structure, eps, petsc_options, solver: As
+        constraint, structure, eps, petsc_options, solver, reuse: As
             :func:`qcfem.lsqc_map`.
 
     Returns:
@@ -617,7 +620,7 @@ def lsqc_map_functions(
             prescribed on a surface without a constraint, ``|mu| >= 1``.
     """
     problem, transfer = _problem(
-        mesh, boundary, fixed, structure, constraint, eps, petsc_options, solver
+        mesh, boundary, fixed, structure, constraint, eps, petsc_options, solver, reuse
     )
     if mu is not None:
         problem.set_mu(_local_mu(mu, problem, transfer))
@@ -642,6 +645,7 @@ def teichmuller_map_functions(
     eps: float = DEFAULT_EPS,
     petsc_options: dict | None = None,
     solver: str = DEFAULT_SOLVER,
+    reuse: ReusePolicy | None = None,
     callback: Callable[[IterationRecord], None] | None = None,
     history_file: str | os.PathLike | None = None,
 ) -> MapFunctions:
@@ -660,7 +664,7 @@ def teichmuller_map_functions(
     if history_file is not None:
         history_file = check_history_path(history_file)
     problem, transfer = _problem(
-        mesh, boundary, fixed, structure, constraint, eps, petsc_options, solver
+        mesh, boundary, fixed, structure, constraint, eps, petsc_options, solver, reuse
     )
     start = None if mu0 is None else _local_mu(mu0, problem, transfer)
     outcome = run_iteration(
