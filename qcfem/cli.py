@@ -45,7 +45,7 @@ def _add_krylov_rtol(parser: argparse.ArgumentParser, default: float, what: str)
     parser.add_argument(
         "--krylov-rtol",
         type=float,
-        default=default,
+        default=None,
         metavar="RTOL",
         help="tolerance of the reuse solver's Krylov method, relative to the identity map's "
         f"residual (default {default:g} for {what}); the residual check of every solve "
@@ -62,8 +62,8 @@ def _add_solver_memory_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _check_krylov_rtol(rtol: float) -> None:
-    if not (np.isfinite(rtol) and 0.0 < rtol < 1.0):
+def _check_krylov_rtol(rtol: float | None) -> None:
+    if rtol is not None and not (np.isfinite(rtol) and 0.0 < rtol < 1.0):
         raise InputError(f"--krylov-rtol must be in (0, 1), got {rtol}")
 
 
@@ -327,6 +327,11 @@ def check_options(args: argparse.Namespace) -> None:
     if args.max_iter is not None and args.max_iter < 1:
         raise InputError(f"--max-iter must be at least 1, got {args.max_iter}")
     _check_krylov_rtol(args.krylov_rtol)
+    if args.solver == "direct" and args.krylov_rtol is not None:
+        raise InputError(
+            "--krylov-rtol goes with --solver reuse (--solver direct refactorises every "
+            "solve and has no Krylov method)"
+        )
     if args.history_file:
         from qcfem.history import check_history_path
 
@@ -356,6 +361,7 @@ def check_options(args: argparse.Namespace) -> None:
         if getattr(args, key) is None:
             setattr(args, key, value)
     args.eps = _DEFAULT_EPS if args.eps is None else args.eps
+    args.krylov_rtol = _MAP_RTOL if args.krylov_rtol is None else args.krylov_rtol
     args.structure = args.structure or "native"
 
 
@@ -693,6 +699,8 @@ def _cmd_remesh(args: argparse.Namespace, comm: MPI.Comm) -> None:
     if not (args.tol >= 0 and np.isfinite(args.tol)):
         raise InputError(f"--tol must be a finite number >= 0, got {args.tol}")
     _check_krylov_rtol(args.krylov_rtol)
+    if args.krylov_rtol is None:
+        args.krylov_rtol = _REMESH_RTOL
     run_on_root(comm, _check_outputs, args)
 
     def read() -> dict:

@@ -23,11 +23,11 @@ Solver strategies (``solver=``):
   solution.  The policy (:class:`ReusePolicy`): a solve converges when
   ``|A x - b| <= rtol |A x_ref - b|``, the unpreconditioned residual (so that
   the tolerance means the same for both Krylov methods) against that of a
-  reference state ``x_ref`` (and at most a tenth of the residual check's
-  ``residual_tolerance |b|``) (``reference``; for
+  reference state ``x_ref`` (``reference``; for
   :class:`qcfem.problem.LSQCProblem` the identity map, whose residual is
   invariant under translations and scales with the units, unlike ``|b|``: a
-  copy of the mesh moved far from the origin gets the same solves); a solve
+  copy of the mesh moved far from the origin gets the same solves), and at
+  most a tenth of what the residual check below allows; a solve
   that needed more than ``refactor_after`` iterations makes the next one
   refactorise first; a solve with a reused factor that has not
   converged after ``max_iterations`` (or diverged, or fails the residual check

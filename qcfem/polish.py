@@ -219,7 +219,7 @@ def _cell_figures(
     points: np.ndarray, cells: np.ndarray, normals: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per cell: smallest angle (degrees), angles below 30 degrees, folded."""
-    return _corner_figures(points[cells], normals)
+    return _corner_figures(np.take(points, cells, axis=0), normals)
 
 
 def _corner_figures(
@@ -309,7 +309,7 @@ def polish_angles(
         landed = landed.reshape(len(STEPS), idx.size)
         # each star's cells with its centre vertex at each proposal (stars share no cell)
         owner = np.repeat(np.arange(idx.size), np.diff(np.append(seg, star.size)))
-        corners = out[cells[star]]
+        corners = np.take(out, cells[star], axis=0)
         centre = cells[star] == idx[owner][:, None]
         centre = centre[..., None]
         figures = [

@@ -83,9 +83,11 @@ REMESH_MAX_ITER = 20
 #: The linear solves of a remeshing run (:class:`qcfem.linear.ReusePolicy`):
 #: Krylov tolerance ``1e-6`` relative to the identity map's residual instead of
 #: the ``1e-10`` of a map.  The result is a mesh, projected onto the input and
-#: measured in degrees, not a map compared to round-off; with the reused factor
-#: the looser tolerance needs about half the Krylov iterations and a third of
-#: the factorisations (measurements in ``benchmarks/README.md``).
+#: measured in degrees, not a map compared to round-off.  With the reused factor
+#: it needs a third of the factorisations for about as many Krylov iterations
+#: (kitten scan, 20 iterations: 80k cells 9 -> 3 factorisations, map 30.7 -> 18.9
+#: s; 320k cells 10 -> 4, 152.4 -> 85.7 s; ``benchmarks/README.md``), and the
+#: finished meshes were the same to the digits of the figures.
 REMESH_REUSE = ReusePolicy(rtol=1e-6)
 
 #: Weights of the ideal structure tried by ``structure="auto"``, in order.

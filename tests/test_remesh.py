@@ -238,8 +238,7 @@ def test_krylov_tolerances_are_the_same_in_the_cli():
     from qcfem.linear import ReusePolicy
     from qcfem.remesh import REMESH_REUSE
 
-    parser = cli._parser()
-    assert parser.parse_args(["map", "in.off", "-o", "out.vtu"]).krylov_rtol == ReusePolicy().rtol
-    remesh_args = parser.parse_args(["remesh", "in.off", "-o", "out.off"])
-    assert remesh_args.krylov_rtol == REMESH_REUSE.rtol
-    assert REMESH_REUSE.rtol > ReusePolicy().rtol
+    args = cli._parser().parse_args(["map", "in.off", "-o", "out.vtu"])
+    cli.check_options(args)
+    assert args.krylov_rtol == cli._MAP_RTOL == ReusePolicy().rtol
+    assert cli._REMESH_RTOL == REMESH_REUSE.rtol > ReusePolicy().rtol

@@ -370,3 +370,17 @@ def test_cli_out_of_core_option():
         assert options["mat_mumps_icntl_22"] == 1
         assert options["pc_factor_mat_solver_type"] == "mumps"
         assert cli._petsc_options([], False) is None
+
+
+def test_cli_krylov_rtol_needs_the_reuse_solver(tmp_path, capsys):
+    """``--krylov-rtol`` with ``--solver direct`` (no Krylov method) or out of (0, 1)
+    is a one-line error before anything is read."""
+    missing = str(tmp_path / "absent.off")  # never read: the options fail first
+    for extra, message in (
+        (["--solver", "direct", "--krylov-rtol", "1e-8"], "goes with --solver reuse"),
+        (["--krylov-rtol", "2"], "must be in (0, 1)"),
+    ):
+        assert main(["map", missing, "-o", str(tmp_path / "o.vtu"), *extra]) == 2
+        assert message in capsys.readouterr().err
+    assert main(["remesh", missing, "-o", str(tmp_path / "o.off"), "--krylov-rtol", "0"]) == 2
+    assert "must be in (0, 1)" in capsys.readouterr().err
