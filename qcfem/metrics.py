@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from qcfem.projection import closest_points, vertex_triangles
+from qcfem.projection import closest_points, largest_distance, vertex_triangles
 
 
 def triangulate(cells: np.ndarray) -> np.ndarray:
@@ -111,6 +111,23 @@ def distance_to_surface(
     return closest_points(points, surf_points, triangles, k=k, start=start, within=within)[1]
 
 
+def largest_distance_to_surface(
+    points: np.ndarray,
+    surf_points: np.ndarray,
+    surf_cells: np.ndarray,
+    k: int = 24,
+    *,
+    near: np.ndarray | None = None,
+) -> float:
+    """``distance_to_surface(...).max()`` (0 for no points), with fewer searches
+    (:func:`qcfem.projection.largest_distance`)."""
+    triangles = _triangles(surf_cells)
+    start = None
+    if near is not None:
+        start = vertex_triangles(triangles, surf_points.shape[0])[near]
+    return largest_distance(points, surf_points, triangles, k=k, start=start)
+
+
 def extent(points: np.ndarray) -> float:
     """The size of a point set: twice the largest distance of a point from the centroid.
 
@@ -151,12 +168,12 @@ def map_quality(
     fold_cells = folds(source, image, cells)
     angles = np.degrees(interior_angles(image, cells))
     size = extent(source[used])
-    dev = distance_to_surface(image[used], source, cells, near=np.flatnonzero(used))
+    dev = largest_distance_to_surface(image[used], source, cells, near=np.flatnonzero(used))
     return {
         "folds": int(fold_cells.size),
         "fold_cells": fold_cells[:100].tolist(),
         "min_angle_deg": float(angles.min()),
         "max_angle_deg": float(angles.max()),
         "area_ratio": surface_area(image, cells) / surface_area(source, cells),
-        "max_deviation": float(dev.max() / size) if size > 0 else 0.0,
+        "max_deviation": dev / size if size > 0 else 0.0,
     }

@@ -247,6 +247,39 @@ def closest_points(
     return (closest, dist, feet) if return_triangles else (closest, dist)
 
 
+def largest_distance(
+    points: np.ndarray,
+    surf_points: np.ndarray,
+    triangles: np.ndarray,
+    k: int = 24,
+    tree: cKDTree | None = None,
+    *,
+    start: np.ndarray | None = None,
+) -> float:
+    """The largest distance of ``points`` from the surface: ``closest_points(...)[1].max()``.
+
+    With ``start`` (as for :func:`closest_points`) the walk gives each point its
+    exact distance or an upper bound of it (the nearest surface point it found);
+    only the points whose bound exceeds the largest exact distance could hold
+    the maximum, and only they go to the k-d tree search.
+    """
+    if points.shape[0] == 0:
+        return 0.0
+    tree = centroid_tree(surf_points, triangles) if tree is None else tree
+    if start is None or not isinstance(tree, CentroidTree):
+        return float(closest_points(points, surf_points, triangles, k=k, tree=tree)[1].max())
+    bounds = np.full(points.shape[0], np.inf)
+    start = np.asarray(start, dtype=np.int64)
+    done, _, d, _ = _walk(points, start, surf_points, triangles, tree, bounds=bounds)
+    largest = float(d.max(initial=0.0))
+    bounds[done] = -np.inf
+    rest = np.flatnonzero(bounds > largest)
+    if rest.size:
+        exact = _tree_search(np.take(points, rest, axis=0), surf_points, triangles, k, tree)[1]
+        largest = max(largest, float(exact.max()))
+    return largest
+
+
 def _walk(
     points: np.ndarray,
     start: np.ndarray,
@@ -254,9 +287,15 @@ def _walk(
     triangles: np.ndarray,
     tree: CentroidTree,
     within: float = -np.inf,
+    bounds: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The points that a walk from ``start`` settles (module docstring), or that it
     finds a surface point for at most ``within`` away (:func:`closest_points`).
+
+    Args:
+        bounds: ``(n,)`` filled with ``inf``: set to the distance of the nearest
+            surface point the walk measured for each point (an upper bound of its
+            distance; exact for the settled ones).
 
     Returns:
         The indices of the settled points, their closest points, distances and
@@ -270,6 +309,8 @@ def _walk(
         p = np.take(points, todo, axis=0)
         q, margin = _measure(p, current[todo], surf_points, triangles, tree)
         d = np.linalg.norm(q - p, axis=1)
+        if bounds is not None:
+            bounds[todo] = d
         good = (margin > 2.0 * d) | (d <= within)
         settled.append((todo[good], np.compress(good, q, axis=0), d[good], current[todo[good]]))
         todo = todo[~good]
@@ -286,6 +327,8 @@ def _walk(
         chosen = candidates[rows, best]
         flat = 4 * rows + best
         nearest = d[rows, best]
+        if bounds is not None:
+            bounds[todo] = np.minimum(bounds[todo], nearest)
         good = (margin[flat] > 2.0 * nearest) | (nearest <= within)
         settled.append((todo[good], q[flat[good]], nearest[good], chosen[good]))
         on = ~good & (chosen != current[todo])  # walk on; stuck ones go to the tree

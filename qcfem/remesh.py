@@ -54,6 +54,7 @@ from qcfem.metrics import (
     distance_to_surface,
     extent,
     folds,
+    largest_distance_to_surface,
     mu_statistics,
     triangulate,
 )
@@ -262,11 +263,11 @@ def _figures(surface: SurfaceMesh, image: np.ndarray) -> dict:
     out = {f"output_{k}": v for k, v in angle_statistics(image, src.cells).items()}
     out["folds"] = int(folds(src.points, image, src.cells).size)
     near = np.flatnonzero(used)  # each vertex is near its own image
-    out["deviation_output_to_input"] = float(
-        distance_to_surface(image[used], src.points, src.cells, near=near).max() / size
+    out["deviation_output_to_input"] = (
+        largest_distance_to_surface(image[used], src.points, src.cells, near=near) / size
     )
-    out["deviation_input_to_output"] = float(
-        distance_to_surface(src.points[used], image, src.cells, near=near).max() / size
+    out["deviation_input_to_output"] = (
+        largest_distance_to_surface(src.points[used], image, src.cells, near=near) / size
     )
     return out
 

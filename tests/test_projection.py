@@ -152,3 +152,20 @@ def test_distances_within_a_bound_are_exact_beyond_it(kitten):
     assert np.array_equal(got[far], exact[far])
     assert np.all(got[~far] >= exact[~far]) and np.all(got[~far] <= bound)
     assert np.any(got[~far] > exact[~far])  # some are bounds, not distances: less work
+
+
+@pytest.mark.parametrize("scale", [1e-4, 3e-3])
+def test_largest_distance_is_the_largest_of_the_distances(kitten, scale):
+    """``largest_distance_to_surface``: the exact largest distance, from near vertices
+    (which skips the points whose walked bound cannot hold it) and without them."""
+    from qcfem.metrics import distance_to_surface, largest_distance_to_surface
+
+    points, triangles = kitten
+    rng = np.random.default_rng(9)
+    moved = points + scale * np.ptp(points) * rng.normal(size=points.shape)
+    moved[123] += 0.02 * np.ptp(points)  # one point well off the surface
+    near = np.arange(len(points))
+    expected = distance_to_surface(moved, points, triangles).max()
+    assert largest_distance_to_surface(moved, points, triangles, near=near) == expected
+    assert largest_distance_to_surface(moved, points, triangles) == expected
+    assert largest_distance_to_surface(moved[:0], points, triangles, near=near[:0]) == 0.0
