@@ -6,10 +6,11 @@ point-triangle routine of Ericson, *Real-Time Collision Detection*, 5.1.5.
 The triangle of the nearest centroid is measured first; of the others, only
 those that can be nearer (centroid distance minus the triangle's radius below
 that distance: on a remeshed image, about 6 of 24) are measured.
-Exact for points near the surface, such as the vertices of a remeshed or
-normal-constrained image, which is what it is for; a point far from a surface
-whose cells differ much in size can miss a large triangle whose centroid is
-farther than ``k`` others.  The points are processed in chunks of
+A triangle beyond the ``k`` nearest centroids is at least its centroid's
+distance minus the largest triangle radius away; where that does not rule one
+out (a long triangle among small ones, as in scanned meshes with slivers), the
+triangles whose centroids lie within the found distance plus that radius are
+measured too, so the search is exact.  The points are processed in chunks of
 :data:`CHUNK`, so the memory is that of ``CHUNK * k`` candidates, not of
 ``k`` times the number of points (24 GB for 1M points).
 
@@ -29,6 +30,8 @@ tree's; the sweeps take 7.3 s, against 32.7 s projecting by the tree alone.
 """
 
 from __future__ import annotations
+
+import itertools
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -145,6 +148,14 @@ class CentroidTree(cKDTree):
         centroids = corners.mean(axis=1)
         super().__init__(centroids)
         self.radii = np.linalg.norm(corners - centroids[:, None], axis=2).max(axis=1)
+        # the few triangles much larger than the typical one get a tree of their own,
+        # so that the exact search (:func:`_tree_search`) looks beyond the nearest
+        # centroids by the typical radius, and at the large ones by theirs
+        typical = 2.0 * float(np.median(self.radii)) if self.radii.size else 0.0
+        self.large = np.flatnonzero(self.radii > typical)
+        self.radius_small = float(self.radii.max(initial=0.0)) if not self.large.size else typical
+        self.radius_large = float(self.radii[self.large].max(initial=0.0))
+        self.large_tree = cKDTree(centroids[self.large]) if self.large.size else None
         ab, ac = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
         # one row per triangle, gathered at once: corner, ab, ac, gram
         self.geometry = np.concatenate([corners[:, 0], ab, ac, _gram(ab, ac)], axis=1)
@@ -368,9 +379,73 @@ def _tree_search(
             d[rows, cols] = np.linalg.norm(q[rows, cols] - chunk[rows], axis=1)
         best = d.argmin(axis=1)
         index = np.arange(n)
-        closest[start : start + CHUNK] = q[index, best]
-        dist[start : start + CHUNK] = d[index, best]
-        feet[start : start + CHUNK] = near[index, best]
+        q_best, d_best, t_best = q[index, best], d[index, best], near[index, best]
+        if isinstance(tree, CentroidTree) and k < triangles.shape[0]:
+            # a triangle beyond the k nearest centroids is at least its centroid's
+            # distance minus its radius away: search farther where that does not
+            # rule one out, among the typical triangles and among the large ones
+            unsure = np.flatnonzero(d_centroid[:, -1] - tree.radius_small <= d_best)
+            searches = [(unsure, tree, None, tree.radius_small)]
+            if tree.large_tree is not None:  # the nearest large centroid rules most out
+                nearest_large = tree.large_tree.query(chunk, k=1)[0]
+                maybe = np.flatnonzero(nearest_large - tree.radius_large <= d_best)
+                searches.append((maybe, tree.large_tree, tree.large, tree.radius_large))
+            for rows, where, ids, radius in searches:
+                for part in np.array_split(rows, max(1, rows.size // 1024)):
+                    if not part.size:
+                        continue
+                    q_u, d_u, t_u = _ball_search(
+                        chunk[part], d_best[part], radius, where, ids, surf_points, triangles, tree
+                    )
+                    nearer = d_u < d_best[part]
+                    hit = part[nearer]
+                    q_best[hit], d_best[hit], t_best[hit] = q_u[nearer], d_u[nearer], t_u[nearer]
+        closest[start : start + CHUNK] = q_best
+        dist[start : start + CHUNK] = d_best
+        feet[start : start + CHUNK] = t_best
+    return closest, dist, feet
+
+
+def _ball_search(
+    points: np.ndarray,
+    bound: np.ndarray,
+    radius: float,
+    where: cKDTree,
+    ids: np.ndarray | None,
+    surf_points: np.ndarray,
+    triangles: np.ndarray,
+    tree: CentroidTree,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The closest points on the triangles of ``where`` (a tree of the centroids of
+    the triangles ``ids``, all if ``None``, of radius at most ``radius``) that can be
+    within ``bound`` of each point (centroid within ``bound + radius``, then
+    ``|p - c| - r <= bound``), their distances and triangles (``inf`` and -1 where
+    none is)."""
+    lists = where.query_ball_point(points, bound + radius)
+    counts = np.fromiter((len(found) for found in lists), dtype=np.int64, count=len(lists))
+    rows = np.repeat(np.arange(points.shape[0]), counts)
+    candidates = np.fromiter(itertools.chain.from_iterable(lists), dtype=np.int64)
+    if ids is not None:
+        candidates = ids[candidates]
+    p = np.take(points, rows, axis=0)
+    lower = (
+        np.linalg.norm(p - np.take(tree.data, candidates, axis=0), axis=1) - tree.radii[candidates]
+    )
+    keep = lower <= bound[rows]
+    rows, candidates, p = rows[keep], candidates[keep], p[keep]
+    closest = np.full(points.shape, np.nan)
+    dist = np.full(points.shape[0], np.inf)
+    feet = np.full(points.shape[0], -1, dtype=np.int64)
+    if rows.size:
+        q = _measure(p, candidates, surf_points, triangles, tree)[0]
+        d = np.linalg.norm(q - p, axis=1)
+        order = np.lexsort((d, rows))  # by point, nearest first
+        first = order[np.concatenate([[True], rows[order][1:] != rows[order][:-1]])]
+        closest[rows[first]], dist[rows[first]], feet[rows[first]] = (
+            q[first],
+            d[first],
+            candidates[first],
+        )
     return closest, dist, feet
 
 

@@ -169,3 +169,20 @@ def test_largest_distance_is_the_largest_of_the_distances(kitten, scale):
     assert largest_distance_to_surface(moved, points, triangles, near=near) == expected
     assert largest_distance_to_surface(moved, points, triangles) == expected
     assert largest_distance_to_surface(moved[:0], points, triangles, near=near[:0]) == 0.0
+
+
+def test_a_long_triangle_beyond_the_nearest_centroids_is_found():
+    """A point on a long sliver whose centroid is farther than those of 40 small
+    triangles: the k nearest centroids miss it, the search beyond them (the largest
+    triangle's radius) does not, and the answer is the brute-force one."""
+    rng = np.random.default_rng(10)
+    small = rng.uniform(0.0, 0.2, size=(40, 1, 3)) + 0.01 * rng.normal(size=(40, 3, 3))
+    sliver = np.array([[[0.0, 1.0, 0.0], [10.0, 1.0, 0.0], [10.0, 1.1, 0.0]]])
+    corners = np.concatenate([small, sliver]).reshape(-1, 3)
+    triangles = np.arange(corners.shape[0]).reshape(-1, 3)
+    query = np.array([[0.5, 1.0 + 1e-3, 0.0], [0.1, 0.1, 0.1]])
+    tree = centroid_tree(corners, triangles)
+    assert tree.query(query[0], k=24)[0][-1] < np.linalg.norm(query[0] - tree.data[-1])
+    q, d, t = closest_points(query, corners, triangles, tree=tree, return_triangles=True)
+    assert t[0] == len(triangles) - 1 and d[0] < 1e-3
+    assert np.allclose(d, brute_force(query, corners, triangles), rtol=0, atol=1e-15)
