@@ -104,10 +104,7 @@ def distance_to_surface(
     (:func:`qcfem.projection.closest_points`); which points are farther is
     exact, and so are their distances.
     """
-    triangles = _triangles(surf_cells)
-    start = None
-    if near is not None:
-        start = vertex_triangles(triangles, surf_points.shape[0])[near]
+    triangles, start = _starts(surf_points, surf_cells, near)
     return closest_points(points, surf_points, triangles, k=k, start=start, within=within)[1]
 
 
@@ -121,11 +118,18 @@ def largest_distance_to_surface(
 ) -> float:
     """``distance_to_surface(...).max()`` (0 for no points), with fewer searches
     (:func:`qcfem.projection.largest_distance`)."""
-    triangles = _triangles(surf_cells)
-    start = None
-    if near is not None:
-        start = vertex_triangles(triangles, surf_points.shape[0])[near]
+    triangles, start = _starts(surf_points, surf_cells, near)
     return largest_distance(points, surf_points, triangles, k=k, start=start)
+
+
+def _starts(
+    surf_points: np.ndarray, surf_cells: np.ndarray, near: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The surface's triangles and, for ``near`` vertices, a triangle of each."""
+    triangles = _triangles(surf_cells)
+    if near is None:
+        return triangles, None
+    return triangles, vertex_triangles(triangles, surf_points.shape[0])[near]
 
 
 def extent(points: np.ndarray) -> float:
