@@ -173,6 +173,7 @@ def best_smoothing(
     best, best_key, taken = image, (low0, -share0), 0
     x, done = image.copy(), 0
     feet = np.full(image.shape[0], -1, dtype=np.int64)
+    near = np.arange(source.shape[0])  # each input vertex is near its own image
     for count in sweeps:
         x = tangential_smoothing(
             x, cells, movable, count - done, reference=source, tree=tree, feet=feet
@@ -183,7 +184,6 @@ def best_smoothing(
             continue
         if folds(source, x, cells).size:
             continue
-        near = np.arange(source.shape[0])
         if distance_to_surface(source, x, cells, near=near, within=limit).max() > limit:
             continue
         best, best_key, taken = x.copy(), (low, -share), count
@@ -207,11 +207,14 @@ class _Stars:
         index = np.arange(deg.sum()) + offsets
         return self.cells[index], np.concatenate([[0], np.cumsum(deg)[:-1]])
 
-    def minimum(self, values: np.ndarray) -> np.ndarray:
-        """Per vertex, the smallest of the per-cell ``values`` over its star (inf for none)."""
-        out = np.full(self.degree.size, np.inf)
-        has = self.degree > 0
-        out[has] = np.minimum.reduceat(values[self.cells], self.start[has])
+    def minimum(self, values: np.ndarray, vertices: np.ndarray | None = None) -> np.ndarray:
+        """Per vertex (of ``vertices``, default all), the smallest of the per-cell
+        ``values`` over its star (inf for none)."""
+        vertices = np.arange(self.degree.size) if vertices is None else vertices
+        out = np.full(vertices.size, np.inf)
+        has = self.degree[vertices] > 0
+        members, offsets = self.members(vertices[has])
+        out[has] = np.minimum.reduceat(values[members], offsets)
         return out
 
 
@@ -309,17 +312,17 @@ def polish_angles(
         landed = landed.reshape(len(STEPS), idx.size)
         # each star's cells with its centre vertex at each proposal (stars share no cell)
         owner = np.repeat(np.arange(idx.size), np.diff(np.append(seg, star.size)))
-        corners = np.take(out, cells[star], axis=0)
-        centre = cells[star] == idx[owner][:, None]
-        centre = centre[..., None]
-        figures = [
+        star_cells = cells[star]
+        corners = np.take(out, star_cells, axis=0)
+        centre = (star_cells == idx[owner][:, None])[..., None]
+        trials = [
             _corner_figures(np.where(centre, q[owner][:, None, :], corners), normals[star])
             for q in projected
         ]
         best_low, best = low[idx], here.copy()
         best_feet = feet[idx]
         improved = np.zeros(idx.size, dtype=bool)
-        for (new_low, new_bad, new_flip), q, t in zip(figures, projected, landed, strict=True):
+        for (new_low, new_bad, new_flip), q, t in zip(trials, projected, landed, strict=True):
             low_s = np.minimum.reduceat(new_low, seg)
             gain = (
                 (low_s > best_low + MIN_GAIN)
@@ -342,8 +345,7 @@ def polish_angles(
         figures = _cell_figures(out, cells[touched], normals[touched])
         cell_low[touched], cell_bad[touched], cell_flip[touched] = figures
         renew = np.unique(cells[touched])
-        members, offsets = stars.members(renew)
-        low[renew] = np.minimum.reduceat(cell_low[members], offsets)
+        low[renew] = stars.minimum(cell_low, renew)
         # the neighbours of a moved vertex have a new star: they may try again
         went = np.zeros(n, dtype=bool)
         went[go] = True

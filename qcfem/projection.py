@@ -7,10 +7,12 @@ The triangle of the nearest centroid is measured first; of the others, only
 those that can be nearer (centroid distance minus the triangle's radius below
 that distance: on a remeshed image, about 6 of 24) are measured.
 A triangle beyond the ``k`` nearest centroids is at least its centroid's
-distance minus the largest triangle radius away; where that does not rule one
-out (a long triangle among small ones, as in scanned meshes with slivers), the
-triangles whose centroids lie within the found distance plus that radius are
-measured too, so the search is exact.  The points are processed in chunks of
+distance minus its radius away.  The search goes on where that does not rule
+one out: among the typical triangles (radius at most twice the median), those
+whose centroids lie within the found distance plus the typical radius; among
+the few larger ones (long slivers of scanned meshes, kept in a k-d tree of
+their own), those within it plus the largest radius.  So the search is exact.
+The points are processed in chunks of
 :data:`CHUNK`, so the memory is that of ``CHUNK * k`` candidates, not of
 ``k`` times the number of points (24 GB for 1M points).
 
@@ -141,6 +143,11 @@ class CentroidTree(cKDTree):
         geometry: ``(m, 12)`` each triangle's first corner, its edge vectors
             to the other two and their :func:`_gram` products (for measuring
             distances).
+        large: The triangles of radius above twice the median, and
+            ``large_tree`` the k-d tree of their centroids (``None`` if none).
+        radius_small, radius_large: The largest radius of the other triangles
+            and of the large ones (the search beyond the nearest centroids,
+            module docstring).
     """
 
     def __init__(self, surf_points: np.ndarray, triangles: np.ndarray) -> None:
@@ -153,7 +160,7 @@ class CentroidTree(cKDTree):
         # centroids by the typical radius, and at the large ones by theirs
         typical = 2.0 * float(np.median(self.radii)) if self.radii.size else 0.0
         self.large = np.flatnonzero(self.radii > typical)
-        self.radius_small = float(self.radii.max(initial=0.0)) if not self.large.size else typical
+        self.radius_small = min(typical, float(self.radii.max(initial=0.0)))
         self.radius_large = float(self.radii[self.large].max(initial=0.0))
         self.large_tree = cKDTree(centroids[self.large]) if self.large.size else None
         ab, ac = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
