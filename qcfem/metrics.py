@@ -7,6 +7,7 @@ statistics of |mu|: everything a report or a plot shows.
 from __future__ import annotations
 
 import numpy as np
+from mpi4py import MPI
 
 from qcfem.projection import closest_points, largest_distance, vertex_triangles
 
@@ -94,6 +95,7 @@ def distance_to_surface(
     *,
     near: np.ndarray | None = None,
     within: float | None = None,
+    comm: MPI.Comm | None = None,
 ) -> np.ndarray:
     """Distance from each point to a triangulated surface (:mod:`qcfem.projection`).
 
@@ -102,10 +104,14 @@ def distance_to_surface(
     triangle of it); the distances are the same, found faster.  ``within``
     (with ``near``): distances of at most ``within`` may be upper bounds
     (:func:`qcfem.projection.closest_points`); which points are farther is
-    exact, and so are their distances.
+    exact, and so are their distances.  ``comm``: ranks that share the work
+    (:func:`qcfem.projection.closest_points`).
     """
     triangles, start = _starts(surf_points, surf_cells, near)
-    return closest_points(points, surf_points, triangles, k=k, start=start, within=within)[1]
+    found = closest_points(
+        points, surf_points, triangles, k=k, start=start, within=within, comm=comm
+    )
+    return found[1]
 
 
 def largest_distance_to_surface(
@@ -115,11 +121,12 @@ def largest_distance_to_surface(
     k: int = 24,
     *,
     near: np.ndarray | None = None,
+    comm: MPI.Comm | None = None,
 ) -> float:
     """``distance_to_surface(...).max()`` (0 for no points), with fewer searches
-    (:func:`qcfem.projection.largest_distance`)."""
+    (:func:`qcfem.projection.largest_distance`; ``comm`` shares them)."""
     triangles, start = _starts(surf_points, surf_cells, near)
-    return largest_distance(points, surf_points, triangles, k=k, start=start)
+    return largest_distance(points, surf_points, triangles, k=k, start=start, comm=comm)
 
 
 def _starts(

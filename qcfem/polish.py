@@ -22,13 +22,16 @@ care of them (:func:`qcfem.remesh.remesh` runs them after the map):
   cell, so each move is judged on its own star; a vertex that found no
   better position waits until a neighbour moves.
 
-Nothing here needs dolfinx or MPI (rank 0 runs it on the input arrays).
+Nothing here needs dolfinx.  Under MPI every rank runs the passes on the same
+arrays and each computes a block of the rows (``comm``, :mod:`qcfem.replicated`):
+the result is that of one process, on every rank.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import scipy.sparse
+from mpi4py import MPI
 from scipy.spatial import cKDTree
 
 from qcfem.metrics import (
@@ -41,6 +44,7 @@ from qcfem.metrics import (
     folds,
 )
 from qcfem.projection import centroid_tree, closest_points
+from qcfem.replicated import block, gather_rows
 
 __all__ = ["best_smoothing", "polish_angles", "tangential_smoothing", "vertex_normals"]
 
@@ -87,9 +91,13 @@ class _VertexOperators:
 
     def vertex_normals(self, points: np.ndarray) -> np.ndarray:
         """:func:`vertex_normals` of ``points``."""
-        out = self.incidence @ cell_normals(points, self.cells)
-        norm = np.linalg.norm(out, axis=1, keepdims=True)
-        return np.divide(out, norm, out=np.zeros_like(out), where=norm > 0)
+        return _unit(self.incidence @ cell_normals(points, self.cells))
+
+
+def _unit(vectors: np.ndarray) -> np.ndarray:
+    """``vectors`` scaled to unit length, row by row (zero rows stay zero)."""
+    norm = np.linalg.norm(vectors, axis=1, keepdims=True)
+    return np.divide(vectors, norm, out=np.zeros_like(vectors), where=norm > 0)
 
 
 def neighbour_mean(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
@@ -111,6 +119,7 @@ def tangential_smoothing(
     reference: np.ndarray | None = None,
     tree: cKDTree | None = None,
     feet: np.ndarray | None = None,
+    comm: MPI.Comm | None = None,
 ) -> np.ndarray:
     """``sweeps`` tangential Laplacian sweeps (half-way), projected onto the input.
 
@@ -125,20 +134,31 @@ def tangential_smoothing(
             point (-1: not known), where the next projection starts
             (:func:`qcfem.projection.closest_points`); updated in place, so
             that passing the same array again continues the sweeps.
+        comm: Ranks that all pass the same arguments and share the work, each
+            moving a block of the movable vertices (:mod:`qcfem.replicated`);
+            every rank gets the result of one process.
     """
     reference = points if reference is None else reference
     tree = centroid_tree(reference, cells) if tree is None else tree
     feet = np.full(points.shape[0], -1, dtype=np.int64) if feet is None else feet
     operators = _VertexOperators(cells, points.shape[0])
+    rows = np.flatnonzero(movable)
+    mine = rows[block(comm, rows.size)]
+    mean, incidence = operators.mean[mine], operators.incidence[mine]
+    lonely = operators.lonely[mine]
     x = points.copy()
     for _ in range(sweeps):
-        d = 0.5 * (operators.neighbour_mean(x) - x)
-        nrm = operators.vertex_normals(x)
+        here = x[mine]
+        target = mean @ x
+        target[lonely] = here[lonely]
+        d = 0.5 * (target - here)
+        nrm = _unit(incidence @ cell_normals(x, cells))
         d -= np.einsum("ij,ij->i", d, nrm)[:, None] * nrm
-        x[movable] += d[movable]
-        x[movable], _, feet[movable] = closest_points(
-            x[movable], reference, cells, tree=tree, start=feet[movable], return_triangles=True
+        q, _, t = closest_points(
+            here + d, reference, cells, tree=tree, start=feet[mine], return_triangles=True
         )
+        x[rows] = gather_rows(comm, q, rows.size)
+        feet[rows] = gather_rows(comm, t, rows.size)
     return x
 
 
@@ -157,13 +177,15 @@ def best_smoothing(
     *,
     tree: cKDTree | None = None,
     sweeps: tuple[int, ...] = SWEEPS,
+    comm: MPI.Comm | None = None,
 ) -> tuple[np.ndarray, int]:
     """:func:`tangential_smoothing` from ``image`` with the best admissible sweep count.
 
     Admissible: no folded cell, every input vertex within ``limit`` (a
     distance) of the result, and no larger share of angles below 30
     degrees than ``image``'s.  Best: the largest smallest angle, then the
-    smallest share.  Zero sweeps (``image`` itself) compete too.
+    smallest share.  Zero sweeps (``image`` itself) compete too.  ``comm``:
+    ranks that share the work, as in :func:`tangential_smoothing`.
 
     Returns:
         The positions and the sweep count taken.
@@ -176,7 +198,7 @@ def best_smoothing(
     near = np.arange(source.shape[0])  # each input vertex is near its own image
     for count in sweeps:
         x = tangential_smoothing(
-            x, cells, movable, count - done, reference=source, tree=tree, feet=feet
+            x, cells, movable, count - done, reference=source, tree=tree, feet=feet, comm=comm
         )
         done = count
         low, share = _key(x, cells)
@@ -184,7 +206,8 @@ def best_smoothing(
             continue
         if folds(source, x, cells).size:
             continue
-        if distance_to_surface(source, x, cells, near=near, within=limit).max() > limit:
+        distances = distance_to_surface(source, x, cells, near=near, within=limit, comm=comm)
+        if distances.max() > limit:
             continue
         best, best_key, taken = x.copy(), (low, -share), count
     return best, taken
@@ -250,6 +273,7 @@ def polish_angles(
     *,
     tree: cKDTree | None = None,
     max_rounds: int = 100,
+    comm: MPI.Comm | None = None,
 ) -> tuple[np.ndarray, int]:
     """Raise the smallest angles of ``image`` by local, accept-if-better moves.
 
@@ -260,6 +284,10 @@ def polish_angles(
         movable: ``(n,)`` bool, the vertices that may move (interior ones).
         tree: The input's :func:`qcfem.projection.centroid_tree`.
         max_rounds: Limit on the rounds of independent moves.
+        comm: Ranks that all pass the same arguments and share the work, each
+            trying the moves of a block of each round's vertices
+            (:mod:`qcfem.replicated`); every rank gets the result of one
+            process.
 
     Returns:
         The polished positions and the number of vertices moved.  No cell is
@@ -277,22 +305,15 @@ def polish_angles(
     waiting = ~movable
     moved = np.zeros(n, dtype=bool)
     steps = np.asarray(STEPS)[:, None, None]
-    _, _, feet = closest_points(out, source, cells, tree=tree, return_triangles=True)
+    _, _, feet = closest_points(out, source, cells, tree=tree, return_triangles=True, comm=comm)
     cell_low, cell_bad, cell_flip = _cell_figures(out, cells, normals)
     low = stars.minimum(cell_low)  # per vertex, kept up to date
-    for _ in range(max_rounds):
-        candidate = ~waiting
-        if not candidate.any():
-            break
-        # the local minima of (smallest star angle, index) among the candidates move:
-        # of two neighbouring candidates u < v, v is beaten unless u's star is worse
-        both = candidate[u] & candidate[v]
-        eu, ev = u[both], v[both]
-        u_beaten = low[ev] < low[eu]
-        active = candidate.copy()
-        active[eu[u_beaten]] = False
-        active[ev[~u_beaten]] = False
-        idx = np.flatnonzero(active)
+
+    def moves(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Whether each vertex of ``idx`` (no two in one cell) found a better
+        position, the position and its input triangle."""
+        if idx.size == 0:
+            return np.zeros(0, dtype=bool), np.empty((0, 3)), np.empty(0, dtype=np.int64)
         star, seg = stars.members(idx)
         base_bad = np.add.reduceat(cell_bad[star], seg)
         base_flip = np.add.reduceat(cell_flip[star], seg)
@@ -315,14 +336,13 @@ def polish_angles(
         star_cells = cells[star]
         corners = np.take(out, star_cells, axis=0)
         centre = (star_cells == idx[owner][:, None])[..., None]
-        trials = [
-            _corner_figures(np.where(centre, q[owner][:, None, :], corners), normals[star])
-            for q in projected
-        ]
+        star_normals = normals[star]
         best_low, best = low[idx], here.copy()
         best_feet = feet[idx]
         improved = np.zeros(idx.size, dtype=bool)
-        for (new_low, new_bad, new_flip), q, t in zip(trials, projected, landed, strict=True):
+        for q, t in zip(projected, landed, strict=True):
+            trial = np.where(centre, q[owner][:, None, :], corners)
+            new_low, new_bad, new_flip = _corner_figures(trial, star_normals)
             low_s = np.minimum.reduceat(new_low, seg)
             gain = (
                 (low_s > best_low + MIN_GAIN)
@@ -333,6 +353,23 @@ def polish_angles(
             best[gain] = q[gain]
             best_feet[gain] = t[gain]
             improved |= gain
+        return improved, best, best_feet
+
+    for _ in range(max_rounds):
+        candidate = ~waiting
+        if not candidate.any():
+            break
+        # the local minima of (smallest star angle, index) among the candidates move:
+        # of two neighbouring candidates u < v, v is beaten unless u's star is worse
+        both = candidate[u] & candidate[v]
+        eu, ev = u[both], v[both]
+        u_beaten = low[ev] < low[eu]
+        active = candidate.copy()
+        active[eu[u_beaten]] = False
+        active[ev[~u_beaten]] = False
+        idx = np.flatnonzero(active)
+        found = moves(idx[block(comm, idx.size)])
+        improved, best, best_feet = (gather_rows(comm, a, idx.size) for a in found)
         waiting[idx[~improved]] = True
         go = idx[improved]
         if go.size == 0:

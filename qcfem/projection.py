@@ -36,7 +36,10 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+from mpi4py import MPI
 from scipy.spatial import cKDTree
+
+from qcfem.replicated import block, max_over_ranks, rowwise
 
 #: Query points per chunk of :func:`closest_points`.
 CHUNK = 32768
@@ -220,6 +223,7 @@ def closest_points(
     start: np.ndarray | None = None,
     return_triangles: bool = False,
     within: float | None = None,
+    comm: MPI.Comm | None = None,
 ) -> tuple[np.ndarray, ...]:
     """Closest points on a triangle surface and their distances.
 
@@ -240,12 +244,31 @@ def closest_points(
             distance is then an upper bound (at most ``within``) and its point
             a surface point that near; the others are exact.  For tests of
             distances against a limit, which need no more.
+        comm: Ranks that all pass the same arguments and share the work, each
+            a block of the points (:mod:`qcfem.replicated`); every rank gets
+            every result, the same as in one process.
 
     Returns:
         ``(n, 3)`` closest points, ``(n,)`` distances and, with
         ``return_triangles``, ``(n,)`` their triangles.
     """
     tree = centroid_tree(surf_points, triangles) if tree is None else tree
+    if comm is not None and comm.size > 1:
+
+        def share(part: np.ndarray, first: np.ndarray | None) -> tuple[np.ndarray, ...]:
+            return closest_points(
+                part,
+                surf_points,
+                triangles,
+                k,
+                tree,
+                start=first,
+                return_triangles=True,
+                within=within,
+            )
+
+        found = rowwise(comm, share, points, start)
+        return found if return_triangles else found[:2]
     closest = np.empty((points.shape[0], 3))
     dist = np.empty(points.shape[0])
     feet = np.empty(points.shape[0], dtype=np.int64)
@@ -273,14 +296,21 @@ def largest_distance(
     tree: cKDTree | None = None,
     *,
     start: np.ndarray | None = None,
+    comm: MPI.Comm | None = None,
 ) -> float:
     """The largest distance of ``points`` from the surface: ``closest_points(...)[1].max()``.
 
     With ``start`` (as for :func:`closest_points`) the walk gives each point its
     exact distance or an upper bound of it (the nearest surface point it found);
     only the points whose bound exceeds the largest exact distance could hold
-    the maximum, and only they go to the k-d tree search.
+    the maximum, and only they go to the k-d tree search.  With ``comm`` (as for
+    :func:`closest_points`) each rank measures a block of the points.
     """
+    if comm is not None and comm.size > 1:
+        part = block(comm, points.shape[0])
+        first = None if start is None else start[part]
+        mine = largest_distance(points[part], surf_points, triangles, k, tree, start=first)
+        return max_over_ranks(comm, mine)
     if points.shape[0] == 0:
         return 0.0
     tree = centroid_tree(surf_points, triangles) if tree is None else tree

@@ -32,6 +32,12 @@ shapes close to the ideal ones, with the distortion spread evenly.  Then:
   judged after its finishing; the report gives the map's own figures too.
 
 Boundary vertices keep their positions.
+
+Under MPI the maps run on the distributed mesh; the projections, repairs,
+finishing passes and figures run on every rank with the same copy of the
+input and the map's result, each rank computing a block of the rows
+(:mod:`qcfem.replicated`), so that they take as long as the number of
+processes allows and give the result of one process.
 """
 
 from __future__ import annotations
@@ -48,7 +54,7 @@ from qcfem.api import Surface, as_surface, beltrami_coefficient, teichmuller_map
 from qcfem.errors import InputError
 from qcfem.iteration import MU_BOUND, IterationRecord
 from qcfem.linear import ReusePolicy
-from qcfem.mesh import SurfaceMesh, wait_for_root
+from qcfem.mesh import SurfaceMesh
 from qcfem.metrics import (
     angle_statistics,
     distance_to_surface,
@@ -130,14 +136,17 @@ def project_to_surface(
     cells: np.ndarray,
     movable: np.ndarray,
     tree: cKDTree | None = None,
+    comm: MPI.Comm | None = None,
 ) -> np.ndarray:
     """``image`` with the ``movable`` vertices moved to their closest points on the source.
 
     ``tree`` is the source's :func:`qcfem.projection.centroid_tree`, when projecting
-    repeatedly onto the same surface.
+    repeatedly onto the same surface; ``comm``: ranks that share the work
+    (:func:`qcfem.projection.closest_points`).
     """
     out = image.copy()
-    out[movable] = closest_points(image[movable], source, triangulate(cells), tree=tree)[0]
+    triangles = triangulate(cells)
+    out[movable] = closest_points(image[movable], source, triangles, tree=tree, comm=comm)[0]
     return out
 
 
@@ -148,6 +157,7 @@ def repair_folds(
     movable: np.ndarray,
     relax: int = 3,
     tree: cKDTree | None = None,
+    comm: MPI.Comm | None = None,
 ) -> tuple[np.ndarray, int]:
     """Remove the folds of a remeshed image, locally.
 
@@ -159,7 +169,8 @@ def repair_folds(
     fold-free, so the loop ends.
 
     ``tree`` is the source's :func:`qcfem.projection.centroid_tree` (built here
-    when not given).
+    when not given); ``comm``: ranks that share the projections
+    (:func:`qcfem.projection.closest_points`).
 
     Returns:
         The repaired image and the number of vertices moved by the repair.
@@ -180,7 +191,8 @@ def repair_folds(
             break
         if attempt < relax:
             target = neighbour_mean(out, cells)[region]
-            out[region] = closest_points(target, source, triangulate(cells), tree=tree)[0]
+            found = closest_points(target, source, triangulate(cells), tree=tree, comm=comm)
+            out[region] = found[0]
         else:
             out[region] = source[region]
         touched |= region
@@ -194,6 +206,7 @@ def restore_fidelity(
     cells: np.ndarray,
     movable: np.ndarray,
     limit: float,
+    comm: MPI.Comm | None = None,
 ) -> tuple[np.ndarray, int]:
     """Put input vertices back where the input is farther than ``limit`` from the output.
 
@@ -201,7 +214,8 @@ def restore_fidelity(
     a sharp or strongly curved region, leaving input vertices off it.  Those
     vertices (then their neighbours, ring by ring) get their input positions
     back until every input vertex is within ``limit`` (a distance) of the
-    output; the input itself satisfies that, so the loop ends.
+    output; the input itself satisfies that, so the loop ends.  ``comm``: ranks
+    that share the distances (:func:`qcfem.metrics.distance_to_surface`).
 
     Returns:
         The image and the number of vertices put back.
@@ -210,7 +224,8 @@ def restore_fidelity(
     back = np.zeros(source.shape[0], dtype=bool)
     near = np.arange(source.shape[0])
     while True:
-        far = distance_to_surface(source, out, cells, near=near, within=limit) > limit
+        distances = distance_to_surface(source, out, cells, near=near, within=limit, comm=comm)
+        far = distances > limit
         if not far.any():
             return out, int(back.sum())
         new = far & movable & ~back
@@ -231,6 +246,7 @@ def _unslide_folds(
     curves: BoundaryCurves,
     movable: np.ndarray,
     tree: cKDTree,
+    comm: MPI.Comm | None = None,
 ) -> tuple[np.ndarray, int]:
     """Give sliding boundary vertices of still-folded cells their input positions back.
 
@@ -252,22 +268,41 @@ def _unslide_folds(
                 return out, int(back.sum())
         out[new] = source[new]
         back |= new
-        out, _ = repair_folds(out, source, cells, movable, tree=tree)
+        out, _ = repair_folds(out, source, cells, movable, tree=tree, comm=comm)
 
 
-def _figures(surface: SurfaceMesh, image: np.ndarray) -> dict:
-    """Quality of ``image`` against the input (rank 0)."""
-    src = surface.source
+@dataclass(frozen=True)
+class _Input:
+    """What the passes after a map need of the input, on every rank."""
+
+    points: np.ndarray
+    cells: np.ndarray
+    used: np.ndarray
+    boundary_vertices: np.ndarray
+    boundary_edges: np.ndarray
+
+    @classmethod
+    def broadcast(cls, surface: SurfaceMesh) -> _Input:
+        """Rank 0's validated input, on every rank of the surface's communicator."""
+        src = surface.source
+        fields = None
+        if src is not None:
+            fields = (src.points, src.cells, src.used, src.boundary_vertices, src.boundary_edges)
+        return cls(*surface.comm.bcast(fields, root=0))
+
+
+def _figures(src: _Input, image: np.ndarray, comm: MPI.Comm | None = None) -> dict:
+    """Quality of ``image`` against the input (``comm``: ranks that share the work)."""
     used = src.used
     size = extent(src.points[used])
     out = {f"output_{k}": v for k, v in angle_statistics(image, src.cells).items()}
     out["folds"] = int(folds(src.points, image, src.cells).size)
     near = np.flatnonzero(used)  # each vertex is near its own image
     out["deviation_output_to_input"] = (
-        largest_distance_to_surface(image[used], src.points, src.cells, near=near) / size
+        largest_distance_to_surface(image[used], src.points, src.cells, near=near, comm=comm) / size
     )
     out["deviation_input_to_output"] = (
-        largest_distance_to_surface(src.points[used], image, src.cells, near=near) / size
+        largest_distance_to_surface(src.points[used], image, src.cells, near=near, comm=comm) / size
     )
     return out
 
@@ -357,31 +392,26 @@ def remesh(
     s = as_surface(surface, cells, comm)
     ideal, weights = _ideal(structure)
     comm = s.comm
-    src = s.source
-    base = None
-    if comm.rank == 0:
-        base = {f"input_{k}": v for k, v in angle_statistics(src.points, src.cells).items()}
-    base = comm.bcast(base, root=0)
     if slide_boundary and constraint != "normal":
         raise InputError("sliding boundary vertices need the normal constraint")
-    movable = tree = limit = curves = fixed = None
-    if comm.rank == 0:
-        movable = src.used & ~src.boundary_vertices
-        tree = centroid_tree(src.points, triangulate(src.cells))
-        limit = max_deviation * extent(src.points[src.used])
-        if slide_boundary:
-            curves = BoundaryCurves(src.points, src.boundary_edges)
-            fixed = curves.fixed
-    sliding = comm.bcast(
-        None if curves is None else [int(curves.fixed.sum()), int(curves.sliding.sum())], root=0
-    )
+    # the passes after each map run on every rank, each computing a block of the rows
+    src = _Input.broadcast(s)
+    base = {f"input_{k}": v for k, v in angle_statistics(src.points, src.cells).items()}
+    movable = src.used & ~src.boundary_vertices
+    tree = centroid_tree(src.points, triangulate(src.cells))
+    limit = max_deviation * extent(src.points[src.used])
+    curves = fixed = sliding = None
+    if slide_boundary:
+        curves = BoundaryCurves(src.points, src.boundary_edges)
+        fixed = curves.fixed if comm.rank == 0 else None
+        sliding = [int(curves.fixed.sum()), int(curves.sliding.sum())]
 
     # the finishing passes are written for triangles
     finishing = finish and constraint == "normal" and project and s.cell_type == "triangle"
     clock = {"map": 0.0, "finish": 0.0}  # seconds spent in the maps and in finishing
 
     def finished(image: np.ndarray) -> tuple[np.ndarray, dict]:
-        """The map's result after the finishing passes, and what they did (rank 0)."""
+        """The map's result after the finishing passes, and what they did."""
         angles = angle_statistics(image, src.cells)
         info = {
             "map_min_angle_deg": angles["min_angle_deg"],
@@ -400,18 +430,19 @@ def remesh(
         """:func:`finished`'s passes, given the map's angle figures."""
         # smoothing then polishing, else polishing alone; each only if neither figure
         # gets worse after the fidelity check puts vertices back
+        pts, tri = src.points, src.cells
         for smooth in (True, False):
             out, sweeps = image, 0
             if smooth:
-                out, sweeps = best_smoothing(out, src.points, src.cells, movable, limit, tree=tree)
-            out, polished = polish_angles(out, src.points, src.cells, movable, tree=tree)
-            out, kept = restore_fidelity(out, src.points, src.cells, movable, limit)
-            out, again = repair_folds(out, src.points, src.cells, movable, tree=tree)
-            figures = angle_statistics(out, src.cells)
+                out, sweeps = best_smoothing(out, pts, tri, movable, limit, tree=tree, comm=comm)
+            out, polished = polish_angles(out, pts, tri, movable, tree=tree, comm=comm)
+            out, kept = restore_fidelity(out, pts, tri, movable, limit, comm=comm)
+            out, again = repair_folds(out, pts, tri, movable, tree=tree, comm=comm)
+            figures = angle_statistics(out, tri)
             if (
                 figures["min_angle_deg"] >= angles["min_angle_deg"]
                 and figures["share_below_30_deg"] <= angles["share_below_30_deg"]
-                and folds(src.points, out, src.cells).size == 0
+                and folds(pts, out, tri).size == 0
             ):
                 info.update(finish_sweeps=sweeps, finish_vertices_polished=polished)
                 info["finish_vertices_put_back"] = kept + again
@@ -419,7 +450,7 @@ def remesh(
         return image, info
 
     def attempt(structure_w: ReferenceStructure, start: str) -> tuple[dict, list, np.ndarray]:
-        """One QC Iteration run and its projected, measured result."""
+        """One QC Iteration run and its projected, measured result (every rank)."""
         mu0 = None
         if start == "input":  # the input's own coefficient: f_0 is the identity
             mu0 = beltrami_coefficient(
@@ -447,28 +478,28 @@ def remesh(
         result.problem.destroy()
         keys = ("iterations", "stop_reason", "best_iteration", "solver")
         run = {k: result.report[k] for k in keys}
-        image, reverted = result.points, 0
+        image = np.empty_like(src.points)
         if comm.rank == 0:
-            if curves is not None:
-                image = curves.project(image)
-            if project and constraint == "normal":
-                image = project_to_surface(image, src.points, src.cells, movable, tree)
-            image, reverted = repair_folds(image, src.points, src.cells, movable, tree=tree)
-            if curves is not None:
-                image, back = _unslide_folds(image, src.points, src.cells, curves, movable, tree)
-                reverted += back
-            if constraint == "normal" and max_deviation > 0:
-                either = movable if curves is None else movable | curves.sliding
-                image, kept = restore_fidelity(image, src.points, src.cells, either, limit)
-                image, again = repair_folds(image, src.points, src.cells, movable, tree=tree)
-                reverted += kept + again
-            image, info = finished(image)
-        figures = _figures(s, image) if comm.rank == 0 else None
-        wait_for_root(comm)  # the other ranks sleep through rank 0's passes
-        figures = comm.bcast(figures, root=0)
-        run["vertices_put_back"] = comm.bcast(reverted, root=0)
-        run.update(comm.bcast(info if comm.rank == 0 else None, root=0))
-        return {"start": start, **run, **figures}, result.history, image
+            image[:] = result.points
+        comm.Bcast(image, root=0)
+        pts, tri = src.points, src.cells
+        if curves is not None:
+            image = curves.project(image)
+        if project and constraint == "normal":
+            image = project_to_surface(image, pts, tri, movable, tree, comm=comm)
+        image, reverted = repair_folds(image, pts, tri, movable, tree=tree, comm=comm)
+        if curves is not None:
+            image, back = _unslide_folds(image, pts, tri, curves, movable, tree, comm=comm)
+            reverted += back
+        if constraint == "normal" and max_deviation > 0:
+            either = movable if curves is None else movable | curves.sliding
+            image, kept = restore_fidelity(image, pts, tri, either, limit, comm=comm)
+            image, again = repair_folds(image, pts, tri, movable, tree=tree, comm=comm)
+            reverted += kept + again
+        image, info = finished(image)
+        run["vertices_put_back"] = reverted
+        run.update(info)
+        return {"start": start, **run, **_figures(src, image, comm)}, result.history, image
 
     def acceptable(figures: dict) -> bool:
         """Fold-free, neither figure worse than the input's, one of them better."""
@@ -482,15 +513,11 @@ def remesh(
     for weight in weights:
         used_structure = BlendedStructure(ideal, weight) if len(weights) > 1 else ideal
         if weight == 0.0:  # the native structure maps the input onto itself
-            image = info = figures = None
-            if comm.rank == 0:
-                image, info = finished(src.points.copy())
-                figures = _figures(s, image)
-            wait_for_root(comm)
-            figures = comm.bcast(figures, root=0)
+            image, info = finished(src.points.copy())
+            figures = _figures(src, image, comm)
             run = {"start": "input", "iterations": 0, "stop_reason": "native", "best_iteration": 0}
             run["vertices_put_back"], run["solver"] = 0, None  # no map, no solve
-            run.update(comm.bcast(info, root=0))
+            run.update(info)
             history = []
             tried.append({"weight": weight, **run, **figures})
             break
@@ -512,6 +539,7 @@ def remesh(
         run = {k: figures[k] for k in keys}
         if good or len(weights) == 1:
             break
+    image = image if comm.rank == 0 else None  # as the map's points: rank 0
     mu = beltrami_coefficient(s, image=image, structure=used_structure)
     input_mu = beltrami_coefficient(
         s, image=src.points if comm.rank == 0 else None, structure=used_structure
