@@ -4,6 +4,8 @@ The test meshes are the kitten scan of ``data/meshes`` (``gpp-kitten.nf20k.off``
 20,000 irregular triangles, genus 1) and its midpoint subdivisions (each cell
 into 4: 80k, 320k, 1.28M cells).  A subdivided cell keeps its parent's angles,
 so every level starts from the same bad angles, on the same surface.
+``--mesh`` takes another mesh file (e.g. ``../shared/meshes/igl-3holes.off``,
+7,200 cells: 115,200 after two subdivisions) and subdivides it the same way.
 
 Each level runs :func:`qcfem.remesh.remesh` with its defaults (valence
 structure blended towards the input until nothing gets worse, normal
@@ -39,12 +41,12 @@ from mpi4py import MPI
 KITTEN = Path(__file__).resolve().parents[1] / "data" / "meshes" / "gpp-kitten.nf20k.off"
 
 
-def kitten(level: int) -> tuple[np.ndarray, np.ndarray]:
-    """The kitten scan after ``level`` midpoint subdivisions."""
+def kitten(level: int, path: str | Path = KITTEN) -> tuple[np.ndarray, np.ndarray]:
+    """The kitten scan (or the mesh file ``path``) after ``level`` midpoint subdivisions."""
     import qcfem
     from qcfem.shapes import midpoint_subdivision
 
-    data = qcfem.read_surface(KITTEN)
+    data = qcfem.read_surface(path)
     points, cells = data.points, data.cells
     for _ in range(level):
         points, cells = midpoint_subdivision(points, cells)
@@ -60,7 +62,7 @@ def worker(args: argparse.Namespace) -> None:
     common.warm_up("normal", comm=comm)
     points = cells = None
     if comm.rank == 0:
-        points, cells = kitten(args.level)
+        points, cells = kitten(args.level, args.mesh)
     t0 = time.perf_counter()
     surface = qcfem.create_surface_mesh(points, cells, comm)
     mesh_seconds = time.perf_counter() - t0
@@ -95,7 +97,8 @@ def worker(args: argparse.Namespace) -> None:
         "processes",
         "solver",
     )
-    row = {"level": args.level, "mesh_seconds": mesh_seconds, **{k: r.get(k) for k in keys}}
+    row = {"mesh": Path(args.mesh).name, "level": args.level, "mesh_seconds": mesh_seconds}
+    row.update({k: r.get(k) for k in keys})
     row["tried"] = [
         {k: t.get(k) for k in ("weight", "start", "iterations", "stop_reason")} for t in r["tried"]
     ]
@@ -118,7 +121,7 @@ def driver(args: argparse.Namespace) -> None:
         for level in args.levels:
             part = out.with_name(f"{out.stem}_l{level}_np{nproc}.json")
             cmd = [mpiexec, "-n", str(nproc), sys.executable, __file__, "--level", str(level)]
-            cmd += ["--out", str(part)]
+            cmd += ["--out", str(part), "--mesh", str(args.mesh)]
             cmd += [] if args.max_iter is None else ["--max-iter", str(args.max_iter)]
             cmd += [] if args.rtol is None else ["--rtol", str(args.rtol)]
             cmd += ["--out-of-core"] if args.out_of_core else []
@@ -153,6 +156,7 @@ def main() -> int:
     p.add_argument("--np", type=int, nargs="+", default=[1])
     p.add_argument("--mpiexec", default=None)
     p.add_argument("--level", type=int, default=0, help="(worker) subdivisions")
+    p.add_argument("--mesh", default=str(KITTEN), help="mesh file (default: the kitten scan)")
     p.add_argument("--max-iter", type=int, default=None, help="default: remesh's own")
     p.add_argument("--rtol", type=float, default=None, help="default: remesh's Krylov tolerance")
     p.add_argument("--out-of-core", action="store_true", help="MUMPS factor on disk")

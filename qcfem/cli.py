@@ -14,6 +14,7 @@ before anything is read or computed, and ``qcfem --help`` and ``qcfem
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import os
@@ -689,9 +690,8 @@ def _pictures(args: argparse.Namespace, data, result, source_mu: np.ndarray | No
 
 def _cmd_remesh(args: argparse.Namespace, comm: MPI.Comm) -> None:
     from qcfem.io import read_surface
-    from qcfem.linear import ReusePolicy
     from qcfem.mesh import run_on_root
-    from qcfem.remesh import remesh
+    from qcfem.remesh import REMESH_REUSE, remesh
     from qcfem.structure import AngleStructure
 
     if args.max_iter < 1:
@@ -726,7 +726,7 @@ def _cmd_remesh(args: argparse.Namespace, comm: MPI.Comm) -> None:
             finish=not args.no_finish,
             slide_boundary=args.slide_boundary,
             petsc_options=_petsc_options(args.petsc_option, args.out_of_core),
-            reuse=ReusePolicy(rtol=args.krylov_rtol),
+            reuse=dataclasses.replace(REMESH_REUSE, rtol=args.krylov_rtol),
             callback=progress,
         )
     finally:

@@ -94,8 +94,13 @@ REMESH_MAX_ITER = 20
 #: it needs a third of the factorisations for about as many Krylov iterations
 #: (kitten scan, 20 iterations: 80k cells 9 -> 3 factorisations, map 30.7 -> 18.9
 #: s; 320k cells 10 -> 4, 152.4 -> 85.7 s; ``benchmarks/README.md``), and the
-#: finished meshes were the same to the digits of the figures.
-REMESH_REUSE = ReusePolicy(rtol=1e-6)
+#: finished meshes were the same to the digits of the figures.  At this
+#: tolerance a warm-started solve takes 4-6 iterations with a new factor and
+#: 6-8 with the first one, all through the 20 iterations; so a solve refactorises
+#: after more than 12 (a jump of ``mu``), not 6, which would buy 1-3 iterations
+#: a solve with a factorisation worth 20-40 of them (115k-cell ``igl-3holes``:
+#: 4 -> 1 factorisations, 94 -> 133 iterations, map 37.5 -> 31.0 s).
+REMESH_REUSE = ReusePolicy(rtol=1e-6, refactor_after=12)
 
 #: Weights of the ideal structure tried by ``structure="auto"``, in order.
 AUTO_WEIGHTS = (1.0, 0.5, 0.25, 0.0)

@@ -242,3 +242,4 @@ def test_krylov_tolerances_are_the_same_in_the_cli():
     cli.check_options(args)
     assert args.krylov_rtol == cli._MAP_RTOL == ReusePolicy().rtol
     assert cli._REMESH_RTOL == REMESH_REUSE.rtol > ReusePolicy().rtol
+    assert REMESH_REUSE.refactor_after > ReusePolicy().refactor_after
