@@ -146,13 +146,15 @@ def tangential_smoothing(
     mine = rows[block(comm, rows.size)]
     mean, incidence = operators.mean[mine], operators.incidence[mine]
     lonely = operators.lonely[mine]
+    my_cells = cells[block(comm, cells.shape[0])]  # the cell normals are split too
     x = points.copy()
     for _ in range(sweeps):
         here = x[mine]
         target = mean @ x
         target[lonely] = here[lonely]
         d = 0.5 * (target - here)
-        nrm = _unit(incidence @ cell_normals(x, cells))
+        normals = gather_rows(comm, cell_normals(x, my_cells), cells.shape[0])
+        nrm = _unit(incidence @ normals)
         d -= np.einsum("ij,ij->i", d, nrm)[:, None] * nrm
         q, _, t = closest_points(
             here + d, reference, cells, tree=tree, start=feet[mine], return_triangles=True
@@ -226,8 +228,7 @@ class _Stars:
     def members(self, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The cells of the stars of ``vertices`` and the segment starts, star by star."""
         deg = self.degree[vertices]
-        offsets = np.repeat(self.start[vertices] - np.cumsum(deg) + deg, deg)
-        index = np.arange(deg.sum()) + offsets
+        index = _segments(self.start[vertices], deg)
         return self.cells[index], np.concatenate([[0], np.cumsum(deg)[:-1]])
 
     def minimum(self, values: np.ndarray, vertices: np.ndarray | None = None) -> np.ndarray:
@@ -257,12 +258,25 @@ def _corner_figures(
     return angles.min(axis=1), (angles < BAD_ANGLE_DEG).sum(axis=1), folded.astype(np.int64)
 
 
+def _segments(first: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """The indices ``first[i], ..., first[i] + count[i] - 1`` of each segment, in order."""
+    return np.arange(count.sum()) + np.repeat(first - np.cumsum(count) + count, count)
+
+
+def _marked(indices: np.ndarray, size: int) -> np.ndarray:
+    """``np.unique(indices)`` for indices below ``size``, without sorting them."""
+    mask = np.zeros(size, dtype=bool)
+    mask[indices.ravel()] = True
+    return np.flatnonzero(mask)
+
+
 def _unique_edges(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Every edge of the cells once, as ``(u, v)`` with ``u < v``."""
     rows, cols = _edges(cells)
     keep = rows < cols
-    pairs = np.unique(np.stack([rows[keep], cols[keep]], axis=1), axis=0)
-    return pairs[:, 0], pairs[:, 1]
+    n = int(cells.max(initial=0)) + 1
+    key = np.unique(rows[keep].astype(np.int64) * n + cols[keep])  # sorted as (u, v)
+    return key // n, key % n
 
 
 def polish_angles(
@@ -378,16 +392,12 @@ def polish_angles(
         feet[go] = best_feet[improved]
         moved[go] = True
         # the cells around a moved vertex have new figures, and their vertices new stars
-        touched = np.unique(stars.members(go)[0])
+        touched = _marked(stars.members(go)[0], cells.shape[0])
         figures = _cell_figures(out, cells[touched], normals[touched])
         cell_low[touched], cell_bad[touched], cell_flip[touched] = figures
-        renew = np.unique(cells[touched])
+        renew = _marked(cells[touched], n)
         low[renew] = stars.minimum(cell_low, renew)
-        # the neighbours of a moved vertex have a new star: they may try again
-        went = np.zeros(n, dtype=bool)
-        went[go] = True
-        wake = np.zeros(n, dtype=bool)
-        wake[v[went[u]]] = True
-        wake[u[went[v]]] = True
-        waiting &= ~(wake & movable)
+        # the neighbours of a moved vertex (those of its cells) have a new star: they
+        # may try again
+        waiting[renew] &= ~movable[renew]
     return out, int(moved.sum())
