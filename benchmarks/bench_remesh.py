@@ -19,6 +19,7 @@ Results in ``benchmarks/results/remesh.json``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import resource
 import time
@@ -29,10 +30,9 @@ import numpy as np
 
 import qcfem
 from qcfem import metrics
-from qcfem.linear import ReusePolicy
 from qcfem.mesh import create_surface_mesh
 from qcfem.polish import tangential_smoothing
-from qcfem.remesh import angle_statistics, remesh
+from qcfem.remesh import REMESH_REUSE, angle_statistics, remesh
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "meshes"
 
@@ -107,7 +107,7 @@ def main() -> None:
         t0 = time.perf_counter()
         options = {} if args.max_iter is None else {"max_iter": args.max_iter}
         if args.rtol is not None:
-            options["reuse"] = ReusePolicy(rtol=args.rtol)
+            options["reuse"] = dataclasses.replace(REMESH_REUSE, rtol=args.rtol)
         result = remesh(surface, **options)
         q = result.report
         row["qcfem"] = {

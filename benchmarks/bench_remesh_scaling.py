@@ -67,10 +67,14 @@ def worker(args: argparse.Namespace) -> None:
     surface = qcfem.create_surface_mesh(points, cells, comm)
     mesh_seconds = time.perf_counter() - t0
     options = {} if args.max_iter is None else {"max_iter": args.max_iter}
-    if args.rtol is not None:
-        from qcfem.linear import ReusePolicy
+    policy = {"rtol": args.rtol, "refactor_after": args.refactor_after}
+    policy = {k: v for k, v in policy.items() if v is not None}
+    if policy:
+        import dataclasses
 
-        options["reuse"] = ReusePolicy(rtol=args.rtol)
+        from qcfem.remesh import REMESH_REUSE
+
+        options["reuse"] = dataclasses.replace(REMESH_REUSE, **policy)
     if args.out_of_core:
         from qcfem.linear import DEFAULT_PETSC_OPTIONS, OUT_OF_CORE_OPTIONS
 
@@ -124,6 +128,8 @@ def driver(args: argparse.Namespace) -> None:
             cmd += ["--out", str(part), "--mesh", str(args.mesh)]
             cmd += [] if args.max_iter is None else ["--max-iter", str(args.max_iter)]
             cmd += [] if args.rtol is None else ["--rtol", str(args.rtol)]
+            ra = args.refactor_after
+            cmd += [] if ra is None else ["--refactor-after", str(ra)]
             cmd += ["--out-of-core"] if args.out_of_core else []
             cmd += ["--smoother"] if args.smoother else []
             subprocess.run(cmd, env=dict(os.environ), check=True)
@@ -159,6 +165,9 @@ def main() -> int:
     p.add_argument("--mesh", default=str(KITTEN), help="mesh file (default: the kitten scan)")
     p.add_argument("--max-iter", type=int, default=None, help="default: remesh's own")
     p.add_argument("--rtol", type=float, default=None, help="default: remesh's Krylov tolerance")
+    p.add_argument(
+        "--refactor-after", type=int, default=None, help="default: remesh's (REMESH_REUSE)"
+    )
     p.add_argument("--out-of-core", action="store_true", help="MUMPS factor on disk")
     p.add_argument("--smoother", action="store_true", help="also run the tangential smoother")
     p.add_argument("--out", default=None)
