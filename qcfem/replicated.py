@@ -9,7 +9,10 @@ one per rank, and every rank gets every block back (``MPI_Allgatherv``).
 Each row is computed by exactly one rank, by the serial code, so the
 results are those of one process, bit for bit, and every rank keeps the
 same arrays: the decisions that follow (accept a sweep count, stop the
-polishing) are taken alike everywhere.
+polishing) are taken alike everywhere.  That needs every rank to compute the
+same bits from the same arrays: one numpy build on one kind of CPU (one
+machine, or a cluster of identical nodes), which is what one venv under its
+own ``mpiexec`` gives.
 
 With ``comm`` ``None`` or of one process, everything here is the plain serial
 call.
