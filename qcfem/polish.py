@@ -54,6 +54,11 @@ STEPS = (1.0, 0.5, 0.25)
 #: A move must raise the smallest angle of its star by this much (degrees).
 MIN_GAIN = 0.01
 
+#: Smallest angles (degrees) closer than this are a tie in choosing which vertices
+#: move (the lower index wins), so that round-off (e.g. of a map solved on another
+#: number of processes) does not change the choice on a regular grid.
+TIE = 1e-6
+
 #: Sweep counts :func:`best_smoothing` compares (each continues the previous).
 SWEEPS = (1, 2, 4, 8, 16, 32, 64, 128)
 
@@ -375,9 +380,10 @@ def polish_angles(
             break
         # the local minima of (smallest star angle, index) among the candidates move:
         # of two neighbouring candidates u < v, v is beaten unless u's star is worse
+        # by more than TIE
         both = candidate[u] & candidate[v]
         eu, ev = u[both], v[both]
-        u_beaten = low[ev] < low[eu]
+        u_beaten = low[ev] < low[eu] - TIE
         active = candidate.copy()
         active[eu[u_beaten]] = False
         active[ev[~u_beaten]] = False

@@ -29,3 +29,22 @@ def test_remesh_equals_serial():
         assert par.report["output_min_angle_deg"] == pytest.approx(
             ser.report["output_min_angle_deg"], rel=1e-8
         )
+
+
+def test_sliding_remesh_equals_serial():
+    """The sliding boundary's curves are built on every rank; the map fixes rank 0's."""
+    from qcfem import shapes
+
+    points, cells = shapes.rectangle(12, 12)
+    points[:, 0] **= 2.0
+    points[:, 1] **= 1.6
+    par = remesh(points, cells, max_iter=60, slide_boundary=True, comm=WORLD)
+    ser = remesh(points, cells, max_iter=60, slide_boundary=True, comm=MPI.COMM_SELF)
+    for key in ("weight", "iterations", "folds", "boundary_vertices_fixed"):
+        assert par.report[key] == ser.report[key], key
+    assert par.report["boundary_vertices_sliding"] == 44
+    assert par.report["output_min_angle_deg"] > 30.0  # measured: 33.1 (3.3 when fixed)
+    if WORLD.rank == 0:
+        assert np.abs(par.points - ser.points).max() < 1e-8
+    else:
+        assert par.points is None and par.mu is None
