@@ -44,7 +44,7 @@ from qcfem.metrics import (
     folds,
 )
 from qcfem.projection import centroid_tree, closest_points
-from qcfem.replicated import block, gather_rows
+from qcfem.replicated import any_over_ranks, block, gather_rows
 
 __all__ = ["best_smoothing", "polish_angles", "tangential_smoothing", "vertex_normals"]
 
@@ -318,7 +318,8 @@ def polish_angles(
     out = image.copy()
     normals = cell_normals(source, cells)
     stars = _Stars(cells, n)
-    u, v = _unique_edges(cells)
+    edges = _unique_edges(cells)
+    my_u, my_v = (e[block(comm, e.size)] for e in edges)  # each rank compares a block
     mean = _VertexOperators(cells, n).mean
     movable = movable & (stars.degree > 0)
     waiting = ~movable
@@ -381,13 +382,13 @@ def polish_angles(
         # the local minima of (smallest star angle, index) among the candidates move:
         # of two neighbouring candidates u < v, v is beaten unless u's star is worse
         # by more than TIE
-        both = candidate[u] & candidate[v]
-        eu, ev = u[both], v[both]
+        both = candidate[my_u] & candidate[my_v]
+        eu, ev = my_u[both], my_v[both]
         u_beaten = low[ev] < low[eu] - TIE
-        active = candidate.copy()
-        active[eu[u_beaten]] = False
-        active[ev[~u_beaten]] = False
-        idx = np.flatnonzero(active)
+        beaten = np.zeros(n, dtype=bool)
+        beaten[eu[u_beaten]] = True
+        beaten[ev[~u_beaten]] = True
+        idx = np.flatnonzero(candidate & ~any_over_ranks(comm, beaten))
         found = moves(idx[block(comm, idx.size)])
         improved, best, best_feet = (gather_rows(comm, a, idx.size) for a in found)
         waiting[idx[~improved]] = True

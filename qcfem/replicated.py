@@ -25,7 +25,7 @@ from collections.abc import Callable
 import numpy as np
 from mpi4py import MPI
 
-__all__ = ["block", "gather_rows", "max_over_ranks", "rowwise"]
+__all__ = ["any_over_ranks", "block", "gather_rows", "max_over_ranks", "rowwise"]
 
 
 def _split(comm: MPI.Comm | None) -> bool:
@@ -83,3 +83,12 @@ def rowwise(
 def max_over_ranks(comm: MPI.Comm | None, value: float) -> float:
     """The largest of every rank's ``value`` (``value`` itself without ``comm``)."""
     return comm.allreduce(value, op=MPI.MAX) if _split(comm) else value
+
+
+def any_over_ranks(comm: MPI.Comm | None, mask: np.ndarray) -> np.ndarray:
+    """``mask`` or-ed over every rank's ``mask`` (``mask`` itself without ``comm``)."""
+    if not _split(comm):
+        return mask
+    out = np.ascontiguousarray(mask, dtype=bool).copy()
+    comm.Allreduce(MPI.IN_PLACE, out, op=MPI.LOR)
+    return out
