@@ -6,6 +6,9 @@ into 4: 80k, 320k, 1.28M cells).  A subdivided cell keeps its parent's angles,
 so every level starts from the same bad angles, on the same surface.
 ``--mesh`` takes another mesh file (e.g. ``../shared/meshes/igl-3holes.off``,
 7,200 cells: 115,200 after two subdivisions) and subdivides it the same way.
+``--rtol`` and ``--refactor-after`` change those fields of the remesh's reuse
+policy (:data:`qcfem.remesh.REMESH_REUSE`), ``--out-of-core`` puts MUMPS's
+factor on disk.
 
 Each level runs :func:`qcfem.remesh.remesh` with its defaults (valence
 structure blended towards the input until nothing gets worse, normal
