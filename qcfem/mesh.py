@@ -36,10 +36,9 @@ def wait_for_root(comm: MPI.Comm, poll: float = 1e-3) -> None:
     """Wait until rank 0 gets here, sleeping rather than spinning (collective).
 
     MPICH waits in a blocking call by polling, which keeps a core busy: while rank
-    0 works alone (reading and checking the input, the finishing passes of
-    remeshing), the others would take the cores it could use and the memory
-    bandwidth it shares.  Here they test a non-blocking barrier every ``poll``
-    seconds instead.
+    0 works alone (reading and checking the input), the others would take the
+    cores it could use and the memory bandwidth it shares.  Here they test a
+    non-blocking barrier every ``poll`` seconds instead.
     """
     if comm.size == 1:
         return

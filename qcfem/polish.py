@@ -76,27 +76,36 @@ class _VertexOperators:
     Args:
         cells: ``(m, k)`` cells.
         n: Number of vertices.
+        rows: The vertices whose rows the operators keep (default all): their
+            methods then give those vertices' values only.
     """
 
-    def __init__(self, cells: np.ndarray, n: int) -> None:
-        rows, cols = _edges(cells)
-        count = np.bincount(rows, minlength=n)
+    def __init__(self, cells: np.ndarray, n: int, rows: np.ndarray | None = None) -> None:
+        edges, cols = _edges(cells)
+        count = np.bincount(edges, minlength=n)
         self.cells = cells
-        self.mean = scipy.sparse.csr_matrix((1.0 / count[rows], (rows, cols)), shape=(n, n))
+        self.rows = rows
+        self.mean = scipy.sparse.csr_matrix((1.0 / count[edges], (edges, cols)), shape=(n, n))
         self.lonely = count == 0  # vertices of no cell
         m = cells.shape[0]
         corners = (cells.ravel(), np.repeat(np.arange(m), cells.shape[1]))
         self.incidence = scipy.sparse.csr_matrix((np.ones(cells.size), corners), shape=(n, m))
+        if rows is not None:
+            self.mean, self.incidence = self.mean[rows], self.incidence[rows]
+            self.lonely = self.lonely[rows]
 
     def neighbour_mean(self, points: np.ndarray) -> np.ndarray:
         """:func:`neighbour_mean` of ``points``."""
         out = self.mean @ points
-        out[self.lonely] = points[self.lonely]
+        if self.lonely.any():
+            own = points if self.rows is None else points[self.rows]
+            out[self.lonely] = own[self.lonely]
         return out
 
-    def vertex_normals(self, points: np.ndarray) -> np.ndarray:
-        """:func:`vertex_normals` of ``points``."""
-        return _unit(self.incidence @ cell_normals(points, self.cells))
+    def vertex_normals(self, points: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
+        """:func:`vertex_normals` of ``points`` (from their ``cell_normals`` if given)."""
+        normals = cell_normals(points, self.cells) if normals is None else normals
+        return _unit(self.incidence @ normals)
 
 
 def _unit(vectors: np.ndarray) -> np.ndarray:
@@ -146,20 +155,16 @@ def tangential_smoothing(
     reference = points if reference is None else reference
     tree = centroid_tree(reference, cells) if tree is None else tree
     feet = np.full(points.shape[0], -1, dtype=np.int64) if feet is None else feet
-    operators = _VertexOperators(cells, points.shape[0])
     rows = np.flatnonzero(movable)
     mine = rows[block(comm, rows.size)]
-    mean, incidence = operators.mean[mine], operators.incidence[mine]
-    lonely = operators.lonely[mine]
+    operators = _VertexOperators(cells, points.shape[0], mine)
     my_cells = cells[block(comm, cells.shape[0])]  # the cell normals are split too
     x = points.copy()
     for _ in range(sweeps):
         here = x[mine]
-        target = mean @ x
-        target[lonely] = here[lonely]
-        d = 0.5 * (target - here)
+        d = 0.5 * (operators.neighbour_mean(x) - here)
         normals = gather_rows(comm, cell_normals(x, my_cells), cells.shape[0])
-        nrm = _unit(incidence @ normals)
+        nrm = operators.vertex_normals(x, normals)
         d -= np.einsum("ij,ij->i", d, nrm)[:, None] * nrm
         q, _, t = closest_points(
             here + d, reference, cells, tree=tree, start=feet[mine], return_triangles=True
@@ -233,7 +238,8 @@ class _Stars:
     def members(self, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The cells of the stars of ``vertices`` and the segment starts, star by star."""
         deg = self.degree[vertices]
-        index = _segments(self.start[vertices], deg)
+        offsets = np.repeat(self.start[vertices] - np.cumsum(deg) + deg, deg)
+        index = np.arange(deg.sum()) + offsets
         return self.cells[index], np.concatenate([[0], np.cumsum(deg)[:-1]])
 
     def minimum(self, values: np.ndarray, vertices: np.ndarray | None = None) -> np.ndarray:
@@ -261,11 +267,6 @@ def _corner_figures(
     angles = np.degrees(corner_angles(corners))
     folded = (corner_normals(corners) * normals).sum(axis=1) <= 0.0
     return angles.min(axis=1), (angles < BAD_ANGLE_DEG).sum(axis=1), folded.astype(np.int64)
-
-
-def _segments(first: np.ndarray, count: np.ndarray) -> np.ndarray:
-    """The indices ``first[i], ..., first[i] + count[i] - 1`` of each segment, in order."""
-    return np.arange(count.sum()) + np.repeat(first - np.cumsum(count) + count, count)
 
 
 def _marked(indices: np.ndarray, size: int) -> np.ndarray:

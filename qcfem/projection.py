@@ -39,7 +39,7 @@ import numpy as np
 from mpi4py import MPI
 from scipy.spatial import cKDTree
 
-from qcfem.replicated import block, max_over_ranks, rowwise
+from qcfem.replicated import block, max_over_ranks, rowwise, shares_work
 
 #: Query points per chunk of :func:`closest_points`.
 CHUNK = 32768
@@ -253,7 +253,7 @@ def closest_points(
         ``return_triangles``, ``(n,)`` their triangles.
     """
     tree = centroid_tree(surf_points, triangles) if tree is None else tree
-    if comm is not None and comm.size > 1:
+    if shares_work(comm):
 
         def share(part: np.ndarray, first: np.ndarray | None) -> tuple[np.ndarray, ...]:
             return closest_points(
@@ -306,7 +306,7 @@ def largest_distance(
     the maximum, and only they go to the k-d tree search.  With ``comm`` (as for
     :func:`closest_points`) each rank measures a block of the points.
     """
-    if comm is not None and comm.size > 1:
+    if shares_work(comm):
         part = block(comm, points.shape[0])
         first = None if start is None else start[part]
         mine = largest_distance(points[part], surf_points, triangles, k, tree, start=first)

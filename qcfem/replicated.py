@@ -25,10 +25,10 @@ from collections.abc import Callable
 import numpy as np
 from mpi4py import MPI
 
-__all__ = ["any_over_ranks", "block", "gather_rows", "max_over_ranks", "rowwise"]
+__all__ = ["any_over_ranks", "block", "gather_rows", "max_over_ranks", "rowwise", "shares_work"]
 
 
-def _split(comm: MPI.Comm | None) -> bool:
+def shares_work(comm: MPI.Comm | None) -> bool:
     """Whether ``comm`` has more than one process to split rows over."""
     return comm is not None and comm.size > 1
 
@@ -36,7 +36,7 @@ def _split(comm: MPI.Comm | None) -> bool:
 def block(comm: MPI.Comm | None, n: int) -> slice:
     """This rank's contiguous block of ``n`` rows (sizes differ by at most one; all
     rows without ``comm``)."""
-    if not _split(comm):
+    if not shares_work(comm):
         return slice(0, n)
     return slice(n * comm.rank // comm.size, n * (comm.rank + 1) // comm.size)
 
@@ -44,7 +44,7 @@ def block(comm: MPI.Comm | None, n: int) -> slice:
 def gather_rows(comm: MPI.Comm | None, local: np.ndarray, n: int) -> np.ndarray:
     """The ``n`` rows whose :func:`block` each rank holds in ``local``, on every rank
     (``local`` itself without ``comm``)."""
-    if not _split(comm):
+    if not shares_work(comm):
         return local
     local = np.ascontiguousarray(local)
     out = np.empty((n, *local.shape[1:]), dtype=local.dtype)
@@ -72,7 +72,7 @@ def rowwise(
     Returns:
         ``func``'s outputs for all rows, on every rank.
     """
-    if not _split(comm):
+    if not shares_work(comm):
         return func(*arrays)
     n = next(a.shape[0] for a in arrays if a is not None)
     part = block(comm, n)
@@ -82,12 +82,12 @@ def rowwise(
 
 def max_over_ranks(comm: MPI.Comm | None, value: float) -> float:
     """The largest of every rank's ``value`` (``value`` itself without ``comm``)."""
-    return comm.allreduce(value, op=MPI.MAX) if _split(comm) else value
+    return comm.allreduce(value, op=MPI.MAX) if shares_work(comm) else value
 
 
 def any_over_ranks(comm: MPI.Comm | None, mask: np.ndarray) -> np.ndarray:
     """``mask`` or-ed over every rank's ``mask`` (``mask`` itself without ``comm``)."""
-    if not _split(comm):
+    if not shares_work(comm):
         return mask
     out = np.ascontiguousarray(mask, dtype=bool).copy()
     comm.Allreduce(MPI.IN_PLACE, out, op=MPI.LOR)

@@ -10,7 +10,8 @@ its shape; a loop with fewer than two corners keeps two of its vertices
 fixed (its first and the one half-way round), which takes away the
 rotation a smooth loop would otherwise be free to make.
 
-Nothing here needs dolfinx or MPI (rank 0 runs it on the input arrays).
+Nothing here needs dolfinx or MPI (every rank runs it on its copy of the input
+arrays, :func:`qcfem.remesh.remesh`).
 """
 
 from __future__ import annotations
