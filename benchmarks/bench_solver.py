@@ -29,7 +29,8 @@ matrix, alternating in one process (``results/solver_factorisations.json``)::
 "Steady" figures are over iterations 2 .. n-1 (the first solve does MUMPS's
 analysis; the last iteration has no smoothing or line search); the table's
 ``s/iter`` and ``speed-up`` use the median wall time of a steady iteration, which
-resists the other jobs on the machine's two cores.  ``1 factor`` and
+resists the other jobs on the machine's two cores; ``best s/iter`` is the fastest
+steady iteration (``wall_steady_min``), the figure least disturbed by the host.  ``1 factor`` and
 ``cpu s/iter`` is the median CPU time of the process (slowest rank) in a steady
 iteration: on a loaded machine it is closer to what the iteration costs than the
 wall time.  ``1 MatSolve`` are the mean seconds of one MUMPS numerical factorisation and of
@@ -165,6 +166,7 @@ def bench_size(n: int, args, comm: MPI.Comm) -> dict:
         "wall_first": walls[0],
         "wall_steady": float(np.mean(walls[steady])),
         "wall_steady_median": float(np.median(walls[steady])),
+        "wall_steady_min": float(np.min(walls[steady])),
         "cpu_steady_median": float(np.median(cpus[steady])),
         "cpu": cpus,
         "steady_mean": {ph: float(np.mean([it[ph] for it in per_iter[steady]])) for ph in PHASES},
@@ -344,6 +346,7 @@ def driver(args) -> int:
                 "solver": r["solver"],
                 "np": r["np"],
                 "steady": r["wall_steady_median"],
+                "best": r.get("wall_steady_min"),
                 "cpu": r["cpu_steady_median"],
                 "factor_s": factor.get("seconds", 0.0) / max(factor.get("count", 0), 1),
                 "msolve_s": solve.get("seconds", 0.0) / max(solve.get("count", 0), 1),
@@ -365,6 +368,7 @@ def driver(args) -> int:
             ("solver", "solver", "s"),
             ("np", "np", "d"),
             ("steady", "s/iter", ".3f"),
+            ("best", "best s/iter", ".3f"),
             ("cpu", "cpu s/iter", ".3f"),
             ("factor_s", "1 factor", ".3f"),
             ("msolve_s", "1 MatSolve", ".4f"),

@@ -40,18 +40,39 @@ class BeltramiEvaluator:
         kinv: ``K^{-1}`` of the reference structure
             (:func:`qcfem.structure.kinv_expression`).
         W: DG0 space of shape ``(2,)`` for the result.
+        orientation: Triangles: evaluate the orientation ``N . (F_x x F_y)``
+            (:func:`qcfem.forms.qc.orientation`) with the coefficient, in the
+            same pass over the cells, into :attr:`orientation` (for
+            :meth:`qcfem.folds.FoldCounter.count`; the two evaluations share the
+            packing of ``f`` and the geometry, measured 11 + 8.5 ms apart and
+            12 ms together at 100k cells).  Ignored on quadrilaterals.
+
+    Attributes:
+        mu: The coefficient (DG0), set by :meth:`compute`.
+        orientation: ``(num_local_cells, 1)`` orientation of the map computed
+            last, or ``None`` (quadrilaterals, or ``orientation=False``).
     """
 
     def __init__(
-        self, f: dolfinx.fem.Function, kinv: ufl.core.expr.Expr, W: dolfinx.fem.FunctionSpace
+        self,
+        f: dolfinx.fem.Function,
+        kinv: ufl.core.expr.Expr,
+        W: dolfinx.fem.FunctionSpace,
+        *,
+        orientation: bool = False,
     ) -> None:
         mesh = W.mesh
         self.mu = dolfinx.fem.Function(W, name="mu")
+        self.orientation: np.ndarray | None = None
         self.quadrilateral = mesh.topology.cell_type == dolfinx.mesh.CellType.quadrilateral
+        self._with_orientation = orientation and not self.quadrilateral
         if not self.quadrilateral:
-            self.expression = dolfinx.fem.Expression(
-                qcforms.beltrami_coefficient(f, kinv), W.element.interpolation_points
-            )
+            mu = qcforms.beltrami_coefficient(f, kinv)
+            if self._with_orientation:
+                mu = ufl.as_vector([mu[0], mu[1], qcforms.orientation(f, kinv)])
+                index_map = mesh.topology.index_map(mesh.topology.dim)
+                self._cells = np.arange(index_map.size_local + index_map.num_ghosts, dtype=np.int32)
+            self.expression = dolfinx.fem.Expression(mu, W.element.interpolation_points)
             return
         S = dolfinx.fem.functionspace(mesh, ("DG", 0, (3,)))
         dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": QUAD_FIT_DEGREE})
@@ -62,6 +83,13 @@ class BeltramiEvaluator:
 
     def compute(self) -> dolfinx.fem.Function:
         """Evaluate the coefficient of the current ``f`` (ghost cells included)."""
+        if self._with_orientation:
+            values = self.expression.eval(self.mu.function_space.mesh, self._cells)
+            values = values.reshape(self._cells.size, 3)
+            set_cell_values(self.mu, values[:, :2])
+            self.mu.x.scatter_forward()
+            self.orientation = values[:, 2:]
+            return self.mu
         if not self.quadrilateral:
             self.mu.interpolate(self.expression)
             self.mu.x.scatter_forward()

@@ -53,11 +53,21 @@ class FoldCounter:
             points = surface.dg0_space().element.interpolation_points
         self.expression = dolfinx.fem.Expression(qcforms.orientation(f, kinv), points)
 
-    def folded(self) -> np.ndarray:
-        """Local indices of the owned cells folded by the current map."""
-        d = self.expression.eval(self.mesh, self.owned).reshape(self.num_owned, -1)
+    def folded(self, orientation: np.ndarray | None = None) -> np.ndarray:
+        """Local indices of the owned cells folded by the current map.
+
+        Args:
+            orientation: The orientation of the map at this counter's points,
+                ``(num_local_cells, num_points)``, when it is already evaluated
+                (:attr:`qcfem.beltrami.BeltramiEvaluator.orientation`); default:
+                evaluate it.
+        """
+        if orientation is None:
+            d = self.expression.eval(self.mesh, self.owned).reshape(self.num_owned, -1)
+        else:
+            d = orientation[: self.num_owned]
         return np.flatnonzero(~np.all(d > 0.0, axis=1))
 
-    def count(self) -> int:
-        """Folded cells on all ranks (collective)."""
-        return int(self.comm.allreduce(int(self.folded().size), op=MPI.SUM))
+    def count(self, orientation: np.ndarray | None = None) -> int:
+        """Folded cells on all ranks (collective); ``orientation`` as for :meth:`folded`."""
+        return int(self.comm.allreduce(int(self.folded(orientation).size), op=MPI.SUM))

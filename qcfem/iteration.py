@@ -230,7 +230,7 @@ class QCIteration:
         self.callback = callback
         p = problem
         self.comm = p.surface.comm
-        self.beltrami = BeltramiEvaluator(p.f, p.kinv, p.W)
+        self.beltrami = BeltramiEvaluator(p.f, p.kinv, p.W, orientation=True)
         self.fold_counter = FoldCounter(p.surface, p.f, p.kinv)
         weights = None
         if area_weighted:
@@ -300,7 +300,7 @@ class QCIteration:
         seconds = {"assemble": p.timings.assemble - a0, "solve": p.timings.solve - s0}
         t = time.perf_counter()
         mu_b = as_complex(cell_values(self.beltrami.compute()))
-        folds = self.fold_counter.count()
+        folds = self.fold_counter.count(self.beltrami.orientation)
         seconds["beltrami"] = time.perf_counter() - t
         return mu_b, folds, seconds
 

@@ -66,6 +66,10 @@ from qcfem.errors import InputError, SolverError
 #: The default direct solver: MUMPS symmetric LDL^T (all qcfem systems are
 #: symmetric; about 20% faster than LU), with null-pivot detection (ICNTL(24)) so
 #: that a singular system is reported instead of solved for one of many answers.
+#: The unconstrained matrix is positive definite, but it is not flagged so
+#: (``MAT_SPD``, MUMPS SYM = 1): measured at 100k cells, that factorises and
+#: substitutes about 10% faster, and it solves the singular system of
+#: ``tests/test_lsqc.py::test_singular_system_raises_solver_error`` without a word.
 DEFAULT_PETSC_OPTIONS: dict[str, object] = {
     "ksp_type": "preonly",
     "pc_type": "cholesky",

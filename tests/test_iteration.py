@@ -194,6 +194,33 @@ def test_sector_lscm_folds(sector, sector_maps):
     assert qcfem.metrics.folds(points, image, cells).size == 0
 
 
+def test_beltrami_and_folds_in_one_pass(sector, sector_maps):
+    """The iteration's one evaluation of mu and orientation equals the two separate ones.
+
+    On the folded LSCM map of the sector: the coefficient equals the interpolated
+    one, and the folded cells are those the fold counter finds on its own and
+    those of the positions (``metrics.folds``), in input numbering.
+    """
+    from qcfem.beltrami import BeltramiEvaluator
+    from qcfem.folds import FoldCounter
+
+    points, cells, _, _ = sector
+    lscm, _ = sector_maps
+    p = lscm.problem
+    both = BeltramiEvaluator(p.f, p.kinv, p.W, orientation=True)
+    alone = BeltramiEvaluator(p.f, p.kinv, p.W)
+    mu_both, mu_alone = cell_values(both.compute()), cell_values(alone.compute())
+    assert both.orientation is not None and alone.orientation is None
+    assert np.abs(mu_both - mu_alone).max() <= 1e-14 * np.abs(mu_alone).max()
+    counter = FoldCounter(p.surface, p.f, p.kinv)
+    folded = counter.folded(both.orientation)
+    assert np.array_equal(folded, counter.folded())
+    expected = qcfem.metrics.folds(points, lscm.points, cells)
+    assert folded.size == expected.size > 0
+    assert np.array_equal(np.sort(p.surface.cell_input_index[folded]), np.sort(expected))
+    assert counter.count(both.orientation) == lscm.report["folds"]
+
+
 def test_sector_teichmuller_unfolds(sector, sector_maps):
     """The QC Iteration removes the folds and reaches nearly uniform |mu| = |T - L|/(T + L).
 
