@@ -99,6 +99,8 @@ def _problem(surface, cells, comm, **kwargs) -> LSQCProblem:
 
 
 def _result(problem: LSQCProblem, method: str, t0: float, iteration=None) -> MapResult:
+    # the solves are done: the report's figures need the map, not the factor
+    problem.system.release()
     beltrami = BeltramiEvaluator(problem.f, problem.kinv, problem.W)
     mu_local = as_complex(cell_values(beltrami.compute()))
     image = problem.image()

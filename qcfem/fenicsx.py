@@ -530,6 +530,7 @@ def _problem(
 
 def _functions(problem: LSQCProblem, transfer: _Transfer | None, **extra: object) -> MapFunctions:
     """The result Functions of a solved problem, on the user's mesh."""
+    problem.system.release()  # the solves are done: free the factor first
     surface, f = problem.surface, problem.f
     mu = as_complex(cell_values(BeltramiEvaluator(f, problem.kinv, problem.W).compute()))
     dofs = problem.V.dofmap.list

@@ -265,6 +265,33 @@ def test_large_systems_get_a_compressed_factor(constraint, monkeypatch):
     direct.destroy()
 
 
+@pytest.mark.parametrize("constraint", CONSTRAINTS)
+def test_released_factor_is_rebuilt_with_the_same_options(constraint, monkeypatch):
+    """``release`` frees the factor (and the Krylov vectors); the next solve factorises
+    again, with this system's MUMPS options (BLR here, null-pivot detection), and gives
+    the map of a system that never released."""
+    from qcfem import linear
+
+    monkeypatch.setattr(linear, "BLR_MIN_UNKNOWNS", 0)
+    problem, points, cells = cylinder_problem("reuse", constraint=constraint)
+    kept, _, _ = cylinder_problem("reuse", constraint=constraint)
+    stats = problem.timings.solver
+    mu = smooth_mu(points, cells, 0.2)
+    solve_for(problem, mu)
+    solve_for(kept, mu)
+    assert stats.factorisations == 1
+    problem.system.release()
+    for m in (1.05 * mu, 1.1 * mu):
+        assert relative(solve_for(problem, m), solve_for(kept, m)) < 1e-8
+    assert stats.factorisations == 2
+    factor = problem.system.ksp.getPC().getFactorMatrix()
+    assert (factor.getMumpsIcntl(35), factor.getMumpsIcntl(24)) == (2, 1)
+    assert not any(PETSc.Options().hasName(problem.system.ksp.getOptionsPrefix() + k) for k in
+                   ("mat_mumps_icntl_35", "mat_mumps_icntl_24"))  # fmt: skip
+    problem.destroy()
+    kept.destroy()
+
+
 def test_reuse_needs_a_factorisation():
     """With a preconditioner that is no factorisation, "reuse" sets it up every solve
     (as "direct"); a bad strategy name is an InputError."""
