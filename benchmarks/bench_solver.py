@@ -78,7 +78,8 @@ def memory_breakdown(problem, comm: MPI.Comm) -> dict:
         out["mumps_factor_entries"] = int(F.getMumpsInfog(29))
         out["mumps_memory_max_rank_mb"] = int(F.getMumpsInfog(21))
         out["mumps_memory_total_mb"] = int(F.getMumpsInfog(22))
-    mats = {"A": system.A} if system.P is system.A else {"A": system.A, "P": system.P}
+    # P is None between factorisations when the system frees it (large systems)
+    mats = {"A": system.A} if system.P in (None, system.A) else {"A": system.A, "P": system.P}
     if system.A.getType() == PETSc.Mat.Type.NEST:  # its own blocks, each counted
         rows, cols = system.A.getNestSize()
         del mats["A"]

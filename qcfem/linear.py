@@ -90,6 +90,15 @@ BLR_MIN_UNKNOWNS = 400_000
 #: tolerance CNTL(7) = 1e-8.
 BLR_OPTIONS: dict[str, object] = {"mat_mumps_icntl_35": 2, "mat_mumps_cntl_7": 1e-8}
 
+#: Under ``"reuse"``, a system with at least this many unknowns frees the matrix that
+#: MUMPS factorises (``P``, when it is not the Krylov operator ``A``) after each
+#: factorisation, and assembles it anew for the next one: MUMPS keeps its own copy of
+#: the entries, and between factorisations only ``A`` is used.  A refactorisation
+#: then also creates the matrix and repeats MUMPS's analysis (at 1.28M cells with the
+#: normal constraint, 2.56M unknowns: a 0.86 GB matrix, created in about 10 s, for a
+#: factorisation of about 70 s); a remesh map factorises once.
+FREE_FACTORED_MATRIX_MIN_UNKNOWNS = 2_000_000
+
 #: MUMPS out-of-core factorisation (ICNTL(22) = 1): the factor is written to files in
 #: ``$MUMPS_OOC_TMPDIR`` (else ``/tmp``) and read back by each triangular solve.
 #: Measured on the 320k-cell kitten remesh map (20 iterations, normal constraint,
@@ -263,7 +272,10 @@ class LinearSystem:
             assembled as BAIJ with the block size of the space (3: inserting
             into AIJ takes half of the assembly time, measured 0.089 s against
             0.205 s at 100k cells) and ``P`` as AIJ (MUMPS's Cholesky does
-            not take BAIJ) only when a refactorisation is due.
+            not take BAIJ) only when a refactorisation is due.  ``None`` between
+            factorisations when :attr:`frees_factored_matrix`.
+        frees_factored_matrix: ``P`` is freed after each factorisation and made
+            again for the next (:data:`FREE_FACTORED_MATRIX_MIN_UNKNOWNS`).
         stats: :class:`SolverStats` of the solves so far.
         reusing: The ``"reuse"`` strategy is in effect (it is asked for and
             the preconditioner is a factorisation).
@@ -357,7 +369,9 @@ class LinearSystem:
             and pc.getType() in _FACTOR_PCS
             and self.ksp.getType() != PETSc.KSP.Type.PREONLY
         )
-        self.P = self.A
+        self.P: PETSc.Mat | None = self.A
+        self._p_kind = kind
+        self._p_prefix = f"{prefix}P_"
         self._max_it = int(self.ksp.getTolerances()[3])
         if self.reusing:
             self.ksp.setInitialGuessNonzero(True)  # warm start: x keeps the last solution
@@ -375,6 +389,12 @@ class LinearSystem:
         self._last_refactored = True
         self._p_stale = False
         self._factored_state: int | None = None  # the state of P when last factorised
+        # P is freed after each factorisation (FREE_FACTORED_MATRIX_MIN_UNKNOWNS)
+        self.frees_factored_matrix = (
+            self.reusing
+            and self.P is not self.A
+            and self.A.getSize()[0] >= FREE_FACTORED_MATRIX_MIN_UNKNOWNS
+        )
 
     def _nest_operator(
         self, spaces: Sequence[dolfinx.fem.FunctionSpace], varying: Sequence[tuple[int, int]]
@@ -440,7 +460,7 @@ class LinearSystem:
         """
         b = self.b
         self._assemble_matrix(self.A)
-        if self.P is not self.A and self._refactor:
+        if self.P is not None and self.P is not self.A and self._refactor:
             self._assemble_matrix(self.P)
         if self._b0 is None:
             self._assemble_rhs(b)
@@ -469,7 +489,7 @@ class LinearSystem:
             dolfinx.fem.petsc.assemble_matrix(A, self.a, bcs=self.bcs)
             A.assemble()
         # P is behind A until it is assembled too
-        self._p_stale = self.P is not self.A and A is self.A
+        self._p_stale = self.P is not None and self.P is not self.A and A is self.A
 
     def _assemble_rhs(self, b: PETSc.Vec) -> None:
         """``b = L`` (local form, before lifting and ghost accumulation)."""
@@ -492,13 +512,40 @@ class LinearSystem:
         analyses and factorises again, with the same options.
         """
         self.ksp.reset()  # also drops the operators and destroys the factor
-        self.ksp.setOperators(self.A, self.P)
+        self.ksp.setOperators(self.A, self.A if self.P is None else self.P)
+        self._restore_options()
+        self._refactor = True
+        self._last_refactored = True
+        self._factored_state = None
+
+    def _restore_options(self) -> None:
+        """Put this system's options back for a new factor (removed after a solve)."""
         for key, value in self._option_values.items():
             if not self._options.hasName(key):
                 self._options[key] = value
                 self._own_options.append(key)
-        self._refactor = True
-        self._last_refactored = True
+
+    def _free_factored_matrix(self) -> None:
+        """Free ``P`` after a factorisation (:data:`FREE_FACTORED_MATRIX_MIN_UNKNOWNS`).
+
+        The preconditioner keeps its factor and gets ``A`` as its matrix: with
+        the reuse flag set it is not set up again until a refactorisation, which
+        first rebuilds ``P`` (:meth:`_rebuild_factored_matrix`).
+        """
+        self.ksp.setOperators(self.A, self.A)
+        self.P.destroy()
+        self.P = None
+        self._p_stale = False
+
+    def _rebuild_factored_matrix(self) -> None:
+        """Create and assemble ``P`` again and give it to a new factorisation."""
+        P = dolfinx.fem.petsc.create_matrix(self.a, kind=self._p_kind)
+        P.setOptionsPrefix(self._p_prefix)
+        self._assemble_matrix(P)
+        self.ksp.reset()  # the old factor goes before the new one is made
+        self.ksp.setOperators(self.A, P)
+        self._restore_options()
+        self.P = P
         self._factored_state = None
 
     def refactor_next(self) -> None:
@@ -555,9 +602,11 @@ class LinearSystem:
             max_it = min(self._max_it, _REFINE_ITERATIONS) if refactor else self._max_it
             self.ksp.setTolerances(rtol=0.0, atol=self._tolerance(), max_it=max_it)
         self._last_refactored = refactor
-        if refactor and self._p_stale:
+        if refactor and self.P is None:
+            self._rebuild_factored_matrix()
+        elif refactor and self._p_stale:
             self._assemble_matrix(self.P)
-        state = self.P.stateGet()
+        state = None if self.P is None else self.P.stateGet()
         factorises = refactor and state != self._factored_state
         try:
             self.ksp.solve(self.b, self.x)
@@ -567,6 +616,8 @@ class LinearSystem:
         if factorises and pc.getType() in _FACTOR_PCS:
             self.stats.factorisations += 1
             self._factored_state = state
+            if self.frees_factored_matrix:
+                self._free_factored_matrix()
         if self.ksp.getType() != PETSc.KSP.Type.PREONLY:
             self.stats.krylov_iterations += self.ksp.getIterationNumber()
         reason = self.ksp.getConvergedReason()
@@ -651,7 +702,7 @@ class LinearSystem:
         for obj in (self.ksp, self.A, self.b, self.x, self.r, self._b0, self._xref):
             if obj is not None:
                 obj.destroy()
-        if self.P is not self.A:
+        if self.P is not None and self.P is not self.A:
             self.P.destroy()
         for block in self._blocks.values():
             block.destroy()

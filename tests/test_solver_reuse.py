@@ -292,6 +292,34 @@ def test_released_factor_is_rebuilt_with_the_same_options(constraint, monkeypatc
     kept.destroy()
 
 
+@pytest.mark.parametrize("constraint", CONSTRAINTS)
+def test_freed_factored_matrix_is_rebuilt_for_a_refactorisation(constraint, monkeypatch):
+    """From FREE_FACTORED_MATRIX_MIN_UNKNOWNS (here 0) the factorised matrix is freed
+    after each factorisation and made again when a jump of mu needs a new factor; the
+    maps equal the direct solve's, and the new factor has this system's options."""
+    from qcfem import linear
+
+    monkeypatch.setattr(linear, "FREE_FACTORED_MATRIX_MIN_UNKNOWNS", 0)
+    problem, points, cells = cylinder_problem("reuse", constraint=constraint)
+    direct, _, _ = cylinder_problem("direct", constraint=constraint)
+    system, stats = problem.system, problem.timings.solver
+    assert system.frees_factored_matrix and not direct.system.frees_factored_matrix
+    mu = smooth_mu(points, cells, 0.2)
+    rng = np.random.default_rng(3)
+    jump = 0.9 * rng.uniform(size=len(cells)) * np.exp(2j * np.pi * rng.uniform(size=len(cells)))
+    for m, factorisations in ((mu, 1), (1.02 * mu, 1), (jump, 2), (1.01 * jump, 2)):
+        assert relative(solve_for(problem, m), solve_for(direct, m)) < 1e-8
+        assert stats.factorisations == factorisations
+        assert system.P is None  # freed after the factorisation, not needed since
+    assert stats.retries == 1  # the jump: the old factor failed, a new P was made
+    assert system.ksp.getInitialGuessNonzero()
+    factor = system.ksp.getPC().getFactorMatrix()
+    assert factor.getMumpsIcntl(24) == 1
+    assert system.relative_residual() < 1e-10
+    problem.destroy()
+    direct.destroy()
+
+
 def test_reuse_needs_a_factorisation():
     """With a preconditioner that is no factorisation, "reuse" sets it up every solve
     (as "direct"); a bad strategy name is an InputError."""

@@ -80,6 +80,36 @@ def test_parallel_mu_jump_refactorises():
     direct.destroy()
 
 
+@pytest.mark.parametrize("constraint", ["none", "normal"])
+def test_parallel_freed_factored_matrix_is_rebuilt(constraint, monkeypatch):
+    """On 2 processes, with the factorised matrix freed after each factorisation (the
+    size threshold lowered to 0): a jump of mu rebuilds it on every rank, and the maps
+    equal the direct solve's."""
+    from qcfem import linear
+
+    monkeypatch.setattr(linear, "FREE_FACTORED_MATRIX_MIN_UNKNOWNS", 0)
+    points, cells, target = examples.cylinder()
+    surface = qcfem.create_surface_mesh(points, cells, WORLD)
+    target = target if WORLD.rank == 0 else None
+    problem = LSQCProblem(surface, target=target, constraint=constraint)
+    direct = LSQCProblem(surface, target=target, constraint=constraint, solver="direct")
+    stats = problem.timings.solver
+    mu = smooth_mu(points, cells, 0.2)
+    rng = np.random.default_rng(3)
+    jump = 0.9 * rng.uniform(size=len(cells)) * np.exp(2j * np.pi * rng.uniform(size=len(cells)))
+    for m in (mu, 1.02 * mu, jump, 1.01 * jump):
+        local = mu_from_input(surface, m if WORLD.rank == 0 else None)
+        for p in (problem, direct):
+            p.set_mu(local)
+            p.solve()
+        assert on_root(relative(problem.image(), direct.image())) < 1e-8
+        assert problem.system.P is None
+    assert (stats.factorisations, stats.retries) == (2, 1)
+    assert WORLD.allgather(stats.krylov_iterations) == [stats.krylov_iterations] * WORLD.size
+    problem.destroy()
+    direct.destroy()
+
+
 @pytest.mark.parametrize("constraint", ["normal", "area"])
 def test_parallel_nest_operator_equals_the_monolithic_matrix(constraint):
     """On 2 processes the constrained nest operator (QC block MPIBAIJ) multiplies the
