@@ -346,6 +346,7 @@ class LSQCProblem:
                 # the identity map: its residual is translation invariant
                 reference=[self.x, dolfinx.fem.Function(self.multiplier.function_space)],
                 varying_blocks=[(0, 0)],  # the constraint blocks do not depend on mu
+                symmetric=True,
             )
 
         self.timings.solver = self.system.stats

@@ -231,6 +231,9 @@ def test_constrained_operator_is_a_nest(constraint):
     assert system.P.getType() == PETSc.Mat.Type.SEQAIJ
     qc_block = system.A.getNestSubMatrix(0, 0)
     assert qc_block.getType() == PETSc.Mat.Type.SEQBAIJ and qc_block.getBlockSize() == 3
+    # the system is symmetric: the block below the diagonal is a view of the one above
+    assert system.A.getNestSubMatrix(1, 0).getType() == PETSc.Mat.Type.TRANSPOSE
+    assert system.A.getNestSubMatrix(0, 1).getType() == PETSc.Mat.Type.SEQAIJ
     direct, _, _ = cylinder_problem("direct", constraint=constraint)
     for modulus in (0.2, 0.25, 0.5):
         mu = smooth_mu(points, cells, modulus)
