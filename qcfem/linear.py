@@ -38,6 +38,13 @@ Solver strategies (``solver=``):
   the tolerance is below what it reaches (it is never below ``100 eps |b|``, the
   round-off of a residual) the residual check decides, as for ``"direct"``.
 
+Memory: :meth:`LinearSystem.release` frees the factor and the Krylov vectors
+when the solves are done (the API does so before a map's report); from
+:data:`FREE_FACTORED_MATRIX_MIN_UNKNOWNS` unknowns the factorised matrix is
+freed after each factorisation; a symmetric nest operator keeps one copy of its
+constant off-diagonal block.  Measured on the 1.28M-cell kitten remesh (one
+process): peak 9281 -> 7931 MB.
+
 Both strategies are guarded by the same checks: MUMPS null pivots
 (ICNTL(24)) and the relative residual ``|A x - b| / |b|`` against
 ``residual_tolerance``, computed afresh after every solve.
