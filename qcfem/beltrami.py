@@ -45,7 +45,7 @@ class BeltramiEvaluator:
             same pass over the cells, into :attr:`orientation` (for
             :meth:`qcfem.folds.FoldCounter.count`; the two evaluations share the
             packing of ``f`` and the geometry, measured 11 + 8.5 ms apart and
-            12 ms together at 100k cells).  Ignored on quadrilaterals.
+            11 ms together at 100k cells).  Ignored on quadrilaterals.
 
     Attributes:
         mu: The coefficient (DG0), set by :meth:`compute`.
