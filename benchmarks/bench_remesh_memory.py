@@ -102,9 +102,14 @@ def main() -> int:
     import qcfem.remesh
 
     trace = Trace()
-    for name in ("teichmuller_map", "project_to_surface", "best_smoothing", "polish_angles"):
+    for name in (
+        "teichmuller_map",
+        "project_to_surface",
+        "restore_fidelity",
+        "best_smoothing",
+        "polish_angles",
+    ):
         trace.wrap(qcfem.remesh, name)
-    trace.wrap(qcfem.remesh, "restore_fidelity")
     trace.wrap(qcfem.api, "_problem", "problem set-up")
     trace.wrap(qcfem.api, "_result", "map report")
     trace.wrap(dolfinx.fem.petsc, "create_matrix")

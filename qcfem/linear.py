@@ -528,19 +528,24 @@ class LinearSystem:
         2.4 GB peak, the FGMRES vectors another 0.2 GB).  The next :meth:`solve`
         analyses and factorises again, with the same options.
         """
-        self.ksp.reset()  # also drops the operators and destroys the factor
-        self.ksp.setOperators(self.A, self.A if self.P is None else self.P)
-        self._restore_options()
+        self._drop_factor()
         self._refactor = True
         self._last_refactored = True
-        self._factored_state = None
 
-    def _restore_options(self) -> None:
-        """Put this system's options back for a new factor (removed after a solve)."""
+    def _drop_factor(self) -> None:
+        """Destroy the factor and the Krylov vectors; the next set-up factorises afresh.
+
+        ``KSPReset`` also drops the operators, which are set again (``P``, or ``A``
+        while ``P`` is freed), and this system's options go back into the database,
+        from which they were removed after the first solve, for the new factor.
+        """
+        self.ksp.reset()
+        self.ksp.setOperators(self.A, self.A if self.P is None else self.P)
         for key, value in self._option_values.items():
             if not self._options.hasName(key):
                 self._options[key] = value
                 self._own_options.append(key)
+        self._factored_state = None
 
     def _free_factored_matrix(self) -> None:
         """Free ``P`` after a factorisation (:data:`FREE_FACTORED_MATRIX_MIN_UNKNOWNS`).
@@ -559,11 +564,8 @@ class LinearSystem:
         P = dolfinx.fem.petsc.create_matrix(self.a, kind=self._p_kind)
         P.setOptionsPrefix(self._p_prefix)
         self._assemble_matrix(P)
-        self.ksp.reset()  # the old factor goes before the new one is made
-        self.ksp.setOperators(self.A, P)
-        self._restore_options()
         self.P = P
-        self._factored_state = None
+        self._drop_factor()  # the old factor goes before the new one is made
 
     def refactor_next(self) -> None:
         """Make the next solve refactorise (``"reuse"``; ``"direct"`` always does)."""
