@@ -4,7 +4,7 @@ For every size, a fixed number of iterations (``--iterations``, ``tol = 0``)
 on the benchmark cylinder (``common.cylinder_case``), after a warm-up on a
 tiny mesh so that no JIT compilation is timed.  Reported per size:
 
-* the phases of :class:`qcfem.problem.Timings`, summed over the iterations:
+* the phases of :class:`qcfem.lsqc.problem.Timings`, summed over the iterations:
   ``assemble``, ``solve``, ``beltrami``, ``smooth``, ``line_search`` (slowest
   rank);
 * ``overhead = (assemble + beltrami + smooth + line_search) / solve``, over all
@@ -15,7 +15,7 @@ tiny mesh so that no JIT compilation is timed.  Reported per size:
 * the wall time of a whole iteration (between callbacks, so it includes the
   untimed ``QC_mu(f)`` evaluation after each solve): first and steady mean,
   and ``untimed`` (wall time minus the phases, per rank, then the maximum);
-* set-up of the problem and of :class:`qcfem.iteration.QCIteration`.
+* set-up of the problem and of :class:`qcfem.iteration.qc.QCIteration`.
 
 Run ``python benchmarks/bench_iteration.py`` or under ``mpiexec -n 2``.
 """
@@ -37,7 +37,7 @@ TARGET_RATIO = 0.30
 
 def run_iteration(problem, iterations: int, comm: MPI.Comm, **kwargs):
     """Run the QC Iteration; per-iteration phase seconds (slowest rank) and wall times."""
-    from qcfem.iteration import QCIteration
+    from qcfem.iteration.qc import QCIteration
 
     stamps: list[float] = []
     comm.Barrier()

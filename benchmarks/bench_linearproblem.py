@@ -2,7 +2,7 @@
 
 dolfinx 0.11's :class:`dolfinx.fem.petsc.LinearProblem` keeps ``A``, ``b``,
 ``x`` and the KSP and reassembles in place, like
-:class:`qcfem.linear.LinearSystem`.  This measures, on the benchmark
+:class:`qcfem.lsqc.linear.LinearSystem`.  This measures, on the benchmark
 cylinder (plain problem, MUMPS LDL^T for both), what a solve with a new
 ``mu`` costs through each, and checks that they give the same map.  What
 ``LinearProblem`` does not do is listed in ``benchmarks/README.md`` ("dolfinx's
@@ -19,9 +19,9 @@ import numpy as np
 import ufl
 from mpi4py import MPI
 
-from qcfem.beltrami import set_cell_values
 from qcfem.forms import qc as qcforms
-from qcfem.linear import DEFAULT_PETSC_OPTIONS
+from qcfem.lsqc.beltrami import set_cell_values
+from qcfem.lsqc.linear import DEFAULT_PETSC_OPTIONS
 
 
 def main() -> int:

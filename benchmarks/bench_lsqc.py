@@ -3,7 +3,7 @@
 For every size (approximate numbers of cells of the benchmark cylinder, see
 ``common.cylinder_case``):
 
-* ``setup_first``: the first :class:`qcfem.problem.LSQCProblem` of that mesh
+* ``setup_first``: the first :class:`qcfem.lsqc.problem.LSQCProblem` of that mesh
   (UFL forms compiled or loaded from the JIT cache, PETSc matrix, vectors and
   KSP created, boundary conditions); split into ``forms`` (time in
   ``dolfinx.fem.form``), ``petsc`` (``create_matrix``/``create_vector``) and

@@ -21,7 +21,7 @@ import meshio
 import numpy as np
 
 from qcfem.examples import data_dir
-from qcfem.io import read_surface
+from qcfem.mesh.io import read_surface
 
 #: Small files that a reader must get right or refuse clearly.
 ODD_FILES = {

@@ -1,8 +1,8 @@
 """``qcfem remesh`` against the tangential smoother users would otherwise run.
 
 For every triangle mesh of ``../shared/meshes`` (or ``--meshes``), in one
-process: :func:`qcfem.remesh.remesh` with its defaults, and the reference,
-:func:`qcfem.polish.tangential_smoothing`: each interior vertex moves half-way to the
+process: :func:`qcfem.remeshing.driver.remesh` with its defaults, and the reference,
+:func:`qcfem.remeshing.polish.tangential_smoothing`: each interior vertex moves half-way to the
 centroid of its neighbours within its tangent plane (the plane of its
 area-weighted vertex normal), then every vertex is projected back onto the
 input triangles; sweeps ``1, 2, 4, ..., 256``, keeping the best sweep count
@@ -11,7 +11,7 @@ those that are fold-free and whose input lies within 0.5% of the output.
 
 Reported per mesh and method: min angle, share of angles below 30 degrees,
 angle std, folds, deviation both ways over the input's size
-(:func:`qcfem.metrics.extent`), seconds; for qcfem also the structure used,
+(:func:`qcfem.geometry.metrics.extent`), seconds; for qcfem also the structure used,
 iterations, stop reason and ``|mu|`` mean/max; and peak memory of the run.
 Results in ``benchmarks/results/remesh.json``.
 """
@@ -29,10 +29,10 @@ import common
 import numpy as np
 
 import qcfem
-from qcfem import metrics
-from qcfem.mesh import create_surface_mesh
-from qcfem.polish import tangential_smoothing
-from qcfem.remesh import REMESH_REUSE, angle_statistics, remesh
+from qcfem.geometry import metrics
+from qcfem.mesh.surface import create_surface_mesh
+from qcfem.remeshing.driver import REMESH_REUSE, angle_statistics, remesh
+from qcfem.remeshing.polish import tangential_smoothing
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "meshes"
 

@@ -1,6 +1,6 @@
 """Where the bytes of a remesh go: resident memory through the phases of ``remesh``.
 
-One process runs :func:`qcfem.remesh.remesh` with its defaults on a level of the
+One process runs :func:`qcfem.remeshing.driver.remesh` with its defaults on a level of the
 kitten scan (``bench_remesh_scaling.kitten``), while a thread samples the
 resident set size every 10 ms.  The phases are marked by wrapping the functions
 that delimit them (the map, the problem's set-up and matrices, each factorisation,
@@ -97,9 +97,9 @@ def main() -> int:
 
     import qcfem
     import qcfem.api
-    import qcfem.linear
-    import qcfem.problem
-    import qcfem.remesh
+    import qcfem.lsqc.linear
+    import qcfem.lsqc.problem
+    import qcfem.remeshing.driver
 
     trace = Trace()
     for name in (
@@ -109,13 +109,13 @@ def main() -> int:
         "best_smoothing",
         "polish_angles",
     ):
-        trace.wrap(qcfem.remesh, name)
+        trace.wrap(qcfem.remeshing.driver, name)
     trace.wrap(qcfem.api, "_problem", "problem set-up")
     trace.wrap(qcfem.api, "_result", "map report")
     trace.wrap(dolfinx.fem.petsc, "create_matrix")
-    trace.wrap(qcfem.linear.LinearSystem, "_assemble_matrix", "assemble matrix")
-    trace.wrap(qcfem.problem.LSQCProblem, "destroy", "problem destroy")
-    attempt = qcfem.linear.LinearSystem._attempt
+    trace.wrap(qcfem.lsqc.linear.LinearSystem, "_assemble_matrix", "assemble matrix")
+    trace.wrap(qcfem.lsqc.problem.LSQCProblem, "destroy", "problem destroy")
+    attempt = qcfem.lsqc.linear.LinearSystem._attempt
 
     def marked_attempt(self, refactor):
         out = attempt(self, refactor)
@@ -123,14 +123,14 @@ def main() -> int:
             trace.mark("factorised")
         return out
 
-    qcfem.linear.LinearSystem._attempt = marked_attempt
+    qcfem.lsqc.linear.LinearSystem._attempt = marked_attempt
 
     trace.mark("start")
     points, cells = bench_remesh_scaling.kitten(args.level)
     surface = qcfem.create_surface_mesh(points, cells)
     trace.mark("surface")
     kwargs = {} if args.max_iter is None else {"max_iter": args.max_iter}
-    result = qcfem.remesh.remesh(surface, **kwargs)
+    result = qcfem.remeshing.driver.remesh(surface, **kwargs)
     trace.mark("done")
     rows = trace.rows()
     peak = max(r["peak_since_mb"] for r in rows)

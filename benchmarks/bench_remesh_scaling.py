@@ -7,10 +7,10 @@ so every level starts from the same bad angles, on the same surface.
 ``--mesh`` takes another mesh file (e.g. ``../shared/meshes/igl-3holes.off``,
 7,200 cells: 115,200 after two subdivisions) and subdivides it the same way.
 ``--rtol`` and ``--refactor-after`` change those fields of the remesh's reuse
-policy (:data:`qcfem.remesh.REMESH_REUSE`), ``--out-of-core`` puts MUMPS's
+policy (:data:`qcfem.remeshing.driver.REMESH_REUSE`), ``--out-of-core`` puts MUMPS's
 factor on disk.
 
-Each level runs :func:`qcfem.remesh.remesh` with its defaults (valence
+Each level runs :func:`qcfem.remeshing.driver.remesh` with its defaults (valence
 structure blended towards the input until nothing gets worse, normal
 constraint, the iteration's stopping rule and limit, finishing passes)
 in its own worker process (``mpiexec -n P``), so that each peak memory is its
@@ -47,7 +47,7 @@ KITTEN = Path(__file__).resolve().parents[1] / "data" / "meshes" / "gpp-kitten.n
 def kitten(level: int, path: str | Path = KITTEN) -> tuple[np.ndarray, np.ndarray]:
     """The kitten scan (or the mesh file ``path``) after ``level`` midpoint subdivisions."""
     import qcfem
-    from qcfem.shapes import midpoint_subdivision
+    from qcfem.examples.shapes import midpoint_subdivision
 
     data = qcfem.read_surface(path)
     points, cells = data.points, data.cells
@@ -60,7 +60,7 @@ def worker(args: argparse.Namespace) -> None:
     """One level in this process (all ranks)."""
     comm = MPI.COMM_WORLD
     import qcfem
-    from qcfem.remesh import remesh
+    from qcfem.remeshing.driver import remesh
 
     common.warm_up("normal", comm=comm)
     points = cells = None
@@ -75,11 +75,11 @@ def worker(args: argparse.Namespace) -> None:
     if policy:
         import dataclasses
 
-        from qcfem.remesh import REMESH_REUSE
+        from qcfem.remeshing.driver import REMESH_REUSE
 
         options["reuse"] = dataclasses.replace(REMESH_REUSE, **policy)
     if args.out_of_core:
-        from qcfem.linear import DEFAULT_PETSC_OPTIONS, OUT_OF_CORE_OPTIONS
+        from qcfem.lsqc.linear import DEFAULT_PETSC_OPTIONS, OUT_OF_CORE_OPTIONS
 
         options["petsc_options"] = {**DEFAULT_PETSC_OPTIONS, **OUT_OF_CORE_OPTIONS}
     result = remesh(surface, **options)

@@ -5,9 +5,9 @@ peak memory is that of the configuration): ``--iterations`` iterations
 (``tol = 0``) of the QC Iteration on the perturbed benchmark cylinder
 (``common.cylinder_case``, ``perturb = 0.3``) for each of ``--sizes``, with
 ``--solver direct|reuse`` and ``--constraint none|normal|area``.  Per size it
-records the phases of :class:`qcfem.problem.Timings` per iteration (slowest
+records the phases of :class:`qcfem.lsqc.problem.Timings` per iteration (slowest
 rank), the wall time of each iteration, the factorisations and Krylov
-iterations of each iteration (:class:`qcfem.linear.SolverStats`), the PETSc
+iterations of each iteration (:class:`qcfem.lsqc.linear.SolverStats`), the PETSc
 events (MUMPS factorisation, triangular solves, products), the peak resident
 memory, and writes the final map to ``results/solver_map_*.npy`` (rank 0)::
 
@@ -61,7 +61,7 @@ def _name(args, n: int, size: int, solver: str, constraint: str) -> str:
 
 
 def policy(args) -> dict:
-    """The :class:`qcfem.linear.ReusePolicy` fields given on the command line."""
+    """The :class:`qcfem.lsqc.linear.ReusePolicy` fields given on the command line."""
     fields = ("rtol", "refactor_after", "max_iterations")
     return {k: getattr(args, k) for k in fields if getattr(args, k) is not None}
 
@@ -100,9 +100,9 @@ def memory_breakdown(problem, comm: MPI.Comm) -> dict:
 
 def bench_size(n: int, args, comm: MPI.Comm) -> dict:
     """One worker row: ``--iterations`` iterations at about ``n`` cells."""
-    from qcfem.iteration import QCIteration
-    from qcfem.linear import ReusePolicy
-    from qcfem.problem import LSQCProblem
+    from qcfem.iteration.qc import QCIteration
+    from qcfem.lsqc.linear import ReusePolicy
+    from qcfem.lsqc.problem import LSQCProblem
 
     t0 = time.perf_counter()
     case = common.cylinder_case(n, comm=comm, perturb=PERTURB)
@@ -207,7 +207,7 @@ def compare_factorisations(args) -> int:
     """
     from petsc4py import PETSc
 
-    from qcfem.problem import LSQCProblem
+    from qcfem.lsqc.problem import LSQCProblem
 
     comm = MPI.COMM_WORLD
     rows = []

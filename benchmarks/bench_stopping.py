@@ -36,7 +36,8 @@ import numpy as np
 from mpi4py import MPI
 
 import qcfem
-from qcfem import examples, shapes
+from qcfem import examples
+from qcfem.examples import shapes
 
 LEVELS = {
     "half-annulus": [16, 32, 64, 128],

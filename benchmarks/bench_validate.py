@@ -1,4 +1,4 @@
-"""Validation (qcfem.validate.validate_surface) and mesh creation time against mesh size.
+"""Validation (qcfem.mesh.validate.validate_surface) and mesh creation time against mesh size.
 
 Serial by nature (validation runs on rank 0); under mpiexec only rank 0 works
 on validation and all ranks create the dolfinx mesh.
@@ -12,8 +12,8 @@ import numpy as np
 from mpi4py import MPI
 
 import qcfem
-from qcfem import shapes
-from qcfem.validate import validate_surface
+from qcfem.examples import shapes
+from qcfem.mesh.validate import validate_surface
 
 
 def main() -> int:

@@ -109,7 +109,7 @@ def cylinder_case(
             for irregular cells.
         seed: Random seed of ``perturb``.
     """
-    from qcfem import shapes
+    from qcfem.examples import shapes
 
     n_around, n_along = cylinder_resolution(num_cells)
     nc = 2 * n_around * n_along
@@ -135,7 +135,7 @@ def cylinder_case(
 
 def surface_of(case: Case, comm: MPI.Comm = MPI.COMM_WORLD):
     """The validated, distributed :class:`qcfem.SurfaceMesh` of a case."""
-    from qcfem.mesh import create_surface_mesh
+    from qcfem.mesh.surface import create_surface_mesh
 
     return create_surface_mesh(case.points, case.cells, comm, name=f"cylinder{case.num_cells}")
 
@@ -147,12 +147,12 @@ def make_problem(
     comm=MPI.COMM_WORLD,
     petsc_options: dict | None = None,
 ):
-    """An :class:`qcfem.problem.LSQCProblem` of a case (set-up timed in its ``timings``).
+    """An :class:`qcfem.lsqc.problem.LSQCProblem` of a case (set-up timed in its ``timings``).
 
     Args:
         petsc_options: Solver options (default qcfem's MUMPS LU); see ``--petsc``.
     """
-    from qcfem.problem import LSQCProblem
+    from qcfem.lsqc.problem import LSQCProblem
 
     surface = surface if surface is not None else surface_of(case, comm)
     return LSQCProblem(
@@ -170,7 +170,7 @@ def warm_up(constraint: str = "none", iterations: int = 2, comm=MPI.COMM_WORLD) 
     Returns:
         Seconds taken.
     """
-    from qcfem.iteration import QCIteration
+    from qcfem.iteration.qc import QCIteration
 
     t0 = time.perf_counter()
     problem = make_problem(cylinder_case(500, comm=comm), constraint=constraint, comm=comm)
@@ -306,7 +306,7 @@ def _source_state() -> dict:
         h.update(path.read_bytes())
     out = {"qcfem_sources_sha1": h.hexdigest()}
     try:
-        from qcfem.linear import DEFAULT_PETSC_OPTIONS
+        from qcfem.lsqc.linear import DEFAULT_PETSC_OPTIONS
 
         out["default_petsc_options"] = {k: str(v) for k, v in DEFAULT_PETSC_OPTIONS.items()}
     except ImportError:  # pragma: no cover
@@ -470,7 +470,7 @@ def petsc_options(args: argparse.Namespace) -> dict | None:
     """The solver options of ``--petsc`` on top of qcfem's default, or ``None``."""
     if not getattr(args, "petsc", None):
         return None
-    from qcfem.linear import DEFAULT_PETSC_OPTIONS
+    from qcfem.lsqc.linear import DEFAULT_PETSC_OPTIONS
 
     options = dict(DEFAULT_PETSC_OPTIONS)
     for item in args.petsc:

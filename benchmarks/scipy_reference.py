@@ -64,7 +64,7 @@ def _qmul(a, u, b, w):
 
 @dataclass
 class Record:
-    """One iteration of :meth:`ScipyQC.run` (as :class:`qcfem.iteration.IterationRecord`)."""
+    """One iteration of :meth:`ScipyQC.run` (as :class:`qcfem.iteration.qc.IterationRecord`)."""
 
     iteration: int
     qc: float
@@ -246,7 +246,7 @@ class ScipyQC:
         mu0: np.ndarray | None = None,
         callback: Callable[[Record], None] | None = None,
     ) -> tuple[np.ndarray, np.ndarray, list[Record]]:
-        """The QC Iteration with the stopping rules of :class:`qcfem.iteration.QCIteration`.
+        """The QC Iteration with the stopping rules of :class:`qcfem.iteration.qc.QCIteration`.
 
         Returns:
             The final map ``(n, 3)``, the Beltrami coefficient of that map

@@ -54,10 +54,10 @@ def write_map(
     """The mapped mesh as ParaView ``.vtu`` with qcfem's fields (rank 0).
 
     Point data ``source`` and ``displacement``; cell data ``mu_re``, ``mu_im``,
-    ``mu_abs``, ``K``, ``stretch`` (:func:`qcfem.output.map_fields`) and ``extra``.
+    ``mu_abs``, ``K``, ``stretch`` (:func:`qcfem.post.output.map_fields`) and ``extra``.
     """
-    from qcfem.io import write_surface
-    from qcfem.output import map_fields
+    from qcfem.mesh.io import write_surface
+    from qcfem.post.output import map_fields
 
     point_data, cell_data = map_fields(source, image, cells, mu)
     cell_data.update(extra or {})

@@ -13,7 +13,7 @@
 # answer is known.  For a smooth quasiconformal map `f` with a non-constant
 # Beltrami coefficient `mu`, we give qcfem `mu` (one value per cell: `f`'s
 # own coefficient at the cell centroid, in the cell's frame,
-# `qcfem.convergence.exact_mu`) and `f` on the boundary, and measure how far
+# `qcfem.examples.refinement.exact_mu`) and `f` on the boundary, and measure how far
 # the computed map is from `f` as the mesh is refined (gmsh meshes with edges
 # of about `h`, halved at every level):
 #
@@ -49,7 +49,7 @@
 # `QCFEM_DEMO_FAST=1` (three); tables (JSON and CSV) and the plot go to
 # `demos/output/` (or `$QCFEM_DEMO_OUTPUT`).  Your own study:
 # `qcfem convergence planar-lsqc --sizes 0.2 0.1 0.05 -o table.csv`, or
-# `qcfem.convergence.study(problem, sizes)` with a `qcfem.convergence.Problem`.
+# `qcfem.examples.refinement.study(problem, sizes)` with a `qcfem.examples.refinement.Problem`.
 
 # %%
 import dataclasses
@@ -58,7 +58,7 @@ from pathlib import Path
 
 from mpi4py import MPI
 
-from qcfem import convergence
+from qcfem.examples import refinement as convergence
 
 comm = MPI.COMM_WORLD
 fast = bool(os.environ.get("QCFEM_DEMO_FAST"))

@@ -28,7 +28,7 @@
 #
 # Per level: `|mu|` mean and max against the exact value, and the map's
 # relative L2 and H1 errors against the exact map
-# (`qcfem.convergence.map_errors`).
+# (`qcfem.examples.refinement.map_errors`).
 #
 # Run `python demos/convergence_teichmuller.py` (five levels of the square up
 # to 15k cells, four of the cylinder up to 12k cells, about a minute; a fifth
@@ -43,7 +43,7 @@ from pathlib import Path
 
 from mpi4py import MPI
 
-from qcfem import convergence
+from qcfem.examples import refinement as convergence
 
 comm = MPI.COMM_WORLD
 fast = bool(os.environ.get("QCFEM_DEMO_FAST"))

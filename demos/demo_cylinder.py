@@ -31,7 +31,7 @@ import numpy as np
 from mpi4py import MPI
 
 import qcfem
-from qcfem import shapes
+from qcfem.examples import shapes
 
 comm = MPI.COMM_WORLD
 fast = bool(os.environ.get("QCFEM_DEMO_FAST"))
@@ -112,7 +112,7 @@ def _mu_along(points, cells, mu, direction):
 if comm.rank == 0:
     out.mkdir(parents=True, exist_ok=True)
     try:
-        from qcfem import plot
+        from qcfem.post import plot
     except ImportError:  # pragma: no cover
         plot = None
     if plot is not None and not os.environ.get("QCFEM_DEMO_NO_PICTURES"):
@@ -149,8 +149,8 @@ if comm.rank == 0:
         )
         print("pictures in", out)
     for name, result in (("lscm", lscm), ("teichmuller", teich), ("teichmuller_95", teich95)):
-        from qcfem.io import write_surface
-        from qcfem.output import map_fields
+        from qcfem.mesh.io import write_surface
+        from qcfem.post.output import map_fields
 
         point_data, cell_data = map_fields(points, result.points, cells, result.mu)
         write_surface(

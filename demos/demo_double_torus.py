@@ -89,7 +89,7 @@ if comm.rank == 0:
             {"mu1_along_direction": mu1[key]},
         )
     if pictures:
-        from qcfem import plot
+        from qcfem.post import plot
 
         plot.render_surfaces(
             out / "double_torus_mu.png",

@@ -29,7 +29,7 @@ import numpy as np
 
 import qcfem
 from qcfem import examples
-from qcfem.remesh import remesh
+from qcfem.remeshing.driver import remesh
 
 comm, fast, out, pictures = _support.settings(__file__)
 max_iter = 15 if fast else 200
@@ -84,7 +84,7 @@ if comm.rank == 0:
     for constraint, result in results.items():
         _support.write_map(out / f"face_{constraint}.vtu", points, result.points, cells, result.mu)
     if pictures:
-        from qcfem import plot
+        from qcfem.post import plot
 
         plot.render_surfaces(
             out / "face_mu.png",

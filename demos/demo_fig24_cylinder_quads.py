@@ -41,9 +41,9 @@ import numpy as np
 from mpi4py import MPI
 
 import qcfem
-from qcfem import gmsh_shapes
-from qcfem.io import write_surface
-from qcfem.output import map_fields
+from qcfem.examples import gmsh_shapes
+from qcfem.mesh.io import write_surface
+from qcfem.post.output import map_fields
 
 comm = MPI.COMM_WORLD
 fast = bool(os.environ.get("QCFEM_DEMO_FAST"))
@@ -136,7 +136,7 @@ if comm.rank == 0:
             cell_data=cell_data,
         )
     try:
-        from qcfem import plot
+        from qcfem.post import plot
     except ImportError:  # pragma: no cover
         plot = None
     if plot is not None and not os.environ.get("QCFEM_DEMO_NO_PICTURES"):

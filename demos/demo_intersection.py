@@ -102,7 +102,7 @@ if comm.rank == 0:
         },
     )
     if pictures:
-        from qcfem import plot
+        from qcfem.post import plot
 
         plot.render_surfaces(
             out / "intersection_mu.png",

@@ -28,7 +28,7 @@ import numpy as np
 from mpi4py import MPI
 
 import qcfem
-from qcfem import shapes
+from qcfem.examples import shapes
 
 comm = MPI.COMM_WORLD
 fast = bool(os.environ.get("QCFEM_DEMO_FAST"))
@@ -70,7 +70,7 @@ assert abs(teich.report["mu_abs_mean"] - exact) < 0.02
 
 # %%
 if comm.rank == 0 and not os.environ.get("QCFEM_DEMO_NO_PICTURES"):
-    from qcfem import plot
+    from qcfem.post import plot
 
     out.mkdir(parents=True, exist_ok=True)
     plot.render_surfaces(

@@ -19,7 +19,7 @@
 # Bottom of the figure: the histogram of `|mu|`, the distortion of each cell
 # against its ideal shape, for the input and both results.
 #
-# `qcfem.remesh.remesh` does the work: the QC Iteration, then (normal
+# `qcfem.remeshing.driver.remesh` does the work: the QC Iteration, then (normal
 # constraint) every interior vertex projected back onto the input, folds
 # repaired locally, and vertices put back where the result would leave the
 # input by more than 0.5% of its size.
@@ -33,7 +33,7 @@ import numpy as np
 
 import qcfem
 from qcfem import examples
-from qcfem.remesh import remesh
+from qcfem.remeshing.driver import remesh
 
 comm, fast, out, pictures = _support.settings(__file__)
 max_iter = 15 if fast else 200
@@ -96,7 +96,7 @@ if comm.rank == 0:
             out / f"fertility_{constraint}.vtu", points, result.points, cells, result.mu
         )
     if pictures:
-        from qcfem import plot
+        from qcfem.post import plot
 
         clim = (0.0, float(np.quantile(np.abs(input_mu), 0.98)))
         plot.render_surfaces(

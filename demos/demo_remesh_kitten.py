@@ -32,7 +32,7 @@ import numpy as np
 
 import qcfem
 from qcfem import examples
-from qcfem.remesh import remesh
+from qcfem.remeshing.driver import remesh
 
 comm, fast, out, pictures = _support.settings(__file__)
 max_iter = 15 if fast else 200
@@ -89,7 +89,7 @@ if comm.rank == 0:
             out / f"kitten_{structure}_{constraint}.vtu", points, result.points, cells, result.mu
         )
     if pictures:
-        from qcfem import plot
+        from qcfem.post import plot
 
         for structure in ("equiangular", "valence"):
             normal, area = results[(structure, "normal")], results[(structure, "area")]

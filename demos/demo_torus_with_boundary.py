@@ -80,7 +80,7 @@ assert teich.report["mu_abs_std"] < lscm.report["mu_abs_std"]
 
 # %%
 if comm.rank == 0 and not os.environ.get("QCFEM_DEMO_NO_PICTURES"):
-    from qcfem import plot
+    from qcfem.post import plot
 
     out.mkdir(parents=True, exist_ok=True)
     plot.render_surfaces(

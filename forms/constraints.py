@@ -5,7 +5,7 @@ positions ``x`` (``v = 0`` where the boundary is prescribed).
 
 Units: the QC block is scale-free (a conformally invariant energy of P1 hat
 functions), while ``int psi <v, N> dS`` and ``int rho psi dS`` scale like
-length^2 and ``int <grad x, grad phi> dS`` like length.  :mod:`qcfem.problem`
+length^2 and ``int <grad x, grad phi> dS`` like length.  :mod:`qcfem.lsqc.problem`
 passes ``scale`` factors (powers of the mean cell area) that make every block
 of the saddle point matrix dimensionless, so the matrix of a uniformly scaled
 mesh is the same matrix and its solution is the scaled solution.

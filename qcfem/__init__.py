@@ -36,18 +36,18 @@ _EXPORTS: dict[str, str] = {
     "MeshError": "qcfem.errors",
     "QcfemError": "qcfem.errors",
     "SolverError": "qcfem.errors",
-    "read_surface": "qcfem.io",
-    "write_surface": "qcfem.io",
-    "QCIteration": "qcfem.iteration",
-    "SurfaceMesh": "qcfem.mesh",
-    "create_surface_mesh": "qcfem.mesh",
-    "load": "qcfem.mesh",
-    "LSQCProblem": "qcfem.problem",
-    "AngleStructure": "qcfem.structure",
-    "EquiangularStructure": "qcfem.structure",
-    "NativeStructure": "qcfem.structure",
-    "ReferenceStructure": "qcfem.structure",
-    "ValenceStructure": "qcfem.structure",
+    "read_surface": "qcfem.mesh.io",
+    "write_surface": "qcfem.mesh.io",
+    "QCIteration": "qcfem.iteration.qc",
+    "SurfaceMesh": "qcfem.mesh.surface",
+    "create_surface_mesh": "qcfem.mesh.surface",
+    "load": "qcfem.mesh.surface",
+    "LSQCProblem": "qcfem.lsqc.problem",
+    "AngleStructure": "qcfem.lsqc.structure",
+    "EquiangularStructure": "qcfem.lsqc.structure",
+    "NativeStructure": "qcfem.lsqc.structure",
+    "ReferenceStructure": "qcfem.lsqc.structure",
+    "ValenceStructure": "qcfem.lsqc.structure",
 }
 
 __all__ = [
@@ -86,17 +86,17 @@ if TYPE_CHECKING:  # pragma: no cover
         teichmuller_map,
     )
     from qcfem.errors import InputError, MeshError, QcfemError, SolverError
-    from qcfem.io import read_surface, write_surface
-    from qcfem.iteration import QCIteration
-    from qcfem.mesh import SurfaceMesh, create_surface_mesh, load
-    from qcfem.problem import LSQCProblem
-    from qcfem.structure import (
+    from qcfem.iteration.qc import QCIteration
+    from qcfem.lsqc.problem import LSQCProblem
+    from qcfem.lsqc.structure import (
         AngleStructure,
         EquiangularStructure,
         NativeStructure,
         ReferenceStructure,
         ValenceStructure,
     )
+    from qcfem.mesh.io import read_surface, write_surface
+    from qcfem.mesh.surface import SurfaceMesh, create_surface_mesh, load
 
 
 def __getattr__(name: str) -> object:

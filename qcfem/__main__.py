@@ -1,6 +1,6 @@
-"""``python -m qcfem``: the command line (:mod:`qcfem.cli`)."""
+"""``python -m qcfem``: the command line (:mod:`qcfem.cli.commands`)."""
 
-from qcfem.cli import main
+from qcfem.cli.commands import main
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -1,6 +1,6 @@
 """The public API: one function per operation, numpy in and out.
 
-Every function takes a surface as a :class:`~qcfem.mesh.SurfaceMesh`, a mesh
+Every function takes a surface as a :class:`~qcfem.mesh.surface.SurfaceMesh`, a mesh
 file name, or ``(points, cells)`` numpy arrays, and returns numpy arrays in
 the input's vertex and cell order.  Beltrami coefficients are complex numbers,
 one per cell, relative to the edge from the cell's first to its second vertex
@@ -19,7 +19,11 @@ import numpy as np
 import ufl
 from mpi4py import MPI
 
-from qcfem.beltrami import (
+from qcfem.errors import InputError, format_indices
+from qcfem.forms import qc as qcforms
+from qcfem.iteration.history import check_history_path, run_iteration
+from qcfem.iteration.qc import IterationRecord
+from qcfem.lsqc.beltrami import (
     BeltramiEvaluator,
     as_complex,
     as_pairs,
@@ -28,15 +32,17 @@ from qcfem.beltrami import (
     mu_to_input,
     set_cell_values,
 )
-from qcfem.errors import InputError, format_indices
-from qcfem.forms import qc as qcforms
-from qcfem.history import check_history_path, run_iteration
-from qcfem.iteration import IterationRecord
-from qcfem.linear import DEFAULT_SOLVER, ReusePolicy
-from qcfem.mesh import SurfaceMesh, create_surface_mesh, load, run_on_root
-from qcfem.problem import DEFAULT_EPS, LSQCProblem
-from qcfem.report import map_report
-from qcfem.structure import QUADRATURE_DEGREE, NativeStructure, ReferenceStructure, kinv_expression
+from qcfem.lsqc.linear import DEFAULT_SOLVER, ReusePolicy
+from qcfem.lsqc.problem import DEFAULT_EPS, LSQCProblem
+from qcfem.lsqc.structure import (
+    QUADRATURE_DEGREE,
+    NativeStructure,
+    ReferenceStructure,
+    kinv_expression,
+)
+from qcfem.mesh.surface import SurfaceMesh, create_surface_mesh, load
+from qcfem.parallel import run_on_root
+from qcfem.post.report import map_report
 
 __all__ = [
     "MapResult",
@@ -76,7 +82,7 @@ class MapResult:
         points: ``(n, 3)`` mapped positions in input vertex order (rank 0).
         mu: ``(m,)`` complex Beltrami coefficient of the map, per input cell
             (rank 0).
-        report: Figures of the map (see :func:`qcfem.report.map_report`), on
+        report: Figures of the map (see :func:`qcfem.post.report.map_report`), on
             every rank.
         history: Per-iteration records (Teichmüller maps).
         problem: The LSQC problem, reusable for further solves.
@@ -140,16 +146,16 @@ def lsqc_map(
         eps: Normal-constraint regularisation, relative to the mean cell area
             of the source (``eps_abs = eps * area / #cells``, so the map does
             not depend on the units of the input); positive.  See
-            :class:`qcfem.problem.LSQCProblem`.
+            :class:`qcfem.lsqc.problem.LSQCProblem`.
         petsc_options: KSP options (default MUMPS LDL^T,
-            :data:`qcfem.linear.DEFAULT_PETSC_OPTIONS`).
+            :data:`qcfem.lsqc.linear.DEFAULT_PETSC_OPTIONS`).
         solver: ``"reuse"`` (default) keeps the last MUMPS factor as the
             preconditioner of a Krylov method and refactorises when it needs
             many iterations; ``"direct"`` refactorises on every solve
-            (:mod:`qcfem.linear`).  A single solve (:func:`lsqc_map`) costs the
+            (:mod:`qcfem.lsqc.linear`).  A single solve (:func:`lsqc_map`) costs the
             same with both.
         reuse: When ``"reuse"`` refactorises and how accurately its Krylov
-            method solves (:class:`qcfem.linear.ReusePolicy`; default
+            method solves (:class:`qcfem.lsqc.linear.ReusePolicy`; default
             ``ReusePolicy()``, ``rtol = 1e-10``).
         comm: Communicator, when a new mesh is made.
 
@@ -231,7 +237,7 @@ def teichmuller_map(
         tol: Stop when the estimated remaining relative change of QC, of the
             map (largest vertex displacement over the source's size)
             and of ``|mu|`` mean and max over ``window`` iterations is below
-            this (:class:`qcfem.stopping.StopRule`); ``0`` runs all
+            this (:class:`qcfem.iteration.stopping.StopRule`); ``0`` runs all
             ``max_iter`` iterations.
         window: Iterations per window of the stop rule.
         clip: Clip the line-search step to ``[0, 1]`` (default: any step
@@ -239,12 +245,12 @@ def teichmuller_map(
         area_weighted: Area-weighted mean of ``|mu|`` in the smoothing.
         mu0: Starting coefficient ``(m,)`` per input cell (rank 0), as ``mu``
             of :func:`lsqc_map`; default 0 (the paper's start).
-        anderson: Anderson acceleration depth (:class:`qcfem.iteration.QCIteration`);
+        anderson: Anderson acceleration depth (:class:`qcfem.iteration.qc.QCIteration`);
             0 is the paper's iteration.
         callback: Called after each iteration with its record (all ranks).
         history_file: Write every iterate (displacement, ``|mu|``, K, folds)
             as a time series to this ``.xdmf`` or ``.bp`` file
-            (:class:`qcfem.history.HistoryWriter`), for ParaView.
+            (:class:`qcfem.iteration.history.HistoryWriter`), for ParaView.
     """
     t0 = time.perf_counter()
     if history_file is not None:
@@ -284,7 +290,7 @@ def _map_functions(
     surface: SurfaceMesh, structure: ReferenceStructure | None, image: np.ndarray | None
 ) -> tuple[dolfinx.fem.Function, ufl.core.expr.Expr]:
     """The P1 (Q1) map to ``image`` (rank 0, input order) and the structure's ``K^-1``
-    (:func:`qcfem.structure.kinv_expression`: DG0 on triangles, varying on quadrilaterals).
+    (:func:`qcfem.lsqc.structure.kinv_expression`: DG0 on triangles, varying on quadrilaterals).
 
     Raises:
         InputError: When ``image`` does not have one position per vertex or a

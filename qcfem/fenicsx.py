@@ -49,15 +49,15 @@ import dolfinx.mesh
 import numpy as np
 from mpi4py import MPI
 
-from qcfem.beltrami import BeltramiEvaluator, as_complex, cell_values, set_cell_values
 from qcfem.errors import InputError
-from qcfem.history import check_history_path, run_iteration
-from qcfem.iteration import IterationRecord
-from qcfem.linear import DEFAULT_SOLVER, ReusePolicy
-from qcfem.mesh import SurfaceMesh
-from qcfem.output import dilatation, stretch_vectors
-from qcfem.problem import DEFAULT_EPS, LSQCProblem
-from qcfem.structure import ReferenceStructure
+from qcfem.iteration.history import check_history_path, run_iteration
+from qcfem.iteration.qc import IterationRecord
+from qcfem.lsqc.beltrami import BeltramiEvaluator, as_complex, cell_values, set_cell_values
+from qcfem.lsqc.linear import DEFAULT_SOLVER, ReusePolicy
+from qcfem.lsqc.problem import DEFAULT_EPS, LSQCProblem
+from qcfem.lsqc.structure import ReferenceStructure
+from qcfem.mesh.surface import SurfaceMesh
+from qcfem.post.output import dilatation, stretch_vectors
 
 __all__ = [
     "DolfinxSurface",
@@ -203,7 +203,7 @@ def ghosted_copy(mesh: dolfinx.mesh.Mesh) -> dolfinx.mesh.Mesh:
     ``geometry.input_global_indices`` are global indices of ``mesh``); the
     cells keep their vertex order.
     """
-    from qcfem.mesh import _coordinate_element
+    from qcfem.mesh.surface import _coordinate_element
 
     gmap, cmap = mesh.geometry.index_map(), mesh.topology.index_map(2)
     dofmap = mesh.geometry.dofmaps[0][: cmap.size_local]
@@ -455,7 +455,7 @@ class MapFunctions:
         K: DG0 Function ``"K"``: the dilatation ``(1 + |mu|) / |1 - |mu||``.
         stretch: DG0 3-vector Function ``"stretch"``: direction of maximal
             stretch scaled by the stretch factor
-            (:func:`qcfem.output.stretch_vectors`).
+            (:func:`qcfem.post.output.stretch_vectors`).
         problem: The LSQC problem, reusable for further solves.
         history: Per-iteration records (Teichmüller maps).
         stop_reason: Why the QC Iteration stopped (``None`` for LSQC maps).

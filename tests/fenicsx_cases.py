@@ -4,7 +4,8 @@ import numpy as np
 from mpi4py import MPI
 
 import qcfem
-from qcfem import fenicsx, gmsh_shapes
+from qcfem import fenicsx
+from qcfem.examples import gmsh_shapes
 
 
 def lifted(x: np.ndarray) -> np.ndarray:

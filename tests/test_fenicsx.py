@@ -11,8 +11,9 @@ from fenicsx_cases import compare_with_numpy_path, lifted
 from mpi4py import MPI
 
 import qcfem
-from qcfem import fenicsx, gmsh_shapes, shapes
-from qcfem.mesh import _coordinate_element
+from qcfem import fenicsx
+from qcfem.examples import gmsh_shapes, shapes
+from qcfem.mesh.surface import _coordinate_element
 
 
 @pytest.fixture(scope="module")

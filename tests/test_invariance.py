@@ -10,7 +10,7 @@ length^2, so an absolute ``eps`` fails this at ``s = 1e-3`` (measured before
 the fix: the image left the torus by 8% instead of 0.6%).
 
 Tolerances: the maps of the different scales solve the same dimensionless
-linear system (``qcfem.problem``, "Units") whose entries differ by rounding
+linear system (``qcfem.lsqc.problem``, "Units") whose entries differ by rounding
 only, so they agree to the conditioning of the system times 1e-16; 1e-8 is far
 above that and far below any effect of the units (an absolute eps changes the
 normal-constrained map by more than 1e-2 of its displacement between s = 1
@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 import qcfem
-from qcfem import shapes
+from qcfem.examples import shapes
 
 #: (scale, moved): moved copies are also rotated and translated by ``scale * T0``.
 CASES = [(1e-3, False), (1e3, False), (1e-3, True), (1.0, True), (1e3, True)]

@@ -12,12 +12,12 @@ import pytest
 from mpi4py import MPI
 
 import qcfem
-from qcfem import shapes
-from qcfem.beltrami import mu_from_input, mu_to_input
-from qcfem.cli import main
-from qcfem.mesh import create_surface_mesh
-from qcfem.smoothing import PhaseSmoother
-from qcfem.structure import AngleStructure, triangle_angles
+from qcfem.cli.commands import main
+from qcfem.examples import shapes
+from qcfem.iteration.phase import PhaseSmoother
+from qcfem.lsqc.beltrami import mu_from_input, mu_to_input
+from qcfem.lsqc.structure import AngleStructure, triangle_angles
+from qcfem.mesh.surface import create_surface_mesh
 
 pytestmark = pytest.mark.parallel
 WORLD = MPI.COMM_WORLD

@@ -11,7 +11,8 @@ import pytest
 from fenicsx_cases import compare_with_numpy_path, gathered, gathered_map, lifted
 from mpi4py import MPI
 
-from qcfem import fenicsx, gmsh_shapes
+from qcfem import fenicsx
+from qcfem.examples import gmsh_shapes
 
 pytestmark = pytest.mark.parallel
 WORLD = MPI.COMM_WORLD

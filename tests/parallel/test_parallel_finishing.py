@@ -1,4 +1,4 @@
-"""Remeshing's passes after the map under MPI (:mod:`qcfem.replicated`).
+"""Remeshing's passes after the map under MPI (:mod:`qcfem.parallel`).
 
 Every rank holds the same arrays and computes a block of the rows; every rank
 must get the result of one process, bit for bit (each row is computed by the
@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from qcfem import shapes
-from qcfem.metrics import extent, folds, largest_distance_to_surface
-from qcfem.polish import best_smoothing, polish_angles, tangential_smoothing
-from qcfem.projection import centroid_tree, closest_points
-from qcfem.remesh import repair_folds, restore_fidelity
+from qcfem.examples import shapes
+from qcfem.geometry.metrics import extent, folds, largest_distance_to_surface
+from qcfem.geometry.projection import centroid_tree, closest_points
+from qcfem.remeshing.driver import repair_folds, restore_fidelity
+from qcfem.remeshing.polish import best_smoothing, polish_angles, tangential_smoothing
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "remeshing"))
 from test_remesh import jittered_torus  # noqa: E402
 
 pytestmark = pytest.mark.parallel

@@ -10,7 +10,7 @@ import pytest
 from mpi4py import MPI
 
 import qcfem
-from qcfem import shapes
+from qcfem.examples import shapes
 
 pytestmark = pytest.mark.parallel
 WORLD = MPI.COMM_WORLD
@@ -93,7 +93,7 @@ def test_other_ranks_sleep_while_rank_0_works():
     it using a small part of that in CPU time (a blocking MPICH call would spin)."""
     import time
 
-    from qcfem.mesh import wait_for_root
+    from qcfem.parallel import wait_for_root
 
     WORLD.Barrier()
     wall, cpu = time.perf_counter(), time.process_time()

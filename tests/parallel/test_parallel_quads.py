@@ -13,9 +13,9 @@ from mpi4py import MPI
 
 import qcfem
 from qcfem.errors import InputError, MeshError
-from qcfem.remesh import remesh
+from qcfem.remeshing.driver import remesh
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "lsqc"))
 from test_quads import plane, quad_grid, quad_torus, smooth_map  # noqa: E402
 
 pytestmark = pytest.mark.parallel
@@ -59,7 +59,7 @@ def test_constraints_equal_serial(constraint: str) -> None:
 
 
 def test_remesh_equals_serial() -> None:
-    """qcfem.remesh of a jittered quad torus takes the serial decisions and mesh."""
+    """qcfem.remeshing.driver of a jittered quad torus takes the serial decisions and mesh."""
     points, cells = quad_torus(20, 10)
     rng = np.random.default_rng(2)
     points = points + 0.03 * rng.uniform(-1, 1, points.shape)

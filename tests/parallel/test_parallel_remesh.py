@@ -1,4 +1,4 @@
-"""``qcfem.remesh`` under MPI takes the serial decisions and gives the serial mesh."""
+"""``qcfem.remeshing.driver`` under MPI takes the serial decisions and gives the serial mesh."""
 
 import sys
 from pathlib import Path
@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from qcfem.remesh import remesh
+from qcfem.remeshing.driver import remesh
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "remeshing"))
 from test_remesh import jittered_torus  # noqa: E402
 
 pytestmark = pytest.mark.parallel
@@ -33,7 +33,7 @@ def test_remesh_equals_serial():
 
 def test_sliding_remesh_equals_serial():
     """The sliding boundary's curves are built on every rank; the map fixes rank 0's."""
-    from qcfem import shapes
+    from qcfem.examples import shapes
 
     points, cells = shapes.rectangle(12, 12)
     points[:, 0] **= 2.0

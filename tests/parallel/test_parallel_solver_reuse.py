@@ -16,10 +16,10 @@ from petsc4py import PETSc
 
 import qcfem
 from qcfem import examples
-from qcfem.beltrami import mu_from_input
-from qcfem.problem import LSQCProblem
+from qcfem.lsqc.beltrami import mu_from_input
+from qcfem.lsqc.problem import LSQCProblem
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "lsqc"))
 from test_solver_reuse import run, smooth_mu  # noqa: E402  (40 QC iterations, tol = 0)
 
 pytestmark = pytest.mark.parallel
@@ -85,7 +85,7 @@ def test_parallel_freed_factored_matrix_is_rebuilt(constraint, monkeypatch):
     """On 2 processes, with the factorised matrix freed after each factorisation (the
     size threshold lowered to 0): a jump of mu rebuilds it on every rank, and the maps
     equal the direct solve's."""
-    from qcfem import linear
+    from qcfem.lsqc import linear
 
     monkeypatch.setattr(linear, "FREE_FACTORED_MATRIX_MIN_UNKNOWNS", 0)
     points, cells, target = examples.cylinder()

@@ -1,0 +1,530 @@
+"""The quaternionic QC Iteration (paper, Algorithm 2), with safeguards.
+
+From ``mu_0 = 0`` (or a given start) repeat:
+
+1. the least-squares QC map ``f_k`` for ``mu_k`` (:class:`LSQCProblem`);
+2. its Beltrami coefficient (Algorithm 3) and its folded cells (reversed or
+   collapsed against the source normal, :class:`qcfem.lsqc.folds.FoldCounter`);
+3. ``|mu|`` projected onto its mean, the phase smoothed once (Algorithm 4);
+4. the line search ``mu_{k+1} = mu_k + t (mu_smooth - mu_k)`` minimising
+   ``QC_mu(f_k)`` over ``t >= 0`` (Section 5.4).
+
+Departures from the paper, each to make the result trustworthy:
+
+* ``|mu| < 1`` on every cell of every iterate: the step is capped so that
+  ``|mu_{k+1}| <= mu_bound`` (default ``1 - 1e-3``) on every cell.  Step 3
+  sets every ``|mu|`` to the mean, which exceeds 1 when ``f_k`` folds (1.695
+  on every cell for the C-shaped target of the planar fold demo), so clipping
+  ``t`` to ``[0, 1]`` would not be enough.  Like the authors' code the step is
+  not clipped at 1 by default (``clip=True`` does): the quadratic's minimiser is
+  1.1-1.6 on the README cylinder and the iteration needs 40% fewer iterations.
+* Fold safety: an update that turns a fold-free map into a folded one is
+  backtracked (the step halved, up to ``max_backtracks`` times, each a solve).
+  If every halving folds too, the iteration goes on with the full step: from
+  a fold-free map whose ``|mu|`` max creeps towards 1, halving alone only
+  approaches the fold (measured on the annular sector at 2048 cells: |mu|
+  max 0.92 -> 0.999 over 5 halved steps), while the plain iteration passes
+  through a few folded iterates and unfolds again.  The result is never
+  worse for it: it is the best iterate, fold-free whenever one was.
+* The result is the best iterate (:class:`qcfem.iteration.stopping.BestIterate`: fewest
+  folds, then lowest ``|mu|`` max up to 5%, then lowest ``QC_{mu_k}(f_k)``),
+  not the last one.  The map returned
+  is always the solve of the coefficient returned.
+* The iteration stops when it has converged (:class:`qcfem.iteration.stopping.StopRule`),
+  not at ``QC <= tol``, which a multiply connected problem never reaches.
+
+Everything reuses the problem's compiled forms, PETSc matrix (same nonzero
+pattern, so MUMPS keeps its symbolic analysis) and solver.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import dolfinx.fem
+import numpy as np
+import ufl
+from mpi4py import MPI
+
+from qcfem.errors import InputError
+from qcfem.forms import qc as qcforms
+from qcfem.iteration.anderson import AndersonMixing
+from qcfem.iteration.phase import PhaseSmoother
+from qcfem.iteration.stopping import BestIterate, StopRule
+from qcfem.lsqc.beltrami import (
+    BeltramiEvaluator,
+    as_complex,
+    as_pairs,
+    cell_values,
+    set_cell_values,
+)
+from qcfem.lsqc.folds import FoldCounter
+from qcfem.lsqc.problem import LSQCProblem
+
+#: Default bound on ``|mu|`` of every iterate: ``1 - delta`` with ``delta = 1e-3``
+#: (dilatation ``K = (1 + |mu|)/(1 - |mu|)`` at most 1999).
+MU_BOUND = 1.0 - 1e-3
+
+#: ``QC / E`` and ``|mu_smooth - mu| v+`` below this (relative to the conformal
+#: energy ``E``): the map solves the Beltrami equation of ``mu`` to round-off and
+#: smoothing keeps ``mu``, an exact fixed point.
+EXACT = 1e-20
+
+
+@dataclass
+class IterationRecord:
+    """What one iteration did.
+
+    Attributes:
+        iteration: 0-based index.
+        qc: ``QC_{mu_k}(f_k)`` after the solve.
+        qc_line_search: ``QC_{mu_{k+1}}(f_k)`` after the line search (equal
+            to ``qc`` when no update was made).
+        mu_abs_max, mu_abs_mean: ``|mu|`` of the Beltrami coefficient of
+            ``f_k``.
+        folds: Cells of ``f_k`` whose orientation is reversed against the source.
+        displacement: Largest vertex displacement from ``f_{k-1}`` to ``f_k``
+            over the source's extent (:meth:`QCIteration._extent`; 0 at iteration 0).
+        step: The step ``t`` taken to ``mu_{k+1}`` (``None`` when no update was
+            made): the line search's, or a halving of it.
+        backtracks: Halvings of this step that were tried because the step
+            folded the fold-free ``f_k`` (each one an extra solve).
+        accelerated: The update to ``mu_{k+1}`` is Anderson's proposal.
+        folded_through: Every halving folded too, so the full step was taken
+            (one more solve) and ``f_{k+1}`` is folded; the fold-free ``f_k``
+            stays a candidate for the result.
+        seconds: Time of each phase in this iteration.
+    """
+
+    iteration: int
+    qc: float
+    qc_line_search: float
+    mu_abs_max: float
+    mu_abs_mean: float
+    folds: int = 0
+    displacement: float = 0.0
+    step: float | None = None
+    backtracks: int = 0
+    folded_through: bool = False
+    accelerated: bool = False
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        """A JSON-ready dictionary."""
+        return {
+            "iteration": self.iteration,
+            "qc": self.qc,
+            "qc_line_search": self.qc_line_search,
+            "mu_abs_max": self.mu_abs_max,
+            "mu_abs_mean": self.mu_abs_mean,
+            "folds": self.folds,
+            "displacement": self.displacement,
+            "step": self.step,
+            "backtracks": self.backtracks,
+            "folded_through": self.folded_through,
+            "accelerated": self.accelerated,
+            "seconds": self.seconds,
+        }
+
+
+@dataclass
+class IterationResult:
+    """Outcome of :meth:`QCIteration.run`.
+
+    Attributes:
+        f: The map (the problem's ``f``, set to the best iterate).
+        mu: The coefficient whose solve is ``f``, per local cell.
+        beltrami: The Beltrami coefficient of ``f``, per local cell.
+        history: One record per iteration.
+        reason: Why the iteration stopped: a key of :data:`qcfem.iteration.stopping.REASONS`.
+        best: Index of the returned iterate in ``history``.
+        stopping: The stopping tolerances (``tol``, ``window``, ``rate_max``,
+            ``mu_bound``, ``max_backtracks``).
+    """
+
+    f: dolfinx.fem.Function
+    mu: np.ndarray
+    beltrami: np.ndarray
+    history: list[IterationRecord]
+    reason: str
+    best: int = 0
+    stopping: dict = field(default_factory=dict)
+
+    @property
+    def iterations(self) -> int:
+        """Number of iterations (solves, not counting backtracks)."""
+        return len(self.history)
+
+
+def _qc_along(qc: float, num: float, den: float, step: float) -> float:
+    """``QC_{mu_k + t d}(f_k) = qc - 4 t <P, R> + 2 t^2 |P|^2`` (Section 5.4)."""
+    return qc - 4.0 * step * num + 2.0 * step * step * den
+
+
+@dataclass
+class _Iterate:
+    """Copies of the state of one iterate: map, multiplier, coefficient, its Beltrami."""
+
+    f: np.ndarray
+    multiplier: np.ndarray | None
+    mu: np.ndarray
+    beltrami: np.ndarray
+
+
+class QCIteration:
+    """Teichmüller-type maps by the QC Iteration on an :class:`LSQCProblem`.
+
+    Args:
+        problem: The LSQC problem (any constraint and boundary set-up).
+        max_iter: Maximum number of iterations.
+        tol: Stop when the estimated remaining relative change of QC, of the
+            map (over the source's size) and of ``|mu|`` mean and max
+            is below this (:class:`qcfem.iteration.stopping.StopRule`); ``0`` runs all
+            ``max_iter`` iterations.
+        window: Iterations per window of the stop rule.
+        clip: Clip the line-search step to ``[0, 1]`` (default ``[0, inf)``).
+        area_weighted: Mean of ``|mu|`` weighted by the source cell areas
+            (default the paper's plain mean over cells, Algorithm 4).
+        mu_bound: Every iterate has ``|mu| <= mu_bound < 1`` on every cell.
+        max_backtracks: Halvings of a step that folds a fold-free map.
+        anderson: Depth of Anderson acceleration (:mod:`qcfem.iteration.anderson`); 0
+            (default) is the paper's iteration with its line search.  With a
+            depth ``m > 0`` every step is the full smoothing step ``t = 1``
+            (capped for ``|mu| < 1``) of Lui et al., accelerated by Anderson
+            mixing of the last ``m`` steps; a proposal that leaves the
+            ``|mu|`` bound, or folds a fold-free map, falls back to the plain
+            step.  Measured on the half annulus (default stop rule): 23, 42,
+            72 iterations at 512, 2048, 8192 cells against 127, 436, 834
+            without, same ``|mu|`` to 0.1%.
+        callback: Called with each :class:`IterationRecord`.
+    """
+
+    def __init__(
+        self,
+        problem: LSQCProblem,
+        *,
+        max_iter: int = 200,
+        tol: float = 5e-3,
+        window: int = 5,
+        clip: bool = False,
+        area_weighted: bool = False,
+        mu_bound: float = MU_BOUND,
+        max_backtracks: int = 3,
+        anderson: int = 0,
+        callback: Callable[[IterationRecord], None] | None = None,
+    ) -> None:
+        if int(max_iter) < 1:
+            raise InputError(f"max_iter must be at least 1, got {max_iter}")
+        if not 0 < mu_bound < 1:
+            raise InputError(f"mu_bound must be in (0, 1), got {mu_bound}")
+        if int(max_backtracks) < 0:
+            raise InputError(f"max_backtracks must be >= 0, got {max_backtracks}")
+        if int(anderson) < 0:
+            raise InputError(f"anderson must be >= 0, got {anderson}")
+        try:
+            self.stop_rule = StopRule(tol=float(tol), window=int(window))
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
+        self.problem = problem
+        self.max_iter = int(max_iter)
+        self.tol = float(tol)
+        self.clip = clip
+        self.mu_bound = float(mu_bound)
+        self.max_backtracks = int(max_backtracks)
+        self.callback = callback
+        p = problem
+        self.comm = p.surface.comm
+        self.beltrami = BeltramiEvaluator(p.f, p.kinv, p.W, orientation=True)
+        self.fold_counter = FoldCounter(p.surface, p.f, p.kinv)
+        weights = None
+        if area_weighted:
+            x = p.surface.local_cell_points()
+            if x.shape[1] == 4:  # tensor order (a, b, d, c): diagonals a -> d and b -> c
+                d1, d2 = x[:, 3] - x[:, 0], x[:, 2] - x[:, 1]
+            else:
+                d1, d2 = x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]
+            weights = 0.5 * np.linalg.norm(np.cross(d1, d2), axis=1)
+        self.smoother = PhaseSmoother(p.surface, p.frames.edge_theta, weights)
+        self.num_owned = self.smoother.num_owned
+        self.anderson = AndersonMixing(int(anderson), self.comm, self.num_owned)
+        self.mu_new = dolfinx.fem.Function(p.W, name="mu_smooth")
+        w = ufl.TestFunction(p.surface.dg0_space((4,)))
+        self._terms = dolfinx.fem.form(
+            qcforms.line_search_terms(p.f, p.mu, self.mu_new, p.kinv, w, p.dx)
+        )
+        self.extent = self._extent()
+
+    # -- reductions ------------------------------------------------------------------------
+    def _sums(self) -> np.ndarray:
+        """``(QC_{mu_k}(f_k), <P, R>, |P|^2, E)`` summed over all ranks, one pass."""
+        vec = dolfinx.fem.assemble_vector(self._terms)
+        n = vec.index_map.size_local
+        local = vec.array[: 4 * n].reshape(n, 4).sum(axis=0)
+        total = np.zeros(4)
+        self.comm.Allreduce(local, total, op=MPI.SUM)
+        return total
+
+    def _mu_figures(self, mu: np.ndarray) -> tuple[float, float]:
+        """``max |mu|`` and ``mean |mu|`` over all cells of all ranks."""
+        a = np.abs(mu[: self.num_owned])
+        a = np.where(np.isfinite(a), a, np.inf)
+        total = self.comm.allreduce(float(a.sum()), op=MPI.SUM)
+        vmax = self.comm.allreduce(float(a.max(initial=0.0)), op=MPI.MAX)
+        return vmax, total / self.problem.surface.num_input_cells
+
+    def _extent(self) -> float:
+        """The source's size, :func:`qcfem.geometry.metrics.extent` over all ranks.
+
+        Twice the largest distance of a vertex from the centroid: it stands in
+        for the bounding-box diagonal and, unlike it, does not change when the
+        input is rotated, so neither does the stop rule.
+        """
+        p = self.problem
+        x = p.x.x.array.reshape(-1, 3)[: p.V.dofmap.index_map.size_local]
+        total = np.zeros(4)
+        self.comm.Allreduce(np.append(x.sum(axis=0), x.shape[0]), total, op=MPI.SUM)
+        centroid = total[:3] / total[3]
+        local = float(np.sqrt(((x - centroid) ** 2).sum(axis=1).max(initial=0.0)))
+        return 2.0 * self.comm.allreduce(local, op=MPI.MAX)
+
+    def _displacement(self, previous: np.ndarray) -> float:
+        """Largest vertex displacement of ``f`` from ``previous``, over the extent."""
+        p = self.problem
+        n = p.V.dofmap.index_map.size_local
+        d = (p.f.x.array - previous).reshape(-1, 3)[:n]
+        local = float(np.sqrt((d * d).sum(axis=1).max(initial=0.0)))
+        return self.comm.allreduce(local, op=MPI.MAX) / self.extent
+
+    # -- state -----------------------------------------------------------------------------
+    def _solve(self) -> tuple[np.ndarray, int, dict[str, float]]:
+        """Solve for the current ``mu``: the map's Beltrami coefficient, folds, timings."""
+        p = self.problem
+        a0, s0 = p.timings.assemble, p.timings.solve
+        p.solve()
+        seconds = {"assemble": p.timings.assemble - a0, "solve": p.timings.solve - s0}
+        t = time.perf_counter()
+        mu_b = as_complex(cell_values(self.beltrami.compute()))
+        folds = self.fold_counter.count(self.beltrami.orientation)
+        seconds["beltrami"] = time.perf_counter() - t
+        return mu_b, folds, seconds
+
+    def _save(self, mu_b: np.ndarray) -> _Iterate:
+        p = self.problem
+        multiplier = None if p.multiplier is None else p.multiplier.x.array.copy()
+        return _Iterate(p.f.x.array.copy(), multiplier, p.mu.x.array.copy(), mu_b.copy())
+
+    def _restore(self, state: _Iterate) -> None:
+        p = self.problem
+        p.f.x.array[:] = state.f
+        if p.multiplier is not None:
+            p.multiplier.x.array[:] = state.multiplier
+        p.v.x.array[:] = p.f.x.array - p.x.x.array
+        p.mu.x.array[:] = state.mu
+
+    def _accelerate(self, mu_k: np.ndarray, record: IterationRecord) -> None:
+        """Replace the plain update in ``p.mu`` by Anderson's proposal, if within the bound."""
+        p = self.problem
+        proposal = self.anderson.propose(mu_k, cell_values(p.mu))
+        n = self.num_owned
+        inside = bool(np.all(np.hypot(proposal[:n, 0], proposal[:n, 1]) <= self.mu_bound))
+        if not self.comm.allreduce(inside, op=MPI.LAND):
+            self.anderson.reset()
+            return
+        set_cell_values(p.mu, proposal)
+        p.mu.x.scatter_forward()
+        record.accelerated = True
+        record.qc_line_search = float(self._sums()[0])  # QC_{mu_{k+1}}(f_k)
+
+    @staticmethod
+    def _add(seconds: dict[str, float], extra: dict[str, float]) -> None:
+        for key, value in extra.items():
+            seconds[key] += value
+
+    def _set_mu(self, mu_k: np.ndarray, direction: np.ndarray, step: float) -> None:
+        set_cell_values(self.problem.mu, mu_k + step * direction)
+        self.problem.mu.x.scatter_forward()
+
+    # -- the iteration ---------------------------------------------------------------------
+    def run(self, mu0: np.ndarray | None = None) -> IterationResult:
+        """Run the iteration.
+
+        Args:
+            mu0: Starting coefficient per local cell (complex, ``|mu0| <=
+                mu_bound``); default 0.
+
+        Returns:
+            The best iterate (map, coefficient, Beltrami coefficient), the
+            history and why the iteration stopped.
+        """
+        p = self.problem
+        if mu0 is None:
+            mu0 = np.zeros(p.frames.angles.shape[0], complex)
+        bad = self.comm.allreduce(
+            int(np.count_nonzero(~(np.abs(mu0[: self.num_owned]) <= self.mu_bound))), op=MPI.SUM
+        )
+        if bad:
+            raise InputError(
+                f"the starting mu has |mu| > {self.mu_bound} (or is not finite) on {bad} cells"
+            )
+        p.set_mu(mu0)
+        rule, best = self.stop_rule, BestIterate()
+        rule.reset()
+        self.anderson.reset()
+        history: list[IterationRecord] = []
+        reason = "max_iter"
+        mu_b, folds, seconds = self._solve()
+        previous = p.f.x.array.copy()
+        saved: _Iterate | None = None
+        backtracks = 0
+        for k in range(self.max_iter):
+            mu_max, mu_mean = self._mu_figures(mu_b)
+            displacement = self._displacement(previous) if k > 0 else 0.0
+
+            t = time.perf_counter()
+            set_cell_values(self.mu_new, as_pairs(self.smoother(mu_b)))
+            self.mu_new.x.scatter_forward()
+            seconds["smooth"] = time.perf_counter() - t
+
+            t = time.perf_counter()
+            qc, num, den, energy = self._sums()
+            record = IterationRecord(
+                k,
+                qc,
+                qc,
+                mu_max,
+                mu_mean,
+                folds=folds,
+                displacement=displacement,
+                backtracks=backtracks,
+                seconds=seconds,
+            )
+            if best.offer(k, folds, mu_max, qc):
+                saved = self._save(mu_b)
+            converged = rule.update(qc, mu_mean, mu_max, displacement)
+            mu_k = cell_values(p.mu).copy()
+            direction = cell_values(self.mu_new) - mu_k
+            step = 0.0
+            done = None
+            if self.tol > 0 and qc <= EXACT * energy and den <= EXACT * energy:
+                done = "exact"
+            elif converged:
+                done = "converged"
+            elif k == self.max_iter - 1:
+                done = "max_iter"
+            else:
+                # QC at round-off: every t > 0 raises it from 0, the line search is
+                # degenerate; take Lui et al.'s full smoothing step instead
+                exact_map = qc <= EXACT * energy
+                full = exact_map or self.anderson.depth > 0
+                step = self._step(num, den, mu_k, direction, full=full)
+                if self.tol > 0 and step == 0.0:
+                    done = "stalled"  # mu unchanged: the next solve would repeat this one
+                else:
+                    record.step = step
+                    record.qc_line_search = _qc_along(qc, num, den, step)
+                    self._set_mu(mu_k, direction, step)
+                    if self.anderson.depth > 0 and step > 0:
+                        self._accelerate(mu_k, record)
+            seconds["line_search"] = time.perf_counter() - t
+            for phase in ("beltrami", "smooth", "line_search"):
+                setattr(p.timings, phase, getattr(p.timings, phase) + seconds[phase])
+            history.append(record)
+            if self.callback is not None:
+                self.callback(record)
+            if done is not None:
+                reason = done
+                break
+
+            previous = p.f.x.array.copy()
+            was_fold_free = folds == 0
+            mu_b, folds, seconds = self._solve()
+            backtracks = 0
+            if was_fold_free and folds > 0 and record.accelerated:  # the plain step first
+                record.accelerated = False
+                self.anderson.reset()
+                backtracks += 1
+                self._set_mu(mu_k, direction, step)
+                mu_b, folds, extra = self._solve()
+                self._add(seconds, extra)
+                record.qc_line_search = _qc_along(qc, num, den, step)
+            if was_fold_free and folds > 0:  # try not to trade a fold-free map for a folded one
+                full = step
+                while folds > 0 and backtracks < self.max_backtracks:
+                    backtracks += 1
+                    step *= 0.5
+                    self._set_mu(mu_k, direction, step)
+                    mu_b, folds, extra = self._solve()
+                    self._add(seconds, extra)
+                if folds > 0:  # every halving folds: go on through the fold with the full step
+                    step = full
+                    self._set_mu(mu_k, direction, step)
+                    mu_b, folds, extra = self._solve()
+                    self._add(seconds, extra)
+                    record.folded_through = True
+                record.step = step  # the step actually taken
+                record.qc_line_search = _qc_along(qc, num, den, step)
+
+        self._restore(saved)
+        stopping = {
+            **rule.as_dict(),
+            **best.as_dict(),
+            "mu_bound": self.mu_bound,
+            "max_backtracks": self.max_backtracks,
+            "clip": self.clip,
+            "anderson": self.anderson.depth,
+        }
+        return IterationResult(
+            p.f,
+            as_complex(cell_values(p.mu)),
+            saved.beltrami,
+            history,
+            reason,
+            best.iteration,
+            stopping,
+        )
+
+    def _step(
+        self,
+        num: float,
+        den: float,
+        mu_k: np.ndarray,
+        direction: np.ndarray,
+        full: bool = False,
+    ) -> float:
+        """Step 4: the line-search step ``t`` along ``mu_k + t d``, ``d = mu_smooth - mu_k``.
+
+        It minimises ``QC_{mu(t)}(f_k) = 2 int |R - t P|^2 = qc - 4 t <P, R> + 2 t^2 |P|^2``
+        (minimiser ``t0 = <P, R> / |P|^2``), kept in ``[0, 1]`` (``clip``) or
+        ``[0, inf)`` and capped so that ``|mu_k + t d| <= mu_bound`` on every cell.
+        Any step in ``[0, t0]`` lowers QC, so the cap keeps the descent.
+        ``full`` takes ``t = 1`` (capped) instead: used when ``f_k`` solves the
+        Beltrami equation of ``mu_k`` to round-off (e.g. a start from the
+        input's own coefficient, :func:`qcfem.remeshing.driver.remesh`), where ``t0 = 0``.
+        """
+        if full:
+            return min(1.0, self._step_limit(mu_k, direction))
+        step = num / den if den > 0 else 0.0
+        step = max(step, 0.0)
+        if self.clip:
+            step = min(step, 1.0)
+        return min(step, self._step_limit(mu_k, direction))
+
+    def _step_limit(self, mu_k: np.ndarray, direction: np.ndarray) -> float:
+        """Largest ``t >= 0`` with ``|mu_k + t d| <= mu_bound`` on every cell of every rank.
+
+        Per cell ``|a + t b|^2 = r^2`` is a quadratic in ``t`` whose positive root
+        is ``(-Re(conj(a) b) + sqrt(Re(conj(a) b)^2 + |b|^2 (r^2 - |a|^2))) / |b|^2``
+        (real because ``|a| <= r``).
+        """
+        n = self.num_owned
+        a, b = as_complex(mu_k[:n]), as_complex(direction[:n])
+        r = self.mu_bound
+        bb = np.abs(b) ** 2
+        ab = (np.conj(a) * b).real
+        room = np.maximum(r * r - np.abs(a) ** 2, 0.0)
+        moving = bb > 0
+        roots = (-ab[moving] + np.sqrt(ab[moving] ** 2 + bb[moving] * room[moving])) / bb[moving]
+        local = float(roots.min(initial=np.inf))
+        return self.comm.allreduce(local, op=MPI.MIN)

@@ -1,0 +1,507 @@
+"""The least-squares quasiconformal solve (paper, Algorithm 1).
+
+:class:`LSQCProblem` is built once per mesh, reference structure, boundary
+set-up and constraint: the UFL forms are compiled and the PETSc matrix,
+vectors and KSP are created once.  :meth:`LSQCProblem.solve` can then be
+called for many Beltrami coefficients.
+
+The constraints act on the displacement ``v = f - x`` from the source
+positions ``x``; the unknown solved for is the map ``f`` itself, so that the
+right-hand side does not depend on ``mu`` and is assembled once:
+
+* ``constraint="none"``: ``a(f, phi) = 0``;
+* ``constraint="normal"`` (Section 4.1): with a P1 multiplier ``rho``,
+  ``[[K, B^T], [B, -eps_abs M]] [f, rho] = [0, B x]``, i.e.
+  ``B v = eps_abs M rho``;
+* ``constraint="area"`` (Section 4.2): with one global multiplier ``lambda``
+  in a Real space, ``[[K, c^T], [c, 0]] [f, lambda] = [0, c(x)]``, i.e.
+  ``int <grad x, grad v> dS = 0``.
+
+Dirichlet data prescribe any subset of the three coordinates of any vertex
+(``fixed``) to the positions ``target``.
+
+Units.  ``K`` is scale-free, ``B`` and ``M`` scale like length^2 and ``c``
+like length, so for the map of a mesh scaled by ``s`` to be the scaled map,
+``eps_abs`` must scale like ``s^2``.  The ``eps`` a user gives is therefore
+relative to the mean cell area ``h2 = area(M) / #cells`` of the source:
+``eps_abs = eps * h2``.  (The mean cell area rather than the total area: the
+regulariser ``eps_abs M`` then has the size of the grid-scale part of the
+Schur complement ``B K^-1 B^T``, as in Brezzi-Pitkaranta stabilisation of
+equal-order P1/P1 pairs, so it damps the multiplier's grid-scale oscillations
+at every resolution while the constraint becomes exact under refinement.)
+The default ``eps = 1e-3`` gives ``eps_abs`` near the paper's 1e-5 (Remark
+4.1) on meshes with cells of area about 0.01, such as a unit-size torus with
+1000 cells.  The blocks are assembled nondimensionalised,
+``[[K, B^T / h2], [B / h2, -eps M / h2]]`` and ``c / sqrt(h2)``, with the
+multiplier unknowns scaled to match (``rho = multiplier / h2``,
+``lambda = multiplier / sqrt(h2)``): the matrix of a uniformly scaled mesh is
+the same matrix, so the solver's null-pivot detection and residual check
+behave the same at every scale.
+
+Departures from the paper's Algorithm 1:
+
+* Lines 10-11 (area constraint) add ``lambda_hat int g^ij phi_i phi_j`` to the
+  QC block, the second variation of the area term at a current multiplier
+  ``lambda_hat``.  The system here is linear in ``(f, lambda)`` and solved from
+  ``lambda_hat = 0`` (the paper's line 9 initialises it so), where that term
+  is zero; it is therefore dropped.
+* The sign of the regularisation: ``-eps M`` instead of the printed ``+eps M``
+  (``docs/conventions.md``, constraints).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import basix.ufl
+import dolfinx.fem
+import numpy as np
+import ufl
+from mpi4py import MPI
+
+from qcfem.errors import InputError, format_indices
+from qcfem.forms import constraints as cforms
+from qcfem.forms import qc as qcforms
+from qcfem.lsqc.beltrami import set_cell_values
+from qcfem.lsqc.linear import DEFAULT_SOLVER, LinearSystem, ReusePolicy, SolverStats
+from qcfem.lsqc.structure import (
+    QUADRATURE_DEGREE,
+    CellFrames,
+    NativeStructure,
+    ReferenceStructure,
+    kinv_expression,
+)
+from qcfem.mesh.surface import SurfaceMesh
+from qcfem.parallel import run_on_root
+
+CONSTRAINTS = ("none", "normal", "area")
+
+#: Default normal-constraint regularisation, relative to the mean cell area.
+DEFAULT_EPS = 1e-3
+
+
+@dataclass
+class Timings:
+    """Seconds spent in each phase, summed over calls.
+
+    Attributes:
+        solver: What the linear solves did (factorisations, Krylov iterations,
+            retries; :class:`qcfem.lsqc.linear.SolverStats`): the problem's
+            system's counters, not part of :meth:`as_dict`.
+    """
+
+    assemble: float = 0.0
+    solve: float = 0.0
+    beltrami: float = 0.0
+    smooth: float = 0.0
+    line_search: float = 0.0
+    setup: float = 0.0
+    solver: SolverStats = field(default_factory=SolverStats)
+
+    def as_dict(self) -> dict[str, float]:
+        """Phase timings with their total (set-up excluded from the total)."""
+        d = {
+            k: getattr(self, k) for k in ("assemble", "solve", "beltrami", "smooth", "line_search")
+        }
+        d["total"] = sum(d.values())
+        return d
+
+
+def _dirichlet_arrays(
+    surface: SurfaceMesh,
+    fixed: np.ndarray | None,
+    target: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Check and complete the boundary set-up on rank 0.
+
+    Returns:
+        ``fixed`` ``(n, 3)`` bool and ``target`` ``(n, 3)`` float in input order.
+    """
+    n = surface.num_input_vertices
+    source = surface.source.points
+    if fixed is None:
+        fixed = np.repeat(surface.boundary_vertices[:, None], 3, axis=1)
+    fixed = np.asarray(fixed)
+    if fixed.shape == (n,):
+        fixed = np.repeat(fixed[:, None], 3, axis=1)
+    if fixed.shape != (n, 3) or fixed.dtype != bool:
+        raise InputError(
+            f"fixed must be a boolean array of shape ({n}, 3) (or ({n},)) for "
+            f"{surface.name}, got {fixed.dtype} {fixed.shape}"
+        )
+    if target is None:
+        target = source
+    target = np.asarray(target, dtype=np.float64)
+    if target.shape != (n, 3):
+        raise InputError(
+            f"target positions must have shape ({n}, 3) for {surface.name}, got {target.shape}"
+        )
+    bad = np.flatnonzero(np.any(fixed & ~np.isfinite(target), axis=1))
+    if bad.size:
+        raise InputError(
+            f"target positions of prescribed vertices {format_indices(bad)} are not finite"
+        )
+    return fixed, target
+
+
+def _checked_eps(eps: float) -> float:
+    """``eps`` as a float, or InputError when it is not a positive number."""
+    try:
+        value = float(eps)
+    except (TypeError, ValueError):
+        value = float("nan")
+    if not (np.isfinite(value) and value > 0.0):
+        raise InputError(
+            f"eps must be a positive number (the normal constraint's regularisation, "
+            f"relative to the mean cell area; default {DEFAULT_EPS:g}), got {eps!r}"
+        )
+    return value
+
+
+def mean_cell_area(surface: SurfaceMesh, dx: ufl.Measure) -> float:
+    """Area of the surface divided by its number of cells (collective)."""
+    mesh = surface.mesh
+    form = dolfinx.fem.form(dolfinx.fem.Constant(mesh, 1.0) * dx)
+    area = surface.comm.allreduce(dolfinx.fem.assemble_scalar(form), op=MPI.SUM)
+    return float(area) / mesh.topology.index_map(mesh.topology.dim).size_global
+
+
+class LSQCProblem:
+    """Least-squares quasiconformal maps of a surface for many Beltrami coefficients.
+
+    Args:
+        surface: The source surface.
+        structure: Reference conformal structure (default: native).
+        constraint: ``"none"``, ``"normal"`` or ``"area"``.
+        fixed: ``(n, 3)`` bool, prescribed coordinates per input vertex (rank
+            0); default: every coordinate of every boundary vertex.  ``(n,)``
+            prescribes all three coordinates of the marked vertices.
+        target: ``(n, 3)`` positions giving the prescribed values (rank 0);
+            default the source positions.
+        eps: Regularisation of the normal-constraint multiplier, relative to
+            the mean cell area of the source: the solve uses
+            ``eps_abs = eps * area / #cells`` in ``B v = eps_abs M rho``, so the
+            map does not depend on the units of the input.  Must be positive
+            (with ``constraint="normal"``); smaller keeps the image closer to
+            the tangent planes of the source.
+        petsc_options: KSP options (default MUMPS LDL^T,
+            :data:`qcfem.lsqc.linear.DEFAULT_PETSC_OPTIONS`).
+        petsc_options_prefix: PETSc options prefix for the solver.
+        solver: ``"reuse"`` (default): keep the last MUMPS factor as the
+            preconditioner of CG (FGMRES with a constraint) and refactorise
+            when the Krylov method needs many iterations; ``"direct"``:
+            refactorise on every solve (:mod:`qcfem.lsqc.linear`).
+        reuse: The ``"reuse"`` policy (:class:`qcfem.lsqc.linear.ReusePolicy`).
+
+    Attributes:
+        eps: The relative regularisation as given.
+        cell_area: Mean cell area ``h2`` of the source surface.
+        eps_absolute: ``eps * cell_area``, the regularisation in the units of
+            the input.
+        multiplier: The multiplier unknown (``None`` without a constraint), in
+            the scaled units of the assembled system: ``rho = multiplier / h2``
+            (normal) and ``lambda = multiplier / sqrt(h2)`` (area).
+
+    Raises:
+        InputError: When nothing is prescribed and no constraint is chosen (the
+            minimiser is not unique: on a closed surface it collapses to a
+            point), when ``eps`` is not positive with the normal constraint, or
+            when arrays have the wrong shape.
+    """
+
+    def __init__(
+        self,
+        surface: SurfaceMesh,
+        structure: ReferenceStructure | None = None,
+        *,
+        constraint: str = "none",
+        fixed: np.ndarray | None = None,
+        target: np.ndarray | None = None,
+        eps: float = DEFAULT_EPS,
+        petsc_options: dict | None = None,
+        petsc_options_prefix: str | None = None,
+        solver: str = DEFAULT_SOLVER,
+        reuse: ReusePolicy | None = None,
+    ) -> None:
+        t0 = time.perf_counter()
+        if constraint not in CONSTRAINTS:
+            raise InputError(
+                f"constraint must be one of {', '.join(CONSTRAINTS)}, got {constraint!r}"
+            )
+        self.eps = _checked_eps(eps) if constraint == "normal" else float(eps)
+        self.surface = surface
+        self.structure = structure or NativeStructure()
+        self.constraint = constraint
+        self.timings = Timings()
+        mesh = surface.mesh
+        comm = surface.comm
+
+        fixed, target, num_fixed = self._boundary_input(fixed, target)
+        self.pinned = False
+        if num_fixed == 0:
+            if constraint == "none":
+                what = "closed surface" if surface.is_closed else "surface"
+                raise InputError(
+                    f"{surface.name}: nothing is prescribed on this {what}, so the "
+                    "least-squares QC map is not unique (it collapses to a point); prescribe "
+                    "boundary coordinates or choose a constraint (normal or area)"
+                )
+            components = int(surface.summary.get("components", 1))
+            if constraint == "area" and components > 1:
+                raise InputError(
+                    f"{surface.name}: nothing is prescribed on its {components} separate "
+                    "components, and the area constraint keeps only their total area: how "
+                    "the area is shared among them (and where each one sits) is not "
+                    "determined; map each component on its own, prescribe a vertex on each, "
+                    "or use the normal constraint"
+                )
+            if constraint == "area" or not surface.is_closed:
+                # Remark 4.2: fix one vertex (the first one referenced by a cell).
+                if comm.rank == 0:
+                    first = int(np.flatnonzero(surface.source.used)[0])
+                    fixed = fixed.copy()
+                    fixed[first] = True
+                self.pinned = True
+        self.fixed_input = fixed  # rank 0
+        self.target_input = target  # rank 0
+
+        # Per-cell data of the structure: DG0 kinv.
+        self.frames: CellFrames = self.structure.frames(surface)
+        self.W = surface.dg0_space((2,))
+        # DG0 K^-1 on triangles; on Q1 cells an expression varying in the cell
+        self.kinv, self._reference_map = kinv_expression(surface, self.frames)
+        self.mu = dolfinx.fem.Function(self.W, name="mu")
+
+        # P1 map: source positions x, displacement v, result f = x + v.
+        self.V = surface.p1_space((3,))
+        self.x = dolfinx.fem.Function(self.V, name="x")
+        self.x.interpolate(lambda X: X)
+        self.v = dolfinx.fem.Function(self.V, name="v")
+        self.f = dolfinx.fem.Function(self.V, name="f")
+        self.dof_input = surface.dof_input_index(self.V)
+
+        # P1 triangles: every integrand is constant per cell; Q1 cells need more.
+        degree = QUADRATURE_DEGREE[surface.cell_type]
+        dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": degree})
+        self.dx = dx
+        # The constraint blocks pair two P1 functions: a one-point rule would make
+        # the multiplier mass matrix singular.
+        dx2 = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": degree + 1})
+        u, phi = ufl.TrialFunction(self.V), ufl.TestFunction(self.V)
+        a = qcforms.qc_bilinear(u, phi, self.mu, self.kinv, dx)
+        L = ufl.inner(dolfinx.fem.Constant(mesh, np.zeros(3)), phi) * dx
+
+        bcs = self._create_bcs(fixed, target)
+
+        self.cell_area = mean_cell_area(surface, dx)
+        self.eps_absolute = self.eps * self.cell_area
+        self.multiplier: dolfinx.fem.Function | None = None
+        if constraint == "none":
+            self.system = LinearSystem(
+                a,
+                L,
+                self.f,
+                bcs,
+                constant_rhs=True,
+                petsc_options=petsc_options,
+                petsc_options_prefix=petsc_options_prefix,
+                solver=solver,
+                reuse=reuse,
+                reference=self.x,
+            )
+        else:
+            if constraint == "normal":
+                Q = surface.p1_space()
+                # Dimensionless blocks (module docstring, "Units").
+                scale = dolfinx.fem.Constant(mesh, 1.0 / self.cell_area)
+                eps_scaled = dolfinx.fem.Constant(mesh, self.eps / self.cell_area)
+                rho, psi = ufl.TrialFunction(Q), ufl.TestFunction(Q)
+                a01 = cforms.normal_coupling(phi, rho, dx2, scale)
+                a10 = cforms.normal_coupling(u, psi, dx2, scale)
+                a11 = cforms.normal_regularisation(rho, psi, eps_scaled, dx2)
+                L1 = cforms.normal_coupling(self.x, psi, dx2, scale)
+                self.multiplier = dolfinx.fem.Function(Q, name="rho")
+            else:
+                R = dolfinx.fem.functionspace(
+                    mesh, basix.ufl.real_element(mesh.basix_cell(), value_shape=())
+                )
+                scale = dolfinx.fem.Constant(mesh, 1.0 / np.sqrt(self.cell_area))
+                lam, psi = ufl.TrialFunction(R), ufl.TestFunction(R)
+                a01 = cforms.area_variation(phi, lam, dx, scale)
+                a10 = cforms.area_variation(u, psi, dx, scale)
+                a11 = None
+                L1 = cforms.area_variation(self.x, psi, dx, scale)
+                self.multiplier = dolfinx.fem.Function(R, name="lambda")
+            self.system = LinearSystem(
+                [[a, a01], [a10, a11]],
+                [L, L1],
+                [self.f, self.multiplier],
+                bcs,
+                kind="mpi",
+                constant_rhs=True,
+                petsc_options=petsc_options,
+                petsc_options_prefix=petsc_options_prefix,
+                solver=solver,
+                reuse=reuse,
+                # the identity map: its residual is translation invariant
+                reference=[self.x, dolfinx.fem.Function(self.multiplier.function_space)],
+                varying_blocks=[(0, 0)],  # the constraint blocks do not depend on mu
+                symmetric=True,
+            )
+
+        self.timings.solver = self.system.stats
+        self.qc_form = dolfinx.fem.form(qcforms.qc_distortion(self.f, self.mu, self.kinv, dx))
+        # squares of P1 functions: integrated exactly by the degree-2 rule
+        self._normal_forms = [dolfinx.fem.form(g) for g in cforms.normal_residual(self.v, dx2)]
+        self.timings.setup = time.perf_counter() - t0
+
+    # -- set-up helpers ------------------------------------------------------------------
+    def _boundary_input(
+        self, fixed: np.ndarray | None, target: np.ndarray | None
+    ) -> tuple[np.ndarray | None, np.ndarray | None, int]:
+        """Checked input-ordered ``fixed`` and ``target`` (rank 0), and the number of
+        prescribed coordinates (every rank).
+
+        A hook: :class:`qcfem.fenicsx` overrides it and :meth:`_local_boundary` to
+        take distributed boundary data instead of rank-0 arrays.
+        """
+        comm = self.surface.comm
+        checked = run_on_root(comm, _dirichlet_arrays, self.surface, fixed, target)
+        fixed, target = checked if comm.rank == 0 else (None, None)
+        num_fixed = comm.bcast(int(fixed.sum()) if comm.rank == 0 else None, root=0)
+        return fixed, target, num_fixed
+
+    def _local_boundary(
+        self, fixed: np.ndarray | None, target: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(num_local_dofs, 3)`` prescribed coordinates (bool) and their values, per
+        local block dof of ``V``, from the rank-0 arrays of :meth:`_boundary_input`."""
+        local_fixed = self.surface.local_vertex_values(self.V, fixed)
+        return local_fixed, self._local_values(fixed, target)
+
+    def _local_values(self, fixed: np.ndarray | None, target: np.ndarray | None) -> np.ndarray:
+        """``target`` where prescribed, else the source (rank 0), for the local dofs."""
+        values = None
+        if self.surface.comm.rank == 0:
+            values = np.where(fixed, target, self.surface.source.points)
+        return self.surface.local_vertex_values(self.V, values)
+
+    def _create_bcs(
+        self, fixed: np.ndarray | None, target: np.ndarray | None
+    ) -> list[dolfinx.fem.DirichletBC]:
+        """One Dirichlet condition per coordinate of the map ``f``."""
+        local_fixed, local = self._local_boundary(fixed, target)
+        bcs, gs = [], []
+        for i in range(3):
+            Vi, parent = self.V.sub(i).collapse()
+            parent = np.asarray(parent, dtype=np.int32).reshape(-1)
+            # parent[j] is the unrolled dof (3 * block + i) of collapsed dof j.
+            blocks = parent // 3
+            sel = np.flatnonzero(local_fixed[blocks, i]).astype(np.int32)
+            g = dolfinx.fem.Function(Vi)
+            bcs.append(dolfinx.fem.dirichletbc(g, [parent[sel], sel], self.V.sub(i)))
+            gs.append((g, blocks))
+        self._bc_values = gs
+        self._set_local_bc_values(local)
+        return bcs
+
+    def _set_bc_values(self, fixed: np.ndarray | None, target: np.ndarray | None) -> None:
+        """Boundary values: ``target`` where prescribed (rank 0 arrays, checked)."""
+        self._set_local_bc_values(self._local_values(fixed, target))
+
+    def _set_local_bc_values(self, local: np.ndarray) -> None:
+        """Boundary values from ``(num_local_dofs, 3)`` values per local block dof."""
+        for i, (g, blocks) in enumerate(self._bc_values):
+            g.x.array[:] = local[blocks, i]
+
+    def set_target(self, target: np.ndarray | None) -> None:
+        """New prescribed positions (rank 0) for the same prescribed coordinates.
+
+        Only the boundary values change; forms, matrix and solver are reused.
+        """
+        checked = run_on_root(
+            self.surface.comm, _dirichlet_arrays, self.surface, self.fixed_input, target
+        )
+        self._set_bc_values(self.fixed_input, checked[1] if checked is not None else None)
+        self.target_input = target
+
+    # -- public API ----------------------------------------------------------------------
+    def set_mu(self, mu_local: np.ndarray) -> None:
+        """Set the Beltrami coefficient from per-local-cell values.
+
+        Args:
+            mu_local: ``(num_local_cells,)`` complex or ``(num_local_cells, 2)``
+                real values, relative to each cell's first edge in dolfinx's
+                (reoriented) cell frame.
+
+        Raises:
+            InputError: When ``|mu| >= 1`` or ``mu`` is not finite on some cell
+                (a Beltrami coefficient has ``|mu| < 1``); collective, raised on
+                every rank, naming the input cells.
+        """
+        mu_local = np.asarray(mu_local)
+        if np.iscomplexobj(mu_local) or mu_local.ndim == 1:
+            mu_local = np.stack([mu_local.real, mu_local.imag], axis=1)
+        n = self.surface.num_owned_cells
+        modulus = np.hypot(mu_local[:n, 0], mu_local[:n, 1])
+        bad = self.surface.cell_input_index[:n][~(modulus < 1.0)]
+        bad = np.sort(np.concatenate(self.surface.comm.allgather(bad)))
+        if bad.size:
+            raise InputError(
+                f"mu of cells {format_indices(bad)} is not finite or has |mu| >= 1 "
+                "(a Beltrami coefficient has |mu| < 1)"
+            )
+        set_cell_values(self.mu, mu_local)
+        self.mu.x.scatter_forward()
+
+    def solve(self) -> dolfinx.fem.Function:
+        """Solve for the least-squares QC map with the current ``mu``.
+
+        Returns:
+            The map ``f`` (a P1 vector function; ``f = x + v``).
+
+        Raises:
+            SolverError: When the linear solve fails.
+        """
+        t0 = time.perf_counter()
+        self.system.assemble()
+        t1 = time.perf_counter()
+        self.system.solve()
+        t2 = time.perf_counter()
+        self.v.x.array[:] = self.f.x.array - self.x.x.array
+        self.timings.assemble += t1 - t0
+        self.timings.solve += t2 - t1
+        return self.f
+
+    def qc_distortion(self) -> float:
+        """``QC_mu(f)`` of the current map and coefficient, summed over all ranks."""
+        local = dolfinx.fem.assemble_scalar(self.qc_form)
+        return float(self.surface.comm.allreduce(local, op=MPI.SUM))
+
+    def normal_residual(self) -> float:
+        """``|<v, N>|_L2 / |v|_L2`` of the displacement (0 when ``v = 0``)."""
+        comm = self.surface.comm
+        num, den = (
+            comm.allreduce(dolfinx.fem.assemble_scalar(g), op=MPI.SUM) for g in self._normal_forms
+        )
+        return float(np.sqrt(num / den)) if den > 0 else 0.0
+
+    def set_map(self, image: np.ndarray | None) -> dolfinx.fem.Function:
+        """Set ``f`` (and ``v = f - x``) from input-ordered positions on rank 0."""
+        local = self.surface.local_vertex_values(self.V, image)
+        self.f.x.array[:] = np.asarray(local, dtype=np.float64).ravel()
+        self.v.x.array[:] = self.f.x.array - self.x.x.array
+        return self.f
+
+    def image(self) -> np.ndarray | None:
+        """Positions of ``f`` in input vertex order on rank 0 (``None`` elsewhere).
+
+        Vertices no cell references keep their input positions.
+        """
+        fill = self.surface.source.points if self.surface.comm.rank == 0 else None
+        return self.surface.gather_vertex_values(self.V, self.f.x.array, fill=fill)
+
+    def destroy(self) -> None:
+        """Release the PETSc objects (collective)."""
+        self.system.destroy()

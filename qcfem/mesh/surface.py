@@ -1,0 +1,361 @@
+"""Surface meshes: from numpy arrays or a file to a validated dolfinx mesh.
+
+This is the one place where input data become a dolfinx manifold mesh
+(geometric dimension 3, topological dimension 2).  The input is read and
+validated on rank 0 (:func:`qcfem.mesh.validate.validate_surface`), then
+partitioned by dolfinx with ghost cells across shared edges (the edge phase
+smoothing needs both cells of every edge of an owned cell).
+
+dolfinx renumbers vertices and cells and distributes them, but keeps each
+cell's vertex order.  :class:`SurfaceMesh` keeps the maps between dolfinx's
+local numbering and the input numbering, so that everything a user sees
+(positions, per-cell values) is in the input's vertex and cell order.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import basix.ufl
+import dolfinx.fem
+import dolfinx.mesh
+import numpy as np
+import ufl
+from mpi4py import MPI
+
+from qcfem.errors import InputError
+from qcfem.mesh.validate import ValidSurface, validate_surface
+from qcfem.parallel import run_on_root
+
+_CELL_TYPES = {3: "triangle", 4: "quadrilateral"}
+
+
+@dataclass
+class SurfaceMesh:
+    """A validated surface mesh distributed by dolfinx, with input numbering.
+
+    Attributes:
+        mesh: The dolfinx mesh (gdim 3, tdim 2), consistently oriented.
+        num_input_vertices: Number of vertices of the input (unreferenced ones
+            included).
+        num_input_cells: Number of cells of the input.
+        cell_type: ``"triangle"`` or ``"quadrilateral"``.
+        flipped: ``(num_input_cells,)`` bool, cells whose orientation was
+            reversed to make the surface consistently oriented (their first
+            edge is kept, so per-cell frames are the same line).
+        boundary_vertices: ``(num_input_vertices,)`` bool.
+        used_vertices: Input indices of the vertices that cells reference, in
+            the order they were given to dolfinx (its "input global indices").
+        source: The validated input (rank 0 only, ``None`` elsewhere).
+        name: A name for messages (the file name, or ``"mesh"``).
+    """
+
+    mesh: dolfinx.mesh.Mesh
+    num_input_vertices: int
+    num_input_cells: int
+    cell_type: str
+    flipped: np.ndarray
+    boundary_vertices: np.ndarray
+    used_vertices: np.ndarray
+    source: ValidSurface | None
+    name: str = "mesh"
+    summary: dict = field(default_factory=dict)
+
+    @property
+    def comm(self) -> MPI.Comm:
+        """The mesh communicator."""
+        return self.mesh.comm
+
+    @property
+    def is_closed(self) -> bool:
+        """Whether the surface has no boundary."""
+        return not bool(self.boundary_vertices.any())
+
+    # -- local <-> input numbering ---------------------------------------------------
+    @cached_property
+    def num_owned_cells(self) -> int:
+        """Number of cells owned by this rank."""
+        return self.mesh.topology.index_map(2).size_local
+
+    @cached_property
+    def cell_input_index(self) -> np.ndarray:
+        """Input cell index of each local cell (owned and ghost)."""
+        return np.asarray(self.mesh.topology.original_cell_index, dtype=np.int64)
+
+    @cached_property
+    def node_input_index(self) -> np.ndarray:
+        """Input vertex index of each local geometry node."""
+        index = np.asarray(self.mesh.geometry.input_global_indices, dtype=np.int64)
+        return self.used_vertices[index]
+
+    def dof_input_index(self, V: dolfinx.fem.FunctionSpace) -> np.ndarray:
+        """Input vertex index of each local (block) dof of a P1 space ``V``.
+
+        The P1 dof numbering differs from the geometry node numbering in
+        parallel; both cell dofmaps list the cell's vertices in the same order.
+        """
+        dofs = V.dofmap.list
+        index_map = V.dofmap.index_map
+        out = np.full(index_map.size_local + index_map.num_ghosts, -1, dtype=np.int64)
+        out[dofs] = self.node_input_index[self.mesh.geometry.dofmaps[0]]
+        return out
+
+    def local_cell_values(self, values: np.ndarray) -> np.ndarray:
+        """Local (owned and ghost) rows of an input-ordered per-cell array (collective).
+
+        Args:
+            values: ``(num_input_cells, ...)`` array on rank 0 (ignored on
+                other ranks, which may pass ``None``).
+        """
+        values = self.comm.bcast(values if self.comm.rank == 0 else None, root=0)
+        return np.asarray(values)[self.cell_input_index]
+
+    def local_vertex_values(self, V: dolfinx.fem.FunctionSpace, values: np.ndarray) -> np.ndarray:
+        """Rows of an input-ordered per-vertex array for the local dofs of ``V`` (collective).
+
+        Args:
+            V: A P1 space (scalar or blocked).
+            values: ``(num_input_vertices, ...)`` array on rank 0 (ignored on
+                other ranks, which may pass ``None``).
+
+        Returns:
+            ``(num_local_dofs, ...)``, one row per local (block) dof, ghosts included.
+        """
+        values = self.comm.bcast(values if self.comm.rank == 0 else None, root=0)
+        return np.asarray(values)[self.dof_input_index(V)]
+
+    def gather_cell_values(self, local: np.ndarray) -> np.ndarray | None:
+        """Gather per-cell values of the owned cells into input cell order (collective).
+
+        Args:
+            local: ``(num_local_cells, ...)`` values of local cells (ghost rows
+                are ignored).
+
+        Returns:
+            ``(num_input_cells, ...)`` on rank 0, ``None`` elsewhere.
+        """
+        n = self.num_owned_cells
+        parts = self.comm.gather((self.cell_input_index[:n], np.asarray(local)[:n]), root=0)
+        if self.comm.rank != 0:
+            return None
+        shape = (self.num_input_cells, *np.asarray(local).shape[1:])
+        out = np.zeros(shape, dtype=np.asarray(local).dtype)
+        for index, vals in parts:
+            out[index] = vals
+        return out
+
+    def gather_vertex_values(
+        self, V: dolfinx.fem.FunctionSpace, array: np.ndarray, fill: np.ndarray | None = None
+    ) -> np.ndarray | None:
+        """Gather owned dof values of a P1 space into input vertex order (collective).
+
+        Args:
+            V: The P1 space (scalar or blocked) of ``array``.
+            array: Local dof values, ``(num_local_dofs * bs,)``.
+            fill: Values for vertices no cell references (rank 0); default 0.
+
+        Returns:
+            ``(num_input_vertices, bs)`` on rank 0, ``None`` elsewhere.
+        """
+        bs = V.dofmap.index_map_bs
+        n = V.dofmap.index_map.size_local
+        index = self.dof_input_index(V)[:n]
+        vals = np.asarray(array).reshape(-1, bs)[:n]
+        parts = self.comm.gather((index, vals), root=0)
+        if self.comm.rank != 0:
+            return None
+        out = np.zeros((self.num_input_vertices, bs)) if fill is None else np.array(fill, float)
+        out = out.reshape(self.num_input_vertices, bs)
+        for idx, v in parts:
+            out[idx] = v
+        return out
+
+    def local_cell_points(self) -> np.ndarray:
+        """Vertex positions of every local cell, ``(num_local_cells, k, 3)``.
+
+        In dolfinx's vertex order: the input's (reoriented) order for
+        triangles, tensor-product order ``(a, b, d, c)`` for a quadrilateral
+        listed cyclically as ``(a, b, c, d)``.
+        """
+        return self.mesh.geometry.x[self.mesh.geometry.dofmaps[0]]
+
+    @cached_property
+    def local_flipped(self) -> np.ndarray:
+        """Whether each local cell was reoriented (see :attr:`flipped`)."""
+        return self.flipped[self.cell_input_index]
+
+    def p1_space(self, shape: tuple[int, ...] = ()) -> dolfinx.fem.FunctionSpace:
+        """A continuous P1 (Q1 on quads) space on this mesh."""
+        return dolfinx.fem.functionspace(self.mesh, ("Lagrange", 1, shape))
+
+    def dg0_space(self, shape: tuple[int, ...] = ()) -> dolfinx.fem.FunctionSpace:
+        """A DG0 space on this mesh."""
+        return dolfinx.fem.functionspace(self.mesh, ("DG", 0, shape))
+
+
+def _prescribed_partitioner(cell_ranks: np.ndarray | None, cells: np.ndarray | None):
+    """A dolfinx partitioner sending input cell ``i`` to rank ``cell_ranks[i]``.
+
+    Cells sharing an edge with a cell of another rank are ghosted there (as
+    ``GhostMode.shared_facet`` does), so the edge smoothing sees both cells of
+    every edge.  For tests and studies of partition effects.
+    """
+    import dolfinx.graph
+
+    dest = offsets = None
+    if cells is not None:
+        m, k = cells.shape
+        owner = np.asarray(cell_ranks, dtype=np.int32)
+        edges = np.stack([cells, np.roll(cells, -1, axis=1)], axis=2).reshape(-1, 2)
+        edges = np.sort(edges, axis=1)
+        _, inverse = np.unique(edges, axis=0, return_inverse=True)
+        order = np.argsort(inverse.ravel(), kind="stable")
+        e_sorted = inverse.ravel()[order]
+        cell_of = order // k
+        pair = np.flatnonzero(e_sorted[1:] == e_sorted[:-1])
+        a, b = cell_of[pair], cell_of[pair + 1]
+        cross = owner[a] != owner[b]
+        ghost_cell = np.concatenate([a[cross], b[cross]])
+        ghost_rank = np.concatenate([owner[b[cross]], owner[a[cross]]])
+        pairs = np.unique(np.stack([ghost_cell, ghost_rank], axis=1), axis=0)
+        cell_all = np.concatenate([np.arange(m), pairs[:, 0]])
+        rank_all = np.concatenate([owner, pairs[:, 1]]).astype(np.int32)
+        first = np.concatenate([np.zeros(m, dtype=np.int8), np.ones(pairs.shape[0], dtype=np.int8)])
+        order = np.lexsort((first, cell_all))  # owner first, then ghosts
+        dest = rank_all[order]
+        offsets = np.concatenate([[0], np.cumsum(np.bincount(cell_all, minlength=m))]).astype(
+            np.int32
+        )
+
+    def partition(comm, nparts, cell_types, topology):
+        n = np.asarray(topology[0]).size
+        if n == 0:
+            return dolfinx.graph.adjacencylist(
+                np.zeros(0, dtype=np.int32), np.zeros(1, dtype=np.int32)
+            )._cpp_object
+        if int(np.max(dest)) >= nparts:
+            raise ValueError("cell_ranks names a rank beyond the communicator size")
+        return dolfinx.graph.adjacencylist(dest, offsets)._cpp_object
+
+    return partition
+
+
+def _coordinate_element(cell_type: str) -> ufl.Mesh:
+    return ufl.Mesh(basix.ufl.element("Lagrange", cell_type, 1, shape=(3,)))
+
+
+def create_surface_mesh(
+    points: np.ndarray | None,
+    cells: np.ndarray | None,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+    *,
+    name: str = "mesh",
+    validated: ValidSurface | None = None,
+    cell_ranks: np.ndarray | None = None,
+) -> SurfaceMesh:
+    """Validate a surface given on rank 0 and build the distributed dolfinx mesh.
+
+    Args:
+        points: ``(n, 3)`` (or ``(n, 2)``) vertex positions on rank 0; other
+            ranks pass ``None``.
+        cells: ``(m, 3)`` triangles or ``(m, 4)`` quadrilaterals, indices into
+            ``points``, on rank 0.
+        comm: Communicator of the mesh.
+        name: Name used in messages.
+        validated: An already validated surface (rank 0) instead of
+            ``points`` and ``cells``.
+        cell_ranks: Optional owner rank of every input cell (rank 0),
+            instead of dolfinx's graph partitioner.
+
+    Returns:
+        The distributed surface mesh.
+
+    Raises:
+        MeshError: On every rank, when the input is not a valid surface.
+    """
+
+    def check() -> ValidSurface:
+        if validated is not None:
+            return validated
+        if points is None or cells is None:
+            raise InputError("create_surface_mesh: points and cells are required on rank 0")
+        return validate_surface(points, cells, name=name)
+
+    surface = run_on_root(comm, check)
+    header = None
+    if comm.rank == 0:
+        header = {
+            "num_vertices": int(surface.points.shape[0]),
+            "num_cells": int(surface.cells.shape[0]),
+            "cell_type": surface.cell_type,
+            "flipped": surface.flipped,
+            "boundary": surface.boundary_vertices,
+            "used": np.flatnonzero(surface.used).astype(np.int64),
+            "summary": {
+                "components": surface.num_components,
+                "euler_characteristic": surface.euler_characteristic,
+                "boundary_loops": surface.num_boundary_loops,
+                "genus": surface.genus,
+                "notes": list(surface.notes),
+            },
+        }
+    header = comm.bcast(header, root=0)
+    cell_type = header["cell_type"]
+    k = 3 if cell_type == "triangle" else 4
+
+    if comm.rank == 0:
+        used = np.flatnonzero(surface.used)
+        renumber = np.full(surface.points.shape[0], -1, dtype=np.int64)
+        renumber[used] = np.arange(used.size)
+        x = np.ascontiguousarray(surface.points[used], dtype=np.float64)
+        topo = renumber[surface.cells]
+        if k == 4:  # cyclic (a, b, c, d) -> dolfinx's tensor-product order (a, b, d, c)
+            topo = topo[:, [0, 1, 3, 2]]
+        topo = np.ascontiguousarray(topo, dtype=np.int64)
+    else:
+        x = np.zeros((0, 3), dtype=np.float64)
+        topo = np.zeros((0, k), dtype=np.int64)
+
+    if comm.bcast(cell_ranks is not None if comm.rank == 0 else None, root=0):
+        partitioner = _prescribed_partitioner(cell_ranks, topo if comm.rank == 0 else None)
+    else:
+        partitioner = dolfinx.mesh.create_cell_partitioner(dolfinx.mesh.GhostMode.shared_facet, 2)
+    mesh = dolfinx.mesh.create_mesh(comm, topo, _coordinate_element(cell_type), x, partitioner)
+    mesh.topology.create_connectivity(2, 1)
+    mesh.topology.create_connectivity(1, 2)
+
+    return SurfaceMesh(
+        mesh=mesh,
+        num_input_vertices=header["num_vertices"],
+        num_input_cells=header["num_cells"],
+        cell_type=cell_type,
+        flipped=np.asarray(header["flipped"], dtype=bool),
+        boundary_vertices=np.asarray(header["boundary"], dtype=bool),
+        used_vertices=header["used"],
+        source=surface if comm.rank == 0 else None,
+        name=name,
+        summary=header["summary"],
+    )
+
+
+def load(path: str | os.PathLike, comm: MPI.Comm = MPI.COMM_WORLD) -> SurfaceMesh:
+    """Read a mesh file on rank 0, validate it and distribute it.
+
+    Supported formats: see :data:`qcfem.mesh.io.SUPPORTED_SUFFIXES`.
+
+    Raises:
+        MeshError: On every rank, when the file cannot be read or the surface
+            is invalid.
+    """
+    from qcfem.mesh.io import read_surface
+
+    name = os.path.basename(os.fspath(path))
+
+    def read_and_validate() -> ValidSurface:
+        data = read_surface(path)
+        return validate_surface(data.points, data.cells, cell_type=data.cell_type, name=name)
+
+    surface = run_on_root(comm, read_and_validate)
+    return create_surface_mesh(None, None, comm, name=name, validated=surface)

@@ -1,0 +1,322 @@
+"""Typed options of a map, a remesh and their linear solves.
+
+Every option is declared once, here, as a field of a frozen dataclass and
+validated once, in its ``__post_init__``.  The numpy API
+(:func:`qcfem.teichmuller_map`, :func:`qcfem.remesh`), the dolfinx entry points
+(:mod:`qcfem.fenicsx`), :class:`qcfem.iteration.qc.QCIteration` and the command
+line all take these objects.  This module imports neither dolfinx nor PETSc,
+so that ``qcfem --help`` reads its defaults from here.
+
+Each field's ``metadata["help"]`` is the one-line help of its command-line
+flag.  Adding an option means adding a field to one dataclass and naming it
+in one line of :mod:`qcfem.cli`.
+
+Example::
+
+    from qcfem.options import IterationOptions, SolverOptions
+    result = qcfem.teichmuller_map(
+        "sector.vtu", target=target,
+        iteration=IterationOptions(max_iter=500, anderson=5),
+        solver=SolverOptions(method="direct"),
+    )
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
+from types import MappingProxyType
+from typing import Any
+
+from qcfem.errors import InputError
+
+__all__ = [
+    "CONSTRAINTS",
+    "DEFAULT_EPS",
+    "MU_BOUND",
+    "REMESH_CONSTRAINTS",
+    "REMESH_STRUCTURES",
+    "SOLVER_METHODS",
+    "IterationOptions",
+    "RemeshOptions",
+    "ReusePolicy",
+    "SolverOptions",
+    "option_help",
+]
+
+#: The constraints of an LSQC map (``"normal"``: Section 4.1, ``"area"``: 4.2).
+CONSTRAINTS = ("none", "normal", "area")
+
+#: The constraints a remesh can run under (it must keep the surface or its area).
+REMESH_CONSTRAINTS = ("normal", "area")
+
+#: The named ideal structures of a remesh (``"auto"`` blends valence angles
+#: towards the input's own, :mod:`qcfem.remeshing.driver`).
+REMESH_STRUCTURES = ("auto", "valence", "equiangular", "native")
+
+#: The strategies of the linear solves (:mod:`qcfem.lsqc.linear`).
+SOLVER_METHODS = ("direct", "reuse")
+
+#: Default normal-constraint regularisation, relative to the mean cell area.
+DEFAULT_EPS = 1e-3
+
+#: Largest ``|mu|`` the line search may reach (a Beltrami coefficient has ``|mu| < 1``).
+MU_BOUND = 1.0 - 1e-3
+
+
+def _help(text: str) -> dict[str, str]:
+    return {"help": text}
+
+
+def option_help(cls: type, name: str) -> str:
+    """The one-line help of field ``name`` of the options class ``cls``."""
+    for f in fields(cls):
+        if f.name == name:
+            return str(f.metadata.get("help", ""))
+    raise KeyError(f"{cls.__name__} has no option {name!r}")
+
+
+def _number(value: Any, what: str) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{what} must be a number, got {value!r}") from None
+    if not math.isfinite(number):
+        raise InputError(f"{what} must be finite, got {value!r}")
+    return number
+
+
+def _integer(value: Any, what: str, least: int) -> int:
+    if isinstance(value, bool) or int(value) != value:
+        raise InputError(f"{what} must be an integer, got {value!r}")
+    if int(value) < least:
+        raise InputError(f"{what} must be at least {least}, got {value!r}")
+    return int(value)
+
+
+def _one_of(value: Any, choices: tuple[str, ...], what: str) -> str:
+    if value not in choices:
+        raise InputError(f"{what} must be one of {', '.join(choices)}, got {value!r}")
+    return str(value)
+
+
+@dataclass(frozen=True)
+class ReusePolicy:
+    """When the ``"reuse"`` strategy refactorises (:mod:`qcfem.lsqc.linear`).
+
+    Attributes:
+        rtol: The Krylov method stops at ``|A x - b| <= rtol |A x_ref - b|``
+            (``reference`` of :class:`qcfem.lsqc.linear.LinearSystem`; at
+            least ``100 eps |b|``), so independent of units and position.
+            Measured on the 100k-cell benchmark cylinder over 20 QC
+            iterations: the map within 1.3e-12 and 1.6e-9 of the direct
+            solve's with 1e-12 and 1e-9, with 4 and 2 CG iterations per
+            steady solve (3 with the default).
+        refactor_after: A solve that needed more iterations than this makes
+            the next solve refactorise.  One MUMPS factorisation costs about
+            10-20 preconditioned iterations here (100k-1M cells).
+        max_iterations: A solve with a reused factor that has not converged
+            after this many iterations is abandoned and done again with a new
+            factorisation.
+    """
+
+    rtol: float = field(default=1e-10, metadata=_help("Krylov tolerance of the reused factor"))
+    refactor_after: int = field(
+        default=6, metadata=_help("refactorise after a solve needing more Krylov iterations")
+    )
+    max_iterations: int = field(
+        default=20, metadata=_help("abandon a reused factor's solve after this many iterations")
+    )
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.rtol) and 0.0 < self.rtol < 1.0):
+            raise InputError(f"the reuse policy's rtol must be in (0, 1), got {self.rtol!r}")
+        if int(self.refactor_after) < 0 or int(self.max_iterations) < 1:
+            raise InputError(
+                "the reuse policy needs refactor_after >= 0 and max_iterations >= 1, got "
+                f"{self.refactor_after!r} and {self.max_iterations!r}"
+            )
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """How the linear systems of a map are solved.
+
+    Attributes:
+        method: ``"reuse"`` keeps the last MUMPS factor as the preconditioner
+            of a Krylov method and refactorises when it needs many iterations;
+            ``"direct"`` refactorises on every solve (:mod:`qcfem.lsqc.linear`).
+            A single solve costs the same with both.
+        reuse: When ``"reuse"`` refactorises and how accurately its Krylov
+            method solves.
+        petsc_options: KSP/PC options replacing the default MUMPS LDL^T ones
+            (:data:`qcfem.lsqc.linear.DEFAULT_PETSC_OPTIONS`); ``None`` keeps them.
+        eps: Normal-constraint regularisation, relative to the mean cell area
+            of the source (``eps_abs = eps * area / #cells``, so the map does
+            not depend on the units of the input); positive.
+    """
+
+    method: str = field(default="reuse", metadata=_help("linear solver strategy"))
+    reuse: ReusePolicy = field(default_factory=ReusePolicy)
+    petsc_options: Mapping[str, object] | None = field(
+        default=None, metadata=_help("PETSc option KEY=VALUE (repeatable)")
+    )
+    eps: float = field(
+        default=DEFAULT_EPS,
+        metadata=_help("normal-constraint regularisation, relative to the mean cell area"),
+    )
+
+    def __post_init__(self) -> None:
+        _one_of(self.method, SOLVER_METHODS, "solver")
+        if not isinstance(self.reuse, ReusePolicy):
+            raise InputError(f"reuse must be a ReusePolicy, got {type(self.reuse).__name__}")
+        if self.petsc_options is not None:
+            if not isinstance(self.petsc_options, Mapping):
+                raise InputError(
+                    "petsc_options must be a mapping of option names to values, got "
+                    f"{type(self.petsc_options).__name__}"
+                )
+            object.__setattr__(self, "petsc_options", MappingProxyType(dict(self.petsc_options)))
+        eps = _number(self.eps, "eps")
+        if eps <= 0.0:
+            raise InputError(
+                f"eps must be a positive number (the normal constraint's regularisation, "
+                f"relative to the mean cell area; default {DEFAULT_EPS:g}), got {self.eps!r}"
+            )
+        object.__setattr__(self, "eps", eps)
+
+    def petsc_dict(self) -> dict[str, object] | None:
+        """A copy of :attr:`petsc_options` as a plain dict (``None`` when not set)."""
+        return None if self.petsc_options is None else dict(self.petsc_options)
+
+
+@dataclass(frozen=True)
+class IterationOptions:
+    """The QC Iteration toward a Teichmüller map (Algorithm 2, line search 5.4).
+
+    Attributes:
+        max_iter: Maximum number of iterations (LSQC solves, not counting the
+            backtracks that keep a fold-free map fold-free).
+        tol: Stop when the estimated remaining relative change of QC, of the
+            map and of ``|mu|`` mean and max over ``window`` iterations is
+            below this (:class:`qcfem.iteration.stopping.StopRule`); ``0`` runs
+            all ``max_iter`` iterations.
+        window: Iterations per window of the stop rule.
+        clip: Clip the line-search step to ``[0, 1]`` (default: any step
+            ``>= 0``, capped so that ``|mu| < mu_bound``).
+        area_weighted: Area-weighted mean of ``|mu|`` in the phase smoothing.
+        anderson: Anderson acceleration depth; 0 is the paper's iteration.
+        mu_bound: Largest ``|mu|`` a step may reach, in ``(0, 1)``.
+        max_backtracks: Halvings of a step that folds a fold-free map.
+    """
+
+    max_iter: int = field(default=200, metadata=_help("maximum number of QC iterations"))
+    tol: float = field(
+        default=5e-3, metadata=_help("stop when the estimated remaining change is below this")
+    )
+    window: int = field(default=5, metadata=_help("iterations per window of the stop rule"))
+    clip: bool = field(default=False, metadata=_help("clip the line-search step to [0, 1]"))
+    area_weighted: bool = field(
+        default=False, metadata=_help("area-weighted mean of |mu| in the phase smoothing")
+    )
+    anderson: int = field(
+        default=0, metadata=_help("Anderson acceleration depth (0: the paper's iteration)")
+    )
+    mu_bound: float = field(default=MU_BOUND, metadata=_help("largest |mu| a step may reach"))
+    max_backtracks: int = field(
+        default=3, metadata=_help("halvings of a step that folds a fold-free map")
+    )
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "max_iter", _integer(self.max_iter, "max_iter", 1))
+        tol = _number(self.tol, "tol")
+        if tol < 0.0:
+            raise InputError(f"tol must be >= 0, got {self.tol!r}")
+        object.__setattr__(self, "tol", tol)
+        object.__setattr__(self, "window", _integer(self.window, "window", 2))
+        object.__setattr__(self, "anderson", _integer(self.anderson, "anderson", 0))
+        object.__setattr__(
+            self, "max_backtracks", _integer(self.max_backtracks, "max_backtracks", 0)
+        )
+        bound = _number(self.mu_bound, "mu_bound")
+        if not 0.0 < bound < 1.0:
+            raise InputError(f"mu_bound must be in (0, 1), got {self.mu_bound!r}")
+        object.__setattr__(self, "mu_bound", bound)
+        object.__setattr__(self, "clip", bool(self.clip))
+        object.__setattr__(self, "area_weighted", bool(self.area_weighted))
+
+    def replace(self, **changes: Any) -> IterationOptions:
+        """A copy with ``changes``, validated again."""
+        return replace(self, **changes)
+
+
+#: The QC Iteration of a remesh: 20 iterations (see
+#: :data:`qcfem.remeshing.driver.REMESH_MAX_ITER` for the measurements).
+REMESH_ITERATION = IterationOptions(max_iter=20)
+
+#: The linear solves of a remesh: Krylov tolerance ``1e-6`` relative to the
+#: identity map's residual, refactorising after more than 12 iterations
+#: (measurements at :data:`qcfem.remeshing.driver.REMESH_REUSE`).
+REMESH_SOLVER = SolverOptions(reuse=ReusePolicy(rtol=1e-6, refactor_after=12))
+
+
+@dataclass(frozen=True)
+class RemeshOptions:
+    """What a remesh does (paper Section 6.2, :func:`qcfem.remesh`).
+
+    Attributes:
+        structure: ``"auto"`` (valence angles, blended towards the input's own
+            until the smallest angle does not get worse), ``"valence"``,
+            ``"equiangular"`` or ``"native"``; a
+            :class:`qcfem.lsqc.structure.ReferenceStructure` is passed to
+            :func:`qcfem.remesh` itself.
+        constraint: ``"normal"`` (stay on the surface, Section 4.1) or
+            ``"area"`` (keep the area, 4.2).
+        project: Project interior vertices onto the input surface.
+        max_deviation: Keep the input within this distance of the output,
+            relative to the input's size.
+        finish: Under the normal constraint, finish the map's result by
+            tangential smoothing and local angle polishing.
+        slide_boundary: Let boundary vertices slide along their boundary loop
+            (normal constraint only).
+        iteration: The QC Iteration (default 20 iterations).
+        solver: The linear solves (default Krylov tolerance ``1e-6``).
+    """
+
+    structure: str = field(default="auto", metadata=_help("ideal structure of the new mesh"))
+    constraint: str = field(default="normal", metadata=_help("keep the surface or its area"))
+    project: bool = field(
+        default=True, metadata=_help("project interior vertices onto the input surface")
+    )
+    max_deviation: float = field(
+        default=5e-3,
+        metadata=_help("largest distance to the input allowed, relative to its size"),
+    )
+    finish: bool = field(
+        default=True, metadata=_help("tangential smoothing and angle polishing after the map")
+    )
+    slide_boundary: bool = field(
+        default=False, metadata=_help("let boundary vertices slide along the boundary")
+    )
+    iteration: IterationOptions = field(default_factory=lambda: REMESH_ITERATION)
+    solver: SolverOptions = field(default_factory=lambda: REMESH_SOLVER)
+
+    def __post_init__(self) -> None:
+        _one_of(self.structure, REMESH_STRUCTURES, "structure")
+        if self.constraint not in REMESH_CONSTRAINTS:
+            raise InputError(
+                f"remeshing needs the normal or area constraint, got {self.constraint!r}"
+            )
+        if self.slide_boundary and self.constraint != "normal":
+            raise InputError("sliding boundary vertices need the normal constraint")
+        deviation = _number(self.max_deviation, "max_deviation")
+        if deviation <= 0.0:
+            raise InputError(f"max_deviation must be positive, got {self.max_deviation!r}")
+        object.__setattr__(self, "max_deviation", deviation)
+        for name in ("project", "finish", "slide_boundary"):
+            object.__setattr__(self, name, bool(getattr(self, name)))
+        if not isinstance(self.iteration, IterationOptions):
+            raise InputError("iteration must be an IterationOptions")
+        if not isinstance(self.solver, SolverOptions):
+            raise InputError("solver must be a SolverOptions")

@@ -1,0 +1,6 @@
+"""After a map: its report, its ParaView fields and its pictures.
+
+- :mod:`qcfem.post.report`: the figures of a map.
+- :mod:`qcfem.post.output`: per-cell and per-vertex fields for ParaView.
+- :mod:`qcfem.post.plot`: off-screen pictures and histograms.
+"""

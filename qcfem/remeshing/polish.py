@@ -1,0 +1,411 @@
+"""Finishing passes of a remeshed surface: tangential smoothing and local polishing.
+
+The QC Iteration spreads the distortion of a remeshing map evenly over the
+surface (Section 6.2).  It minimises a mean, so the few worst cells of the
+result, which decide its smallest angle, are not what it looks at.  Two
+finishing passes, both keeping every vertex on the input surface, take
+care of them (:func:`qcfem.remeshing.driver.remesh` runs them after the map):
+
+* :func:`tangential_smoothing`: the smoother users would otherwise run.
+  Each interior vertex moves half-way to the centroid of its neighbours
+  within its tangent plane, then onto the input.  :func:`best_smoothing`
+  runs it from the map's result for 0, 1, 2, 4, ... sweeps and keeps the
+  sweep count with the largest smallest angle among those that fold
+  nothing, keep the input within the deviation limit and do not raise the
+  share of angles below 30 degrees above the map's.
+* :func:`polish_angles`: "smart" (accept-if-better) moves of single
+  vertices.  A vertex whose star holds a worse angle than the stars of its
+  neighbours tries a few positions towards the centroid of its neighbours,
+  each projected onto the input, and takes the best only if it raises the
+  smallest angle of its star, adds no angle below 30 degrees to it and
+  folds none of its cells.  The vertices that move in one round share no
+  cell, so each move is judged on its own star; a vertex that found no
+  better position waits until a neighbour moves.
+
+Nothing here needs dolfinx.  Under MPI every rank runs the passes on the same
+arrays and each computes a block of the rows (``comm``, :mod:`qcfem.parallel`):
+the result is that of one process, on every rank.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse
+from mpi4py import MPI
+from scipy.spatial import cKDTree
+
+from qcfem.geometry.metrics import (
+    BAD_ANGLE_DEG,
+    angle_statistics,
+    cell_normals,
+    corner_angles,
+    corner_normals,
+    distance_to_surface,
+    folds,
+)
+from qcfem.geometry.projection import centroid_tree, closest_points
+from qcfem.parallel import any_over_ranks, block, gather_rows
+
+__all__ = ["best_smoothing", "polish_angles", "tangential_smoothing", "vertex_normals"]
+
+#: Steps towards the neighbours' centroid that :func:`polish_angles` tries.
+STEPS = (1.0, 0.5, 0.25)
+
+#: A move must raise the smallest angle of its star by this much (degrees).
+MIN_GAIN = 0.01
+
+#: Smallest angles (degrees) closer than this are a tie in choosing which vertices
+#: move (the lower index wins), so that round-off (e.g. of a map solved on another
+#: number of processes) does not change the choice on a regular grid.
+TIE = 1e-6
+
+#: Sweep counts :func:`best_smoothing` compares (each continues the previous).
+SWEEPS = (1, 2, 4, 8, 16, 32, 64, 128)
+
+
+def _edges(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Both directions of every cell edge (an edge of two cells appears twice)."""
+    a = cells.ravel()
+    b = np.roll(cells, -1, axis=1).ravel()
+    return np.concatenate([a, b]), np.concatenate([b, a])
+
+
+class _VertexOperators:
+    """A mesh's sparse neighbour mean and vertex-cell incidence, built once.
+
+    Args:
+        cells: ``(m, k)`` cells.
+        n: Number of vertices.
+        rows: The vertices whose rows the operators keep (default all): their
+            methods then give those vertices' values only.
+    """
+
+    def __init__(self, cells: np.ndarray, n: int, rows: np.ndarray | None = None) -> None:
+        edges, cols = _edges(cells)
+        count = np.bincount(edges, minlength=n)
+        self.cells = cells
+        self.rows = rows
+        self.mean = scipy.sparse.csr_matrix((1.0 / count[edges], (edges, cols)), shape=(n, n))
+        self.lonely = count == 0  # vertices of no cell
+        m = cells.shape[0]
+        corners = (cells.ravel(), np.repeat(np.arange(m), cells.shape[1]))
+        self.incidence = scipy.sparse.csr_matrix((np.ones(cells.size), corners), shape=(n, m))
+        if rows is not None:
+            self.mean, self.incidence = self.mean[rows], self.incidence[rows]
+            self.lonely = self.lonely[rows]
+
+    def neighbour_mean(self, points: np.ndarray) -> np.ndarray:
+        """:func:`neighbour_mean` of ``points``."""
+        out = self.mean @ points
+        if self.lonely.any():
+            own = points if self.rows is None else points[self.rows]
+            out[self.lonely] = own[self.lonely]
+        return out
+
+    def vertex_normals(self, points: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
+        """:func:`vertex_normals` of ``points`` (from their ``cell_normals`` if given)."""
+        normals = cell_normals(points, self.cells) if normals is None else normals
+        return _unit(self.incidence @ normals)
+
+
+def _unit(vectors: np.ndarray) -> np.ndarray:
+    """``vectors`` scaled to unit length, row by row (zero rows stay zero)."""
+    norm = np.linalg.norm(vectors, axis=1, keepdims=True)
+    return np.divide(vectors, norm, out=np.zeros_like(vectors), where=norm > 0)
+
+
+def neighbour_mean(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Mean position of each vertex's edge neighbours (each edge counted per cell;
+    a vertex of no cell stays where it is)."""
+    return _VertexOperators(cells, points.shape[0]).neighbour_mean(points)
+
+
+def vertex_normals(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals."""
+    return _VertexOperators(cells, points.shape[0]).vertex_normals(points)
+
+
+def tangential_smoothing(
+    points: np.ndarray,
+    cells: np.ndarray,
+    movable: np.ndarray,
+    sweeps: int,
+    reference: np.ndarray | None = None,
+    tree: cKDTree | None = None,
+    feet: np.ndarray | None = None,
+    comm: MPI.Comm | None = None,
+) -> np.ndarray:
+    """``sweeps`` tangential Laplacian sweeps (half-way), projected onto the input.
+
+    Args:
+        points: ``(n, 3)`` start positions.
+        cells: ``(m, 3)`` triangles.
+        movable: ``(n,)`` bool, the vertices that move.
+        sweeps: Number of sweeps.
+        reference: Positions of the input surface (default ``points``).
+        tree: The input's :func:`qcfem.geometry.projection.centroid_tree`.
+        feet: ``(n,)`` int, the input triangle of each vertex's last closest
+            point (-1: not known), where the next projection starts
+            (:func:`qcfem.geometry.projection.closest_points`); updated in place, so
+            that passing the same array again continues the sweeps.
+        comm: Ranks that all pass the same arguments and share the work, each
+            moving a block of the movable vertices (:mod:`qcfem.parallel`);
+            every rank gets the result of one process.
+    """
+    reference = points if reference is None else reference
+    tree = centroid_tree(reference, cells) if tree is None else tree
+    feet = np.full(points.shape[0], -1, dtype=np.int64) if feet is None else feet
+    rows = np.flatnonzero(movable)
+    mine = rows[block(comm, rows.size)]
+    operators = _VertexOperators(cells, points.shape[0], mine)
+    my_cells = cells[block(comm, cells.shape[0])]  # the cell normals are split too
+    x = points.copy()
+    for _ in range(sweeps):
+        here = x[mine]
+        d = 0.5 * (operators.neighbour_mean(x) - here)
+        normals = gather_rows(comm, cell_normals(x, my_cells), cells.shape[0])
+        nrm = operators.vertex_normals(x, normals)
+        d -= np.einsum("ij,ij->i", d, nrm)[:, None] * nrm
+        q, _, t = closest_points(
+            here + d, reference, cells, tree=tree, start=feet[mine], return_triangles=True
+        )
+        x[rows] = gather_rows(comm, q, rows.size)
+        feet[rows] = gather_rows(comm, t, rows.size)
+    return x
+
+
+def _key(image: np.ndarray, cells: np.ndarray) -> tuple[float, float]:
+    """Smallest angle (degrees) and share of angles below 30 degrees."""
+    figures = angle_statistics(image, cells)
+    return figures["min_angle_deg"], figures["share_below_30_deg"]
+
+
+def best_smoothing(
+    image: np.ndarray,
+    source: np.ndarray,
+    cells: np.ndarray,
+    movable: np.ndarray,
+    limit: float,
+    *,
+    tree: cKDTree | None = None,
+    sweeps: tuple[int, ...] = SWEEPS,
+    comm: MPI.Comm | None = None,
+) -> tuple[np.ndarray, int]:
+    """:func:`tangential_smoothing` from ``image`` with the best admissible sweep count.
+
+    Admissible: no folded cell, every input vertex within ``limit`` (a
+    distance) of the result, and no larger share of angles below 30
+    degrees than ``image``'s.  Best: the largest smallest angle, then the
+    smallest share.  Zero sweeps (``image`` itself) compete too.  ``comm``:
+    ranks that share the work, as in :func:`tangential_smoothing`.
+
+    Returns:
+        The positions and the sweep count taken.
+    """
+    tree = centroid_tree(source, cells) if tree is None else tree
+    low0, share0 = _key(image, cells)
+    best, best_key, taken = image, (low0, -share0), 0
+    x, done = image.copy(), 0
+    feet = np.full(image.shape[0], -1, dtype=np.int64)
+    near = np.arange(source.shape[0])  # each input vertex is near its own image
+    for count in sweeps:
+        x = tangential_smoothing(
+            x, cells, movable, count - done, reference=source, tree=tree, feet=feet, comm=comm
+        )
+        done = count
+        low, share = _key(x, cells)
+        if share > share0 or (low, -share) <= best_key:
+            continue
+        if folds(source, x, cells).size:
+            continue
+        distances = distance_to_surface(source, x, cells, near=near, within=limit, comm=comm)
+        if distances.max() > limit:
+            continue
+        best, best_key, taken = x.copy(), (low, -share), count
+    return best, taken
+
+
+class _Stars:
+    """Vertex stars of a triangle mesh: the cells around each vertex, contiguous."""
+
+    def __init__(self, cells: np.ndarray, n: int) -> None:
+        corners = cells.ravel()
+        order = np.argsort(corners, kind="stable")
+        self.cells = order // 3  # cell of each corner, grouped by vertex
+        self.degree = np.bincount(corners, minlength=n)
+        self.start = np.concatenate([[0], np.cumsum(self.degree)[:-1]])
+
+    def members(self, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The cells of the stars of ``vertices`` and the segment starts, star by star."""
+        deg = self.degree[vertices]
+        offsets = np.repeat(self.start[vertices] - np.cumsum(deg) + deg, deg)
+        index = np.arange(deg.sum()) + offsets
+        return self.cells[index], np.concatenate([[0], np.cumsum(deg)[:-1]])
+
+    def minimum(self, values: np.ndarray, vertices: np.ndarray | None = None) -> np.ndarray:
+        """Per vertex (of ``vertices``, default all), the smallest of the per-cell
+        ``values`` over its star (inf for none)."""
+        vertices = np.arange(self.degree.size) if vertices is None else vertices
+        out = np.full(vertices.size, np.inf)
+        has = self.degree[vertices] > 0
+        members, offsets = self.members(vertices[has])
+        out[has] = np.minimum.reduceat(values[members], offsets)
+        return out
+
+
+def _cell_figures(
+    points: np.ndarray, cells: np.ndarray, normals: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per cell: smallest angle (degrees), angles below 30 degrees, folded."""
+    return _corner_figures(np.take(points, cells, axis=0), normals)
+
+
+def _corner_figures(
+    corners: np.ndarray, normals: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_cell_figures` of cells given by their corner positions ``(m, 3, 3)``."""
+    angles = np.degrees(corner_angles(corners))
+    folded = (corner_normals(corners) * normals).sum(axis=1) <= 0.0
+    return angles.min(axis=1), (angles < BAD_ANGLE_DEG).sum(axis=1), folded.astype(np.int64)
+
+
+def _marked(indices: np.ndarray, size: int) -> np.ndarray:
+    """``np.unique(indices)`` for indices below ``size``, without sorting them."""
+    mask = np.zeros(size, dtype=bool)
+    mask[indices.ravel()] = True
+    return np.flatnonzero(mask)
+
+
+def _unique_edges(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every edge of the cells once, as ``(u, v)`` with ``u < v``."""
+    rows, cols = _edges(cells)
+    keep = rows < cols
+    n = int(cells.max(initial=0)) + 1
+    key = np.unique(rows[keep].astype(np.int64) * n + cols[keep])  # sorted as (u, v)
+    return key // n, key % n
+
+
+def polish_angles(
+    image: np.ndarray,
+    source: np.ndarray,
+    cells: np.ndarray,
+    movable: np.ndarray,
+    *,
+    tree: cKDTree | None = None,
+    max_rounds: int = 100,
+    comm: MPI.Comm | None = None,
+) -> tuple[np.ndarray, int]:
+    """Raise the smallest angles of ``image`` by local, accept-if-better moves.
+
+    Args:
+        image: ``(n, 3)`` positions on the input surface (a remeshing result).
+        source: ``(n, 3)`` input positions: the surface moves are projected onto.
+        cells: ``(m, 3)`` triangles.
+        movable: ``(n,)`` bool, the vertices that may move (interior ones).
+        tree: The input's :func:`qcfem.geometry.projection.centroid_tree`.
+        max_rounds: Limit on the rounds of independent moves.
+        comm: Ranks that all pass the same arguments and share the work, each
+            trying the moves of a block of each round's vertices
+            (:mod:`qcfem.parallel`); every rank gets the result of one
+            process.
+
+    Returns:
+        The polished positions and the number of vertices moved.  No cell is
+        folded that was not folded before, and no vertex's star gets a
+        smaller smallest angle or more angles below 30 degrees.
+    """
+    tree = centroid_tree(source, cells) if tree is None else tree
+    n = source.shape[0]
+    out = image.copy()
+    normals = cell_normals(source, cells)
+    stars = _Stars(cells, n)
+    edges = _unique_edges(cells)
+    my_u, my_v = (e[block(comm, e.size)] for e in edges)  # each rank compares a block
+    mean = _VertexOperators(cells, n).mean
+    movable = movable & (stars.degree > 0)
+    waiting = ~movable
+    moved = np.zeros(n, dtype=bool)
+    steps = np.asarray(STEPS)[:, None, None]
+    _, _, feet = closest_points(out, source, cells, tree=tree, return_triangles=True, comm=comm)
+    cell_low, cell_bad, cell_flip = _cell_figures(out, cells, normals)
+    low = stars.minimum(cell_low)  # per vertex, kept up to date
+
+    def moves(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Whether each vertex of ``idx`` (no two in one cell) found a better
+        position, the position and its input triangle."""
+        if idx.size == 0:
+            return np.zeros(0, dtype=bool), np.empty((0, 3)), np.empty(0, dtype=np.int64)
+        star, seg = stars.members(idx)
+        base_bad = np.add.reduceat(cell_bad[star], seg)
+        base_flip = np.add.reduceat(cell_flip[star], seg)
+        here = out[idx]
+        target = mean[idx] @ out  # the neighbours' mean (idx are vertices of cells)
+        # every step's proposal at once, each projected from the vertex's triangle
+        proposals = (here + steps * (target - here)).reshape(-1, 3)
+        projected, _, landed = closest_points(
+            proposals,
+            source,
+            cells,
+            tree=tree,
+            start=np.tile(feet[idx], len(STEPS)),
+            return_triangles=True,
+        )
+        projected = projected.reshape(len(STEPS), idx.size, 3)
+        landed = landed.reshape(len(STEPS), idx.size)
+        # each star's cells with its centre vertex at each proposal (stars share no cell)
+        owner = np.repeat(np.arange(idx.size), np.diff(np.append(seg, star.size)))
+        star_cells = cells[star]
+        corners = np.take(out, star_cells, axis=0)
+        centre = (star_cells == idx[owner][:, None])[..., None]
+        star_normals = normals[star]
+        best_low, best = low[idx], here.copy()
+        best_feet = feet[idx]
+        improved = np.zeros(idx.size, dtype=bool)
+        for q, t in zip(projected, landed, strict=True):
+            trial = np.where(centre, q[owner][:, None, :], corners)
+            new_low, new_bad, new_flip = _corner_figures(trial, star_normals)
+            low_s = np.minimum.reduceat(new_low, seg)
+            gain = (
+                (low_s > best_low + MIN_GAIN)
+                & (np.add.reduceat(new_bad, seg) <= base_bad)
+                & (np.add.reduceat(new_flip, seg) <= base_flip)
+            )
+            best_low = np.where(gain, low_s, best_low)
+            best[gain] = q[gain]
+            best_feet[gain] = t[gain]
+            improved |= gain
+        return improved, best, best_feet
+
+    for _ in range(max_rounds):
+        candidate = ~waiting
+        if not candidate.any():
+            break
+        # the local minima of (smallest star angle, index) among the candidates move:
+        # of two neighbouring candidates u < v, v is beaten unless u's star is worse
+        # by more than TIE
+        both = candidate[my_u] & candidate[my_v]
+        eu, ev = my_u[both], my_v[both]
+        u_beaten = low[ev] < low[eu] - TIE
+        beaten = np.zeros(n, dtype=bool)
+        beaten[eu[u_beaten]] = True
+        beaten[ev[~u_beaten]] = True
+        idx = np.flatnonzero(candidate & ~any_over_ranks(comm, beaten))
+        found = moves(idx[block(comm, idx.size)])
+        improved, best, best_feet = (gather_rows(comm, a, idx.size) for a in found)
+        waiting[idx[~improved]] = True
+        go = idx[improved]
+        if go.size == 0:
+            continue
+        out[go] = best[improved]
+        feet[go] = best_feet[improved]
+        moved[go] = True
+        # the cells around a moved vertex have new figures, and their vertices new stars
+        touched = _marked(stars.members(go)[0], cells.shape[0])
+        figures = _cell_figures(out, cells[touched], normals[touched])
+        cell_low[touched], cell_bad[touched], cell_flip[touched] = figures
+        renew = _marked(cells[touched], n)
+        low[renew] = stars.minimum(cell_low, renew)
+        # the neighbours of a moved vertex (those of its cells) have a new star: they
+        # may try again
+        waiting[renew] &= ~movable[renew]
+    return out, int(moved.sum())

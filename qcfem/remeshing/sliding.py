@@ -1,0 +1,93 @@
+"""Boundary vertices that slide along their boundary curve (``qcfem remesh --slide-boundary``).
+
+By default remeshing keeps every boundary vertex where it is, so badly spaced
+boundary vertices keep their bad cells.  With sliding, a boundary vertex is
+free in the QC Iteration (the normal constraint keeps it near the surface)
+and is then put back onto the input's boundary polyline, at its closest point
+on the same boundary loop.  Corners stay fixed: the vertices where the
+boundary turns by more than :data:`CORNER_ANGLE`, so that the outline keeps
+its shape; a loop with fewer than two corners keeps two of its vertices
+fixed (its first and the one half-way round), which takes away the
+rotation a smooth loop would otherwise be free to make.
+
+Nothing here needs dolfinx or MPI (every rank runs it on its copy of the input
+arrays, :func:`qcfem.remeshing.driver.remesh`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+__all__ = ["CORNER_ANGLE", "BoundaryCurves"]
+
+#: A boundary vertex where the boundary turns by more than this (degrees) is a corner.
+CORNER_ANGLE = 30.0
+
+
+class BoundaryCurves:
+    """The boundary loops of a surface: which vertices slide, and where to.
+
+    Args:
+        points: ``(n, 3)`` input positions.
+        boundary_edges: ``(b, 2)`` vertex pairs of the boundary edges.
+        corner_angle: Turning angle (degrees) above which a vertex is a corner.
+    """
+
+    def __init__(
+        self, points: np.ndarray, boundary_edges: np.ndarray, corner_angle: float = CORNER_ANGLE
+    ) -> None:
+        n = points.shape[0]
+        e = np.asarray(boundary_edges, dtype=np.int64).reshape(-1, 2)
+        self.points = points
+        self.edges = e
+        on = np.zeros(n, dtype=bool)
+        on[e.ravel()] = True
+        graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+        _, labels = connected_components(graph, directed=False)
+        self.loop = np.where(on, labels, -1)  # loop label of each boundary vertex
+        self.edge_loop = self.loop[e[:, 0]]
+        # turning angle at each boundary vertex: between its two boundary edges
+        t = points[e[:, 1]] - points[e[:, 0]]
+        t /= np.linalg.norm(t, axis=1, keepdims=True)
+        incoming = np.zeros((n, 3))
+        outgoing = np.zeros((n, 3))
+        incoming[e[:, 1]] = t
+        outgoing[e[:, 0]] = t
+        cos_turn = np.clip((incoming * outgoing).sum(axis=1), -1.0, 1.0)
+        turn = np.degrees(np.arccos(cos_turn))
+        degree = np.bincount(e.ravel(), minlength=n)
+        fixed = on & ((turn > corner_angle) | (degree != 2))
+        for label in np.unique(self.loop[on]):
+            members = np.flatnonzero(self.loop == label)
+            if np.count_nonzero(fixed[members]) < 2:
+                fixed[members[0]] = True
+                fixed[members[len(members) // 2]] = True
+        self.fixed = fixed
+        self.sliding = on & ~fixed
+        self._mid = cKDTree(0.5 * (points[e[:, 0]] + points[e[:, 1]]))
+
+    def project(self, image: np.ndarray, k: int = 8) -> np.ndarray:
+        """``image`` with every sliding vertex at its closest point on its input loop."""
+        out = image.copy()
+        v = np.flatnonzero(self.sliding)
+        if v.size == 0:
+            return out
+        k = min(k, len(self.edges))
+        _, near = self._mid.query(image[v], k=k)
+        near = near.reshape(v.size, k)
+        a = self.points[self.edges[near, 0]]
+        b = self.points[self.edges[near, 1]]
+        q = image[v][:, None, :]
+        ab = b - a
+        s = np.clip(((q - a) * ab).sum(axis=2) / np.maximum((ab * ab).sum(axis=2), 1e-300), 0, 1)
+        c = a + s[..., None] * ab
+        d = ((c - q) ** 2).sum(axis=2)
+        d[self.edge_loop[near] != self.loop[v][:, None]] = np.inf  # stay on the own loop
+        best = np.argmin(d, axis=1)
+        found = np.isfinite(d[np.arange(v.size), best])
+        out[v[found]] = c[np.arange(v.size), best][found]
+        out[v[~found]] = self.points[v[~found]]
+        return out

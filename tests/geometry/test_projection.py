@@ -1,0 +1,189 @@
+"""Closest points on a triangle surface (qcfem.geometry.projection): near the surface, the
+search among the triangles of the nearest centroids equals a brute-force search over
+every triangle, also when the points are processed in several chunks."""
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+import qcfem
+from qcfem.examples import shapes
+from qcfem.geometry import projection
+from qcfem.geometry.metrics import triangulate
+from qcfem.geometry.projection import centroid_tree, closest_point_on_triangles, closest_points
+
+
+def brute_force(points: np.ndarray, surf: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """The distance from each point to the nearest of all triangles."""
+    best = np.full(points.shape[0], np.inf)
+    for t in triangles:
+        a, b, c = (np.broadcast_to(surf[i], points.shape) for i in t)
+        q = closest_point_on_triangles(points, a, b, c)
+        best = np.minimum(best, np.linalg.norm(q - points, axis=1))
+    return best
+
+
+@pytest.mark.parametrize("offset", [1e-3, 3e-2])
+def test_closest_points_equal_brute_force(offset, monkeypatch):
+    """Points near a torus with anisotropic cells, in chunks of 64 points."""
+    monkeypatch.setattr(projection, "CHUNK", 64)
+    rng = np.random.default_rng(1)
+    points, cells = shapes.torus(24, 12)
+    points = points * np.array([1.4, 0.6, 1.0])  # anisotropic cells
+    size = np.ptp(points, axis=0).max()
+    query = points[rng.choice(len(points), 150)] + offset * size * rng.normal(size=(150, 3))
+    q, d = closest_points(query, points, cells)
+    assert np.abs(d - brute_force(query, points, cells)).max() <= 1e-12 * size
+    assert np.allclose(np.linalg.norm(q - query, axis=1), d, rtol=1e-12, atol=0)
+    tree = centroid_tree(points, cells)  # reused, one chunk: the same answer
+    monkeypatch.setattr(projection, "CHUNK", 10**6)
+    assert np.array_equal(closest_points(query, points, cells, tree=tree)[0], q)
+
+
+@pytest.mark.parametrize("offset", [1e-4, 1e-2])
+def test_pruned_candidates_give_the_same_points(offset, data_meshes):
+    """Measuring only the candidates that can be nearer than the nearest centroid's
+    triangle gives exactly the closest points of measuring all 24 (a plain k-d tree)."""
+    surface = qcfem.read_surface(data_meshes / "gpp-kitten.nf20k.off")
+    points, triangles = surface.points, triangulate(surface.cells)
+    rng = np.random.default_rng(4)
+    query = points + offset * np.ptp(points) * rng.normal(size=points.shape)
+    pruned = closest_points(query, points, triangles, tree=centroid_tree(points, triangles))
+    plain = closest_points(query, points, triangles, tree=cKDTree(points[triangles].mean(axis=1)))
+    assert np.array_equal(pruned[0], plain[0]) and np.array_equal(pruned[1], plain[1])
+
+
+def test_real_mesh_points_near_the_surface(data_meshes):
+    """The vertices of a real mesh, perturbed and projected: the brute-force distances."""
+    surface = qcfem.read_surface(data_meshes / "intersection.off")
+    triangles = triangulate(surface.cells)
+    rng = np.random.default_rng(3)
+    size = np.ptp(surface.points, axis=0).max()
+    idx = rng.choice(len(surface.points), 100)
+    query = surface.points[idx] + 1e-3 * size * rng.normal(size=(100, 3))
+    d = closest_points(query, surface.points, triangles)[1]
+    assert np.abs(d - brute_force(query, surface.points, triangles)).max() <= 1e-12 * size
+
+
+def test_edge_adjacency_pairs_the_triangles_of_each_edge():
+    """Across each edge, the triangle that shares it; at the boundary, the triangle."""
+    points, cells = shapes.rectangle(5, 4)
+    triangles = triangulate(cells)
+    adjacency = projection.edge_adjacency(triangles)
+    for t, row in enumerate(adjacency):
+        for i, other in enumerate(row):
+            edge = {triangles[t, i], triangles[t, (i + 1) % 3]}
+            if other == t:  # a boundary edge: no other triangle has it
+                assert sum(edge <= set(u) for u in triangles) == 1
+            else:
+                assert edge <= set(triangles[other]) and t in adjacency[other]
+    assert (adjacency == np.arange(len(triangles))[:, None]).sum() == 2 * (5 + 4)
+
+
+@pytest.fixture(scope="module")
+def kitten(data_meshes):
+    surface = qcfem.read_surface(data_meshes / "gpp-kitten.nf20k.off")
+    return surface.points, triangulate(surface.cells)
+
+
+@pytest.mark.parametrize("offset", [1e-4, 3e-3])
+def test_walk_from_the_previous_triangles_gives_the_tree_search(offset, kitten):
+    """Points moved from their closest points: starting from the previous triangles
+    gives exactly the closest points and triangles of the k-d tree search."""
+    points, triangles = kitten
+    tree = centroid_tree(points, triangles)
+    rng = np.random.default_rng(5)
+    size = np.ptp(points, axis=0).max()
+    before = points + 1e-4 * size * rng.normal(size=points.shape)
+    _, _, feet = closest_points(before, points, triangles, tree=tree, return_triangles=True)
+    query = before + offset * size * rng.normal(size=points.shape)
+    walked = closest_points(query, points, triangles, tree=tree, start=feet, return_triangles=True)
+    searched = closest_points(query, points, triangles, tree=tree, return_triangles=True)
+    for a, b in zip(walked, searched, strict=True):
+        assert np.array_equal(a, b)
+    # the triangles are those of the closest points
+    on = closest_point_on_triangles(query, *(points[triangles[walked[2], i]] for i in range(3)))
+    assert np.array_equal(on, walked[0])
+
+
+def test_walk_from_wrong_triangles_falls_back_to_the_tree(kitten):
+    """Start triangles far from the points: the walk does not settle there, the
+    tree search decides, and the answer is the same."""
+    points, triangles = kitten
+    tree = centroid_tree(points, triangles)
+    rng = np.random.default_rng(6)
+    query = points + 1e-3 * np.ptp(points) * rng.normal(size=points.shape)
+    start = rng.integers(0, len(triangles), len(query))
+    start[::7] = -1  # no start: the tree
+    walked = closest_points(query, points, triangles, tree=tree, start=start)
+    searched = closest_points(query, points, triangles, tree=tree)
+    assert np.array_equal(walked[0], searched[0]) and np.array_equal(walked[1], searched[1])
+
+
+def test_distances_from_near_vertices_equal_the_tree_search(kitten):
+    """A surface's vertices, moved, measured against it starting from a triangle of
+    each vertex (``near``): the distances of the k-d tree search."""
+    from qcfem.geometry.metrics import distance_to_surface
+
+    points, triangles = kitten
+    start = projection.vertex_triangles(triangles, len(points))
+    assert all(v in triangles[t] for v, t in enumerate(start))
+    rng = np.random.default_rng(7)
+    moved = points + 3e-3 * np.ptp(points) * rng.normal(size=points.shape)
+    d = distance_to_surface(moved, points, triangles, near=np.arange(len(points)))
+    assert np.array_equal(d, distance_to_surface(moved, points, triangles))
+
+
+def test_distances_within_a_bound_are_exact_beyond_it(kitten):
+    """``within``: a distance at most the bound may be an upper bound of the exact one
+    (a surface point that near); every distance beyond it is exact, so the points
+    farther than the bound are exactly those of the exact search."""
+    from qcfem.geometry.metrics import distance_to_surface
+
+    points, triangles = kitten
+    rng = np.random.default_rng(8)
+    moved = points + 3e-3 * np.ptp(points) * rng.normal(size=points.shape)
+    near = np.arange(len(points))
+    exact = distance_to_surface(moved, points, triangles, near=near)
+    bound = float(np.median(exact))
+    got = distance_to_surface(moved, points, triangles, near=near, within=bound)
+    far = exact > bound
+    assert 0.3 < far.mean() < 0.7
+    assert np.array_equal(got > bound, far)
+    assert np.array_equal(got[far], exact[far])
+    assert np.all(got[~far] >= exact[~far]) and np.all(got[~far] <= bound)
+    assert np.any(got[~far] > exact[~far])  # some are bounds, not distances: less work
+
+
+@pytest.mark.parametrize("scale", [1e-4, 3e-3])
+def test_largest_distance_is_the_largest_of_the_distances(kitten, scale):
+    """``largest_distance_to_surface``: the exact largest distance, from near vertices
+    (which skips the points whose walked bound cannot hold it) and without them."""
+    from qcfem.geometry.metrics import distance_to_surface, largest_distance_to_surface
+
+    points, triangles = kitten
+    rng = np.random.default_rng(9)
+    moved = points + scale * np.ptp(points) * rng.normal(size=points.shape)
+    moved[123] += 0.02 * np.ptp(points)  # one point well off the surface
+    near = np.arange(len(points))
+    expected = distance_to_surface(moved, points, triangles).max()
+    assert largest_distance_to_surface(moved, points, triangles, near=near) == expected
+    assert largest_distance_to_surface(moved, points, triangles) == expected
+    assert largest_distance_to_surface(moved[:0], points, triangles, near=near[:0]) == 0.0
+
+
+def test_a_long_triangle_beyond_the_nearest_centroids_is_found():
+    """A point on a long sliver whose centroid is farther than those of 40 small
+    triangles: the k nearest centroids miss it, the search beyond them (the largest
+    triangle's radius) does not, and the answer is the brute-force one."""
+    rng = np.random.default_rng(10)
+    small = rng.uniform(0.0, 0.2, size=(40, 1, 3)) + 0.01 * rng.normal(size=(40, 3, 3))
+    sliver = np.array([[[0.0, 1.0, 0.0], [10.0, 1.0, 0.0], [10.0, 1.1, 0.0]]])
+    corners = np.concatenate([small, sliver]).reshape(-1, 3)
+    triangles = np.arange(corners.shape[0]).reshape(-1, 3)
+    query = np.array([[0.5, 1.0 + 1e-3, 0.0], [0.1, 0.1, 0.1]])
+    tree = centroid_tree(corners, triangles)
+    assert tree.query(query[0], k=24)[0][-1] < np.linalg.norm(query[0] - tree.data[-1])
+    q, d, t = closest_points(query, corners, triangles, tree=tree, return_triangles=True)
+    assert t[0] == len(triangles) - 1 and d[0] < 1e-3
+    assert np.allclose(d, brute_force(query, corners, triangles), rtol=0, atol=1e-15)

@@ -1,0 +1,246 @@
+"""Quasiconformal remeshing (paper Section 6.2): ``qcfem.remeshing.driver`` and ``qcfem remesh``.
+
+Two generated meshes of the kinds users bring: an irregular genus-1 surface
+(a torus with jittered vertices, pushed back onto the exact torus) and a
+marching-cubes isosurface full of slivers (pyvista's contour of an implicit
+torus; min angle 0.04 deg, 10% of the angles below 30 deg).  The remesher
+must return no folds, a smallest angle not below the input's and far fewer
+angles below 30 degrees, with every vertex on the input surface and the
+input within 0.5% of the output (measured: 0.46% and 0.48%, the chords of
+these coarse meshes).
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+import qcfem
+from qcfem.cli.commands import main
+from qcfem.examples import shapes
+from qcfem.geometry import metrics
+from qcfem.remeshing.driver import angle_statistics, remesh, repair_folds
+
+
+def jittered_torus(seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Torus (R = 1, r = 0.4) with its grid jittered along the surface."""
+    n, m = 56, 22
+    points, cells = shapes.torus(n, m, major=1.0, minor=0.4)
+    rng = np.random.default_rng(seed)
+    u = np.arctan2(points[:, 1], points[:, 0]) + 0.35 * (2 * np.pi / n) * rng.uniform(
+        -1, 1, len(points)
+    )
+    rho = np.hypot(points[:, 0], points[:, 1]) - 1.0
+    v = np.arctan2(points[:, 2], rho) + 0.35 * (2 * np.pi / m) * rng.uniform(-1, 1, len(points))
+    out = np.column_stack(
+        [(1 + 0.4 * np.cos(v)) * np.cos(u), (1 + 0.4 * np.cos(v)) * np.sin(u), 0.4 * np.sin(v)]
+    )
+    return out, cells
+
+
+def sliver_torus() -> tuple[np.ndarray, np.ndarray]:
+    """Marching-cubes isosurface of a torus: the slivers of a contouring."""
+    pv = pytest.importorskip("pyvista")
+    grid = pv.ImageData(dimensions=(24, 24, 24), spacing=(0.1,) * 3, origin=(-1.15,) * 3)
+    x, y, z = grid.points.T
+    grid["v"] = (np.sqrt(x**2 + y**2) - 0.7) ** 2 + z**2 - 0.35**2
+    surf = grid.contour([0.0], scalars="v").triangulate().clean()
+    return np.asarray(surf.points, dtype=np.float64), surf.faces.reshape(-1, 4)[:, 1:].copy()
+
+
+@pytest.mark.parametrize("make", [jittered_torus, sliver_torus], ids=["jittered", "slivers"])
+def test_remesh_improves_without_folds_and_stays_on_the_surface(make):
+    points, cells = make()
+    before = angle_statistics(points, cells)
+    result = remesh(points, cells)
+    report = result.report
+    after = angle_statistics(result.points, cells)
+    print(
+        f"\n{make.__name__}: {report['structure']} min angle {before['min_angle_deg']:.2f} -> "
+        f"{after['min_angle_deg']:.2f}, below 30 {before['share_below_30_deg']:.3f} -> "
+        f"{after['share_below_30_deg']:.3f}, deviation {report['deviation_output_to_input']:.1e}"
+        f" / {report['deviation_input_to_output']:.1e}, |mu| {report['mu_abs_mean']:.3f}/"
+        f"{report['mu_abs_max']:.3f}, {report['seconds']:.1f} s"
+    )
+    assert metrics.folds(points, result.points, cells).size == 0 == report["folds"]
+    assert after["min_angle_deg"] > 5 * before["min_angle_deg"]  # 3.1 -> 31, 0.04 -> 27
+    assert after["share_below_30_deg"] < 0.05 * before["share_below_30_deg"]
+    size = metrics.extent(points)
+    assert metrics.distance_to_surface(result.points, points, cells).max() < 1e-9 * size
+    assert metrics.distance_to_surface(points, result.points, cells).max() < 5e-3 * size
+    assert report["output_min_angle_deg"] == pytest.approx(after["min_angle_deg"])
+    assert np.abs(result.mu).max() < 1
+
+
+def test_repair_folds_puts_back_only_what_is_needed():
+    """One folded cell: its vertices (and only as many rings as needed) go back."""
+    points, cells = shapes.rectangle(20, 20, perturb=0.2, seed=2)
+    boundary = qcfem.create_surface_mesh(points, cells).boundary_vertices
+    image = points.copy()
+    image[~boundary] += 0.02  # a harmless shift ...
+    v = np.flatnonzero(~boundary)[150]
+    image[v] += [0.15, 0.15, 0.0]  # ... and one vertex pushed across its neighbours
+    assert metrics.folds(points, image, cells).size > 0
+    repaired, back = repair_folds(image, points, cells, ~boundary)
+    assert metrics.folds(points, repaired, cells).size == 0
+    assert 1 <= back < 0.15 * (~boundary).sum()  # a neighbourhood, not the mesh
+    moved = np.any(repaired != points, axis=1)
+    assert moved.sum() > 0.5 * (~boundary).sum()  # the harmless shift stays
+
+
+def test_remesh_cli_report_and_pictures(tmp_path):
+    points, cells = jittered_torus(seed=3)
+    qcfem.write_surface(tmp_path / "in.vtu", points, cells)
+    args = ["remesh", str(tmp_path / "in.vtu"), "-o", str(tmp_path / "out.vtu"), "--quiet"]
+    args += ["--report", str(tmp_path / "r.json"), "--picture", str(tmp_path / "p.png")]
+    args += ["--histogram", str(tmp_path / "h.png")]
+    assert main(args) == 0
+    report = json.loads((tmp_path / "r.json").read_text())
+    for key in (
+        "input_min_angle_deg",
+        "output_min_angle_deg",
+        "input_share_below_30_deg",
+        "output_share_below_30_deg",
+        "output_angle_std_deg",
+        "deviation_output_to_input",
+        "deviation_input_to_output",
+        "folds",
+        "structure",
+        "weight",
+        "stop_reason",
+        "best_iteration",
+        "mu_abs_mean",
+        "mu_abs_max",
+        "input_mu_abs_max",
+        "tried",
+        "map_min_angle_deg",
+        "map_share_below_30_deg",
+        "finish_sweeps",
+        "finish_vertices_polished",
+    ):
+        assert key in report, key
+    out = qcfem.read_surface(tmp_path / "out.vtu")
+    assert np.array_equal(out.cells, cells)
+    meshio = pytest.importorskip("meshio")
+    vtu = meshio.read(tmp_path / "out.vtu")  # the same ParaView fields as qcfem map
+    assert {"source", "displacement"} <= set(vtu.point_data)
+    assert {"mu_re", "mu_im", "mu_abs", "K", "stretch"} <= set(vtu.cell_data)
+    assert np.allclose(vtu.point_data["displacement"], out.points - points, atol=1e-12)
+    assert report["output_share_below_30_deg"] < report["input_share_below_30_deg"]
+    assert report["output_min_angle_deg"] >= report["input_min_angle_deg"]
+    # where the time went: the maps and the finishing passes, within the whole
+    assert 0 < report["seconds_map"] and 0 < report["seconds_finish"]
+    assert report["seconds_map"] + report["seconds_finish"] < report["seconds"]
+    image = pytest.importorskip("matplotlib.image")
+    for name in ("p.png", "h.png"):
+        pixels = image.imread(tmp_path / name)
+        assert pixels.std() > 0.05  # not blank
+    assert image.imread(tmp_path / "h.png").shape[1] == 1200  # |mu| and angle panels
+    assert (
+        main(
+            [
+                "remesh",
+                str(tmp_path / "in.vtu"),
+                "-o",
+                str(tmp_path / "x.vtu"),
+                "--max-iter",
+                "0",
+                "--quiet",
+            ]
+        )
+        == 2
+    )
+
+
+def test_remesh_cli_off_output_has_its_sidecar(tmp_path):
+    """-o x.off holds no cell data: the arrays go to x.npz, as for qcfem map."""
+    points, cells = jittered_torus(seed=5)
+    qcfem.write_surface(tmp_path / "in.off", points, cells)
+    assert main(["remesh", str(tmp_path / "in.off"), "-o", str(tmp_path / "x.off"), "--quiet"]) == 0
+    sidecar = np.load(tmp_path / "x.npz")
+    out = qcfem.read_surface(tmp_path / "x.off")
+    assert np.allclose(sidecar["displacement"], out.points - points, atol=1e-9)
+    assert sidecar["mu"].shape == (len(cells),) and np.abs(sidecar["mu"]).max() < 1
+
+
+def test_two_components():
+    """Two separate tori: remeshed together under the normal constraint; the area
+    constraint cannot share the area between them and says so."""
+    p1, c1 = jittered_torus(seed=1)
+    p2, c2 = jittered_torus(seed=2)
+    points = np.vstack([p1, 0.5 * p2 + [3.0, 0.0, 0.0]])
+    cells = np.vstack([c1, c2 + len(p1)])
+    result = remesh(points, cells, max_iter=30)
+    r = result.report
+    assert r["components"] == 2 and r["boundary_loops"] == 0
+    assert r["folds"] == 0 and r["output_min_angle_deg"] > r["input_min_angle_deg"]
+    assert r["deviation_input_to_output"] <= 5e-3 and r["deviation_output_to_input"] < 1e-9
+    with pytest.raises(qcfem.InputError, match="2 separate components"):
+        remesh(points, cells, constraint="area", max_iter=5)
+
+
+def test_slide_boundary():
+    """A square whose grid lines crowd towards two sides: fixed boundary vertices keep
+    their slivers (3.1 -> 3.3 deg); sliding along the sides evens them out (-> 33.1 deg),
+    with every boundary vertex on its side and the four corners where they were."""
+    from qcfem.mesh.validate import validate_surface
+    from qcfem.remeshing.sliding import BoundaryCurves
+
+    points, cells = shapes.rectangle(12, 12)
+    points[:, 0] **= 2.0
+    points[:, 1] **= 1.6
+    fixed = remesh(points, cells, max_iter=60).report
+    result = remesh(points, cells, max_iter=60, slide_boundary=True)
+    r, out = result.report, result.points
+    assert r["folds"] == 0 and r["slide_boundary"]
+    assert r["output_min_angle_deg"] > 30.0 > fixed["output_min_angle_deg"]
+    assert r["boundary_vertices_fixed"] == 4 and r["boundary_vertices_sliding"] == 44
+    side = np.min(np.abs(np.stack([out[:, 0], out[:, 0] - 1, out[:, 1], out[:, 1] - 1])), axis=0)
+    curves = BoundaryCurves(points, validate_surface(points, cells).boundary_edges)
+    boundary = curves.fixed | curves.sliding
+    assert side[boundary].max() < 1e-12
+    assert np.array_equal(out[curves.fixed], points[curves.fixed])
+    assert np.abs(out[curves.sliding] - points[curves.sliding]).max() > 0.02  # they did slide
+
+
+def test_smooth_boundary_loop_keeps_two_vertices():
+    """A circle has no corner: two of its vertices stay, so it cannot turn."""
+    from qcfem.remeshing.sliding import BoundaryCurves
+
+    t = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    points = np.c_[np.cos(t), np.sin(t), np.zeros_like(t)]
+    edges = np.c_[np.arange(40), (np.arange(40) + 1) % 40]
+    curves = BoundaryCurves(points, edges)
+    assert np.flatnonzero(curves.fixed).tolist() == [0, 20]
+    moved = points + 0.05 * np.c_[-np.sin(t), np.cos(t), np.zeros_like(t)]  # along the loop
+    back = curves.project(moved)
+    radius = np.linalg.norm(back[:, :2], axis=1)[curves.sliding]  # on the polygon's chords
+    assert radius.min() >= np.cos(np.pi / 40) - 1e-12 and radius.max() <= 1 + 1e-12
+    turned = np.angle(np.exp(1j * (np.arctan2(back[:, 1], back[:, 0]) - t)))[curves.sliding]
+    assert np.abs(turned - 0.05).max() < 5e-3  # each went 0.05 along the loop
+    assert np.array_equal(back[curves.fixed], moved[curves.fixed])  # fixed ones untouched
+
+
+def test_remesh_iteration_limit_is_the_same_in_the_cli():
+    """qcfem remesh's --max-iter default is the Python default (written twice so that
+    --help does not import dolfinx)."""
+    from qcfem.cli import commands as cli
+    from qcfem.remeshing.driver import REMESH_MAX_ITER
+
+    assert cli._REMESH_MAX_ITER == REMESH_MAX_ITER
+    assert (
+        cli._parser().parse_args(["remesh", "in.off", "-o", "out.off"]).max_iter == REMESH_MAX_ITER
+    )
+
+
+def test_krylov_tolerances_are_the_same_in_the_cli():
+    """--krylov-rtol defaults to the Python defaults of a map and of remeshing."""
+    from qcfem.cli import commands as cli
+    from qcfem.lsqc.linear import ReusePolicy
+    from qcfem.remeshing.driver import REMESH_REUSE
+
+    args = cli._parser().parse_args(["map", "in.off", "-o", "out.vtu"])
+    cli.check_options(args)
+    assert args.krylov_rtol == cli._MAP_RTOL == ReusePolicy().rtol
+    assert cli._REMESH_RTOL == REMESH_REUSE.rtol > ReusePolicy().rtol
+    assert REMESH_REUSE.refactor_after > ReusePolicy().refactor_after
