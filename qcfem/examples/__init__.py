@@ -13,11 +13,16 @@ from __future__ import annotations
 import importlib.resources
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from qcfem.errors import InputError
 from qcfem.examples import shapes
+
+if TYPE_CHECKING:  # pragma: no cover
+    import dolfinx.mesh
+    from mpi4py import MPI
 
 
 def cylinder(n_around: int = 48, n_along: int = 16) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -128,7 +133,9 @@ def gmsh_example(
     return points, cells, None if target is None else target(points)
 
 
-def gmsh_example_mesh(name: str, size: float = DEFAULT_SIZE, comm=None):
+def gmsh_example_mesh(
+    name: str, size: float = DEFAULT_SIZE, comm: MPI.Comm | None = None
+) -> dolfinx.mesh.Mesh:
     """The gmsh-made example ``name`` as a distributed dolfinx mesh (collective).
 
     Ghosted across shared edges, ready for :mod:`qcfem.fenicsx`; pair it with

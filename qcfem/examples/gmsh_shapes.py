@@ -16,34 +16,39 @@ from the same model.  gmsh runs on rank 0 only.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from qcfem.errors import InputError
 
+if TYPE_CHECKING:  # pragma: no cover
+    import dolfinx.mesh
+    from mpi4py import MPI
+
 __all__ = ["SHAPES", "dolfinx_mesh", "surface"]
 
 
-def _sphere(occ) -> None:
+def _sphere(occ: Any) -> None:
     occ.addSphere(0, 0, 0, 1.0)
 
 
-def _torus(occ) -> None:
+def _torus(occ: Any) -> None:
     occ.addTorus(0, 0, 0, 1.0, 0.4)
 
 
-def _cylinder(occ) -> Callable[[list[float]], bool]:
+def _cylinder(occ: Any) -> Callable[[list[float]], bool]:
     occ.addCylinder(0, 0, 0, 0, 0, 2.0, 1.0)
     return lambda box: box[5] - box[2] > 0.5  # keep the lateral surface, not the flat disks
 
 
-def _disk_with_holes(occ) -> None:
+def _disk_with_holes(occ: Any) -> None:
     disk = occ.addDisk(0, 0, 0, 1.0, 1.0)
     holes = [occ.addDisk(0.5 * np.cos(t), 0.5 * np.sin(t), 0, 0.15, 0.15) for t in (0, 2.1, 4.2)]
     occ.cut([(2, disk)], [(2, h) for h in holes])
 
 
-def _square(occ) -> None:
+def _square(occ: Any) -> None:
     occ.addRectangle(0, 0, 0, 1.0, 1.0)
 
 
@@ -114,7 +119,7 @@ def _build(name: str, size: float, quads: bool = False, structured: bool = False
 class _Session:
     """A gmsh session on rank 0 (quiet), finalised on exit unless one was already open."""
 
-    def __enter__(self):
+    def __enter__(self) -> Any:
         import gmsh
 
         self.owner = not gmsh.isInitialized()
@@ -177,8 +182,13 @@ def surface(
 
 
 def dolfinx_mesh(
-    name: str, size: float = 0.1, comm=None, *, ghosted: bool = True, quads: bool = False
-):
+    name: str,
+    size: float = 0.1,
+    comm: MPI.Comm | None = None,
+    *,
+    ghosted: bool = True,
+    quads: bool = False,
+) -> dolfinx.mesh.Mesh:
     """The gmsh mesh of a shape as a distributed dolfinx mesh (collective).
 
     The mesh is ghosted across shared edges (``GhostMode.shared_facet``), as
@@ -203,7 +213,7 @@ def dolfinx_mesh(
 
     comm = MPI.COMM_WORLD if comm is None else comm
     mode = dolfinx.mesh.GhostMode.shared_facet if ghosted else dolfinx.mesh.GhostMode.none
-    partitioner = dolfinx.mesh.create_cell_partitioner(mode, 2)
+    partitioner = dolfinx.mesh.create_cell_partitioner(mode, 2)  # type: ignore[call-arg]
     if comm.rank == 0:
         session = _Session()
         gmsh = session.__enter__()

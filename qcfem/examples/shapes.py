@@ -18,10 +18,9 @@ def _grid_cells(nx: int, ny: int, periodic_x: bool = False, periodic_y: bool = F
     """
     px = nx if periodic_x else nx + 1
     py = ny if periodic_y else ny + 1
-    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="xy")
-    i, j = i.ravel(), j.ravel()
+    i, j = (g.ravel() for g in np.meshgrid(np.arange(nx), np.arange(ny), indexing="xy"))
 
-    def idx(ii, jj):
+    def idx(ii: np.ndarray, jj: np.ndarray) -> np.ndarray:
         return (jj % py) * px + (ii % px)
 
     v00, v10, v01, v11 = idx(i, j), idx(i + 1, j), idx(i, j + 1), idx(i + 1, j + 1)

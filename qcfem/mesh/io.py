@@ -14,6 +14,7 @@ problem with a file, including errors raised by meshio, is reported as a
 :class:`~qcfem.errors.MeshError` whose message names the file. Nothing here needs dolfinx or MPI.
 """
 
+import functools
 import os
 import re
 import tempfile
@@ -513,19 +514,21 @@ def _read_xdmf(path: Path) -> tuple[np.ndarray, np.ndarray, str]:
     topology, geometry = grid.find("Topology"), grid.find("Geometry")
     if topology is None or geometry is None:
         raise MeshError(f"{name}: the XDMF grid has no Topology or Geometry")
-    items = [topology.find("DataItem"), geometry.find("DataItem")]
+    cells_item, points_item = topology.find("DataItem"), geometry.find("DataItem")
     topology_type = topology.get("TopologyType", topology.get("Type", ""))
     geometry_type = geometry.get("GeometryType", geometry.get("Type", "XYZ"))
     if (
-        any(item is None or item.get("Format", "XML") != "XML" for item in items)
-        or any("Reference" in item.attrib for item in items if item is not None)
+        cells_item is None
+        or points_item is None
+        or any(item.get("Format", "XML") != "XML" for item in (cells_item, points_item))
+        or any("Reference" in item.attrib for item in (cells_item, points_item))
         or topology_type.lower() == "mixed"
         or geometry_type not in ("XY", "XYZ")
     ):
         return _read_xdmf_with_meshio(path)
     cell_type = _xdmf_cell_type(topology_type, name)
-    cells = _xdmf_array(items[0], name).reshape(-1, 3 if cell_type == "triangle" else 4)
-    points = _xdmf_array(items[1], name).reshape(-1, len(geometry_type))
+    cells = _xdmf_array(cells_item, name).reshape(-1, 3 if cell_type == "triangle" else 4)
+    points = _xdmf_array(points_item, name).reshape(-1, len(geometry_type))
     return points, cells, cell_type
 
 
@@ -785,7 +788,7 @@ _READERS: dict[str, _Reader] = {
     ".obj": _read_obj,
     ".xdmf": _read_xdmf,
     **{
-        suffix: (lambda path, fmt=fmt: _read_meshio(path, fmt))
+        suffix: functools.partial(_read_meshio, file_format=fmt)
         for suffix, fmt in _MESHIO_FORMATS.items()
     },
 }

@@ -22,6 +22,7 @@ Everything is vectorised (numpy sorting and scipy.sparse.csgraph); a million
 cells take about a second. The module needs neither dolfinx nor MPI.
 """
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -202,7 +203,7 @@ def _check_points(points: np.ndarray, name: str) -> np.ndarray:
     return out
 
 
-def _check_mixed(cells, name: str) -> None:
+def _check_mixed(cells: np.ndarray | Sequence[Sequence[int]], name: str) -> None:
     """MeshError for a list of cells of different lengths (triangles and quadrilaterals
     mixed), naming the cells of the fewer kind."""
     if isinstance(cells, np.ndarray) or not hasattr(cells, "__len__"):

@@ -7,11 +7,12 @@ numpy arrays in input order on one process; call it on rank 0.
 from __future__ import annotations
 
 import os
+from typing import Any
 
 import numpy as np
 
 
-def _pyvista():
+def _pyvista() -> Any:
     try:
         import pyvista
     except ImportError as exc:  # pragma: no cover
@@ -22,7 +23,7 @@ def _pyvista():
     return pyvista
 
 
-def polydata(points: np.ndarray, cells: np.ndarray, cell_data: dict | None = None):
+def polydata(points: np.ndarray, cells: np.ndarray, cell_data: dict | None = None) -> Any:
     """A pyvista PolyData of a surface mesh, with optional cell data."""
     pv = _pyvista()
     faces = np.hstack([np.full((cells.shape[0], 1), cells.shape[1]), cells]).ravel()
@@ -77,8 +78,8 @@ def render_surfaces(
         plotter.add_text(title, font_size=10)
     # One camera for all panels, framing the union of all surfaces.
     allpoints = np.concatenate([np.asarray(p, dtype=np.float64) for p, _, _, _ in surfaces])
-    lo, hi = allpoints.min(axis=0), allpoints.max(axis=0)
-    bounds = (lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])
+    corner_lo, corner_hi = allpoints.min(axis=0), allpoints.max(axis=0)
+    bounds = tuple(float(c) for pair in zip(corner_lo, corner_hi, strict=True) for c in pair)
     for i in range(n):
         plotter.subplot(0, i)
         plotter.view_xy(bounds=bounds) if view == "xy" else plotter.view_isometric(bounds=bounds)
@@ -86,7 +87,7 @@ def render_surfaces(
     plotter.close()
 
 
-def _mu_panel(ax, series: list[tuple[np.ndarray, str]], bins: int, title: str) -> None:
+def _mu_panel(ax: Any, series: list[tuple[np.ndarray, str]], bins: int, title: str) -> None:
     """|mu| histograms of ``series`` on one axis (percentage of cells per bin)."""
     hi = max(float(np.max(np.abs(v))) for v, _ in series)
     edges = np.linspace(0.0, max(hi, 1e-3) * 1.02, bins + 1)

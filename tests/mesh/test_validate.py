@@ -409,9 +409,11 @@ def test_million_cells() -> None:
 
 
 # ----------------------------------------------------------------------------------------
-# real meshes: topology from shared/meshes/SOURCES.md
+# real meshes: topology from data/meshes/SOURCES.md
 
-# file: (cells, genus, boundary loops); None where SOURCES.md does not say
+# every redistributable mesh of data/meshes: (cells, genus, boundary loops); None where
+# SOURCES.md does not say.  The igl-* meshes of ../shared/meshes are not listed: a clean
+# clone has no ../shared, and test_every_shared_mesh_validates reads them where it has.
 SOURCES = {
     "moai.off": (20000, 0, 0),
     "kitten-femus.off": (5000, 1, 0),
@@ -431,19 +433,12 @@ SOURCES = {
     "gpp-torus.off": (2400, 1, 0),
     "gpp-face.obj": (2000, 0, 1),
     "gpp-knot.obj": (2880, 1, 0),
-    "igl-camelhead.off": (22704, 0, 1),
-    "igl-fertility.off": (9000, 4, 0),
-    "igl-3holes.off": (7200, 3, 0),
-    "igl-beetle.off": (38656, None, 11),
 }
 
 
 @pytest.mark.parametrize("name", sorted(SOURCES))
-def test_real_mesh_topology_matches_sources(name: str, shared_meshes: Path) -> None:
-    path = shared_meshes / name
-    if not path.exists():
-        pytest.skip(f"{name} is not redistributable and ../shared/meshes is absent")
-    data = read_surface(path)
+def test_real_mesh_topology_matches_sources(name: str, data_meshes: Path) -> None:
+    data = read_surface(data_meshes / name)
     surface = validate_surface(data.points, data.cells, cell_type=data.cell_type, name=name)
     cells, genus, loops = SOURCES[name]
     if cells is not None:
@@ -454,6 +449,12 @@ def test_real_mesh_topology_matches_sources(name: str, shared_meshes: Path) -> N
         assert surface.genus == genus
         assert surface.euler_characteristic == 2 - 2 * genus - loops
     assert not surface.flipped.any() and surface.notes == ()  # all consistently oriented
+
+
+def test_every_data_mesh_has_its_topology_listed(data_meshes: Path) -> None:
+    """SOURCES above covers every mesh the repository ships."""
+    shipped = {p.name for p in data_meshes.iterdir() if p.suffix in (".off", ".obj")}
+    assert shipped == set(SOURCES)
 
 
 def test_every_shared_mesh_validates(shared_meshes: Path) -> None:
