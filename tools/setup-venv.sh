@@ -49,5 +49,9 @@ if [ ! -x "$venv/bin/python" ] || ! ok "$venv/bin/python"; then
   "$venv/bin/python" -m pip install --quiet --upgrade pip
 fi
 echo "setup-venv: installing qcfem[$extras] into $venv"
-"$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e "$root[$extras]"
+# An editable install maps qcfem.forms and qcfem.data (forms/, data/) through a meta path
+# finder, and setuptools then always warns that a folder named like the package in the
+# working directory may take precedence: here that folder is the package itself.
+PYTHONWARNINGS="ignore:::setuptools.command.editable_wheel" \
+  "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e "$root[$extras]"
 "$venv/bin/python" -c 'import qcfem, dolfinx; print("setup-venv: qcfem", qcfem.__version__, "with dolfinx", dolfinx.__version__)'
