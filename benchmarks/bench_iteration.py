@@ -35,19 +35,18 @@ OVERHEAD = ("assemble", "beltrami", "smooth", "line_search")
 TARGET_RATIO = 0.30
 
 
-def run_iteration(problem, iterations: int, comm: MPI.Comm, **kwargs):
+def run_iteration(problem, iterations: int, comm: MPI.Comm):
     """Run the QC Iteration; per-iteration phase seconds (slowest rank) and wall times."""
     from qcfem.iteration.qc import QCIteration
+    from qcfem.options import IterationOptions
 
     stamps: list[float] = []
     comm.Barrier()
     t0 = time.perf_counter()
     iteration = QCIteration(
         problem,
-        max_iter=iterations,
-        tol=0.0,
+        IterationOptions(max_iter=iterations, tol=0.0),
         callback=lambda record: stamps.append(time.perf_counter()),
-        **kwargs,
     )
     init = common.max_over_ranks(time.perf_counter() - t0, comm)
     comm.Barrier()

@@ -30,8 +30,10 @@ import numpy as np
 
 import qcfem
 from qcfem.geometry import metrics
+from qcfem.geometry.metrics import angle_statistics
 from qcfem.mesh.surface import create_surface_mesh
-from qcfem.remeshing.driver import REMESH_REUSE, angle_statistics, remesh
+from qcfem.options import REMESH_ITERATION, REMESH_SOLVER, RemeshOptions
+from qcfem.remeshing.driver import remesh
 from qcfem.remeshing.polish import tangential_smoothing
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "meshes"
@@ -105,10 +107,15 @@ def main() -> None:
         row = {"mesh": path.name, "cells": int(src.cells.shape[0])}
         row["input"] = figures(src.points, src.points, src.cells)
         t0 = time.perf_counter()
-        options = {} if args.max_iter is None else {"max_iter": args.max_iter}
+        options = RemeshOptions()
+        if args.max_iter is not None:
+            iteration = REMESH_ITERATION.replace(max_iter=args.max_iter)
+            options = dataclasses.replace(options, iteration=iteration)
         if args.rtol is not None:
-            options["reuse"] = dataclasses.replace(REMESH_REUSE, rtol=args.rtol)
-        result = remesh(surface, **options)
+            reuse = dataclasses.replace(REMESH_SOLVER.reuse, rtol=args.rtol)
+            solver = dataclasses.replace(REMESH_SOLVER, reuse=reuse)
+            options = dataclasses.replace(options, solver=solver)
+        result = remesh(surface, options=options)
         q = result.report
         row["qcfem"] = {
             **figures(src.points, result.points, src.cells),

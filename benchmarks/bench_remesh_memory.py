@@ -100,16 +100,13 @@ def main() -> int:
     import qcfem.lsqc.linear
     import qcfem.lsqc.problem
     import qcfem.remeshing.driver
+    import qcfem.remeshing.passes
+    from qcfem.options import REMESH_ITERATION
 
     trace = Trace()
-    for name in (
-        "teichmuller_map",
-        "project_to_surface",
-        "restore_fidelity",
-        "best_smoothing",
-        "polish_angles",
-    ):
-        trace.wrap(qcfem.remeshing.driver, name)
+    trace.wrap(qcfem.remeshing.driver, "teichmuller_map")
+    for name in ("project_to_surface", "restore_fidelity", "best_smoothing", "polish_angles"):
+        trace.wrap(qcfem.remeshing.passes, name)
     trace.wrap(qcfem.api, "_problem", "problem set-up")
     trace.wrap(qcfem.api, "_result", "map report")
     trace.wrap(dolfinx.fem.petsc, "create_matrix")
@@ -129,8 +126,10 @@ def main() -> int:
     points, cells = bench_remesh_scaling.kitten(args.level)
     surface = qcfem.create_surface_mesh(points, cells)
     trace.mark("surface")
-    kwargs = {} if args.max_iter is None else {"max_iter": args.max_iter}
-    result = qcfem.remeshing.driver.remesh(surface, **kwargs)
+    iteration = REMESH_ITERATION
+    if args.max_iter is not None:
+        iteration = iteration.replace(max_iter=args.max_iter)
+    result = qcfem.remeshing.driver.remesh(surface, iteration=iteration)
     trace.mark("done")
     rows = trace.rows()
     peak = max(r["peak_since_mb"] for r in rows)

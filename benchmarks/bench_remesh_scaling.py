@@ -7,7 +7,7 @@ so every level starts from the same bad angles, on the same surface.
 ``--mesh`` takes another mesh file (e.g. ``../shared/meshes/igl-3holes.off``,
 7,200 cells: 115,200 after two subdivisions) and subdivides it the same way.
 ``--rtol`` and ``--refactor-after`` change those fields of the remesh's reuse
-policy (:data:`qcfem.remeshing.driver.REMESH_REUSE`), ``--out-of-core`` puts MUMPS's
+policy (:data:`qcfem.options.REMESH_SOLVER`), ``--out-of-core`` puts MUMPS's
 factor on disk.
 
 Each level runs :func:`qcfem.remeshing.driver.remesh` with its defaults (valence
@@ -59,7 +59,10 @@ def kitten(level: int, path: str | Path = KITTEN) -> tuple[np.ndarray, np.ndarra
 def worker(args: argparse.Namespace) -> None:
     """One level in this process (all ranks)."""
     comm = MPI.COMM_WORLD
+    import dataclasses
+
     import qcfem
+    from qcfem.options import REMESH_ITERATION, REMESH_SOLVER, RemeshOptions
     from qcfem.remeshing.driver import remesh
 
     common.warm_up("normal", comm=comm)
@@ -69,20 +72,20 @@ def worker(args: argparse.Namespace) -> None:
     t0 = time.perf_counter()
     surface = qcfem.create_surface_mesh(points, cells, comm)
     mesh_seconds = time.perf_counter() - t0
-    options = {} if args.max_iter is None else {"max_iter": args.max_iter}
+    iteration = REMESH_ITERATION
+    if args.max_iter is not None:
+        iteration = iteration.replace(max_iter=args.max_iter)
     policy = {"rtol": args.rtol, "refactor_after": args.refactor_after}
     policy = {k: v for k, v in policy.items() if v is not None}
-    if policy:
-        import dataclasses
-
-        from qcfem.remeshing.driver import REMESH_REUSE
-
-        options["reuse"] = dataclasses.replace(REMESH_REUSE, **policy)
+    solver = dataclasses.replace(
+        REMESH_SOLVER, reuse=dataclasses.replace(REMESH_SOLVER.reuse, **policy)
+    )
     if args.out_of_core:
         from qcfem.lsqc.linear import DEFAULT_PETSC_OPTIONS, OUT_OF_CORE_OPTIONS
 
-        options["petsc_options"] = {**DEFAULT_PETSC_OPTIONS, **OUT_OF_CORE_OPTIONS}
-    result = remesh(surface, **options)
+        petsc = {**DEFAULT_PETSC_OPTIONS, **OUT_OF_CORE_OPTIONS}
+        solver = dataclasses.replace(solver, petsc_options=petsc)
+    result = remesh(surface, options=RemeshOptions(iteration=iteration, solver=solver))
     r = result.report
     keys = (
         "cells",
@@ -169,7 +172,7 @@ def main() -> int:
     p.add_argument("--max-iter", type=int, default=None, help="default: remesh's own")
     p.add_argument("--rtol", type=float, default=None, help="default: remesh's Krylov tolerance")
     p.add_argument(
-        "--refactor-after", type=int, default=None, help="default: remesh's (REMESH_REUSE)"
+        "--refactor-after", type=int, default=None, help="default: remesh's (REMESH_SOLVER)"
     )
     p.add_argument("--out-of-core", action="store_true", help="MUMPS factor on disk")
     p.add_argument("--smoother", action="store_true", help="also run the tangential smoother")

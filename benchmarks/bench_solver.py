@@ -61,7 +61,7 @@ def _name(args, n: int, size: int, solver: str, constraint: str) -> str:
 
 
 def policy(args) -> dict:
-    """The :class:`qcfem.lsqc.linear.ReusePolicy` fields given on the command line."""
+    """The :class:`qcfem.options.ReusePolicy` fields given on the command line."""
     fields = ("rtol", "refactor_after", "max_iterations")
     return {k: getattr(args, k) for k in fields if getattr(args, k) is not None}
 
@@ -101,8 +101,9 @@ def memory_breakdown(problem, comm: MPI.Comm) -> dict:
 def bench_size(n: int, args, comm: MPI.Comm) -> dict:
     """One worker row: ``--iterations`` iterations at about ``n`` cells."""
     from qcfem.iteration.qc import QCIteration
-    from qcfem.lsqc.linear import ReusePolicy
+    from qcfem.lsqc.boundary import PrescribedBoundary
     from qcfem.lsqc.problem import LSQCProblem
+    from qcfem.options import IterationOptions, ReusePolicy, SolverOptions
 
     t0 = time.perf_counter()
     case = common.cylinder_case(n, comm=comm, perturb=PERTURB)
@@ -111,11 +112,12 @@ def bench_size(n: int, args, comm: MPI.Comm) -> dict:
     problem = LSQCProblem(
         surface,
         constraint=args.constraint,
-        fixed=case.fixed,
-        target=case.target,
-        petsc_options=common.petsc_options(args),
-        solver=args.solver,
-        reuse=ReusePolicy(**policy(args)),
+        boundary=PrescribedBoundary(fixed=case.fixed, target=case.target),
+        solver=SolverOptions(
+            method=args.solver,
+            reuse=ReusePolicy(**policy(args)),
+            petsc_options=common.petsc_options(args),
+        ),
     )
     setup = common.max_over_ranks(problem.timings.setup, comm)
     stats = problem.timings.solver
@@ -129,7 +131,9 @@ def bench_size(n: int, args, comm: MPI.Comm) -> dict:
         cpu.append(time.process_time())
         counts.append((stats.factorisations, stats.krylov_iterations, stats.retries))
 
-    iteration = QCIteration(problem, max_iter=args.iterations, tol=0.0, callback=callback)
+    iteration = QCIteration(
+        problem, IterationOptions(max_iter=args.iterations, tol=0.0), callback=callback
+    )
     comm.Barrier()
     events.start()
     start, cpu0 = time.perf_counter(), time.process_time()
@@ -207,14 +211,20 @@ def compare_factorisations(args) -> int:
     """
     from petsc4py import PETSc
 
+    from qcfem.lsqc.boundary import PrescribedBoundary
     from qcfem.lsqc.problem import LSQCProblem
+    from qcfem.options import SolverOptions
 
     comm = MPI.COMM_WORLD
     rows = []
     for n in args.sizes:
         case = common.cylinder_case(n, comm=comm, perturb=PERTURB)
         surface = common.surface_of(case, comm)
-        problem = LSQCProblem(surface, fixed=case.fixed, target=case.target, solver="direct")
+        problem = LSQCProblem(
+            surface,
+            boundary=PrescribedBoundary(fixed=case.fixed, target=case.target),
+            solver=SolverOptions(method="direct"),
+        )
         problem.set_mu(np.full(problem.frames.angles.shape[0], 0.2 + 0.1j))
         system = problem.system
         system.assemble()

@@ -152,15 +152,16 @@ def make_problem(
     Args:
         petsc_options: Solver options (default qcfem's MUMPS LU); see ``--petsc``.
     """
+    from qcfem.lsqc.boundary import PrescribedBoundary
     from qcfem.lsqc.problem import LSQCProblem
+    from qcfem.options import SolverOptions
 
     surface = surface if surface is not None else surface_of(case, comm)
     return LSQCProblem(
         surface,
         constraint=constraint,
-        fixed=case.fixed,
-        target=case.target,
-        petsc_options=petsc_options,
+        boundary=PrescribedBoundary(fixed=case.fixed, target=case.target),
+        solver=SolverOptions(petsc_options=petsc_options),
     )
 
 
@@ -171,11 +172,11 @@ def warm_up(constraint: str = "none", iterations: int = 2, comm=MPI.COMM_WORLD) 
         Seconds taken.
     """
     from qcfem.iteration.qc import QCIteration
+    from qcfem.options import IterationOptions
 
     t0 = time.perf_counter()
-    problem = make_problem(cylinder_case(500, comm=comm), constraint=constraint, comm=comm)
-    QCIteration(problem, max_iter=iterations, tol=0.0).run()
-    problem.destroy()
+    with make_problem(cylinder_case(500, comm=comm), constraint=constraint, comm=comm) as problem:
+        QCIteration(problem, IterationOptions(max_iter=iterations, tol=0.0)).run()
     return time.perf_counter() - t0
 
 

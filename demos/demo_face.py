@@ -29,6 +29,7 @@ import numpy as np
 
 import qcfem
 from qcfem import examples
+from qcfem.options import REMESH_ITERATION
 from qcfem.remeshing.driver import remesh
 
 comm, fast, out, pictures = _support.settings(__file__)
@@ -46,7 +47,12 @@ if comm.rank == 0:
 
 # %%
 results = {
-    constraint: remesh(surface, structure="equiangular", constraint=constraint, max_iter=max_iter)
+    constraint: remesh(
+        surface,
+        structure="equiangular",
+        constraint=constraint,
+        iteration=REMESH_ITERATION.replace(max_iter=max_iter),
+    )
     for constraint in ("normal", "area")
 }
 for constraint, result in results.items():

@@ -32,6 +32,7 @@ import numpy as np
 
 import qcfem
 from qcfem import examples
+from qcfem.options import REMESH_ITERATION
 from qcfem.remeshing.driver import remesh
 
 comm, fast, out, pictures = _support.settings(__file__)
@@ -56,7 +57,10 @@ for structure in ("equiangular", "valence"):
     for constraint in ("normal", "area"):
         key = (structure, constraint)
         results[key] = remesh(
-            surface, structure=structure, constraint=constraint, max_iter=max_iter
+            surface,
+            structure=structure,
+            constraint=constraint,
+            iteration=REMESH_ITERATION.replace(max_iter=max_iter),
         )
         r = results[key].report
         _support.summary(f"{structure}, {constraint} constraint", r, comm)

@@ -28,6 +28,7 @@ import numpy as np
 
 import qcfem
 from qcfem import examples
+from qcfem.options import REMESH_ITERATION
 from qcfem.remeshing.driver import remesh
 
 comm, fast, out, pictures = _support.settings(__file__)
@@ -46,7 +47,10 @@ if comm.rank == 0:
 results = {}
 for constraint in ("normal", "area"):
     results[constraint] = remesh(
-        surface, structure="valence", constraint=constraint, max_iter=max_iter
+        surface,
+        structure="valence",
+        constraint=constraint,
+        iteration=REMESH_ITERATION.replace(max_iter=max_iter),
     )
     r = results[constraint].report
     _support.summary(f"remesh, {constraint} constraint", r, comm)

@@ -39,6 +39,15 @@ _EXPORTS: dict[str, str] = {
     "read_surface": "qcfem.mesh.io",
     "write_surface": "qcfem.mesh.io",
     "QCIteration": "qcfem.iteration.qc",
+    "IterationOptions": "qcfem.options",
+    "RemeshOptions": "qcfem.options",
+    "ReusePolicy": "qcfem.options",
+    "SolverOptions": "qcfem.options",
+    "MapReport": "qcfem.reports",
+    "RemeshReport": "qcfem.reports",
+    "RemeshResult": "qcfem.remeshing.driver",
+    "remesh": "qcfem.remeshing.driver",
+    "PrescribedBoundary": "qcfem.lsqc.boundary",
     "SurfaceMesh": "qcfem.mesh.surface",
     "create_surface_mesh": "qcfem.mesh.surface",
     "load": "qcfem.mesh.surface",
@@ -54,14 +63,22 @@ __all__ = [
     "AngleStructure",
     "EquiangularStructure",
     "InputError",
+    "IterationOptions",
     "LSQCProblem",
+    "MapReport",
     "MapResult",
     "MeshError",
     "NativeStructure",
+    "PrescribedBoundary",
     "QCIteration",
     "QcfemError",
     "ReferenceStructure",
+    "RemeshOptions",
+    "RemeshReport",
+    "RemeshResult",
+    "ReusePolicy",
     "SolverError",
+    "SolverOptions",
     "SurfaceMesh",
     "ValenceStructure",
     "__version__",
@@ -72,6 +89,7 @@ __all__ = [
     "lsqc_map",
     "qc_distortion",
     "read_surface",
+    "remesh",
     "teichmuller_map",
     "write_surface",
 ]
@@ -87,6 +105,7 @@ if TYPE_CHECKING:  # pragma: no cover
     )
     from qcfem.errors import InputError, MeshError, QcfemError, SolverError
     from qcfem.iteration.qc import QCIteration
+    from qcfem.lsqc.boundary import PrescribedBoundary
     from qcfem.lsqc.problem import LSQCProblem
     from qcfem.lsqc.structure import (
         AngleStructure,
@@ -97,6 +116,9 @@ if TYPE_CHECKING:  # pragma: no cover
     )
     from qcfem.mesh.io import read_surface, write_surface
     from qcfem.mesh.surface import SurfaceMesh, create_surface_mesh, load
+    from qcfem.options import IterationOptions, RemeshOptions, ReusePolicy, SolverOptions
+    from qcfem.remeshing.driver import RemeshResult, remesh
+    from qcfem.reports import MapReport, RemeshReport
 
 
 def __getattr__(name: str) -> object:

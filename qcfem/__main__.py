@@ -1,6 +1,6 @@
-"""``python -m qcfem``: the command line (:mod:`qcfem.cli.commands`)."""
+"""``python -m qcfem``: the command line (:mod:`qcfem.cli`)."""
 
-from qcfem.cli.commands import main
+from qcfem.cli import main
 
 if __name__ == "__main__":
     raise SystemExit(main())

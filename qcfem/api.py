@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import dolfinx.fem
@@ -21,8 +22,8 @@ from mpi4py import MPI
 
 from qcfem.errors import InputError, format_indices
 from qcfem.forms import qc as qcforms
-from qcfem.iteration.history import check_history_path, run_iteration
-from qcfem.iteration.qc import IterationRecord
+from qcfem.iteration.history import check_history_path
+from qcfem.iteration.qc import IterationRecord, IterationResult, run_iteration
 from qcfem.lsqc.beltrami import (
     BeltramiEvaluator,
     as_complex,
@@ -32,8 +33,9 @@ from qcfem.lsqc.beltrami import (
     mu_to_input,
     set_cell_values,
 )
-from qcfem.lsqc.linear import DEFAULT_SOLVER, ReusePolicy
-from qcfem.lsqc.problem import DEFAULT_EPS, LSQCProblem
+from qcfem.lsqc.boundary import PrescribedBoundary
+from qcfem.lsqc.linear import Destroyable
+from qcfem.lsqc.problem import LSQCProblem
 from qcfem.lsqc.structure import (
     QUADRATURE_DEGREE,
     NativeStructure,
@@ -41,8 +43,10 @@ from qcfem.lsqc.structure import (
     kinv_expression,
 )
 from qcfem.mesh.surface import SurfaceMesh, create_surface_mesh, load
+from qcfem.options import IterationOptions, SolverOptions, with_overrides
 from qcfem.parallel import run_on_root
 from qcfem.post.report import map_report
+from qcfem.reports import MapReport
 
 __all__ = [
     "MapResult",
@@ -75,22 +79,25 @@ def as_surface(
 
 
 @dataclass
-class MapResult:
+class MapResult(Destroyable):
     """A computed map.
 
     Attributes:
         points: ``(n, 3)`` mapped positions in input vertex order (rank 0).
         mu: ``(m,)`` complex Beltrami coefficient of the map, per input cell
             (rank 0).
-        report: Figures of the map (see :func:`qcfem.post.report.map_report`), on
+        report: Figures of the map (:class:`qcfem.reports.MapReport`), on
             every rank.
         history: Per-iteration records (Teichmüller maps).
-        problem: The LSQC problem, reusable for further solves.
+        problem: The LSQC problem, reusable for further solves.  It holds
+            PETSc objects until ``result.destroy()`` (or
+            ``result.problem.destroy()``), or the end of a ``with`` block:
+            ``with qcfem.lsqc_map(...) as result: ...``.
     """
 
     points: np.ndarray | None
     mu: np.ndarray | None
-    report: dict
+    report: MapReport
     problem: LSQCProblem
     history: list[IterationRecord] = field(default_factory=list)
 
@@ -99,12 +106,15 @@ class MapResult:
         """The source surface."""
         return self.problem.surface
 
+    def destroy(self) -> None:
+        """Free the PETSc objects of :attr:`problem` (collective; idempotent)."""
+        self.problem.destroy()
 
-def _problem(surface, cells, comm, **kwargs) -> LSQCProblem:
-    return LSQCProblem(as_surface(surface, cells, comm), **kwargs)
 
-
-def _result(problem: LSQCProblem, method: str, t0: float, iteration=None) -> MapResult:
+def _result(
+    problem: LSQCProblem, method: str, t0: float, iteration: IterationResult | None = None
+) -> MapResult:
+    """The result of the solved ``problem``: map and ``mu`` in input order, the report."""
     # the solves are done: the report's figures need the map, not the factor
     problem.system.release()
     beltrami = BeltramiEvaluator(problem.f, problem.kinv, problem.W)
@@ -125,10 +135,7 @@ def lsqc_map(
     fixed: np.ndarray | None = None,
     constraint: str = "none",
     structure: ReferenceStructure | None = None,
-    eps: float = DEFAULT_EPS,
-    petsc_options: dict | None = None,
-    solver: str = DEFAULT_SOLVER,
-    reuse: ReusePolicy | None = None,
+    solver: SolverOptions | None = None,
     comm: MPI.Comm = MPI.COMM_WORLD,
 ) -> MapResult:
     """The least-squares quasiconformal map for a Beltrami coefficient (Algorithm 1).
@@ -143,20 +150,9 @@ def lsqc_map(
             coordinates of boundary vertices.
         constraint: ``"none"``, ``"normal"`` (Section 4.1) or ``"area"`` (4.2).
         structure: Reference conformal structure; default native.
-        eps: Normal-constraint regularisation, relative to the mean cell area
-            of the source (``eps_abs = eps * area / #cells``, so the map does
-            not depend on the units of the input); positive.  See
-            :class:`qcfem.lsqc.problem.LSQCProblem`.
-        petsc_options: KSP options (default MUMPS LDL^T,
-            :data:`qcfem.lsqc.linear.DEFAULT_PETSC_OPTIONS`).
-        solver: ``"reuse"`` (default) keeps the last MUMPS factor as the
-            preconditioner of a Krylov method and refactorises when it needs
-            many iterations; ``"direct"`` refactorises on every solve
-            (:mod:`qcfem.lsqc.linear`).  A single solve (:func:`lsqc_map`) costs the
-            same with both.
-        reuse: When ``"reuse"`` refactorises and how accurately its Krylov
-            method solves (:class:`qcfem.lsqc.linear.ReusePolicy`; default
-            ``ReusePolicy()``, ``rtol = 1e-10``).
+        solver: The linear solves (:class:`qcfem.options.SolverOptions`: the
+            strategy, its reuse policy, PETSc options and the normal
+            constraint's ``eps``); default ``SolverOptions()``.
         comm: Communicator, when a new mesh is made.
 
     Returns:
@@ -164,29 +160,51 @@ def lsqc_map(
     """
     t0 = time.perf_counter()
     problem = _problem(
-        surface,
-        cells,
-        comm,
-        structure=structure,
-        constraint=constraint,
-        fixed=fixed,
-        target=target,
-        eps=eps,
-        petsc_options=petsc_options,
-        solver=solver,
-        reuse=reuse,
+        as_surface(surface, cells, comm), structure, constraint, fixed, target, solver
     )
-    comm = problem.surface.comm
+    with _destroyed_on_error(problem):
+        local_mu = _local_mu(problem.surface, mu)
+        if local_mu is not None:
+            problem.set_mu(local_mu)
+        problem.solve()
+        return _result(problem, "lsqc", t0)
+
+
+def _problem(
+    surface: SurfaceMesh,
+    structure: ReferenceStructure | None,
+    constraint: str,
+    fixed: np.ndarray | None,
+    target: np.ndarray | None,
+    solver: SolverOptions | None,
+) -> LSQCProblem:
+    """The LSQC problem of the numpy API: rank-0 ``fixed`` and ``target`` arrays."""
+    boundary = PrescribedBoundary(fixed, target)
+    return LSQCProblem(surface, structure, constraint=constraint, boundary=boundary, solver=solver)
+
+
+def _local_mu(surface: SurfaceMesh, mu: np.ndarray | None) -> np.ndarray | None:
+    """A user's ``mu`` given on rank 0 (checked), for the local cells; ``None`` if not given."""
+    comm = surface.comm
     if comm.bcast(mu is not None if comm.rank == 0 else None, root=0):
-        problem.set_mu(_checked_mu(problem.surface, mu))
-    problem.solve()
-    return _result(problem, "lsqc", t0)
+        return _checked_mu(surface, mu)
+    return None
+
+
+@contextmanager
+def _destroyed_on_error(problem: LSQCProblem) -> Iterator[LSQCProblem]:
+    """Destroy ``problem`` if the block raises (a result keeps it alive otherwise)."""
+    try:
+        yield problem
+    except BaseException:
+        problem.destroy()
+        raise
 
 
 def _checked_mu(surface: SurfaceMesh, mu: np.ndarray | None) -> np.ndarray:
     """Check a user's ``mu`` on rank 0; return it for the local cells."""
 
-    def check():
+    def check() -> np.ndarray:
         m = np.asarray(mu)
         if m.shape != (surface.num_input_cells,):
             raise InputError(
@@ -212,78 +230,49 @@ def teichmuller_map(
     fixed: np.ndarray | None = None,
     constraint: str = "none",
     structure: ReferenceStructure | None = None,
-    max_iter: int = 200,
-    tol: float = 5e-3,
-    window: int = 5,
-    clip: bool = False,
-    area_weighted: bool = False,
     mu0: np.ndarray | None = None,
-    anderson: int = 0,
-    eps: float = DEFAULT_EPS,
-    petsc_options: dict | None = None,
-    solver: str = DEFAULT_SOLVER,
-    reuse: ReusePolicy | None = None,
+    iteration: IterationOptions | None = None,
+    solver: SolverOptions | None = None,
     callback: Callable[[IterationRecord], None] | None = None,
     history_file: str | os.PathLike | None = None,
     comm: MPI.Comm = MPI.COMM_WORLD,
+    **overrides: object,
 ) -> MapResult:
     """A Teichmüller-type map by the quaternionic QC Iteration (Algorithm 2).
 
     Arguments as :func:`lsqc_map`, and:
 
     Args:
-        max_iter: Maximum number of iterations (LSQC solves, not counting the
-            backtracks that keep a fold-free map fold-free).
-        tol: Stop when the estimated remaining relative change of QC, of the
-            map (largest vertex displacement over the source's size)
-            and of ``|mu|`` mean and max over ``window`` iterations is below
-            this (:class:`qcfem.iteration.stopping.StopRule`); ``0`` runs all
-            ``max_iter`` iterations.
-        window: Iterations per window of the stop rule.
-        clip: Clip the line-search step to ``[0, 1]`` (default: any step
-            ``>= 0``, capped so that ``|mu| < 1``).
-        area_weighted: Area-weighted mean of ``|mu|`` in the smoothing.
         mu0: Starting coefficient ``(m,)`` per input cell (rank 0), as ``mu``
             of :func:`lsqc_map`; default 0 (the paper's start).
-        anderson: Anderson acceleration depth (:class:`qcfem.iteration.qc.QCIteration`);
-            0 is the paper's iteration.
+        iteration: The QC Iteration's options
+            (:class:`qcfem.options.IterationOptions`: ``max_iter``, the stop
+            rule's ``tol`` and ``window``, ``clip``, ``area_weighted``,
+            ``anderson``, ...); default ``IterationOptions()``.
         callback: Called after each iteration with its record (all ranks).
         history_file: Write every iterate (displacement, ``|mu|``, K, folds)
             as a time series to this ``.xdmf`` or ``.bp`` file
             (:class:`qcfem.iteration.history.HistoryWriter`), for ParaView.
+        overrides: Fields of :class:`~qcfem.options.IterationOptions` replacing
+            those of ``iteration``: ``teichmuller_map(P, C, target=T,
+            max_iter=1000)``.
+
+    Raises:
+        InputError: For a keyword that is not an iteration option.
     """
     t0 = time.perf_counter()
+    options = with_overrides(iteration or IterationOptions(), overrides)
     if history_file is not None:
         history_file = check_history_path(history_file)
     problem = _problem(
-        surface,
-        cells,
-        comm,
-        structure=structure,
-        constraint=constraint,
-        fixed=fixed,
-        target=target,
-        eps=eps,
-        petsc_options=petsc_options,
-        solver=solver,
-        reuse=reuse,
+        as_surface(surface, cells, comm), structure, constraint, fixed, target, solver
     )
-    start = None
-    if problem.surface.comm.bcast(mu0 is not None if problem.surface.comm.rank == 0 else None):
-        start = _checked_mu(problem.surface, mu0)
-    outcome = run_iteration(
-        problem,
-        start,
-        history_file=history_file,
-        max_iter=max_iter,
-        tol=tol,
-        window=window,
-        clip=clip,
-        anderson=anderson,
-        area_weighted=area_weighted,
-        callback=callback,
-    )
-    return _result(problem, "teichmuller", t0, outcome)
+    with _destroyed_on_error(problem):
+        start = _local_mu(problem.surface, mu0)
+        outcome = run_iteration(
+            problem, start, options, callback=callback, history_file=history_file
+        )
+        return _result(problem, "teichmuller", t0, outcome)
 
 
 def _map_functions(
@@ -321,6 +310,7 @@ def _checked_image(surface: SurfaceMesh, image: np.ndarray | None) -> np.ndarray
             f"image must have shape ({n}, 3) (one position per vertex of {surface.name}), "
             f"got {array.shape}"
         )
+    assert surface.source is not None  # rank 0 holds the input
     bad = np.flatnonzero(surface.source.used & ~np.all(np.isfinite(array), axis=1))
     if bad.size:
         raise InputError(f"image positions of vertices {format_indices(bad)} are not finite")
@@ -342,7 +332,7 @@ def beltrami_coefficient(
     surface: Surface,
     cells: np.ndarray | None = None,
     *,
-    image: np.ndarray,
+    image: np.ndarray | None,
     structure: ReferenceStructure | None = None,
     comm: MPI.Comm = MPI.COMM_WORLD,
 ) -> np.ndarray | None:
@@ -365,9 +355,9 @@ def beltrami_coefficient(
     s = as_surface(surface, cells, comm)
     f, kinv = _map_functions(s, structure, image)
     mu = as_complex(cell_values(BeltramiEvaluator(f, kinv, s.dg0_space((2,))).compute()))
-    mu = mu_to_input(s, mu)
-    run_on_root(s.comm, _check_defined, mu)
-    return mu
+    gathered = mu_to_input(s, mu)
+    run_on_root(s.comm, _check_defined, gathered)
+    return gathered
 
 
 def qc_distortion(
@@ -393,8 +383,9 @@ def qc_distortion(
     s = as_surface(surface, cells, comm)
     f, kinv = _map_functions(s, structure, image)
     m = dolfinx.fem.Function(s.dg0_space((2,)))
-    if s.comm.bcast(mu is not None if s.comm.rank == 0 else None, root=0):
-        set_cell_values(m, as_pairs(_checked_mu(s, mu)))
+    local_mu = _local_mu(s, mu)
+    if local_mu is not None:
+        set_cell_values(m, as_pairs(local_mu))
     dx = ufl.Measure(
         "dx", domain=s.mesh, metadata={"quadrature_degree": QUADRATURE_DEGREE[s.cell_type]}
     )

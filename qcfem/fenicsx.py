@@ -41,7 +41,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from functools import cached_property
+from typing import TypedDict, Unpack
 
 import dolfinx.fem
 import dolfinx.la
@@ -50,18 +50,20 @@ import numpy as np
 from mpi4py import MPI
 
 from qcfem.errors import InputError
-from qcfem.iteration.history import check_history_path, run_iteration
-from qcfem.iteration.qc import IterationRecord
+from qcfem.iteration.history import check_history_path
+from qcfem.iteration.qc import IterationRecord, run_iteration
 from qcfem.lsqc.beltrami import BeltramiEvaluator, as_complex, cell_values, set_cell_values
-from qcfem.lsqc.linear import DEFAULT_SOLVER, ReusePolicy
-from qcfem.lsqc.problem import DEFAULT_EPS, LSQCProblem
+from qcfem.lsqc.boundary import BoundaryData
+from qcfem.lsqc.problem import LSQCProblem
 from qcfem.lsqc.structure import ReferenceStructure
-from qcfem.mesh.surface import SurfaceMesh
+from qcfem.mesh.surface import SurfaceMesh, cell_partitioner, coordinate_element
+from qcfem.options import IterationOptions, SolverOptions, with_overrides
 from qcfem.post.output import dilatation, stretch_vectors
 
 __all__ = [
-    "DolfinxSurface",
+    "FunctionBoundary",
     "MapFunctions",
+    "boundary_edges",
     "ghosted_copy",
     "is_ghosted",
     "lsqc_map_functions",
@@ -78,52 +80,6 @@ _GHOST_ADVICE = (
     "create the mesh with partitioner=dolfinx.mesh.create_cell_partitioner("
     "dolfinx.mesh.GhostMode.shared_facet) (e.g. in dolfinx.io.gmsh.model_to_mesh)"
 )
-
-
-@dataclass
-class DolfinxSurface(SurfaceMesh):
-    """A :class:`SurfaceMesh` made from an existing distributed dolfinx mesh.
-
-    Its "input" numbering is dolfinx's global numbering of cells and geometry
-    nodes; nothing of it is held on rank 0 (``source`` is ``None``).  Made by
-    :func:`surface_from_mesh`.
-
-    Attributes:
-        boundary_edges: Local indices of the edges on the surface's boundary
-            (owned and ghost).
-        closed: Whether the surface has no boundary (all ranks).
-    """
-
-    boundary_edges: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int32))
-    closed: bool = False
-
-    @property
-    def is_closed(self) -> bool:
-        """Whether the surface has no boundary."""
-        return self.closed
-
-    @cached_property
-    def cell_input_index(self) -> np.ndarray:
-        """Global index of each local cell (owned and ghost)."""
-        imap = self.mesh.topology.index_map(2)
-        return np.asarray(
-            imap.local_to_global(np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32)),
-            dtype=np.int64,
-        )
-
-    @cached_property
-    def node_input_index(self) -> np.ndarray:
-        """Global index of each local geometry node."""
-        imap = self.mesh.geometry.index_map()
-        return np.asarray(
-            imap.local_to_global(np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32)),
-            dtype=np.int64,
-        )
-
-    @cached_property
-    def local_flipped(self) -> np.ndarray:
-        """No cell is reoriented: a dolfinx mesh must be consistently oriented."""
-        return np.zeros(self.cell_input_index.size, dtype=bool)
 
 
 def _global_edge_counts(mesh: dolfinx.mesh.Mesh, cell_edges: np.ndarray) -> np.ndarray:
@@ -203,16 +159,14 @@ def ghosted_copy(mesh: dolfinx.mesh.Mesh) -> dolfinx.mesh.Mesh:
     ``geometry.input_global_indices`` are global indices of ``mesh``); the
     cells keep their vertex order.
     """
-    from qcfem.mesh.surface import _coordinate_element
-
     gmap, cmap = mesh.geometry.index_map(), mesh.topology.index_map(2)
     dofmap = mesh.geometry.dofmaps[0][: cmap.size_local]
     cells = np.asarray(gmap.local_to_global(dofmap.ravel().astype(np.int32)), dtype=np.int64)
     x = np.ascontiguousarray(mesh.geometry.x[: gmap.size_local], dtype=np.float64)
-    partitioner = dolfinx.mesh.create_cell_partitioner(dolfinx.mesh.GhostMode.shared_facet, 2)
+    partitioner = cell_partitioner()
     name, k = _CELLS[mesh.topology.cell_type][:2]
     return dolfinx.mesh.create_mesh(
-        mesh.comm, cells.reshape(-1, k), _coordinate_element(name), x, partitioner
+        mesh.comm, cells.reshape(-1, k), coordinate_element(name), x, partitioner
     )
 
 
@@ -297,8 +251,11 @@ class _Transfer:
         return self._pull(self.nodes[_node_of_dof(V)], owned, self.node_ranges)
 
 
-def surface_from_mesh(mesh: dolfinx.mesh.Mesh, name: str = "mesh") -> DolfinxSurface:
-    """Check a distributed dolfinx mesh and wrap it as a :class:`DolfinxSurface` (collective).
+def surface_from_mesh(mesh: dolfinx.mesh.Mesh, name: str = "mesh") -> SurfaceMesh:
+    """Check a distributed dolfinx mesh and wrap it as a :class:`SurfaceMesh` (collective).
+
+    The surface has no rank-0 input copy: its "input" numbering is dolfinx's
+    global numbering of cells and geometry nodes (see :class:`SurfaceMesh`).
 
     Args:
         mesh: Triangle or quadrilateral mesh, gdim 3, geometry of degree 1,
@@ -326,7 +283,7 @@ def surface_from_mesh(mesh: dolfinx.mesh.Mesh, name: str = "mesh") -> DolfinxSur
     global_count = _global_edge_counts(mesh, cell_edges)
     owned_edges = np.unique(cell_edges[:num_owned])
 
-    def fail_everywhere(local_bad: int, message: str) -> None:
+    def fail_everywhere(local_bad: int | np.integer, message: str) -> None:
         if comm.allreduce(int(local_bad), op=MPI.SUM):
             raise InputError(f"{name}: {message}")
 
@@ -358,45 +315,66 @@ def surface_from_mesh(mesh: dolfinx.mesh.Mesh, name: str = "mesh") -> DolfinxSur
         area2 = np.linalg.norm(np.cross(x[:, 3] - x[:, 0], x[:, 2] - x[:, 1]), axis=1)
     fail_everywhere(np.count_nonzero(area2[:num_owned] <= 0), "degenerate (zero-area) cells")
 
-    boundary_edges = np.flatnonzero(global_count == 1).astype(np.int32)
     closed = comm.allreduce(np.count_nonzero(global_count[owned_edges] == 1), op=MPI.SUM) == 0
-    num_nodes = mesh.geometry.index_map().size_global
-    return DolfinxSurface(
+    return SurfaceMesh(
         mesh=mesh,
-        num_input_vertices=num_nodes,
+        num_input_vertices=mesh.geometry.index_map().size_global,
         num_input_cells=cells_imap.size_global,
         cell_type=cell_name,
-        flipped=np.zeros(0, dtype=bool),
-        boundary_vertices=np.zeros(0, dtype=bool),
-        used_vertices=np.zeros(0, dtype=np.int64),
-        source=None,
+        is_closed=closed,
         name=name,
         summary={"closed": closed},
-        boundary_edges=boundary_edges,
-        closed=closed,
     )
 
 
-class _FunctionBoundaryProblem(LSQCProblem):
-    """An :class:`LSQCProblem` whose boundary data are distributed, not rank-0 arrays."""
+def boundary_edges(mesh: dolfinx.mesh.Mesh) -> np.ndarray:
+    """Local indices of the edges on the boundary of a surface mesh (owned and ghost;
+    collective): the edges with one cell in the whole mesh."""
+    topology = mesh.topology
+    topology.create_connectivity(2, 1)
+    cell_edges = np.asarray(topology.connectivity(2, 1).array, dtype=np.int64)
+    counts = _global_edge_counts(mesh, cell_edges.reshape(-1, _corners(mesh)))
+    return np.flatnonzero(counts == 1).astype(np.int32)
 
-    def __init__(
-        self,
-        surface: DolfinxSurface,
-        boundary: Boundary | None,
-        marker: Marker | None,
-        **kwargs: object,
-    ) -> None:
-        self._boundary, self._marker, self._pin = boundary, marker, None
-        super().__init__(surface, **kwargs)
-        self.pinned = self._pin is not None
 
-    def _local_fixed(self, V: dolfinx.fem.FunctionSpace) -> np.ndarray:
+class FunctionBoundary(BoundaryData):
+    """Boundary data of a distributed dolfinx mesh: Functions and callables, not arrays.
+
+    Args:
+        positions: Positions for the prescribed coordinates: a Function
+            (interpolated into P1 vectors) or a callable ``x -> (3, N)``;
+            default the source positions.
+        fixed: Which coordinates are prescribed: ``x -> (N,)`` bool (all three
+            coordinates of the marked vertices) or ``(3, N)``; default all
+            coordinates of the vertices on the surface's boundary.
+    """
+
+    def __init__(self, positions: Boundary | None = None, fixed: Marker | None = None) -> None:
+        self.positions, self.marker = positions, fixed
+        self._pin: np.ndarray | None = None
+        self._edges: np.ndarray | None = None
+
+    def prepare(self, surface: SurfaceMesh, V: dolfinx.fem.FunctionSpace) -> int:
+        """The number of prescribed coordinates of the owned dofs, summed over the ranks."""
+        self._pin = None
+        self._edges = boundary_edges(surface.mesh) if self.marker is None else None
+        n = V.dofmap.index_map.size_local
+        return int(surface.comm.allreduce(int(self._fixed(V)[:n].sum()), op=MPI.SUM))
+
+    def pin(self, surface: SurfaceMesh, V: dolfinx.fem.FunctionSpace) -> None:
+        """Prescribe the vertex of rank 0's first dof."""
+        comm = surface.comm
+        first = None
+        if comm.rank == 0 and V.dofmap.index_map.size_local:
+            first = V.tabulate_dof_coordinates()[0]
+        self._pin = comm.bcast(first, root=0)
+
+    def _fixed(self, V: dolfinx.fem.FunctionSpace) -> np.ndarray:
         """``(num_local_dofs, 3)`` bool: the prescribed coordinates of the local dofs."""
         coords = V.tabulate_dof_coordinates()
         fixed = np.zeros((coords.shape[0], 3), dtype=bool)
-        if self._marker is not None:
-            marked = np.asarray(self._marker(coords.T), dtype=bool)
+        if self.marker is not None:
+            marked = np.asarray(self.marker(coords.T), dtype=bool)
             if marked.shape == (coords.shape[0],):
                 marked = np.repeat(marked[:, None], 3, axis=1)
             elif marked.shape == (3, coords.shape[0]):
@@ -408,36 +386,27 @@ class _FunctionBoundaryProblem(LSQCProblem):
                 )
             fixed |= marked
         else:
-            dofs = dolfinx.fem.locate_dofs_topological(V, 1, self.surface.boundary_edges)
-            fixed[dofs] = True
+            assert self._edges is not None  # prepare() found them: there is no marker
+            fixed[dolfinx.fem.locate_dofs_topological(V, 1, self._edges)] = True
         if self._pin is not None:
             fixed[np.all(coords == self._pin, axis=1)] = True
         return fixed
 
-    def _boundary_input(self, fixed: None, target: None) -> tuple[None, None, int]:
-        comm = self.surface.comm
-        V = self.surface.p1_space((3,))
-        n = V.dofmap.index_map.size_local
-        num_fixed = comm.allreduce(int(self._local_fixed(V)[:n].sum()), op=MPI.SUM)
-        if num_fixed == 0 and (self.constraint == "area" or not self.surface.is_closed):
-            if self.constraint != "none":  # Remark 4.2: fix one vertex
-                first = V.tabulate_dof_coordinates()[0] if comm.rank == 0 and n else None
-                self._pin = comm.bcast(first, root=0)
-                num_fixed = 3
-        return None, None, num_fixed
-
-    def _local_boundary(self, fixed: None, target: None) -> tuple[np.ndarray, np.ndarray]:
-        local_fixed = self._local_fixed(self.V)
-        source = self.V.tabulate_dof_coordinates()
-        g = dolfinx.fem.Function(self.V)
-        if self._boundary is None:
+    def local(
+        self, surface: SurfaceMesh, V: dolfinx.fem.FunctionSpace
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The marked coordinates and the interpolated positions of the local dofs."""
+        local_fixed = self._fixed(V)
+        source = V.tabulate_dof_coordinates()
+        g = dolfinx.fem.Function(V)
+        if self.positions is None:
             g.x.array[:] = source.ravel()
         else:
-            g.interpolate(self._boundary)
+            g.interpolate(self.positions)
             g.x.scatter_forward()
         values = g.x.array.reshape(-1, 3)
         bad = local_fixed & ~np.isfinite(values)
-        if self.surface.comm.allreduce(int(bad.sum()), op=MPI.SUM):
+        if surface.comm.allreduce(int(bad.sum()), op=MPI.SUM):
             raise InputError("the boundary positions of some prescribed vertices are not finite")
         return local_fixed, np.where(local_fixed, values, source)
 
@@ -456,7 +425,10 @@ class MapFunctions:
         stretch: DG0 3-vector Function ``"stretch"``: direction of maximal
             stretch scaled by the stretch factor
             (:func:`qcfem.post.output.stretch_vectors`).
-        problem: The LSQC problem, reusable for further solves.
+        problem: The LSQC problem the map was solved with, its PETSc objects
+            destroyed once the results were copied out (its Functions ``mu``,
+            ``x`` and ``f`` and its surface remain; solving again raises
+            ``RuntimeError``).
         history: Per-iteration records (Teichmüller maps).
         stop_reason: Why the QC Iteration stopped (``None`` for LSQC maps).
     """
@@ -472,9 +444,9 @@ class MapFunctions:
     stop_reason: str | None = None
 
 
-def _prepare(mesh: dolfinx.mesh.Mesh | DolfinxSurface) -> tuple[DolfinxSurface, _Transfer | None]:
+def _prepare(mesh: dolfinx.mesh.Mesh | SurfaceMesh) -> tuple[SurfaceMesh, _Transfer | None]:
     """The surface to solve on: the mesh itself, or a ghosted copy and the way back."""
-    if isinstance(mesh, DolfinxSurface):
+    if isinstance(mesh, SurfaceMesh):
         return mesh, None
     _check_cells(mesh, "mesh")
     if mesh.comm.size > 1 and not is_ghosted(mesh):
@@ -501,34 +473,37 @@ def _on_copy(u: dolfinx.fem.Function, transfer: _Transfer, element: tuple) -> do
 
 
 def _problem(
-    mesh: dolfinx.mesh.Mesh | DolfinxSurface,
+    mesh: dolfinx.mesh.Mesh | SurfaceMesh,
     boundary: Boundary | None,
     fixed: Marker | None,
     structure: ReferenceStructure | None,
     constraint: str,
-    eps: float,
-    petsc_options: dict | None,
-    solver: str = DEFAULT_SOLVER,
-    reuse: ReusePolicy | None = None,
-) -> tuple[_FunctionBoundaryProblem, _Transfer | None]:
+    solver: SolverOptions | None,
+) -> tuple[LSQCProblem, _Transfer | None]:
+    """The problem on the surface of ``mesh`` (or its ghosted copy), with the way back."""
     surface, transfer = _prepare(mesh)
     if transfer is not None and isinstance(boundary, dolfinx.fem.Function):
         boundary = _on_copy(boundary, transfer, ("Lagrange", 1, (3,)))
-    problem = _FunctionBoundaryProblem(
+    problem = LSQCProblem(
         surface,
-        boundary,
-        fixed,
-        structure=structure,
+        structure,
         constraint=constraint,
-        eps=eps,
-        petsc_options=petsc_options,
+        boundary=FunctionBoundary(boundary, fixed),
         solver=solver,
-        reuse=reuse,
     )
     return problem, transfer
 
 
-def _functions(problem: LSQCProblem, transfer: _Transfer | None, **extra: object) -> MapFunctions:
+class _IterationFields(TypedDict, total=False):
+    """The fields of :class:`MapFunctions` that only a QC Iteration gives."""
+
+    history: list[IterationRecord]
+    stop_reason: str | None
+
+
+def _functions(
+    problem: LSQCProblem, transfer: _Transfer | None, **extra: Unpack[_IterationFields]
+) -> MapFunctions:
     """The result Functions of a solved problem, on the user's mesh."""
     problem.system.release()  # the solves are done: free the factor first
     surface, f = problem.surface, problem.f
@@ -568,7 +543,16 @@ def _functions(problem: LSQCProblem, transfer: _Transfer | None, **extra: object
         bs = space.dofmap.index_map_bs
         out[name].x.array.reshape(-1, bs)[space.dofmap.list[: owned.shape[0], 0]] = owned
         out[name].x.scatter_forward()
-    return MapFunctions(**out, problem=problem, **extra)
+    return MapFunctions(
+        map=out["map"],
+        displacement=out["displacement"],
+        mu=out["mu"],
+        mu_abs=out["mu_abs"],
+        K=out["K"],
+        stretch=out["stretch"],
+        problem=problem,
+        **extra,
+    )
 
 
 def _local_mu(
@@ -585,23 +569,21 @@ def _local_mu(
 
 
 def lsqc_map_functions(
-    mesh: dolfinx.mesh.Mesh | DolfinxSurface,
+    mesh: dolfinx.mesh.Mesh | SurfaceMesh,
     boundary: Boundary | None = None,
     *,
     mu: dolfinx.fem.Function | None = None,
     fixed: Marker | None = None,
     constraint: str = "none",
     structure: ReferenceStructure | None = None,
-    eps: float = DEFAULT_EPS,
-    petsc_options: dict | None = None,
-    solver: str = DEFAULT_SOLVER,
-    reuse: ReusePolicy | None = None,
+    solver: SolverOptions | None = None,
 ) -> MapFunctions:
     """The least-squares quasiconformal map of a distributed dolfinx mesh (Algorithm 1).
 
     Args:
         mesh: The source surface (see the module docstring), or a
-            :class:`DolfinxSurface` of it (to check it once for many maps).
+            :class:`~qcfem.mesh.surface.SurfaceMesh` of it made by
+            :func:`surface_from_mesh` (to check it once for many maps).
         boundary: Positions for the prescribed coordinates: a Function
             (interpolated into P1 vectors) or a callable ``x -> (3, N)``;
             default the source positions.
@@ -610,8 +592,7 @@ def lsqc_map_functions(
         fixed: Which coordinates are prescribed: ``x -> (N,)`` bool (all
             three coordinates of the marked vertices) or ``(3, N)``; default
             all coordinates of the boundary vertices.
-        constraint, structure, eps, petsc_options, solver, reuse: As
-            :func:`qcfem.lsqc_map`.
+        constraint, structure, solver: As :func:`qcfem.lsqc_map`.
 
     Returns:
         The map and its coefficient as Functions on ``mesh``.
@@ -620,64 +601,51 @@ def lsqc_map_functions(
         InputError: On every rank: a mesh qcfem cannot use, nothing
             prescribed on a surface without a constraint, ``|mu| >= 1``.
     """
-    problem, transfer = _problem(
-        mesh, boundary, fixed, structure, constraint, eps, petsc_options, solver, reuse
-    )
-    if mu is not None:
-        problem.set_mu(_local_mu(mu, problem, transfer))
-    problem.solve()
-    return _functions(problem, transfer)
+    problem, transfer = _problem(mesh, boundary, fixed, structure, constraint, solver)
+    with problem:  # the results are copied out: the PETSc objects go on every path
+        if mu is not None:
+            problem.set_mu(_local_mu(mu, problem, transfer))
+        problem.solve()
+        return _functions(problem, transfer)
 
 
 def teichmuller_map_functions(
-    mesh: dolfinx.mesh.Mesh | DolfinxSurface,
+    mesh: dolfinx.mesh.Mesh | SurfaceMesh,
     boundary: Boundary | None = None,
     *,
     fixed: Marker | None = None,
     constraint: str = "none",
     structure: ReferenceStructure | None = None,
-    max_iter: int = 200,
-    tol: float = 5e-3,
-    window: int = 5,
-    clip: bool = False,
-    area_weighted: bool = False,
     mu0: dolfinx.fem.Function | None = None,
-    anderson: int = 0,
-    eps: float = DEFAULT_EPS,
-    petsc_options: dict | None = None,
-    solver: str = DEFAULT_SOLVER,
-    reuse: ReusePolicy | None = None,
+    iteration: IterationOptions | None = None,
+    solver: SolverOptions | None = None,
     callback: Callable[[IterationRecord], None] | None = None,
     history_file: str | os.PathLike | None = None,
+    **overrides: object,
 ) -> MapFunctions:
     """A Teichmüller-type map of a distributed dolfinx mesh by the QC Iteration.
 
     Arguments as :func:`lsqc_map_functions` and :func:`qcfem.teichmuller_map`
-    (the same iteration options, checked by the test suite), with ``mu0`` a
-    Function as ``mu`` of :func:`lsqc_map_functions`.  The history file is
-    written on the mesh the iteration runs on (the ghosted copy, if one is
-    made).
+    (``iteration`` and ``**overrides`` the same iteration options), with
+    ``mu0`` a Function as ``mu`` of :func:`lsqc_map_functions`.  The history
+    file is written on the mesh the iteration runs on (the ghosted copy, if
+    one is made).
 
     Returns:
         The best iterate and its coefficient as Functions on ``mesh``, with
         the iteration history and stop reason.
+
+    Raises:
+        InputError: For a keyword that is not an iteration option, and as
+            :func:`lsqc_map_functions`.
     """
+    options = with_overrides(iteration or IterationOptions(), overrides)
     if history_file is not None:
         history_file = check_history_path(history_file)
-    problem, transfer = _problem(
-        mesh, boundary, fixed, structure, constraint, eps, petsc_options, solver, reuse
-    )
-    start = None if mu0 is None else _local_mu(mu0, problem, transfer)
-    outcome = run_iteration(
-        problem,
-        start,
-        history_file=history_file,
-        max_iter=max_iter,
-        tol=tol,
-        window=window,
-        clip=clip,
-        area_weighted=area_weighted,
-        anderson=anderson,
-        callback=callback,
-    )
-    return _functions(problem, transfer, history=outcome.history, stop_reason=outcome.reason)
+    problem, transfer = _problem(mesh, boundary, fixed, structure, constraint, solver)
+    with problem:  # the results are copied out: the PETSc objects go on every path
+        start = None if mu0 is None else _local_mu(mu0, problem, transfer)
+        outcome = run_iteration(
+            problem, start, options, callback=callback, history_file=history_file
+        )
+        return _functions(problem, transfer, history=outcome.history, stop_reason=outcome.reason)

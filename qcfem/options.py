@@ -43,6 +43,7 @@ __all__ = [
     "ReusePolicy",
     "SolverOptions",
     "option_help",
+    "with_overrides",
 ]
 
 #: The constraints of an LSQC map (``"normal"``: Section 4.1, ``"area"``: 4.2).
@@ -77,21 +78,29 @@ def option_help(cls: type, name: str) -> str:
     raise KeyError(f"{cls.__name__} has no option {name!r}")
 
 
-def _number(value: Any, what: str) -> float:
+def _number(value: Any, what: str, rule: str = "a finite number") -> float:
+    """``value`` as a finite float, else InputError ``"{what} must be {rule}, got ..."``."""
     try:
         number = float(value)
     except (TypeError, ValueError):
-        raise InputError(f"{what} must be a number, got {value!r}") from None
+        raise InputError(f"{what} must be {rule}, got {value!r}") from None
     if not math.isfinite(number):
-        raise InputError(f"{what} must be finite, got {value!r}")
+        raise InputError(f"{what} must be {rule}, got {value!r}")
     return number
 
 
 def _integer(value: Any, what: str, least: int) -> int:
-    if isinstance(value, bool) or int(value) != value:
+    """``value`` as an int ``>= least``, else InputError (today's wording: ``at least 1``
+    for a lower bound of 1, ``>= 0`` for 0)."""
+    try:
+        whole = not isinstance(value, bool) and int(value) == value
+    except (TypeError, ValueError):
+        whole = False
+    if not whole:
         raise InputError(f"{what} must be an integer, got {value!r}")
     if int(value) < least:
-        raise InputError(f"{what} must be at least {least}, got {value!r}")
+        rule = f"at least {least}" if least > 0 else f">= {least}"
+        raise InputError(f"{what} must be {rule}, got {value!r}")
     return int(value)
 
 
@@ -178,8 +187,11 @@ class SolverOptions:
                     f"{type(self.petsc_options).__name__}"
                 )
             object.__setattr__(self, "petsc_options", MappingProxyType(dict(self.petsc_options)))
-        eps = _number(self.eps, "eps")
-        if eps <= 0.0:
+        try:
+            eps = float(self.eps)
+        except (TypeError, ValueError):
+            eps = math.nan
+        if not (math.isfinite(eps) and eps > 0.0):
             raise InputError(
                 f"eps must be a positive number (the normal constraint's regularisation, "
                 f"relative to the mean cell area; default {DEFAULT_EPS:g}), got {self.eps!r}"
@@ -230,16 +242,17 @@ class IterationOptions:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "max_iter", _integer(self.max_iter, "max_iter", 1))
-        tol = _number(self.tol, "tol")
+        rule = "a finite number >= 0 (0: run all max_iter iterations)"
+        tol = _number(self.tol, "tol", rule)
         if tol < 0.0:
-            raise InputError(f"tol must be >= 0, got {self.tol!r}")
+            raise InputError(f"tol must be {rule}, got {self.tol!r}")
         object.__setattr__(self, "tol", tol)
-        object.__setattr__(self, "window", _integer(self.window, "window", 2))
+        object.__setattr__(self, "window", _integer(self.window, "window", 1))
         object.__setattr__(self, "anderson", _integer(self.anderson, "anderson", 0))
         object.__setattr__(
             self, "max_backtracks", _integer(self.max_backtracks, "max_backtracks", 0)
         )
-        bound = _number(self.mu_bound, "mu_bound")
+        bound = _number(self.mu_bound, "mu_bound", "in (0, 1)")
         if not 0.0 < bound < 1.0:
             raise InputError(f"mu_bound must be in (0, 1), got {self.mu_bound!r}")
         object.__setattr__(self, "mu_bound", bound)
@@ -251,13 +264,32 @@ class IterationOptions:
         return replace(self, **changes)
 
 
-#: The QC Iteration of a remesh: 20 iterations (see
-#: :data:`qcfem.remeshing.driver.REMESH_MAX_ITER` for the measurements).
+#: The QC Iteration of a remesh: 20 iterations.  The map's ``|mu|`` keeps moving
+#: towards the Teichmüller map for hundreds of iterations, but the finished
+#: remeshed cells do not improve with it; on the kitten scan they get worse
+#: (80k cells, smallest angle 20.40, 20.32, 20.17, 20.07 degrees after 10, 20,
+#: 30, 50 iterations).  On the 18 shared triangle meshes
+#: (``benchmarks/bench_remesh.py --max-iter 20``, against 50) both figures
+#: (smallest angle, share below 30 degrees) were at least as good on 12, the
+#: smallest angle better on 7 and worse on 5 (by at most 0.65 degrees), the
+#: share better on 9 and worse on 2; 200 iterations had taken 7x as long as 50
+#: for figures within a few percent either way.
 REMESH_ITERATION = IterationOptions(max_iter=20)
 
-#: The linear solves of a remesh: Krylov tolerance ``1e-6`` relative to the
-#: identity map's residual, refactorising after more than 12 iterations
-#: (measurements at :data:`qcfem.remeshing.driver.REMESH_REUSE`).
+#: The linear solves of a remesh (:class:`ReusePolicy`): Krylov tolerance
+#: ``1e-6`` relative to the identity map's residual instead of the ``1e-10`` of
+#: a map.  The result is a mesh, projected onto the input and measured in
+#: degrees, not a map compared to round-off.  With the reused factor it needs a
+#: third of the factorisations for about as many Krylov iterations (kitten
+#: scan, 20 iterations: 80k cells 9 -> 3 factorisations, map 30.7 -> 18.9 s;
+#: 320k cells 10 -> 4, 152.4 -> 85.7 s; ``benchmarks/README.md``), and the
+#: finished meshes were the same to the digits of the figures.  At this
+#: tolerance a warm-started solve takes 4-6 iterations with a new factor and
+#: 6-8 with the first one, all through the 20 iterations; so a solve
+#: refactorises after more than 12 (a jump of ``mu``), not 6, which would buy
+#: 1-3 iterations a solve with a factorisation worth 20-40 of them (115k-cell
+#: ``igl-3holes``: 4 -> 1 factorisations, 94 -> 133 iterations, map 37.5 ->
+#: 31.0 s).
 REMESH_SOLVER = SolverOptions(reuse=ReusePolicy(rtol=1e-6, refactor_after=12))
 
 
@@ -270,7 +302,7 @@ class RemeshOptions:
             until the smallest angle does not get worse), ``"valence"``,
             ``"equiangular"`` or ``"native"``; a
             :class:`qcfem.lsqc.structure.ReferenceStructure` is passed to
-            :func:`qcfem.remesh` itself.
+            :func:`qcfem.remesh` itself (``structure=``), and overrides this.
         constraint: ``"normal"`` (stay on the surface, Section 4.1) or
             ``"area"`` (keep the area, 4.2).
         project: Project interior vertices onto the input surface.
@@ -280,8 +312,10 @@ class RemeshOptions:
             tangential smoothing and local angle polishing.
         slide_boundary: Let boundary vertices slide along their boundary loop
             (normal constraint only).
-        iteration: The QC Iteration (default 20 iterations).
-        solver: The linear solves (default Krylov tolerance ``1e-6``).
+        iteration: The QC Iteration (default :data:`REMESH_ITERATION`, 20
+            iterations).
+        solver: The linear solves (default :data:`REMESH_SOLVER`, Krylov
+            tolerance ``1e-6``).
     """
 
     structure: str = field(default="auto", metadata=_help("ideal structure of the new mesh"))
@@ -320,3 +354,25 @@ class RemeshOptions:
             raise InputError("iteration must be an IterationOptions")
         if not isinstance(self.solver, SolverOptions):
             raise InputError("solver must be a SolverOptions")
+
+
+def with_overrides[OptionsT: (IterationOptions, SolverOptions, RemeshOptions)](
+    options: OptionsT, overrides: Mapping[str, Any]
+) -> OptionsT:
+    """``options`` with some fields replaced (validated again), for ``**overrides``.
+
+    Args:
+        options: A frozen options object.
+        overrides: Field names and new values, e.g. ``{"max_iter": 1000}``.
+
+    Raises:
+        InputError: Naming a keyword that is not a field of ``options``'s class,
+            and listing its fields.
+    """
+    names = [f.name for f in fields(options)]
+    unknown = [key for key in overrides if key not in names]
+    if unknown:
+        raise InputError(
+            f"unknown option {unknown[0]!r}: {type(options).__name__} has {', '.join(names)}"
+        )
+    return replace(options, **overrides) if overrides else options

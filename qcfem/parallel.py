@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import Any, TypeGuard
 
 import numpy as np
 from mpi4py import MPI
@@ -62,7 +63,9 @@ def wait_for_root(comm: MPI.Comm, poll: float = 1e-3) -> None:
         time.sleep(poll)
 
 
-def run_on_root(comm: MPI.Comm, func, *args, broadcast: bool = False, **kwargs):
+def run_on_root(
+    comm: MPI.Comm, func: Callable[..., Any], *args: Any, broadcast: bool = False, **kwargs: Any
+) -> Any:
     """Run ``func`` on rank 0; every rank raises its QcfemError if it fails.
 
     An error found on rank 0 (e.g. by validation) thus ends the run on all
@@ -85,7 +88,7 @@ def run_on_root(comm: MPI.Comm, func, *args, broadcast: bool = False, **kwargs):
     return comm.bcast(result, root=0) if broadcast else result
 
 
-def shares_work(comm: MPI.Comm | None) -> bool:
+def shares_work(comm: MPI.Comm | None) -> TypeGuard[MPI.Comm]:
     """Whether ``comm`` has more than one process to split rows over."""
     return comm is not None and comm.size > 1
 

@@ -13,7 +13,7 @@ from mpi4py import MPI
 import qcfem
 from qcfem import fenicsx
 from qcfem.examples import gmsh_shapes, shapes
-from qcfem.mesh.surface import _coordinate_element
+from qcfem.mesh.surface import coordinate_element
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +79,7 @@ def test_closed_surface_with_normal_constraint():
     """A gmsh sphere (closed): nothing prescribed, so a constraint is needed."""
     sphere = gmsh_shapes.dolfinx_mesh("sphere", 0.3, MPI.COMM_WORLD)
     surface = fenicsx.surface_from_mesh(sphere)
-    assert surface.is_closed and surface.boundary_edges.size == 0
+    assert surface.is_closed and fenicsx.boundary_edges(surface.mesh).size == 0
     with pytest.raises(qcfem.InputError, match="choose a constraint"):
         fenicsx.lsqc_map_functions(surface)
     r = fenicsx.lsqc_map_functions(surface, constraint="normal")
@@ -127,30 +127,10 @@ def _mesh(points: np.ndarray, cells: np.ndarray, ghost_mode: str) -> dolfinx.mes
     return dolfinx.mesh.create_mesh(
         MPI.COMM_WORLD,
         cells if rank0 else np.zeros((0, k), np.int64),
-        _coordinate_element("triangle" if k == 3 else "quadrilateral"),
+        coordinate_element("triangle" if k == 3 else "quadrilateral"),
         points if rank0 else np.zeros((0, 3)),
         dolfinx.mesh.create_cell_partitioner(getattr(dolfinx.mesh.GhostMode, ghost_mode), 2),
     )
-
-
-def test_same_iteration_options_as_the_numpy_api():
-    """``teichmuller_map_functions`` takes every option of ``qcfem.teichmuller_map``.
-
-    Same names and defaults, apart from the arguments that say where the
-    surface and the boundary data come from.
-    """
-    import inspect
-
-    def options(f) -> dict:
-        return {k: p.default for k, p in inspect.signature(f).parameters.items()}
-
-    numpy_api = options(qcfem.teichmuller_map)
-    functions = options(fenicsx.teichmuller_map_functions)
-    for name in ("surface", "cells", "target", "comm"):  # numpy input
-        numpy_api.pop(name)
-    for name in ("mesh", "boundary"):  # dolfinx input
-        functions.pop(name)
-    assert functions == numpy_api
 
 
 def test_mu0_and_history_file(cylinder, tmp_path):

@@ -22,6 +22,7 @@ import pytest
 
 import qcfem
 from qcfem.examples import shapes
+from qcfem.options import SolverOptions
 
 #: (scale, moved): moved copies are also rotated and translated by ``scale * T0``.
 CASES = [(1e-3, False), (1e3, False), (1e-3, True), (1.0, True), (1e3, True)]
@@ -123,7 +124,9 @@ def test_absolute_eps_would_fail():
     points, cells, _ = problem_data("torus")
     mu = smooth_mu(points, cells)
     ref = qcfem.lsqc_map(points, cells, mu=mu, constraint="normal")
-    small = qcfem.lsqc_map(1e-3 * points, cells, mu=mu, constraint="normal", eps=1e-3 * 1e6)
+    small = qcfem.lsqc_map(
+        1e-3 * points, cells, mu=mu, constraint="normal", solver=SolverOptions(eps=1e-3 * 1e6)
+    )
     assert np.abs(1e3 * small.points - ref.points).max() > 1e-3
     assert abs(small.report["normal_residual"] - ref.report["normal_residual"]) > 1e-2
 

@@ -90,7 +90,12 @@ def sector(n: int = 24) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return points, cells, annular_sector_map(points)[0]
 
 
-EXAMPLES = {"cylinder": cylinder, "sector": sector, "square": square}
+#: The built-in examples: name -> a function giving ``(points, cells, target)``.
+EXAMPLES: dict[str, Callable[[], tuple[np.ndarray, np.ndarray, np.ndarray]]] = {
+    "cylinder": cylinder,
+    "sector": sector,
+    "square": square,
+}
 
 #: gmsh-made examples: name -> (shape of :data:`qcfem.examples.gmsh_shapes.SHAPES`, target map
 #: of ``(n, 3)`` points or ``None`` when the example has no target).

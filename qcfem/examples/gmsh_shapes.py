@@ -209,11 +209,12 @@ def dolfinx_mesh(
     import dolfinx.mesh
     from mpi4py import MPI
 
+    from qcfem.mesh.surface import cell_partitioner
     from qcfem.parallel import run_on_root
 
     comm = MPI.COMM_WORLD if comm is None else comm
     mode = dolfinx.mesh.GhostMode.shared_facet if ghosted else dolfinx.mesh.GhostMode.none
-    partitioner = dolfinx.mesh.create_cell_partitioner(mode, 2)  # type: ignore[call-arg]
+    partitioner = cell_partitioner(mode)
     if comm.rank == 0:
         session = _Session()
         gmsh = session.__enter__()

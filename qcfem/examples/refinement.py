@@ -68,7 +68,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypedDict
 
 import numpy as np
 
@@ -309,6 +309,8 @@ def run_level(problem: Problem, size: float, comm: MPI.Comm | None = None) -> di
     seconds = time.perf_counter() - t0
     row = None
     if comm.rank == 0:
+        # rank 0 made the mesh and holds the map
+        assert points is not None and cells is not None and result.points is not None
         r = result.report
         row = {
             "size": float(size),
@@ -332,7 +334,14 @@ def run_level(problem: Problem, size: float, comm: MPI.Comm | None = None) -> di
     return comm.bcast(row, root=0)
 
 
-def observed_rates(h: Sequence[float], error: Sequence[float]) -> dict[str, object]:
+class Rates(TypedDict):
+    """The rates of :func:`observed_rates`."""
+
+    pairwise: list[float]
+    fit: float
+
+
+def observed_rates(h: Sequence[float], error: Sequence[float]) -> Rates:
     """Observed convergence rates of ``error ~ h^p``.
 
     Args:
@@ -461,11 +470,13 @@ def study(
                 flush=True,
             )
     h = [r["h"] for r in rows]
-    rates, pairwise = {}, {}
+    rates: dict[str, float] = {}
+    pairwise: dict[str, list[float]] = {}
     for key in RATE_COLUMNS:
         values = [r.get(key) for r in rows]
-        if all(v is not None and v > 0 for v in values):
-            got = observed_rates(h, values)
+        positive = [v for v in values if v is not None and v > 0]
+        if len(positive) == len(values):
+            got = observed_rates(h, positive)
             rates[key], pairwise[key] = got["fit"], got["pairwise"]
     result = Study(problem.name, problem.method, rows, rates, pairwise, problem.description)
     if output is not None and comm.rank == 0:

@@ -6,6 +6,8 @@ statistics of |mu|: everything a report or a plot shows.
 
 from __future__ import annotations
 
+from typing import TypedDict
+
 import numpy as np
 from mpi4py import MPI
 
@@ -150,7 +152,27 @@ def extent(points: np.ndarray) -> float:
     return 2.0 * float(np.linalg.norm(points - points.mean(axis=0), axis=1).max())
 
 
-def mu_statistics(mu: np.ndarray) -> dict[str, float]:
+class MuStatistics(TypedDict):
+    """``|mu|`` of a field (:func:`mu_statistics`)."""
+
+    mu_abs_mean: float
+    mu_abs_max: float
+    mu_abs_min: float
+    mu_abs_std: float
+
+
+class MapQuality(TypedDict):
+    """The figures of :func:`map_quality`."""
+
+    folds: int
+    fold_cells: list[int]
+    min_angle_deg: float
+    max_angle_deg: float
+    area_ratio: float
+    max_deviation: float
+
+
+def mu_statistics(mu: np.ndarray) -> MuStatistics:
     """``mu_abs_mean``, ``mu_abs_max``, ``mu_abs_std`` and ``mu_abs_min`` of a field."""
     a = np.abs(mu)
     return {
@@ -166,7 +188,7 @@ def map_quality(
     image: np.ndarray,
     cells: np.ndarray,
     used: np.ndarray | None = None,
-) -> dict[str, float | int | list[int]]:
+) -> MapQuality:
     """Folds, angles, area ratio and deviation of ``image`` from ``source``.
 
     Args:

@@ -385,7 +385,8 @@ def _walk(
     if not settled:
         empty = np.empty(0, dtype=np.int64)
         return empty, np.empty((0, 3)), np.empty(0), empty
-    return tuple(np.concatenate(parts) for parts in zip(*settled, strict=True))
+    index, points, distances, found = (np.concatenate(p) for p in zip(*settled, strict=True))
+    return index, points, distances, found
 
 
 def _tree_search(
@@ -422,11 +423,13 @@ def _tree_search(
             # distance minus its radius away: search farther where that does not
             # rule one out, among the typical triangles and among the large ones
             unsure = np.flatnonzero(d_centroid[:, -1] - tree.radius_small <= d_best)
-            searches = [(unsure, tree, None, tree.radius_small)]
+            searches: list[tuple[np.ndarray, cKDTree, np.ndarray | None, float]] = [
+                (unsure, tree, None, tree.radius_small)
+            ]
             if tree.large_tree is not None:  # the nearest large centroid rules most out
                 nearest_large = tree.large_tree.query(chunk, k=1)[0]
-                maybe = np.flatnonzero(nearest_large - tree.radius_large <= d_best)
-                searches.append((maybe, tree.large_tree, tree.large, tree.radius_large))
+                maybe_large = np.flatnonzero(nearest_large - tree.radius_large <= d_best)
+                searches.append((maybe_large, tree.large_tree, tree.large, tree.radius_large))
             for rows, where, ids, radius in searches:
                 for part in np.array_split(rows, max(1, rows.size // 1024)):
                     if not part.size:

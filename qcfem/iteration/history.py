@@ -33,21 +33,22 @@ from __future__ import annotations
 import os
 import shutil
 import uuid
-from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
+from typing import TYPE_CHECKING
 
 import dolfinx.fem
 import dolfinx.io
 import numpy as np
 
 from qcfem.errors import InputError
-from qcfem.iteration.qc import IterationRecord, IterationResult, QCIteration
 from qcfem.lsqc.beltrami import as_complex, cell_values, set_cell_values
-from qcfem.lsqc.problem import LSQCProblem
 from qcfem.post.output import dilatation
 
-__all__ = ["HISTORY_SUFFIXES", "HistoryWriter", "check_history_path", "run_iteration"]
+if TYPE_CHECKING:
+    from qcfem.iteration.qc import IterationRecord, QCIteration
+
+__all__ = ["HISTORY_SUFFIXES", "HistoryWriter", "check_history_path"]
 
 #: The formats :class:`HistoryWriter` writes, by suffix.
 HISTORY_SUFFIXES = (".xdmf", ".bp")
@@ -161,6 +162,7 @@ class HistoryWriter:
         self._writers = []
         if self._tmp is None:
             return
+        assert self.iteration is not None  # attach() made the files
         comm = self.iteration.problem.surface.comm
         comm.barrier()
         if comm.rank == 0:
@@ -196,41 +198,3 @@ class HistoryWriter:
         tb: TracebackType | None,
     ) -> None:
         self.close(keep=exc_type is None)
-
-
-def run_iteration(
-    problem: LSQCProblem,
-    mu0: np.ndarray | None = None,
-    *,
-    history_file: str | os.PathLike | None = None,
-    callback: Callable[[IterationRecord], None] | None = None,
-    **options: object,
-) -> IterationResult:
-    """Build a :class:`QCIteration` on ``problem`` and run it, writing its history.
-
-    The one place the public entry points (:func:`qcfem.teichmuller_map`,
-    :func:`qcfem.fenicsx.teichmuller_map_functions`, ``qcfem map`` and
-    ``qcfem remesh``) start the iteration, so that they take the same options.
-
-    Args:
-        problem: The LSQC problem (boundary data, constraint, structure).
-        mu0: Starting coefficient per local cell; default 0.
-        history_file: ``.xdmf`` or ``.bp`` file for every iterate
-            (:class:`HistoryWriter`); ``None`` writes nothing.
-        callback: Called with each record after the history is written.
-        options: Keyword arguments of :class:`QCIteration` (``max_iter``,
-            ``tol``, ``window``, ``clip``, ``area_weighted``, ``anderson``).
-    """
-    if history_file is None:
-        return QCIteration(problem, callback=callback, **options).run(mu0)
-    writer = HistoryWriter(history_file)
-
-    def both(record: IterationRecord) -> None:
-        writer(record)
-        if callback is not None:
-            callback(record)
-
-    iteration = QCIteration(problem, callback=both, **options)
-    with writer:
-        writer.attach(iteration)
-        return iteration.run(mu0)

@@ -39,9 +39,11 @@ pattern, so MUMPS keeps its symbolic analysis) and solver.
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import dolfinx.fem
 import numpy as np
@@ -51,6 +53,7 @@ from mpi4py import MPI
 from qcfem.errors import InputError
 from qcfem.forms import qc as qcforms
 from qcfem.iteration.anderson import AndersonMixing
+from qcfem.iteration.history import HistoryWriter
 from qcfem.iteration.phase import PhaseSmoother
 from qcfem.iteration.stopping import BestIterate, StopRule
 from qcfem.lsqc.beltrami import (
@@ -62,10 +65,7 @@ from qcfem.lsqc.beltrami import (
 )
 from qcfem.lsqc.folds import FoldCounter
 from qcfem.lsqc.problem import LSQCProblem
-
-#: Default bound on ``|mu|`` of every iterate: ``1 - delta`` with ``delta = 1e-3``
-#: (dilatation ``K = (1 + |mu|)/(1 - |mu|)`` at most 1999).
-MU_BOUND = 1.0 - 1e-3
+from qcfem.options import IterationOptions
 
 #: ``QC / E`` and ``|mu_smooth - mu| v+`` below this (relative to the conformal
 #: energy ``E``): the map solves the Beltrami equation of ``mu`` to round-off and
@@ -164,6 +164,18 @@ def _qc_along(qc: float, num: float, den: float, step: float) -> float:
 
 
 @dataclass
+class _Line:
+    """The line search of one iteration: ``QC_{mu_k + t d}(f_k)`` and the step taken."""
+
+    qc: float
+    num: float
+    den: float
+    mu_k: np.ndarray
+    direction: np.ndarray
+    step: float = 0.0
+
+
+@dataclass
 class _Iterate:
     """Copies of the state of one iterate: map, multiplier, coefficient, its Beltrami."""
 
@@ -178,68 +190,43 @@ class QCIteration:
 
     Args:
         problem: The LSQC problem (any constraint and boundary set-up).
-        max_iter: Maximum number of iterations.
-        tol: Stop when the estimated remaining relative change of QC, of the
-            map (over the source's size) and of ``|mu|`` mean and max
-            is below this (:class:`qcfem.iteration.stopping.StopRule`); ``0`` runs all
-            ``max_iter`` iterations.
-        window: Iterations per window of the stop rule.
-        clip: Clip the line-search step to ``[0, 1]`` (default ``[0, inf)``).
-        area_weighted: Mean of ``|mu|`` weighted by the source cell areas
-            (default the paper's plain mean over cells, Algorithm 4).
-        mu_bound: Every iterate has ``|mu| <= mu_bound < 1`` on every cell.
-        max_backtracks: Halvings of a step that folds a fold-free map.
-        anderson: Depth of Anderson acceleration (:mod:`qcfem.iteration.anderson`); 0
-            (default) is the paper's iteration with its line search.  With a
-            depth ``m > 0`` every step is the full smoothing step ``t = 1``
-            (capped for ``|mu| < 1``) of Lui et al., accelerated by Anderson
-            mixing of the last ``m`` steps; a proposal that leaves the
-            ``|mu|`` bound, or folds a fold-free map, falls back to the plain
-            step.  Measured on the half annulus (default stop rule): 23, 42,
-            72 iterations at 512, 2048, 8192 cells against 127, 436, 834
-            without, same ``|mu|`` to 0.1%.
+        options: The iteration's options (:class:`qcfem.options.IterationOptions`;
+            default ``IterationOptions()``): ``max_iter``; ``tol`` and ``window``
+            of the stop rule (:class:`qcfem.iteration.stopping.StopRule`; ``tol
+            = 0`` runs all ``max_iter`` iterations); ``clip`` the step to ``[0,
+            1]`` (default ``[0, inf)``); ``area_weighted`` mean of ``|mu|`` (the
+            paper's plain mean over cells by default, Algorithm 4); every iterate
+            has ``|mu| <= mu_bound < 1``; ``max_backtracks`` halvings of a step
+            that folds a fold-free map; ``anderson``, the depth of Anderson
+            acceleration (:mod:`qcfem.iteration.anderson`): 0 is the paper's
+            iteration with its line search.  With a depth ``m > 0`` every step
+            is the full smoothing step ``t = 1`` (capped for ``|mu| < 1``) of
+            Lui et al., accelerated by Anderson mixing of the last ``m`` steps;
+            a proposal that leaves the ``|mu|`` bound, or folds a fold-free map,
+            falls back to the plain step.  Measured on the half annulus (default
+            stop rule): 23, 42, 72 iterations at 512, 2048, 8192 cells against
+            127, 436, 834 without, same ``|mu|`` to 0.1%.
         callback: Called with each :class:`IterationRecord`.
     """
 
     def __init__(
         self,
         problem: LSQCProblem,
+        options: IterationOptions | None = None,
         *,
-        max_iter: int = 200,
-        tol: float = 5e-3,
-        window: int = 5,
-        clip: bool = False,
-        area_weighted: bool = False,
-        mu_bound: float = MU_BOUND,
-        max_backtracks: int = 3,
-        anderson: int = 0,
         callback: Callable[[IterationRecord], None] | None = None,
     ) -> None:
-        if int(max_iter) < 1:
-            raise InputError(f"max_iter must be at least 1, got {max_iter}")
-        if not 0 < mu_bound < 1:
-            raise InputError(f"mu_bound must be in (0, 1), got {mu_bound}")
-        if int(max_backtracks) < 0:
-            raise InputError(f"max_backtracks must be >= 0, got {max_backtracks}")
-        if int(anderson) < 0:
-            raise InputError(f"anderson must be >= 0, got {anderson}")
-        try:
-            self.stop_rule = StopRule(tol=float(tol), window=int(window))
-        except ValueError as exc:
-            raise InputError(str(exc)) from None
+        self.options = options if options is not None else IterationOptions()
+        o = self.options
+        self.stop_rule = StopRule(tol=o.tol, window=o.window)
         self.problem = problem
-        self.max_iter = int(max_iter)
-        self.tol = float(tol)
-        self.clip = clip
-        self.mu_bound = float(mu_bound)
-        self.max_backtracks = int(max_backtracks)
         self.callback = callback
         p = problem
         self.comm = p.surface.comm
         self.beltrami = BeltramiEvaluator(p.f, p.kinv, p.W, orientation=True)
         self.fold_counter = FoldCounter(p.surface, p.f, p.kinv)
         weights = None
-        if area_weighted:
+        if o.area_weighted:
             x = p.surface.local_cell_points()
             if x.shape[1] == 4:  # tensor order (a, b, d, c): diagonals a -> d and b -> c
                 d1, d2 = x[:, 3] - x[:, 0], x[:, 2] - x[:, 1]
@@ -248,7 +235,7 @@ class QCIteration:
             weights = 0.5 * np.linalg.norm(np.cross(d1, d2), axis=1)
         self.smoother = PhaseSmoother(p.surface, p.frames.edge_theta, weights)
         self.num_owned = self.smoother.num_owned
-        self.anderson = AndersonMixing(int(anderson), self.comm, self.num_owned)
+        self.anderson = AndersonMixing(o.anderson, self.comm, self.num_owned)
         self.mu_new = dolfinx.fem.Function(p.W, name="mu_smooth")
         w = ufl.TestFunction(p.surface.dg0_space((4,)))
         self._terms = dolfinx.fem.form(
@@ -328,7 +315,7 @@ class QCIteration:
         p = self.problem
         proposal = self.anderson.propose(mu_k, cell_values(p.mu))
         n = self.num_owned
-        inside = bool(np.all(np.hypot(proposal[:n, 0], proposal[:n, 1]) <= self.mu_bound))
+        inside = bool(np.all(np.hypot(proposal[:n, 0], proposal[:n, 1]) <= self.options.mu_bound))
         if not self.comm.allreduce(inside, op=MPI.LAND):
             self.anderson.reset()
             return
@@ -348,7 +335,7 @@ class QCIteration:
 
     # -- the iteration ---------------------------------------------------------------------
     def run(self, mu0: np.ndarray | None = None) -> IterationResult:
-        """Run the iteration.
+        """Run the iteration (Algorithm 2, with the safeguards of the module docstring).
 
         Args:
             mu0: Starting coefficient per local cell (complex, ``|mu0| <=
@@ -359,16 +346,7 @@ class QCIteration:
             history and why the iteration stopped.
         """
         p = self.problem
-        if mu0 is None:
-            mu0 = np.zeros(p.frames.angles.shape[0], complex)
-        bad = self.comm.allreduce(
-            int(np.count_nonzero(~(np.abs(mu0[: self.num_owned]) <= self.mu_bound))), op=MPI.SUM
-        )
-        if bad:
-            raise InputError(
-                f"the starting mu has |mu| > {self.mu_bound} (or is not finite) on {bad} cells"
-            )
-        p.set_mu(mu0)
+        p.set_mu(self._checked_start(mu0))
         rule, best = self.stop_rule, BestIterate()
         rule.reset()
         self.anderson.reset()
@@ -378,12 +356,12 @@ class QCIteration:
         previous = p.f.x.array.copy()
         saved: _Iterate | None = None
         backtracks = 0
-        for k in range(self.max_iter):
+        for k in range(self.options.max_iter):
             mu_max, mu_mean = self._mu_figures(mu_b)
             displacement = self._displacement(previous) if k > 0 else 0.0
 
             t = time.perf_counter()
-            set_cell_values(self.mu_new, as_pairs(self.smoother(mu_b)))
+            set_cell_values(self.mu_new, as_pairs(self.smoother(mu_b)))  # Algorithm 4
             self.mu_new.x.scatter_forward()
             seconds["smooth"] = time.perf_counter() - t
 
@@ -404,29 +382,8 @@ class QCIteration:
                 saved = self._save(mu_b)
             converged = rule.update(qc, mu_mean, mu_max, displacement)
             mu_k = cell_values(p.mu).copy()
-            direction = cell_values(self.mu_new) - mu_k
-            step = 0.0
-            done = None
-            if self.tol > 0 and qc <= EXACT * energy and den <= EXACT * energy:
-                done = "exact"
-            elif converged:
-                done = "converged"
-            elif k == self.max_iter - 1:
-                done = "max_iter"
-            else:
-                # QC at round-off: every t > 0 raises it from 0, the line search is
-                # degenerate; take Lui et al.'s full smoothing step instead
-                exact_map = qc <= EXACT * energy
-                full = exact_map or self.anderson.depth > 0
-                step = self._step(num, den, mu_k, direction, full=full)
-                if self.tol > 0 and step == 0.0:
-                    done = "stalled"  # mu unchanged: the next solve would repeat this one
-                else:
-                    record.step = step
-                    record.qc_line_search = _qc_along(qc, num, den, step)
-                    self._set_mu(mu_k, direction, step)
-                    if self.anderson.depth > 0 and step > 0:
-                        self._accelerate(mu_k, record)
+            line = _Line(qc, num, den, mu_k, cell_values(self.mu_new) - mu_k)
+            done = self._update(k, record, line, energy, converged)
             seconds["line_search"] = time.perf_counter() - t
             for phase in ("beltrami", "smooth", "line_search"):
                 setattr(p.timings, phase, getattr(p.timings, phase) + seconds[phase])
@@ -436,45 +393,12 @@ class QCIteration:
             if done is not None:
                 reason = done
                 break
-
             previous = p.f.x.array.copy()
-            was_fold_free = folds == 0
-            mu_b, folds, seconds = self._solve()
-            backtracks = 0
-            if was_fold_free and folds > 0 and record.accelerated:  # the plain step first
-                record.accelerated = False
-                self.anderson.reset()
-                backtracks += 1
-                self._set_mu(mu_k, direction, step)
-                mu_b, folds, extra = self._solve()
-                self._add(seconds, extra)
-                record.qc_line_search = _qc_along(qc, num, den, step)
-            if was_fold_free and folds > 0:  # try not to trade a fold-free map for a folded one
-                full = step
-                while folds > 0 and backtracks < self.max_backtracks:
-                    backtracks += 1
-                    step *= 0.5
-                    self._set_mu(mu_k, direction, step)
-                    mu_b, folds, extra = self._solve()
-                    self._add(seconds, extra)
-                if folds > 0:  # every halving folds: go on through the fold with the full step
-                    step = full
-                    self._set_mu(mu_k, direction, step)
-                    mu_b, folds, extra = self._solve()
-                    self._add(seconds, extra)
-                    record.folded_through = True
-                record.step = step  # the step actually taken
-                record.qc_line_search = _qc_along(qc, num, den, step)
+            mu_b, folds, seconds, backtracks = self._next_iterate(record, line, folds == 0)
 
+        # max_iter >= 1, and the first iterate is the best so far
+        assert saved is not None and best.iteration is not None
         self._restore(saved)
-        stopping = {
-            **rule.as_dict(),
-            **best.as_dict(),
-            "mu_bound": self.mu_bound,
-            "max_backtracks": self.max_backtracks,
-            "clip": self.clip,
-            "anderson": self.anderson.depth,
-        }
         return IterationResult(
             p.f,
             as_complex(cell_values(p.mu)),
@@ -482,8 +406,101 @@ class QCIteration:
             history,
             reason,
             best.iteration,
-            stopping,
+            self._stopping(rule, best),
         )
+
+    def _checked_start(self, mu0: np.ndarray | None) -> np.ndarray:
+        """``mu0`` (default 0), or InputError on every rank when it leaves the bound."""
+        if mu0 is None:
+            mu0 = np.zeros(self.problem.frames.angles.shape[0], complex)
+        bound = self.options.mu_bound
+        bad = self.comm.allreduce(
+            int(np.count_nonzero(~(np.abs(mu0[: self.num_owned]) <= bound))), op=MPI.SUM
+        )
+        if bad:
+            raise InputError(
+                f"the starting mu has |mu| > {bound} (or is not finite) on {bad} cells"
+            )
+        return mu0
+
+    def _update(
+        self, k: int, record: IterationRecord, line: _Line, energy: float, converged: bool
+    ) -> str | None:
+        """Stop (the reason), or step 4: set ``mu_{k+1}`` by the line search (Section 5.4).
+
+        Sets ``line.step`` and the record's step and ``qc_line_search``; with
+        Anderson acceleration the proposal replaces the plain update.
+        """
+        tol = self.options.tol
+        qc, num, den = line.qc, line.num, line.den
+        if tol > 0 and qc <= EXACT * energy and den <= EXACT * energy:
+            return "exact"
+        if converged:
+            return "converged"
+        if k == self.options.max_iter - 1:
+            return "max_iter"
+        # QC at round-off: every t > 0 raises it from 0, the line search is
+        # degenerate; take Lui et al.'s full smoothing step instead
+        exact_map = qc <= EXACT * energy
+        full = exact_map or self.anderson.depth > 0
+        line.step = self._step(num, den, line.mu_k, line.direction, full=full)
+        if tol > 0 and line.step == 0.0:
+            return "stalled"  # mu unchanged: the next solve would repeat this one
+        record.step = line.step
+        record.qc_line_search = _qc_along(qc, num, den, line.step)
+        self._set_mu(line.mu_k, line.direction, line.step)
+        if self.anderson.depth > 0 and line.step > 0:
+            self._accelerate(line.mu_k, record)
+        return None
+
+    def _next_iterate(
+        self, record: IterationRecord, line: _Line, was_fold_free: bool
+    ) -> tuple[np.ndarray, int, dict[str, float], int]:
+        """Step 1 for ``mu_{k+1}``, backtracking a step that folds a fold-free map.
+
+        Returns:
+            The new map's Beltrami coefficient, folds, phase seconds and the
+            number of halvings tried.
+        """
+        mu_b, folds, seconds = self._solve()
+        backtracks = 0
+        step = line.step
+        if was_fold_free and folds > 0 and record.accelerated:  # the plain step first
+            record.accelerated = False
+            self.anderson.reset()
+            backtracks += 1
+            self._set_mu(line.mu_k, line.direction, step)
+            mu_b, folds, extra = self._solve()
+            self._add(seconds, extra)
+            record.qc_line_search = _qc_along(line.qc, line.num, line.den, step)
+        if was_fold_free and folds > 0:  # try not to trade a fold-free map for a folded one
+            full = step
+            while folds > 0 and backtracks < self.options.max_backtracks:
+                backtracks += 1
+                step *= 0.5
+                self._set_mu(line.mu_k, line.direction, step)
+                mu_b, folds, extra = self._solve()
+                self._add(seconds, extra)
+            if folds > 0:  # every halving folds: go on through the fold with the full step
+                step = full
+                self._set_mu(line.mu_k, line.direction, step)
+                mu_b, folds, extra = self._solve()
+                self._add(seconds, extra)
+                record.folded_through = True
+            record.step = step  # the step actually taken
+            record.qc_line_search = _qc_along(line.qc, line.num, line.den, step)
+        return mu_b, folds, seconds, backtracks
+
+    def _stopping(self, rule: StopRule, best: BestIterate) -> dict[str, Any]:
+        """The stopping tolerances of :attr:`IterationResult.stopping`."""
+        return {
+            **rule.as_dict(),
+            **best.as_dict(),
+            "mu_bound": self.options.mu_bound,
+            "max_backtracks": self.options.max_backtracks,
+            "clip": self.options.clip,
+            "anderson": self.anderson.depth,
+        }
 
     def _step(
         self,
@@ -507,7 +524,7 @@ class QCIteration:
             return min(1.0, self._step_limit(mu_k, direction))
         step = num / den if den > 0 else 0.0
         step = max(step, 0.0)
-        if self.clip:
+        if self.options.clip:
             step = min(step, 1.0)
         return min(step, self._step_limit(mu_k, direction))
 
@@ -520,7 +537,7 @@ class QCIteration:
         """
         n = self.num_owned
         a, b = as_complex(mu_k[:n]), as_complex(direction[:n])
-        r = self.mu_bound
+        r = self.options.mu_bound
         bb = np.abs(b) ** 2
         ab = (np.conj(a) * b).real
         room = np.maximum(r * r - np.abs(a) ** 2, 0.0)
@@ -528,3 +545,41 @@ class QCIteration:
         roots = (-ab[moving] + np.sqrt(ab[moving] ** 2 + bb[moving] * room[moving])) / bb[moving]
         local = float(roots.min(initial=np.inf))
         return self.comm.allreduce(local, op=MPI.MIN)
+
+
+def run_iteration(
+    problem: LSQCProblem,
+    start: np.ndarray | None,
+    options: IterationOptions | None,
+    *,
+    callback: Callable[[IterationRecord], None] | None = None,
+    history_file: str | os.PathLike | None = None,
+) -> IterationResult:
+    """Build a :class:`QCIteration` on ``problem`` and run it, writing its history.
+
+    The one place the public entry points (:func:`qcfem.teichmuller_map`,
+    :func:`qcfem.fenicsx.teichmuller_map_functions`, ``qcfem map`` and
+    ``qcfem remesh``) start the iteration (Algorithm 2).
+
+    Args:
+        problem: The LSQC problem (boundary data, constraint, structure).
+        start: Starting coefficient per local cell; ``None`` starts from 0.
+        options: The iteration's options; ``None`` is ``IterationOptions()``.
+        callback: Called with each record after the history is written.
+        history_file: ``.xdmf`` or ``.bp`` file for every iterate
+            (:class:`qcfem.iteration.history.HistoryWriter`); ``None`` writes
+            nothing.
+    """
+    if history_file is None:
+        return QCIteration(problem, options, callback=callback).run(start)
+    writer = HistoryWriter(history_file)
+
+    def both(record: IterationRecord) -> None:
+        writer(record)
+        if callback is not None:
+            callback(record)
+
+    iteration = QCIteration(problem, options, callback=both)
+    with writer:
+        writer.attach(iteration)
+        return iteration.run(start)

@@ -98,6 +98,7 @@ class StopRule:
         self._path += displacement
         self._rows.append((np.sqrt(max(qc, 0.0)), mu_mean, mu_max, self._path))
         w = self.window
+        assert self._rows.maxlen is not None  # bounded in __post_init__
         if self.tol == 0 or len(self._rows) < self._rows.maxlen:
             return False
         rows = np.asarray(self._rows)

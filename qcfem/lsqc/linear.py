@@ -12,7 +12,7 @@ Solver strategies (``solver=``):
 * ``"direct"``: every solve refactorises the new matrix (MUMPS LDL^T,
   :data:`DEFAULT_PETSC_OPTIONS`) and applies the factor once (KSP
   ``preonly``).
-* ``"reuse"`` (the default, :data:`DEFAULT_SOLVER`): the QC Iteration
+* ``"reuse"`` (the default, :class:`qcfem.options.SolverOptions`): the QC Iteration
   (paper, Algorithm 2) solves a sequence of systems whose matrices change
   little from one iteration to the next (``mu`` moves by a line-search step).
   The last MUMPS factor is kept as the preconditioner of a Krylov method
@@ -20,7 +20,7 @@ Solver strategies (``solver=``):
   unconstrained system, FGMRES for the symmetric indefinite saddle-point
   systems of the normal and area constraints, for which MINRES would need a
   positive definite preconditioner), warm-started from the previous
-  solution.  The policy (:class:`ReusePolicy`): a solve converges when
+  solution.  The policy (:class:`qcfem.options.ReusePolicy`): a solve converges when
   ``|A x - b| <= rtol |A x_ref - b|``, the unpreconditioned residual (so that
   the tolerance means the same for both Krylov methods) against that of a
   reference state ``x_ref`` (``reference``; for
@@ -62,13 +62,17 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
+from types import TracebackType
+from typing import Self, cast
 
 import dolfinx.fem
 import dolfinx.fem.petsc
 import numpy as np
+import ufl
 from petsc4py import PETSc
 
-from qcfem.errors import InputError, SolverError
+from qcfem.errors import SolverError
+from qcfem.options import SolverOptions
 
 #: The default direct solver: MUMPS symmetric LDL^T (all qcfem systems are
 #: symmetric; about 20% faster than LU), with null-pivot detection (ICNTL(24)) so
@@ -113,12 +117,6 @@ FREE_FACTORED_MATRIX_MIN_UNKNOWNS = 2_000_000
 #: 85.7 -> 99.3 s.  ``qcfem map/remesh --out-of-core``.
 OUT_OF_CORE_OPTIONS: dict[str, object] = {"mat_mumps_icntl_22": 1}
 
-#: The solver strategies (module docstring).
-SOLVERS = ("direct", "reuse")
-
-#: The default strategy.
-DEFAULT_SOLVER = "reuse"
-
 _FACTOR_PCS = ("lu", "cholesky")
 
 #: Iterations allowed with a new factor: it is the exact factor of the matrix, so it
@@ -129,40 +127,6 @@ _REFINE_ITERATIONS = 4
 _ROUND_OFF = 100 * float(np.finfo(np.float64).eps)
 
 _counter = 0
-
-
-@dataclass(frozen=True)
-class ReusePolicy:
-    """When the ``"reuse"`` strategy refactorises (module docstring).
-
-    Attributes:
-        rtol: The Krylov method stops at ``|A x - b| <= rtol |A x_ref - b|``
-            (``reference`` of :class:`LinearSystem`, module docstring; at
-            least ``100 eps |b|``), so independent of units and position.
-            Measured on the 100k-cell benchmark cylinder over 20 QC
-            iterations: the map within 1.3e-12 and 1.6e-9 of the direct
-            solve's with 1e-12 and 1e-9, with 4 and 2 CG iterations per
-            steady solve (3 with the default).
-        refactor_after: A solve that needed more iterations than this makes
-            the next solve refactorise.  One MUMPS factorisation costs about
-            10-20 preconditioned iterations here (100k-1M cells).
-        max_iterations: A solve with a reused factor that has not converged
-            after this many iterations is abandoned and done again with a new
-            factorisation.
-    """
-
-    rtol: float = 1e-10
-    refactor_after: int = 6
-    max_iterations: int = 20
-
-    def __post_init__(self) -> None:
-        if not (np.isfinite(self.rtol) and 0.0 < self.rtol < 1.0):
-            raise InputError(f"the reuse policy's rtol must be in (0, 1), got {self.rtol!r}")
-        if int(self.refactor_after) < 0 or int(self.max_iterations) < 1:
-            raise InputError(
-                "the reuse policy needs refactor_after >= 0 and max_iterations >= 1, got "
-                f"{self.refactor_after!r} and {self.max_iterations!r}"
-            )
 
 
 @dataclass
@@ -187,13 +151,6 @@ class SolverStats:
     def as_dict(self) -> dict[str, int]:
         """The counters as a dictionary."""
         return asdict(self)
-
-
-def check_solver(solver: str) -> str:
-    """``solver`` if it is one of :data:`SOLVERS`, else :class:`InputError`."""
-    if solver not in SOLVERS:
-        raise InputError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
-    return solver
 
 
 def krylov_type(blocked: bool) -> str:
@@ -223,18 +180,53 @@ def _unique_prefix(base: str) -> str:
 def _petsc_message(exc: PETSc.Error) -> str:
     """The last line of a PETSc error, e.g. 'Unable to find requested PC type bogus'."""
     lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
-    return lines[-1].removeprefix("[0] ") if lines else f"PETSc error code {exc.ierr}"
+    if lines:
+        return lines[-1].removeprefix("[0] ")
+    return f"PETSc error code {exc.ierr}"  # type: ignore[attr-defined]  # stub lacks Error.ierr
 
 
-def _ghost_update(x: PETSc.Vec, addv: PETSc.InsertMode, mode: PETSc.ScatterMode) -> None:
-    if x.getType() == PETSc.Vec.Type.NEST:
-        for xi in x.getNestSubVecs():
-            xi.ghostUpdate(addv=addv, mode=mode)
-    else:
-        x.ghostUpdate(addv=addv, mode=mode)
+def _ghost_update(x: PETSc.Vec, addv: int, mode: int) -> None:
+    for xi in x.getNestSubVecs() if x.getType() == PETSc.Vec.Type.NEST else [x]:
+        # petsc4py's stub types the InsertMode/ScatterMode members as int, the
+        # parameters as those classes
+        xi.ghostUpdate(addv=addv, mode=mode)  # type: ignore[arg-type]
 
 
-class LinearSystem:
+def _norm(v: PETSc.Vec) -> float:
+    """The 2-norm of ``v`` (petsc4py's ``norm`` returns a pair only for NORM_1_AND_2)."""
+    norm = v.norm()
+    assert isinstance(norm, float)
+    return norm
+
+
+def _set_option(options: PETSc.Options, key: str, value: object) -> None:
+    """``options[key] = value``: any value, as on the command line."""
+    options[key] = value  # type: ignore[index]  # petsc4py's stub lacks Options.__setitem__
+
+
+class Destroyable:
+    """What holds PETSc objects: :meth:`destroy` frees them, and so does a ``with`` block.
+
+    ``with obj: ...`` calls ``obj.destroy()`` on leaving the block, on every path.
+    """
+
+    def destroy(self) -> None:  # pragma: no cover - every subclass has its own
+        """Free the PETSc objects (collective; idempotent)."""
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.destroy()
+
+
+class LinearSystem(Destroyable):
     """``a(u, v) = L(v)``, single or blocked, reassembled and solved on demand.
 
     Args:
@@ -243,7 +235,9 @@ class LinearSystem:
         u: Solution function (or list of functions for a blocked system).
         bcs: Dirichlet conditions.
         kind: PETSc matrix kind for blocked systems (``"mpi"`` or ``"nest"``).
-        petsc_options: Options for the KSP; default :data:`DEFAULT_PETSC_OPTIONS`.
+        solver: The strategy (``"direct"`` or ``"reuse"``, module docstring), its
+            :class:`~qcfem.options.ReusePolicy` and the KSP options (default
+            :data:`DEFAULT_PETSC_OPTIONS`); default ``SolverOptions()``.
         petsc_options_prefix: Options prefix (a unique one is made if
             ``None``); options already in the PETSc database under this
             prefix, e.g. from the command line, are honoured.
@@ -255,13 +249,10 @@ class LinearSystem:
             gives the same ``A`` and a scaled ``b``.
         constant_rhs: ``L`` does not change between solves: it is assembled
             once and only the boundary conditions are applied each time.
-        solver: ``"direct"`` or ``"reuse"`` (module docstring); default
-            :data:`DEFAULT_SOLVER`.
-        reuse: When ``"reuse"`` refactorises; default :class:`ReusePolicy`.
         reference: The state ``x_ref`` whose residual ``|A x_ref - b|`` scales
             the Krylov tolerance (a function, or one per block; fixed); default
             0, i.e. ``|b|``.  The KSP's ``rtol`` and ``atol`` are set on every
-            solve from :attr:`ReusePolicy.rtol`.
+            solve from :attr:`qcfem.options.ReusePolicy.rtol`.
         varying_blocks: For a blocked system, the blocks ``(i, j)`` whose
             coefficients change between assemblies (default: all).  Under
             ``"reuse"`` the Krylov operator is then a nest of the blocks in
@@ -277,16 +268,11 @@ class LinearSystem:
             (``MatCreateTranspose``): for the normal constraint at 1.28M cells
             161 MB less.
 
+    The PETSc objects are private; :attr:`A`, :attr:`P`, :attr:`b`, :attr:`x`
+    and :attr:`ksp` are read-only views.  :meth:`destroy` (or a ``with``
+    block) frees them all.
+
     Attributes:
-        A: The matrix of the system: the Krylov operator and the matrix of the
-            residual check.
-        P: The matrix that is factorised: ``A`` itself, except under
-            ``"reuse"`` for a single (unconstrained) system, where ``A`` is
-            assembled as BAIJ with the block size of the space (3: inserting
-            into AIJ takes half of the assembly time, measured 0.089 s against
-            0.205 s at 100k cells) and ``P`` as AIJ (MUMPS's Cholesky does
-            not take BAIJ) only when a refactorisation is due.  ``None`` between
-            factorisations when :attr:`frees_factored_matrix`.
         frees_factored_matrix: ``P`` is freed after each factorisation and made
             again for the next (:data:`FREE_FACTORED_MATRIX_MIN_UNKNOWNS`).
         stats: :class:`SolverStats` of the solves so far.
@@ -294,27 +280,39 @@ class LinearSystem:
             the preconditioner is a factorisation).
     """
 
+    # The PETSc objects: from __init__ to destroy(), which drops them (every method
+    # but the read-only views starts with _check_alive).
+    _A: PETSc.Mat
+    _P: PETSc.Mat | None
+    _b: PETSc.Vec
+    _x: PETSc.Vec
+    _r: PETSc.Vec
+    _ksp: PETSc.KSP
+    reusing: bool
+
     def __init__(
         self,
-        a,
-        L,
+        a: ufl.Form | Sequence[Sequence[ufl.Form | None]],
+        L: ufl.Form | Sequence[ufl.Form],
         u: dolfinx.fem.Function | Sequence[dolfinx.fem.Function],
         bcs: Sequence[dolfinx.fem.DirichletBC] = (),
         *,
         kind: str | None = None,
-        petsc_options: dict | None = None,
+        solver: SolverOptions | None = None,
         petsc_options_prefix: str | None = None,
         residual_tolerance: float = 1e-6,
         constant_rhs: bool = False,
-        solver: str = DEFAULT_SOLVER,
-        reuse: ReusePolicy | None = None,
         reference: dolfinx.fem.Function | Sequence[dolfinx.fem.Function] | None = None,
         varying_blocks: Sequence[tuple[int, int]] | None = None,
         symmetric: bool = False,
     ) -> None:
-        self.solver = check_solver(solver)
-        self.policy = reuse if reuse is not None else ReusePolicy()
-        self.a = dolfinx.fem.form(a)
+        settings = solver if solver is not None else SolverOptions()
+        self._destroyed = False
+        self._own_options: list[str] = []
+        self.solver = settings.method
+        self.policy = settings.reuse
+        # dolfinx's form() takes the None blocks of a blocked form; its annotation does not
+        self.a = dolfinx.fem.form(a)  # type: ignore[arg-type]
         self.L = dolfinx.fem.form(L)
         self.u = u
         self.bcs = list(bcs)
@@ -324,32 +322,72 @@ class LinearSystem:
         self._blocks: dict[tuple[int, int], PETSc.Mat] = {}  # a nest operator's own blocks
         self._symmetric = symmetric
         self._varying: list[tuple[int, int]] = []
+        spaces = self._create_objects(kind, reference, constant_rhs)
+        prefix = petsc_options_prefix or _unique_prefix("qcfem_")
+        try:
+            self._set_up_ksp(prefix, self._petsc_options(settings))
+        except BaseException:
+            self.destroy()
+            raise
+        self._P = self._A
+        self._p_kind = kind
+        self._p_prefix = f"{prefix}P_"
+        self._max_it = int(self._ksp.getTolerances()[3])
+        if self.reusing:
+            self._ksp.setInitialGuessNonzero(True)  # warm start: x keeps the last solution
+            if not self.blocked and kind is None and self._A.getBlockSize() > 1:
+                self._A = dolfinx.fem.petsc.create_matrix(self.a, kind="baij")
+            elif self.blocked and kind in (None, "mpi") and varying_blocks is not None:
+                self._A = self._nest_operator(spaces, varying_blocks)
+            if self._A is not self._P:
+                self._A.setOptionsPrefix(f"{prefix}A_")
+                self._P.setOptionsPrefix(f"{prefix}P_")
+                self._ksp.setOperators(self._A, self._P)
+        self._refactor = True  # the next solve factorises
+        self._last_refactored = True
+        self._p_stale = False
+        self._factored_state: int | None = None  # the state of P when last factorised
+        # P is freed after each factorisation (FREE_FACTORED_MATRIX_MIN_UNKNOWNS)
+        self.frees_factored_matrix = (
+            self.reusing
+            and self._P is not self._A
+            and self._A.getSize()[0] >= FREE_FACTORED_MATRIX_MIN_UNKNOWNS
+        )
 
-        self.A = dolfinx.fem.petsc.create_matrix(self.a, kind=kind)
-        kind_vec = "nest" if self.A.getType() == PETSc.Mat.Type.NEST else kind
+    def _create_objects(
+        self,
+        kind: str | None,
+        reference: dolfinx.fem.Function | Sequence[dolfinx.fem.Function] | None,
+        constant_rhs: bool,
+    ) -> list[dolfinx.fem.FunctionSpace]:
+        """The matrix and vectors; the spaces of the blocks of ``L`` (none if single)."""
+        self._A = dolfinx.fem.petsc.create_matrix(self.a, kind=kind)
+        self._P = None
+        kind_vec = "nest" if self._A.getType() == PETSc.Mat.Type.NEST else kind
         spaces = dolfinx.fem.extract_function_spaces(self.L)
-        self.b = dolfinx.fem.petsc.create_vector(spaces, kind=kind_vec)
-        self.x = dolfinx.fem.petsc.create_vector(spaces, kind=kind_vec)
-        self.r = self.b.duplicate()
+        self._b = dolfinx.fem.petsc.create_vector(spaces, kind=kind_vec)
+        self._x = dolfinx.fem.petsc.create_vector(spaces, kind=kind_vec)
+        self._r = self._b.duplicate()
         self._xref: PETSc.Vec | None = None
         if reference is not None:
-            self._xref = self.x.duplicate()
+            self._xref = self._x.duplicate()
             dolfinx.fem.petsc.assign(reference, self._xref)
         self._b0: PETSc.Vec | None = None
         if constant_rhs:
             self._b0 = dolfinx.fem.petsc.create_vector(spaces, kind=kind_vec)
             self._assemble_rhs(self._b0)
-        if self.blocked:
-            self._bcs0 = dolfinx.fem.bcs_by_block(spaces, self.bcs)
-            self._bcs1 = dolfinx.fem.bcs_by_block(
-                dolfinx.fem.extract_function_spaces(self.a, 1), self.bcs
-            )
+        if not self.blocked:
+            return []
+        columns = dolfinx.fem.extract_function_spaces(self.a, 1)
+        assert isinstance(spaces, list) and isinstance(columns, list)  # L and a are blocked
+        self._bcs0 = dolfinx.fem.bcs_by_block(spaces, self.bcs)
+        self._bcs1 = dolfinx.fem.bcs_by_block(columns, self.bcs)
+        # every block of L is a linear form: it has a test space
+        return [V for V in spaces if V is not None]
 
-        prefix = petsc_options_prefix or _unique_prefix("qcfem_")
-        self.ksp = PETSc.KSP().create(self.A.comm)
-        self.ksp.setOperators(self.A)
-        self.ksp.setOptionsPrefix(prefix)
-        self.A.setOptionsPrefix(f"{prefix}A_")
+    def _petsc_options(self, settings: SolverOptions) -> dict[str, object]:
+        """The KSP options of the strategy (module docstring)."""
+        petsc_options = settings.petsc_dict()
         options = dict(DEFAULT_PETSC_OPTIONS if petsc_options is None else petsc_options)
         if self.solver == "reuse" and str(options.get("pc_type", "")) in _FACTOR_PCS:
             if str(options.get("ksp_type", "preonly")) == "preonly":
@@ -359,56 +397,39 @@ class LinearSystem:
             if str(options["ksp_type"]) in ("gmres", "fgmres"):
                 options.setdefault("ksp_pc_side", "right")
             mumps = str(options.get("pc_factor_mat_solver_type", "")) == "mumps"
-            if mumps and self.A.getSize()[0] >= BLR_MIN_UNKNOWNS:
+            if mumps and self._A.getSize()[0] >= BLR_MIN_UNKNOWNS:
                 for key, value in BLR_OPTIONS.items():
                     options.setdefault(key, value)
-        # Options under this prefix (e.g. given on the command line) take precedence.
-        # Ours stay in the database until the first solve, where the factorisation
-        # reads the mat_mumps_* ones, and are removed then.
+        return options
+
+    def _set_up_ksp(self, prefix: str, options: dict[str, object]) -> None:
+        """Create the KSP under ``prefix`` and give it ``options``.
+
+        Options under this prefix (e.g. given on the command line) take precedence.
+        Ours stay in the database until the first solve, where the factorisation
+        reads the mat_mumps_* ones, and are removed then.
+        """
+        self._ksp = ksp = PETSc.KSP().create(self._A.comm)
+        ksp.setOperators(self._A)
+        ksp.setOptionsPrefix(prefix)
+        self._A.setOptionsPrefix(f"{prefix}A_")
         self._options = PETSc.Options(prefix)
         self._own_options = [k for k in options if not self._options.hasName(k)]
         # kept for a factorisation after release(), which reads them again
         self._option_values = {k: options[k] for k in self._own_options}
         for key in self._own_options:
-            self._options[key] = options[key]
+            _set_option(self._options, key, options[key])
         try:
-            self.ksp.setFromOptions()
+            ksp.setFromOptions()
         except PETSc.Error as exc:
-            self._clear_options()
             raise SolverError(
                 f"the PETSc solver options {options} are not usable: {_petsc_message(exc)}"
             ) from None
-        pc = self.ksp.getPC()
+        pc = ksp.getPC()
         self.reusing = (
             self.solver == "reuse"
             and pc.getType() in _FACTOR_PCS
-            and self.ksp.getType() != PETSc.KSP.Type.PREONLY
-        )
-        self.P: PETSc.Mat | None = self.A
-        self._p_kind = kind
-        self._p_prefix = f"{prefix}P_"
-        self._max_it = int(self.ksp.getTolerances()[3])
-        if self.reusing:
-            self.ksp.setInitialGuessNonzero(True)  # warm start: x keeps the last solution
-            if not self.blocked and kind is None and self.A.getBlockSize() > 1:
-                self.A = dolfinx.fem.petsc.create_matrix(self.a, kind="baij")
-                self.A.setOptionsPrefix(f"{prefix}A_")
-                self.P.setOptionsPrefix(f"{prefix}P_")
-                self.ksp.setOperators(self.A, self.P)
-            elif self.blocked and kind in (None, "mpi") and varying_blocks is not None:
-                self.A = self._nest_operator(spaces, varying_blocks)
-                self.A.setOptionsPrefix(f"{prefix}A_")
-                self.P.setOptionsPrefix(f"{prefix}P_")
-                self.ksp.setOperators(self.A, self.P)
-        self._refactor = True  # the next solve factorises
-        self._last_refactored = True
-        self._p_stale = False
-        self._factored_state: int | None = None  # the state of P when last factorised
-        # P is freed after each factorisation (FREE_FACTORED_MATRIX_MIN_UNKNOWNS)
-        self.frees_factored_matrix = (
-            self.reusing
-            and self.P is not self.A
-            and self.A.getSize()[0] >= FREE_FACTORED_MATRIX_MIN_UNKNOWNS
+            and ksp.getType() != PETSc.KSP.Type.PREONLY
         )
 
     def _nest_operator(
@@ -421,19 +442,21 @@ class LinearSystem:
         The constant blocks are extracted from an assembly of ``P``; the
         varying ones get their own matrices, assembled by :meth:`assemble`.
         """
-        self._assemble_matrix(self.P)
-        comm = self.P.comm.tompi4py()
+        P = self._P
+        assert P is not None  # P is A until this operator replaces A
+        self._assemble_matrix(P)
+        comm = P.comm.tompi4py()
         sizes = [V.dofmap.index_map.size_local * V.dofmap.index_map_bs for V in spaces]
         offset = comm.exscan(sum(sizes)) or 0
         starts = offset + np.concatenate([[0], np.cumsum(sizes)[:-1]])
         index_sets = [
-            PETSc.IS().createStride(n, int(first), 1, comm=self.P.comm)
+            PETSc.IS().createStride(n, int(first), 1, comm=P.comm)
             for n, first in zip(sizes, starts, strict=True)
         ]
         self._varying = sorted({(int(i), int(j)) for i, j in varying})
         rows = []
         for i, isi in enumerate(index_sets):
-            row = []
+            row: list[PETSc.Mat | None] = []
             for j, isj in enumerate(index_sets):
                 if (i, j) in self._varying:
                     square = i == j and spaces[i].dofmap.index_map_bs > 1
@@ -446,11 +469,13 @@ class LinearSystem:
                 elif self._symmetric and i > j and (j, i) in self._blocks:
                     block = PETSc.Mat().createTranspose(self._blocks[(j, i)])
                 else:
-                    block = self.P.createSubMatrix(isi, isj)
+                    block = P.createSubMatrix(isi, isj)
                 self._blocks[(i, j)] = block
                 row.append(block)
             rows.append(row)
-        A = PETSc.Mat().createNest(rows, isrows=index_sets, iscols=index_sets, comm=self.P.comm)
+        # a None block is an empty one (MatCreateNest); the stub does not allow it
+        nest = PETSc.Mat().createNest
+        A = nest(rows, isrows=index_sets, iscols=index_sets, comm=P.comm)  # type: ignore[arg-type]
         for index_set in index_sets:
             index_set.destroy()
         self._p_stale = False
@@ -466,7 +491,7 @@ class LinearSystem:
     def _clear_options(self) -> None:
         for key in self._own_options:
             if self._options.hasName(key):
-                del self._options[key]
+                self._options.delValue(key)
         self._own_options = []
 
     def assemble(self) -> None:
@@ -475,10 +500,11 @@ class LinearSystem:
         The matrix ``P`` to be factorised, when it is not ``A``, only when the
         next solve refactorises.
         """
-        b = self.b
-        self._assemble_matrix(self.A)
-        if self.P is not None and self.P is not self.A and self._refactor:
-            self._assemble_matrix(self.P)
+        self._check_alive()
+        b = self._b
+        self._assemble_matrix(self._A)
+        if self._P is not None and self._P is not self._A and self._refactor:
+            self._assemble_matrix(self._P)
         if self._b0 is None:
             self._assemble_rhs(b)
         else:  # copy with the ghost entries, which the reverse scatter below adds up
@@ -494,19 +520,23 @@ class LinearSystem:
             dolfinx.fem.petsc.set_bc(b, self.bcs)
 
     def _assemble_matrix(self, A: PETSc.Mat) -> None:
-        if A is self.A and self._blocks:  # a nest operator: the varying blocks only
+        if A is self._A and self._blocks:  # a nest operator: the varying blocks only
             for i, j in self._varying:
-                block = self._blocks[(i, j)]
-                block.zeroEntries()
-                dolfinx.fem.petsc.assemble_matrix(block, self.a[i][j], bcs=self.bcs)
-                block.assemble()
+                self._assemble_into(self._blocks[(i, j)], self.a[i][j])
             A.assemble()
         else:
-            A.zeroEntries()
-            dolfinx.fem.petsc.assemble_matrix(A, self.a, bcs=self.bcs)
-            A.assemble()
+            self._assemble_into(A, self.a)
         # P is behind A until it is assembled too
-        self._p_stale = self.P is not None and self.P is not self.A and A is self.A
+        self._p_stale = self._P is not None and self._P is not self._A and A is self._A
+
+    def _assemble_into(
+        self, A: PETSc.Mat, a: dolfinx.fem.Form | Sequence[Sequence[dolfinx.fem.Form | None]]
+    ) -> None:
+        """``A = a`` with the boundary conditions, keeping the nonzero pattern."""
+        A.zeroEntries()
+        # singledispatch: the stub shows assemble_matrix(a, bcs), not (A, a, bcs)
+        dolfinx.fem.petsc.assemble_matrix(A, a, bcs=self.bcs)  # type: ignore[misc, arg-type]
+        A.assemble()
 
     def _assemble_rhs(self, b: PETSc.Vec) -> None:
         """``b = L`` (local form, before lifting and ghost accumulation)."""
@@ -517,7 +547,7 @@ class LinearSystem:
         else:
             with b.localForm() as loc:
                 loc.set(0.0)
-        dolfinx.fem.petsc.assemble_vector(b, self.L)
+        dolfinx.fem.petsc.assemble_vector(b, self.L)  # type: ignore[arg-type]  # singledispatch
 
     def release(self) -> None:
         """Free the factorisation and the Krylov method's work vectors (collective).
@@ -528,6 +558,7 @@ class LinearSystem:
         2.4 GB peak, the FGMRES vectors another 0.2 GB).  The next :meth:`solve`
         analyses and factorises again, with the same options.
         """
+        self._check_alive()
         self._drop_factor()
         self._refactor = True
         self._last_refactored = True
@@ -539,11 +570,11 @@ class LinearSystem:
         while ``P`` is freed), and this system's options go back into the database,
         from which they were removed after the first solve, for the new factor.
         """
-        self.ksp.reset()
-        self.ksp.setOperators(self.A, self.A if self.P is None else self.P)
+        self._ksp.reset()
+        self._ksp.setOperators(self._A, self._A if self._P is None else self._P)
         for key, value in self._option_values.items():
             if not self._options.hasName(key):
-                self._options[key] = value
+                _set_option(self._options, key, value)
                 self._own_options.append(key)
         self._factored_state = None
 
@@ -554,9 +585,10 @@ class LinearSystem:
         the reuse flag set it is not set up again until a refactorisation, which
         first rebuilds ``P`` (:meth:`_rebuild_factored_matrix`).
         """
-        self.ksp.setOperators(self.A, self.A)
-        self.P.destroy()
-        self.P = None
+        assert self._P is not None  # it was just factorised
+        self._ksp.setOperators(self._A, self._A)
+        self._P.destroy()
+        self._P = None
         self._p_stale = False
 
     def _rebuild_factored_matrix(self) -> None:
@@ -564,7 +596,7 @@ class LinearSystem:
         P = dolfinx.fem.petsc.create_matrix(self.a, kind=self._p_kind)
         P.setOptionsPrefix(self._p_prefix)
         self._assemble_matrix(P)
-        self.P = P
+        self._P = P
         self._drop_factor()  # the old factor goes before the new one is made
 
     def refactor_next(self) -> None:
@@ -575,7 +607,7 @@ class LinearSystem:
         """Solve with the assembled operator; the solution goes into ``u``.
 
         Under ``"reuse"`` the last factor is the preconditioner unless a
-        refactorisation is due (:class:`ReusePolicy`); a solve with a reused
+        refactorisation is due (:class:`~qcfem.options.ReusePolicy`); a solve with a reused
         factor that fails is done again with a new one before anything is
         reported.
 
@@ -583,25 +615,26 @@ class LinearSystem:
             SolverError: When the KSP diverges (e.g. MUMPS finds the matrix
                 singular) or the relative residual exceeds the tolerance.
         """
+        self._check_alive()
         try:
             failure = self._attempt(refactor=self._refactor or not self.reusing)
             if failure is not None and self.reusing and not self._last_refactored:
                 self.stats.retries += 1
-                if not np.isfinite(self.x.norm()):
-                    self.x.set(0.0)
+                if not np.isfinite(self._x.norm()):
+                    self._x.set(0.0)
                 failure = self._attempt(refactor=True)
         finally:
             self._clear_options()
         if failure is not None:
             self._refactor = True
             if self.reusing:  # do not warm-start the next solve from a failed one
-                self.x.set(0.0)
+                self._x.set(0.0)
             raise SolverError(failure)
         if self.reusing:
-            self._refactor = self.ksp.getIterationNumber() > self.policy.refactor_after
+            self._refactor = self._ksp.getIterationNumber() > self.policy.refactor_after
         self.stats.solves += 1
-        _ghost_update(self.x, PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
-        dolfinx.fem.petsc.assign(self.x, self.u)
+        _ghost_update(self._x, PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
+        dolfinx.fem.petsc.assign(self._x, self.u)  # type: ignore[arg-type]  # singledispatch
         if isinstance(self.u, Sequence):
             for ui in self.u:
                 ui.x.scatter_forward()
@@ -614,21 +647,22 @@ class LinearSystem:
         Raises:
             SolverError: When PETSc itself raises (e.g. a MUMPS error).
         """
-        pc = self.ksp.getPC()
+        pc = self._ksp.getPC()
         if self.reusing:
             pc.setReusePreconditioner(not refactor)
             # a new factor solves to round-off in one or two iterations: more do not help
             max_it = min(self._max_it, _REFINE_ITERATIONS) if refactor else self._max_it
-            self.ksp.setTolerances(rtol=0.0, atol=self._tolerance(), max_it=max_it)
+            self._ksp.setTolerances(rtol=0.0, atol=self._tolerance(), max_it=max_it)
         self._last_refactored = refactor
-        if refactor and self.P is None:
+        if refactor and self._P is None:
             self._rebuild_factored_matrix()
         elif refactor and self._p_stale:
-            self._assemble_matrix(self.P)
-        state = None if self.P is None else self.P.stateGet()
+            assert self._P is not None  # stale: it exists, behind A
+            self._assemble_matrix(self._P)
+        state = None if self._P is None else self._P.stateGet()
         factorises = refactor and state != self._factored_state
         try:
-            self.ksp.solve(self.b, self.x)
+            self._ksp.solve(self._b, self._x)
         except PETSc.Error as exc:
             self._factored_state = None
             raise SolverError(f"the linear solve failed: {_petsc_message(exc)}") from None
@@ -637,9 +671,10 @@ class LinearSystem:
             self._factored_state = state
             if self.frees_factored_matrix:
                 self._free_factored_matrix()
-        if self.ksp.getType() != PETSc.KSP.Type.PREONLY:
-            self.stats.krylov_iterations += self.ksp.getIterationNumber()
-        reason = self.ksp.getConvergedReason()
+        if self._ksp.getType() != PETSc.KSP.Type.PREONLY:
+            self.stats.krylov_iterations += self._ksp.getIterationNumber()
+        # one of the int members of ConvergedReason (the stub says the class)
+        reason = cast(int, self._ksp.getConvergedReason())
         if self.reusing and refactor and reason == PETSc.KSP.ConvergedReason.DIVERGED_MAX_IT:
             # the tolerance is below what the new factor reaches: the residual check decides,
             # as for a direct solve
@@ -673,26 +708,26 @@ class LinearSystem:
         system, as the identity does for ``mu = 0`` and unchanged prescribed
         positions).
         """
-        bnorm = self.b.norm()
+        bnorm = _norm(self._b)
         norm = bnorm
         if self._xref is not None:
-            self.A.mult(self._xref, self.r)
-            self.r.axpy(-1.0, self.b)
-            norm = self.r.norm()
+            self._A.mult(self._xref, self._r)
+            self._r.axpy(-1.0, self._b)
+            norm = _norm(self._r)
         target = min(self.policy.rtol * norm, 0.1 * self.residual_tolerance * bnorm)
         return max(target, _ROUND_OFF * bnorm)
 
     def relative_residual(self) -> float:
         """``|A x - b| / |b|`` of the current ``x`` (``|A x|`` when ``b = 0``; collective)."""
-        self.A.mult(self.x, self.r)
-        self.r.axpy(-1.0, self.b)
-        bnorm = self.b.norm()
-        rnorm = self.r.norm()
+        self._A.mult(self._x, self._r)
+        self._r.axpy(-1.0, self._b)
+        bnorm = _norm(self._b)
+        rnorm = _norm(self._r)
         return rnorm / bnorm if bnorm > 0 else rnorm
 
     def _mumps_null_pivots(self) -> int:
         """Null pivots MUMPS found (INFOG(28)) when it detects them, else 0."""
-        pc = self.ksp.getPC()
+        pc = self._ksp.getPC()
         if pc.getType() not in _FACTOR_PCS or pc.getFactorSolverType() != "mumps":
             return 0
         F = pc.getFactorMatrix()
@@ -705,7 +740,7 @@ class LinearSystem:
         text = names.get(reason, str(reason))
         detail = ""
         try:
-            failed = self.ksp.getPC().getFailedReason()
+            failed = self._ksp.getPC().getFailedReason()
             if failed:
                 detail = f" (preconditioner failure {failed})"
         except (AttributeError, PETSc.Error):  # pragma: no cover - older petsc4py
@@ -716,12 +751,68 @@ class LinearSystem:
         )
 
     def destroy(self) -> None:
-        """Destroy the PETSc objects (collective)."""
+        """Destroy every PETSc object of the system and clear its options (collective).
+
+        Idempotent; afterwards :meth:`assemble`, :meth:`solve` and
+        :meth:`release` raise ``RuntimeError``.  The solution functions ``u``
+        are dolfinx's and stay valid.
+        """
+        if self._destroyed:
+            return
         self._clear_options()
-        for obj in (self.ksp, self.A, self.b, self.x, self.r, self._b0, self._xref):
+        ksp = getattr(self, "_ksp", None)  # absent if its creation failed
+        objects = [ksp, self._A, self._b, self._x, self._r, self._b0, self._xref]
+        if self._P is not None and self._P is not self._A:
+            objects.append(self._P)
+        objects.extend(self._blocks.values())
+        for obj in objects:
             if obj is not None:
                 obj.destroy()
-        if self.P is not None and self.P is not self.A:
-            self.P.destroy()
-        for block in self._blocks.values():
-            block.destroy()
+        self._blocks = {}
+        self._P = self._b0 = self._xref = None
+        for name in ("_A", "_b", "_x", "_r", "_ksp"):  # typed as live: see the class body
+            setattr(self, name, None)
+        self._destroyed = True
+
+    def _check_alive(self) -> None:
+        if self._destroyed:
+            raise RuntimeError("this LinearSystem has been destroyed")
+
+    # -- read-only views of the PETSc objects ----------------------------------------
+    @property
+    def A(self) -> PETSc.Mat:
+        """The matrix of the system: the Krylov operator and that of the residual check."""
+        return self._A
+
+    @property
+    def P(self) -> PETSc.Mat | None:
+        """The matrix that is factorised.
+
+        ``A`` itself, except under ``"reuse"`` for a single (unconstrained)
+        system, where ``A`` is assembled as BAIJ with the block size of the
+        space (3: inserting into AIJ takes half of the assembly time, measured
+        0.089 s against 0.205 s at 100k cells) and ``P`` as AIJ (MUMPS's
+        Cholesky does not take BAIJ) only when a refactorisation is due.
+        ``None`` between factorisations when :attr:`frees_factored_matrix`.
+        """
+        return self._P
+
+    @property
+    def b(self) -> PETSc.Vec:
+        """The right-hand side."""
+        return self._b
+
+    @property
+    def x(self) -> PETSc.Vec:
+        """The solution vector (the warm start of the next solve under ``"reuse"``)."""
+        return self._x
+
+    @property
+    def ksp(self) -> PETSc.KSP:
+        """The Krylov solver."""
+        return self._ksp
+
+    @property
+    def destroyed(self) -> bool:
+        """Whether :meth:`destroy` has been called."""
+        return self._destroyed

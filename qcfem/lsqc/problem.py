@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import TypedDict
 
 import basix.ufl
 import dolfinx.fem
@@ -64,7 +65,8 @@ from qcfem.errors import InputError, format_indices
 from qcfem.forms import constraints as cforms
 from qcfem.forms import qc as qcforms
 from qcfem.lsqc.beltrami import set_cell_values
-from qcfem.lsqc.linear import DEFAULT_SOLVER, LinearSystem, ReusePolicy, SolverStats
+from qcfem.lsqc.boundary import BoundaryData, PrescribedBoundary
+from qcfem.lsqc.linear import Destroyable, LinearSystem, SolverStats
 from qcfem.lsqc.structure import (
     QUADRATURE_DEGREE,
     CellFrames,
@@ -73,12 +75,7 @@ from qcfem.lsqc.structure import (
     kinv_expression,
 )
 from qcfem.mesh.surface import SurfaceMesh
-from qcfem.parallel import run_on_root
-
-CONSTRAINTS = ("none", "normal", "area")
-
-#: Default normal-constraint regularisation, relative to the mean cell area.
-DEFAULT_EPS = 1e-3
+from qcfem.options import CONSTRAINTS, SolverOptions
 
 
 @dataclass
@@ -108,57 +105,6 @@ class Timings:
         return d
 
 
-def _dirichlet_arrays(
-    surface: SurfaceMesh,
-    fixed: np.ndarray | None,
-    target: np.ndarray | None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Check and complete the boundary set-up on rank 0.
-
-    Returns:
-        ``fixed`` ``(n, 3)`` bool and ``target`` ``(n, 3)`` float in input order.
-    """
-    n = surface.num_input_vertices
-    source = surface.source.points
-    if fixed is None:
-        fixed = np.repeat(surface.boundary_vertices[:, None], 3, axis=1)
-    fixed = np.asarray(fixed)
-    if fixed.shape == (n,):
-        fixed = np.repeat(fixed[:, None], 3, axis=1)
-    if fixed.shape != (n, 3) or fixed.dtype != bool:
-        raise InputError(
-            f"fixed must be a boolean array of shape ({n}, 3) (or ({n},)) for "
-            f"{surface.name}, got {fixed.dtype} {fixed.shape}"
-        )
-    if target is None:
-        target = source
-    target = np.asarray(target, dtype=np.float64)
-    if target.shape != (n, 3):
-        raise InputError(
-            f"target positions must have shape ({n}, 3) for {surface.name}, got {target.shape}"
-        )
-    bad = np.flatnonzero(np.any(fixed & ~np.isfinite(target), axis=1))
-    if bad.size:
-        raise InputError(
-            f"target positions of prescribed vertices {format_indices(bad)} are not finite"
-        )
-    return fixed, target
-
-
-def _checked_eps(eps: float) -> float:
-    """``eps`` as a float, or InputError when it is not a positive number."""
-    try:
-        value = float(eps)
-    except (TypeError, ValueError):
-        value = float("nan")
-    if not (np.isfinite(value) and value > 0.0):
-        raise InputError(
-            f"eps must be a positive number (the normal constraint's regularisation, "
-            f"relative to the mean cell area; default {DEFAULT_EPS:g}), got {eps!r}"
-        )
-    return value
-
-
 def mean_cell_area(surface: SurfaceMesh, dx: ufl.Measure) -> float:
     """Area of the surface divided by its number of cells (collective)."""
     mesh = surface.mesh
@@ -167,34 +113,44 @@ def mean_cell_area(surface: SurfaceMesh, dx: ufl.Measure) -> float:
     return float(area) / mesh.topology.index_map(mesh.topology.dim).size_global
 
 
-class LSQCProblem:
+class _SystemSettings(TypedDict):
+    """The keyword arguments of :class:`LinearSystem` that every constraint's system shares."""
+
+    constant_rhs: bool
+    solver: SolverOptions
+    petsc_options_prefix: str | None
+
+
+class LSQCProblem(Destroyable):
     """Least-squares quasiconformal maps of a surface for many Beltrami coefficients.
+
+    Holds PETSc objects: free them with :meth:`destroy`, or use the problem
+    as a context manager (``with LSQCProblem(surface) as problem: ...``).
 
     Args:
         surface: The source surface.
         structure: Reference conformal structure (default: native).
         constraint: ``"none"``, ``"normal"`` or ``"area"``.
-        fixed: ``(n, 3)`` bool, prescribed coordinates per input vertex (rank
-            0); default: every coordinate of every boundary vertex.  ``(n,)``
-            prescribes all three coordinates of the marked vertices.
-        target: ``(n, 3)`` positions giving the prescribed values (rank 0);
-            default the source positions.
-        eps: Regularisation of the normal-constraint multiplier, relative to
+        boundary: The prescribed coordinates and their values
+            (:class:`qcfem.lsqc.boundary.BoundaryData`); default
+            ``PrescribedBoundary()``: every coordinate of every boundary vertex,
+            at its source position.
+        solver: How the linear systems are solved
+            (:class:`qcfem.options.SolverOptions`; default ``SolverOptions()``:
+            ``"reuse"``, keep the last MUMPS factor as the preconditioner of CG,
+            FGMRES with a constraint, :mod:`qcfem.lsqc.linear`), and ``eps``,
+            the regularisation of the normal-constraint multiplier relative to
             the mean cell area of the source: the solve uses
             ``eps_abs = eps * area / #cells`` in ``B v = eps_abs M rho``, so the
-            map does not depend on the units of the input.  Must be positive
-            (with ``constraint="normal"``); smaller keeps the image closer to
-            the tangent planes of the source.
-        petsc_options: KSP options (default MUMPS LDL^T,
-            :data:`qcfem.lsqc.linear.DEFAULT_PETSC_OPTIONS`).
+            map does not depend on the units of the input; smaller keeps the
+            image closer to the tangent planes of the source.
         petsc_options_prefix: PETSc options prefix for the solver.
-        solver: ``"reuse"`` (default): keep the last MUMPS factor as the
-            preconditioner of CG (FGMRES with a constraint) and refactorise
-            when the Krylov method needs many iterations; ``"direct"``:
-            refactorise on every solve (:mod:`qcfem.lsqc.linear`).
-        reuse: The ``"reuse"`` policy (:class:`qcfem.lsqc.linear.ReusePolicy`).
 
     Attributes:
+        boundary: The boundary data strategy.
+        num_prescribed: Number of prescribed coordinates (the pinned vertex
+            included).
+        pinned: A vertex was prescribed because nothing was (Remark 4.2).
         eps: The relative regularisation as given.
         cell_area: Mean cell area ``h2`` of the source surface.
         eps_absolute: ``eps * cell_area``, the regularisation in the units of
@@ -206,8 +162,7 @@ class LSQCProblem:
     Raises:
         InputError: When nothing is prescribed and no constraint is chosen (the
             minimiser is not unique: on a closed surface it collapses to a
-            point), when ``eps`` is not positive with the normal constraint, or
-            when arrays have the wrong shape.
+            point), or when the boundary data do not fit the surface.
     """
 
     def __init__(
@@ -216,55 +171,26 @@ class LSQCProblem:
         structure: ReferenceStructure | None = None,
         *,
         constraint: str = "none",
-        fixed: np.ndarray | None = None,
-        target: np.ndarray | None = None,
-        eps: float = DEFAULT_EPS,
-        petsc_options: dict | None = None,
+        boundary: BoundaryData | None = None,
+        solver: SolverOptions | None = None,
         petsc_options_prefix: str | None = None,
-        solver: str = DEFAULT_SOLVER,
-        reuse: ReusePolicy | None = None,
     ) -> None:
         t0 = time.perf_counter()
         if constraint not in CONSTRAINTS:
             raise InputError(
                 f"constraint must be one of {', '.join(CONSTRAINTS)}, got {constraint!r}"
             )
-        self.eps = _checked_eps(eps) if constraint == "normal" else float(eps)
+        self.solver_options = solver if solver is not None else SolverOptions()
+        self.eps = self.solver_options.eps
         self.surface = surface
         self.structure = structure or NativeStructure()
         self.constraint = constraint
+        self.boundary = boundary if boundary is not None else PrescribedBoundary()
         self.timings = Timings()
-        mesh = surface.mesh
-        comm = surface.comm
-
-        fixed, target, num_fixed = self._boundary_input(fixed, target)
-        self.pinned = False
-        if num_fixed == 0:
-            if constraint == "none":
-                what = "closed surface" if surface.is_closed else "surface"
-                raise InputError(
-                    f"{surface.name}: nothing is prescribed on this {what}, so the "
-                    "least-squares QC map is not unique (it collapses to a point); prescribe "
-                    "boundary coordinates or choose a constraint (normal or area)"
-                )
-            components = int(surface.summary.get("components", 1))
-            if constraint == "area" and components > 1:
-                raise InputError(
-                    f"{surface.name}: nothing is prescribed on its {components} separate "
-                    "components, and the area constraint keeps only their total area: how "
-                    "the area is shared among them (and where each one sits) is not "
-                    "determined; map each component on its own, prescribe a vertex on each, "
-                    "or use the normal constraint"
-                )
-            if constraint == "area" or not surface.is_closed:
-                # Remark 4.2: fix one vertex (the first one referenced by a cell).
-                if comm.rank == 0:
-                    first = int(np.flatnonzero(surface.source.used)[0])
-                    fixed = fixed.copy()
-                    fixed[first] = True
-                self.pinned = True
-        self.fixed_input = fixed  # rank 0
-        self.target_input = target  # rank 0
+        # P1 map: source positions x, displacement v, result f = x + v.
+        self.V = surface.p1_space((3,))
+        self.num_prescribed = self.boundary.prepare(surface, self.V)
+        self.pinned = self._pin_if_needed()
 
         # Per-cell data of the structure: DG0 kinv.
         self.frames: CellFrames = self.structure.frames(surface)
@@ -272,9 +198,6 @@ class LSQCProblem:
         # DG0 K^-1 on triangles; on Q1 cells an expression varying in the cell
         self.kinv, self._reference_map = kinv_expression(surface, self.frames)
         self.mu = dolfinx.fem.Function(self.W, name="mu")
-
-        # P1 map: source positions x, displacement v, result f = x + v.
-        self.V = surface.p1_space((3,))
         self.x = dolfinx.fem.Function(self.V, name="x")
         self.x.interpolate(lambda X: X)
         self.v = dolfinx.fem.Function(self.V, name="v")
@@ -283,132 +206,117 @@ class LSQCProblem:
 
         # P1 triangles: every integrand is constant per cell; Q1 cells need more.
         degree = QUADRATURE_DEGREE[surface.cell_type]
-        dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": degree})
-        self.dx = dx
+        self.dx = ufl.Measure("dx", domain=surface.mesh, metadata={"quadrature_degree": degree})
         # The constraint blocks pair two P1 functions: a one-point rule would make
         # the multiplier mass matrix singular.
-        dx2 = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": degree + 1})
-        u, phi = ufl.TrialFunction(self.V), ufl.TestFunction(self.V)
-        a = qcforms.qc_bilinear(u, phi, self.mu, self.kinv, dx)
-        L = ufl.inner(dolfinx.fem.Constant(mesh, np.zeros(3)), phi) * dx
-
-        bcs = self._create_bcs(fixed, target)
-
-        self.cell_area = mean_cell_area(surface, dx)
+        dx2 = ufl.Measure("dx", domain=surface.mesh, metadata={"quadrature_degree": degree + 1})
+        bcs = self._create_bcs()
+        self.cell_area = mean_cell_area(surface, self.dx)
         self.eps_absolute = self.eps * self.cell_area
         self.multiplier: dolfinx.fem.Function | None = None
-        if constraint == "none":
-            self.system = LinearSystem(
-                a,
-                L,
-                self.f,
-                bcs,
-                constant_rhs=True,
-                petsc_options=petsc_options,
-                petsc_options_prefix=petsc_options_prefix,
-                solver=solver,
-                reuse=reuse,
-                reference=self.x,
-            )
-        else:
-            if constraint == "normal":
-                Q = surface.p1_space()
-                # Dimensionless blocks (module docstring, "Units").
-                scale = dolfinx.fem.Constant(mesh, 1.0 / self.cell_area)
-                eps_scaled = dolfinx.fem.Constant(mesh, self.eps / self.cell_area)
-                rho, psi = ufl.TrialFunction(Q), ufl.TestFunction(Q)
-                a01 = cforms.normal_coupling(phi, rho, dx2, scale)
-                a10 = cforms.normal_coupling(u, psi, dx2, scale)
-                a11 = cforms.normal_regularisation(rho, psi, eps_scaled, dx2)
-                L1 = cforms.normal_coupling(self.x, psi, dx2, scale)
-                self.multiplier = dolfinx.fem.Function(Q, name="rho")
-            else:
-                R = dolfinx.fem.functionspace(
-                    mesh, basix.ufl.real_element(mesh.basix_cell(), value_shape=())
-                )
-                scale = dolfinx.fem.Constant(mesh, 1.0 / np.sqrt(self.cell_area))
-                lam, psi = ufl.TrialFunction(R), ufl.TestFunction(R)
-                a01 = cforms.area_variation(phi, lam, dx, scale)
-                a10 = cforms.area_variation(u, psi, dx, scale)
-                a11 = None
-                L1 = cforms.area_variation(self.x, psi, dx, scale)
-                self.multiplier = dolfinx.fem.Function(R, name="lambda")
-            self.system = LinearSystem(
-                [[a, a01], [a10, a11]],
-                [L, L1],
-                [self.f, self.multiplier],
-                bcs,
-                kind="mpi",
-                constant_rhs=True,
-                petsc_options=petsc_options,
-                petsc_options_prefix=petsc_options_prefix,
-                solver=solver,
-                reuse=reuse,
-                # the identity map: its residual is translation invariant
-                reference=[self.x, dolfinx.fem.Function(self.multiplier.function_space)],
-                varying_blocks=[(0, 0)],  # the constraint blocks do not depend on mu
-                symmetric=True,
-            )
-
+        self.system = self._create_system(bcs, dx2, petsc_options_prefix)
         self.timings.solver = self.system.stats
-        self.qc_form = dolfinx.fem.form(qcforms.qc_distortion(self.f, self.mu, self.kinv, dx))
+        self.qc_form = dolfinx.fem.form(qcforms.qc_distortion(self.f, self.mu, self.kinv, self.dx))
         # squares of P1 functions: integrated exactly by the degree-2 rule
         self._normal_forms = [dolfinx.fem.form(g) for g in cforms.normal_residual(self.v, dx2)]
         self.timings.setup = time.perf_counter() - t0
 
     # -- set-up helpers ------------------------------------------------------------------
-    def _boundary_input(
-        self, fixed: np.ndarray | None, target: np.ndarray | None
-    ) -> tuple[np.ndarray | None, np.ndarray | None, int]:
-        """Checked input-ordered ``fixed`` and ``target`` (rank 0), and the number of
-        prescribed coordinates (every rank).
+    def _pin_if_needed(self) -> bool:
+        """With nothing prescribed: an error, or pin a vertex (Remark 4.2) when needed."""
+        surface, constraint = self.surface, self.constraint
+        if self.num_prescribed > 0:
+            return False
+        if constraint == "none":
+            what = "closed surface" if surface.is_closed else "surface"
+            raise InputError(
+                f"{surface.name}: nothing is prescribed on this {what}, so the "
+                "least-squares QC map is not unique (it collapses to a point); prescribe "
+                "boundary coordinates or choose a constraint (normal or area)"
+            )
+        components = int(surface.summary.get("components", 1))
+        if constraint == "area" and components > 1:
+            raise InputError(
+                f"{surface.name}: nothing is prescribed on its {components} separate "
+                "components, and the area constraint keeps only their total area: how "
+                "the area is shared among them (and where each one sits) is not "
+                "determined; map each component on its own, prescribe a vertex on each, "
+                "or use the normal constraint"
+            )
+        if constraint == "area" or not surface.is_closed:
+            self.boundary.pin(surface, self.V)
+            self.num_prescribed = 3
+            return True
+        return False
 
-        A hook: :class:`qcfem.fenicsx` overrides it and :meth:`_local_boundary` to
-        take distributed boundary data instead of rank-0 arrays.
-        """
-        comm = self.surface.comm
-        checked = run_on_root(comm, _dirichlet_arrays, self.surface, fixed, target)
-        fixed, target = checked if comm.rank == 0 else (None, None)
-        num_fixed = comm.bcast(int(fixed.sum()) if comm.rank == 0 else None, root=0)
-        return fixed, target, num_fixed
+    def _create_system(
+        self, bcs: list[dolfinx.fem.DirichletBC], dx2: ufl.Measure, prefix: str | None
+    ) -> LinearSystem:
+        """The linear system of the constraint (module docstring; dimensionless blocks)."""
+        mesh, dx = self.surface.mesh, self.dx
+        u, phi = ufl.TrialFunction(self.V), ufl.TestFunction(self.V)
+        a = qcforms.qc_bilinear(u, phi, self.mu, self.kinv, dx)
+        L = ufl.inner(dolfinx.fem.Constant(mesh, np.zeros(3)), phi) * dx
+        common: _SystemSettings = {
+            "constant_rhs": True,
+            "solver": self.solver_options,
+            "petsc_options_prefix": prefix,
+        }
+        if self.constraint == "none":
+            return LinearSystem(a, L, self.f, bcs, reference=self.x, **common)
+        if self.constraint == "normal":
+            Q = self.surface.p1_space()
+            # Dimensionless blocks (module docstring, "Units").
+            scale = dolfinx.fem.Constant(mesh, 1.0 / self.cell_area)
+            eps_scaled = dolfinx.fem.Constant(mesh, self.eps / self.cell_area)
+            rho, psi = ufl.TrialFunction(Q), ufl.TestFunction(Q)
+            a01 = cforms.normal_coupling(phi, rho, dx2, scale)
+            a10 = cforms.normal_coupling(u, psi, dx2, scale)
+            a11 = cforms.normal_regularisation(rho, psi, eps_scaled, dx2)
+            L1 = cforms.normal_coupling(self.x, psi, dx2, scale)
+            self.multiplier = dolfinx.fem.Function(Q, name="rho")
+        else:
+            R = dolfinx.fem.functionspace(
+                mesh, basix.ufl.real_element(mesh.basix_cell(), value_shape=())
+            )
+            scale = dolfinx.fem.Constant(mesh, 1.0 / np.sqrt(self.cell_area))
+            lam, psi = ufl.TrialFunction(R), ufl.TestFunction(R)
+            a01 = cforms.area_variation(phi, lam, dx, scale)
+            a10 = cforms.area_variation(u, psi, dx, scale)
+            a11 = None
+            L1 = cforms.area_variation(self.x, psi, dx, scale)
+            self.multiplier = dolfinx.fem.Function(R, name="lambda")
+        return LinearSystem(
+            [[a, a01], [a10, a11]],
+            [L, L1],
+            [self.f, self.multiplier],
+            bcs,
+            kind="mpi",
+            # the identity map: its residual is translation invariant
+            reference=[self.x, dolfinx.fem.Function(self.multiplier.function_space)],
+            varying_blocks=[(0, 0)],  # the constraint blocks do not depend on mu
+            symmetric=True,
+            **common,
+        )
 
-    def _local_boundary(
-        self, fixed: np.ndarray | None, target: np.ndarray | None
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """``(num_local_dofs, 3)`` prescribed coordinates (bool) and their values, per
-        local block dof of ``V``, from the rank-0 arrays of :meth:`_boundary_input`."""
-        local_fixed = self.surface.local_vertex_values(self.V, fixed)
-        return local_fixed, self._local_values(fixed, target)
-
-    def _local_values(self, fixed: np.ndarray | None, target: np.ndarray | None) -> np.ndarray:
-        """``target`` where prescribed, else the source (rank 0), for the local dofs."""
-        values = None
-        if self.surface.comm.rank == 0:
-            values = np.where(fixed, target, self.surface.source.points)
-        return self.surface.local_vertex_values(self.V, values)
-
-    def _create_bcs(
-        self, fixed: np.ndarray | None, target: np.ndarray | None
-    ) -> list[dolfinx.fem.DirichletBC]:
+    def _create_bcs(self) -> list[dolfinx.fem.DirichletBC]:
         """One Dirichlet condition per coordinate of the map ``f``."""
-        local_fixed, local = self._local_boundary(fixed, target)
+        local_fixed, local = self.boundary.local(self.surface, self.V)
         bcs, gs = [], []
         for i in range(3):
-            Vi, parent = self.V.sub(i).collapse()
-            parent = np.asarray(parent, dtype=np.int32).reshape(-1)
+            Vi, collapsed = self.V.sub(i).collapse()
+            parent = np.asarray(collapsed, dtype=np.int32).reshape(-1)
             # parent[j] is the unrolled dof (3 * block + i) of collapsed dof j.
             blocks = parent // 3
             sel = np.flatnonzero(local_fixed[blocks, i]).astype(np.int32)
             g = dolfinx.fem.Function(Vi)
-            bcs.append(dolfinx.fem.dirichletbc(g, [parent[sel], sel], self.V.sub(i)))
+            # the (V dofs, Vi dofs) pair of a sub-space condition; the stub takes one array
+            dofs = [parent[sel], sel]
+            bcs.append(dolfinx.fem.dirichletbc(g, dofs, self.V.sub(i)))  # type: ignore[arg-type]
             gs.append((g, blocks))
         self._bc_values = gs
         self._set_local_bc_values(local)
         return bcs
-
-    def _set_bc_values(self, fixed: np.ndarray | None, target: np.ndarray | None) -> None:
-        """Boundary values: ``target`` where prescribed (rank 0 arrays, checked)."""
-        self._set_local_bc_values(self._local_values(fixed, target))
 
     def _set_local_bc_values(self, local: np.ndarray) -> None:
         """Boundary values from ``(num_local_dofs, 3)`` values per local block dof."""
@@ -419,12 +327,14 @@ class LSQCProblem:
         """New prescribed positions (rank 0) for the same prescribed coordinates.
 
         Only the boundary values change; forms, matrix and solver are reused.
+
+        Raises:
+            InputError: When the boundary data take no rank-0 positions (see
+                :meth:`qcfem.lsqc.boundary.BoundaryData.set_target`) or
+                ``target`` does not fit.
         """
-        checked = run_on_root(
-            self.surface.comm, _dirichlet_arrays, self.surface, self.fixed_input, target
-        )
-        self._set_bc_values(self.fixed_input, checked[1] if checked is not None else None)
-        self.target_input = target
+        self.boundary.set_target(self.surface, target)
+        self._set_local_bc_values(self.boundary.local(self.surface, self.V)[1])
 
     # -- public API ----------------------------------------------------------------------
     def set_mu(self, mu_local: np.ndarray) -> None:
@@ -499,9 +409,17 @@ class LSQCProblem:
 
         Vertices no cell references keep their input positions.
         """
-        fill = self.surface.source.points if self.surface.comm.rank == 0 else None
+        fill = None
+        if self.surface.comm.rank == 0:
+            source = self.surface.source
+            assert source is not None  # rank 0 holds the input
+            fill = source.points
         return self.surface.gather_vertex_values(self.V, self.f.x.array, fill=fill)
 
     def destroy(self) -> None:
-        """Release the PETSc objects (collective)."""
+        """Destroy the PETSc objects of the linear system (collective; idempotent).
+
+        The problem's Functions (``f``, ``mu``, ``x``, ...) stay valid; solving
+        again raises ``RuntimeError``.
+        """
         self.system.destroy()

@@ -268,6 +268,7 @@ def kinv_expression(
     space = dolfinx.fem.functionspace(mesh, ("DG", 1, (2,)))
     W = dolfinx.fem.Function(space, name="reference_map")
     dofs = space.dofmap.list  # (cells, 4) in the cell's vertex order
+    assert frames.corners is not None  # the frames of quadrilaterals have their corners
     values = np.stack([frames.corners.real, frames.corners.imag], axis=2)
     W.x.array.reshape(-1, 2)[dofs] = values
     W.x.scatter_forward()
@@ -485,6 +486,7 @@ class ValenceStructure(ReferenceStructure):
 
         def compute() -> np.ndarray:
             source = surface.source
+            assert source is not None  # rank 0 holds the input
             return valence_angles(
                 source.cells, source.boundary_vertices, paper_boundary=self.paper_boundary
             )

@@ -15,10 +15,13 @@ local numbering and the input numbering, so that everything a user sees
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import basix.ufl
+import dolfinx.common
 import dolfinx.fem
 import dolfinx.mesh
 import numpy as np
@@ -36,12 +39,25 @@ _CELL_TYPES = {3: "triangle", 4: "quadrilateral"}
 class SurfaceMesh:
     """A validated surface mesh distributed by dolfinx, with input numbering.
 
+    Made in one of two ways:
+
+    * from input on rank 0 (:func:`create_surface_mesh`, :func:`load`): the
+      "input" numbering is the order of the input's vertices and cells, and
+      rank 0 keeps the validated input (``source``) with the per-vertex and
+      per-cell arrays below;
+    * from a distributed dolfinx mesh (:func:`qcfem.fenicsx.surface_from_mesh`):
+      there is no input copy on rank 0 (:attr:`has_input` is false, and
+      ``source``, ``flipped``, ``boundary_vertices`` and ``used_vertices`` are
+      ``None``); the "input" numbering is dolfinx's global numbering of cells
+      and geometry nodes, and no cell is reoriented.
+
     Attributes:
         mesh: The dolfinx mesh (gdim 3, tdim 2), consistently oriented.
         num_input_vertices: Number of vertices of the input (unreferenced ones
             included).
         num_input_cells: Number of cells of the input.
         cell_type: ``"triangle"`` or ``"quadrilateral"``.
+        is_closed: Whether the surface has no boundary (every rank).
         flipped: ``(num_input_cells,)`` bool, cells whose orientation was
             reversed to make the surface consistently oriented (their first
             edge is kept, so per-cell frames are the same line).
@@ -50,16 +66,18 @@ class SurfaceMesh:
             the order they were given to dolfinx (its "input global indices").
         source: The validated input (rank 0 only, ``None`` elsewhere).
         name: A name for messages (the file name, or ``"mesh"``).
+        summary: Topology of the input (components, genus, notes, ...).
     """
 
     mesh: dolfinx.mesh.Mesh
     num_input_vertices: int
     num_input_cells: int
     cell_type: str
-    flipped: np.ndarray
-    boundary_vertices: np.ndarray
-    used_vertices: np.ndarray
-    source: ValidSurface | None
+    is_closed: bool
+    flipped: np.ndarray | None = None
+    boundary_vertices: np.ndarray | None = None
+    used_vertices: np.ndarray | None = None
+    source: ValidSurface | None = None
     name: str = "mesh"
     summary: dict = field(default_factory=dict)
 
@@ -69,9 +87,9 @@ class SurfaceMesh:
         return self.mesh.comm
 
     @property
-    def is_closed(self) -> bool:
-        """Whether the surface has no boundary."""
-        return not bool(self.boundary_vertices.any())
+    def has_input(self) -> bool:
+        """Whether the surface was made from input on rank 0 (see the class docstring)."""
+        return self.used_vertices is not None
 
     # -- local <-> input numbering ---------------------------------------------------
     @cached_property
@@ -82,13 +100,18 @@ class SurfaceMesh:
     @cached_property
     def cell_input_index(self) -> np.ndarray:
         """Input cell index of each local cell (owned and ghost)."""
+        if not self.has_input:
+            return _global_indices(self.mesh.topology.index_map(2))
         return np.asarray(self.mesh.topology.original_cell_index, dtype=np.int64)
 
     @cached_property
     def node_input_index(self) -> np.ndarray:
         """Input vertex index of each local geometry node."""
+        used = self.used_vertices
+        if used is None:  # not self.has_input
+            return _global_indices(self.mesh.geometry.index_map())
         index = np.asarray(self.mesh.geometry.input_global_indices, dtype=np.int64)
-        return self.used_vertices[index]
+        return used[index]
 
     def dof_input_index(self, V: dolfinx.fem.FunctionSpace) -> np.ndarray:
         """Input vertex index of each local (block) dof of a P1 space ``V``.
@@ -102,7 +125,7 @@ class SurfaceMesh:
         out[dofs] = self.node_input_index[self.mesh.geometry.dofmaps[0]]
         return out
 
-    def local_cell_values(self, values: np.ndarray) -> np.ndarray:
+    def local_cell_values(self, values: np.ndarray | None) -> np.ndarray:
         """Local (owned and ghost) rows of an input-ordered per-cell array (collective).
 
         Args:
@@ -112,7 +135,9 @@ class SurfaceMesh:
         values = self.comm.bcast(values if self.comm.rank == 0 else None, root=0)
         return np.asarray(values)[self.cell_input_index]
 
-    def local_vertex_values(self, V: dolfinx.fem.FunctionSpace, values: np.ndarray) -> np.ndarray:
+    def local_vertex_values(
+        self, V: dolfinx.fem.FunctionSpace, values: np.ndarray | None
+    ) -> np.ndarray:
         """Rows of an input-ordered per-vertex array for the local dofs of ``V`` (collective).
 
         Args:
@@ -138,7 +163,7 @@ class SurfaceMesh:
         """
         n = self.num_owned_cells
         parts = self.comm.gather((self.cell_input_index[:n], np.asarray(local)[:n]), root=0)
-        if self.comm.rank != 0:
+        if parts is None:  # not the root
             return None
         shape = (self.num_input_cells, *np.asarray(local).shape[1:])
         out = np.zeros(shape, dtype=np.asarray(local).dtype)
@@ -164,7 +189,7 @@ class SurfaceMesh:
         index = self.dof_input_index(V)[:n]
         vals = np.asarray(array).reshape(-1, bs)[:n]
         parts = self.comm.gather((index, vals), root=0)
-        if self.comm.rank != 0:
+        if parts is None:  # not the root
             return None
         out = np.zeros((self.num_input_vertices, bs)) if fill is None else np.array(fill, float)
         out = out.reshape(self.num_input_vertices, bs)
@@ -184,6 +209,8 @@ class SurfaceMesh:
     @cached_property
     def local_flipped(self) -> np.ndarray:
         """Whether each local cell was reoriented (see :attr:`flipped`)."""
+        if self.flipped is None:  # a dolfinx mesh must be consistently oriented
+            return np.zeros(self.cell_input_index.size, dtype=bool)
         return self.flipped[self.cell_input_index]
 
     def p1_space(self, shape: tuple[int, ...] = ()) -> dolfinx.fem.FunctionSpace:
@@ -195,7 +222,15 @@ class SurfaceMesh:
         return dolfinx.fem.functionspace(self.mesh, ("DG", 0, shape))
 
 
-def _prescribed_partitioner(cell_ranks: np.ndarray | None, cells: np.ndarray | None):
+def _global_indices(imap: dolfinx.common.IndexMap) -> np.ndarray:
+    """Global index of each local (owned and ghost) entry of an index map."""
+    local = np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32)
+    return np.asarray(imap.local_to_global(local), dtype=np.int64)
+
+
+def _prescribed_partitioner(
+    cell_ranks: np.ndarray | None, cells: np.ndarray | None
+) -> Callable[..., object]:
     """A dolfinx partitioner sending input cell ``i`` to rank ``cell_ranks[i]``.
 
     Cells sharing an edge with a cell of another rank are ghosted there (as
@@ -229,12 +264,14 @@ def _prescribed_partitioner(cell_ranks: np.ndarray | None, cells: np.ndarray | N
             np.int32
         )
 
-    def partition(comm, nparts, cell_types, topology):
+    def partition(comm: MPI.Comm, nparts: int, cell_types: object, topology: list) -> object:
         n = np.asarray(topology[0]).size
         if n == 0:
             return dolfinx.graph.adjacencylist(
                 np.zeros(0, dtype=np.int32), np.zeros(1, dtype=np.int32)
             )._cpp_object
+        # cells are given on rank 0 only, where dest and offsets were computed
+        assert dest is not None and offsets is not None
         if int(np.max(dest)) >= nparts:
             raise ValueError("cell_ranks names a rank beyond the communicator size")
         return dolfinx.graph.adjacencylist(dest, offsets)._cpp_object
@@ -242,7 +279,16 @@ def _prescribed_partitioner(cell_ranks: np.ndarray | None, cells: np.ndarray | N
     return partition
 
 
-def _coordinate_element(cell_type: str) -> ufl.Mesh:
+def cell_partitioner(
+    mode: dolfinx.mesh.GhostMode = dolfinx.mesh.GhostMode.shared_facet,
+) -> Callable[..., object]:
+    """dolfinx's graph partitioner of a surface mesh (2 cells per facet) with ``mode`` ghosts."""
+    # singledispatch: the stub shows the (part, mode, max_facet_to_cell_links) overload
+    return dolfinx.mesh.create_cell_partitioner(mode, 2)  # type: ignore[call-arg]
+
+
+def coordinate_element(cell_type: str) -> ufl.Mesh:
+    """The P1 (Q1) coordinate element in R^3 of a ``"triangle"`` or ``"quadrilateral"`` mesh."""
     return ufl.Mesh(basix.ufl.element("Lagrange", cell_type, 1, shape=(3,)))
 
 
@@ -284,45 +330,14 @@ def create_surface_mesh(
         return validate_surface(points, cells, name=name)
 
     surface = run_on_root(comm, check)
-    header = None
-    if comm.rank == 0:
-        header = {
-            "num_vertices": int(surface.points.shape[0]),
-            "num_cells": int(surface.cells.shape[0]),
-            "cell_type": surface.cell_type,
-            "flipped": surface.flipped,
-            "boundary": surface.boundary_vertices,
-            "used": np.flatnonzero(surface.used).astype(np.int64),
-            "summary": {
-                "components": surface.num_components,
-                "euler_characteristic": surface.euler_characteristic,
-                "boundary_loops": surface.num_boundary_loops,
-                "genus": surface.genus,
-                "notes": list(surface.notes),
-            },
-        }
-    header = comm.bcast(header, root=0)
+    header = comm.bcast(_header(surface) if comm.rank == 0 else None, root=0)
     cell_type = header["cell_type"]
-    k = 3 if cell_type == "triangle" else 4
-
-    if comm.rank == 0:
-        used = np.flatnonzero(surface.used)
-        renumber = np.full(surface.points.shape[0], -1, dtype=np.int64)
-        renumber[used] = np.arange(used.size)
-        x = np.ascontiguousarray(surface.points[used], dtype=np.float64)
-        topo = renumber[surface.cells]
-        if k == 4:  # cyclic (a, b, c, d) -> dolfinx's tensor-product order (a, b, d, c)
-            topo = topo[:, [0, 1, 3, 2]]
-        topo = np.ascontiguousarray(topo, dtype=np.int64)
-    else:
-        x = np.zeros((0, 3), dtype=np.float64)
-        topo = np.zeros((0, k), dtype=np.int64)
-
+    x, topo = _dolfinx_input(surface if comm.rank == 0 else None, cell_type)
     if comm.bcast(cell_ranks is not None if comm.rank == 0 else None, root=0):
         partitioner = _prescribed_partitioner(cell_ranks, topo if comm.rank == 0 else None)
     else:
-        partitioner = dolfinx.mesh.create_cell_partitioner(dolfinx.mesh.GhostMode.shared_facet, 2)
-    mesh = dolfinx.mesh.create_mesh(comm, topo, _coordinate_element(cell_type), x, partitioner)
+        partitioner = cell_partitioner()
+    mesh = dolfinx.mesh.create_mesh(comm, topo, coordinate_element(cell_type), x, partitioner)
     mesh.topology.create_connectivity(2, 1)
     mesh.topology.create_connectivity(1, 2)
 
@@ -331,6 +346,7 @@ def create_surface_mesh(
         num_input_vertices=header["num_vertices"],
         num_input_cells=header["num_cells"],
         cell_type=cell_type,
+        is_closed=not bool(np.any(header["boundary"])),
         flipped=np.asarray(header["flipped"], dtype=bool),
         boundary_vertices=np.asarray(header["boundary"], dtype=bool),
         used_vertices=header["used"],
@@ -338,6 +354,41 @@ def create_surface_mesh(
         name=name,
         summary=header["summary"],
     )
+
+
+def _header(surface: ValidSurface) -> dict[str, Any]:
+    """What every rank keeps of the validated input (rank 0; broadcast)."""
+    return {
+        "num_vertices": int(surface.points.shape[0]),
+        "num_cells": int(surface.cells.shape[0]),
+        "cell_type": surface.cell_type,
+        "flipped": surface.flipped,
+        "boundary": surface.boundary_vertices,
+        "used": np.flatnonzero(surface.used).astype(np.int64),
+        "summary": {
+            "components": surface.num_components,
+            "euler_characteristic": surface.euler_characteristic,
+            "boundary_loops": surface.num_boundary_loops,
+            "genus": surface.genus,
+            "notes": list(surface.notes),
+        },
+    }
+
+
+def _dolfinx_input(surface: ValidSurface | None, cell_type: str) -> tuple[np.ndarray, np.ndarray]:
+    """Positions and cells for dolfinx: the referenced vertices only, renumbered (rank 0;
+    empty arrays elsewhere)."""
+    k = 3 if cell_type == "triangle" else 4
+    if surface is None:
+        return np.zeros((0, 3), dtype=np.float64), np.zeros((0, k), dtype=np.int64)
+    used = np.flatnonzero(surface.used)
+    renumber = np.full(surface.points.shape[0], -1, dtype=np.int64)
+    renumber[used] = np.arange(used.size)
+    x = np.ascontiguousarray(surface.points[used], dtype=np.float64)
+    topo = renumber[surface.cells]
+    if k == 4:  # cyclic (a, b, c, d) -> dolfinx's tensor-product order (a, b, d, c)
+        topo = topo[:, [0, 1, 3, 2]]
+    return x, np.ascontiguousarray(topo, dtype=np.int64)
 
 
 def load(path: str | os.PathLike, comm: MPI.Comm = MPI.COMM_WORLD) -> SurfaceMesh:

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from qcfem.geometry.metrics import map_quality, mu_statistics
 from qcfem.iteration.stopping import REASONS
+from qcfem.reports import MapReport
 
 if TYPE_CHECKING:
     from qcfem.iteration.qc import IterationResult
@@ -21,7 +22,7 @@ def map_report(
     method: str,
     seconds: float,
     iteration: IterationResult | None = None,
-) -> dict:
+) -> MapReport:
     """Figures of a computed map, identical on every rank.
 
     Args:
@@ -33,6 +34,7 @@ def map_report(
         iteration: The QC Iteration outcome, for Teichmüller maps.
 
     Returns:
+        A :class:`qcfem.reports.MapReport` (the same on every rank):
         ``vertices``, ``cells``, ``method``, ``constraint``, ``structure``,
         ``qc_distortion`` (``QC_mu(f)`` for the ``mu`` of the last solve),
         ``mu_abs_mean/max/min/std`` (of the map's Beltrami coefficient),
@@ -60,36 +62,44 @@ def map_report(
     report = None
     if comm.rank == 0:
         source = surface.source
-        report = {
-            "vertices": int(surface.num_input_vertices),
-            "cells": int(surface.num_input_cells),
-            "cell_type": surface.cell_type,
-            "method": method,
-            "constraint": problem.constraint,
-            "structure": problem.structure.name,
-            "prescribed_coordinates": int(problem.fixed_input.sum()),
-            "pinned_vertex": bool(problem.pinned),
-            "qc_distortion": qc,
+        # rank 0 holds the input and the gathered results
+        assert source is not None and image is not None and mu is not None
+        report = MapReport(
+            vertices=int(surface.num_input_vertices),
+            cells=int(surface.num_input_cells),
+            cell_type=surface.cell_type,
+            method=method,
+            constraint=problem.constraint,
+            structure=problem.structure.name,
+            prescribed_coordinates=int(problem.num_prescribed),
+            pinned_vertex=bool(problem.pinned),
+            qc_distortion=qc,
             **mu_statistics(mu),
             **map_quality(source.points, image, source.cells, source.used),
-            "normal_residual": normal_residual,
-            "seconds": seconds,
-            "setup_seconds": problem.timings.setup,
-            "processes": comm.size,
-            "mesh": dict(surface.summary),
-            "solver": {
+            normal_residual=normal_residual,
+            seconds=seconds,
+            setup_seconds=problem.timings.setup,
+            processes=comm.size,
+            mesh=dict(surface.summary),
+            solver={
                 "strategy": problem.system.solver,
                 "krylov": problem.system.ksp.getType() if problem.system.reusing else None,
                 **problem.timings.solver.as_dict(),
             },
-        }
-        if iteration is not None:
-            report["iterations"] = iteration.iterations
-            report["stop_reason"] = iteration.reason
-            report["stop_detail"] = REASONS[iteration.reason]
-            report["best_iteration"] = iteration.best
-            report["stopping"] = dict(iteration.stopping)
-            report["solves"] = iteration.iterations + sum(r.backtracks for r in iteration.history)
-            report["history"] = [r.as_dict() for r in iteration.history]
-            report["timings"] = problem.timings.as_dict()
+            **({} if iteration is None else _iteration_figures(problem, iteration)),
+        )
     return comm.bcast(report, root=0)
+
+
+def _iteration_figures(problem: LSQCProblem, iteration: IterationResult) -> dict[str, Any]:
+    """The fields of :class:`qcfem.reports.MapReport` only a Teichmüller map has."""
+    return {
+        "iterations": iteration.iterations,
+        "stop_reason": iteration.reason,
+        "stop_detail": REASONS[iteration.reason],
+        "best_iteration": iteration.best,
+        "stopping": dict(iteration.stopping),
+        "solves": iteration.iterations + sum(r.backtracks for r in iteration.history),
+        "history": [r.as_dict() for r in iteration.history],
+        "timings": problem.timings.as_dict(),
+    }

@@ -285,6 +285,128 @@ def _unique_edges(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return key // n, key % n
 
 
+class _Polish:
+    """The state of :func:`polish_angles`: positions, their input triangles and the
+    per-cell and per-vertex figures, kept up to date as vertices move."""
+
+    def __init__(
+        self,
+        image: np.ndarray,
+        source: np.ndarray,
+        cells: np.ndarray,
+        movable: np.ndarray,
+        tree: cKDTree,
+        comm: MPI.Comm | None,
+    ) -> None:
+        n = source.shape[0]
+        self.source, self.cells, self.tree, self.comm = source, cells, tree, comm
+        self.out = image.copy()
+        self.normals = cell_normals(source, cells)
+        self.stars = _Stars(cells, n)
+        edges = _unique_edges(cells)
+        self.my_u, self.my_v = (e[block(comm, e.size)] for e in edges)  # a block per rank
+        self.mean = _VertexOperators(cells, n).mean
+        self.movable = movable & (self.stars.degree > 0)
+        self.waiting = ~self.movable
+        self.moved = np.zeros(n, dtype=bool)
+        self.feet = closest_points(
+            self.out, source, cells, tree=tree, return_triangles=True, comm=comm
+        )[2]
+        self.cell_low, self.cell_bad, self.cell_flip = _cell_figures(self.out, cells, self.normals)
+        self.low = self.stars.minimum(self.cell_low)  # per vertex, kept up to date
+
+    def movers(self) -> np.ndarray | None:
+        """The vertices that try to move this round (``None``: none is left).
+
+        The local minima of (smallest star angle, index) among the candidates
+        move: of two neighbouring candidates u < v, v is beaten unless u's star
+        is worse by more than :data:`TIE`.
+        """
+        candidate = ~self.waiting
+        if not candidate.any():
+            return None
+        low, my_u, my_v = self.low, self.my_u, self.my_v
+        both = candidate[my_u] & candidate[my_v]
+        eu, ev = my_u[both], my_v[both]
+        u_beaten = low[ev] < low[eu] - TIE
+        beaten = np.zeros(low.size, dtype=bool)
+        beaten[eu[u_beaten]] = True
+        beaten[ev[~u_beaten]] = True
+        return np.flatnonzero(candidate & ~any_over_ranks(self.comm, beaten))
+
+    def moves(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Whether each vertex of ``idx`` (no two in one cell) found a better
+        position, the position and its input triangle."""
+        if idx.size == 0:
+            return np.zeros(0, dtype=bool), np.empty((0, 3)), np.empty(0, dtype=np.int64)
+        out, cells, normals = self.out, self.cells, self.normals
+        star, seg = self.stars.members(idx)
+        base_bad = np.add.reduceat(self.cell_bad[star], seg)
+        base_flip = np.add.reduceat(self.cell_flip[star], seg)
+        here = out[idx]
+        target = self.mean[idx] @ out  # the neighbours' mean (idx are vertices of cells)
+        # every step's proposal at once, each projected from the vertex's triangle
+        steps = np.asarray(STEPS)[:, None, None]
+        proposals = (here + steps * (target - here)).reshape(-1, 3)
+        projected, _, landed = closest_points(
+            proposals,
+            self.source,
+            cells,
+            tree=self.tree,
+            start=np.tile(self.feet[idx], len(STEPS)),
+            return_triangles=True,
+        )
+        projected = projected.reshape(len(STEPS), idx.size, 3)
+        landed = landed.reshape(len(STEPS), idx.size)
+        # each star's cells with its centre vertex at each proposal (stars share no cell)
+        owner = np.repeat(np.arange(idx.size), np.diff(np.append(seg, star.size)))
+        star_cells = cells[star]
+        corners = np.take(out, star_cells, axis=0)
+        centre = (star_cells == idx[owner][:, None])[..., None]
+        star_normals = normals[star]
+        best_low, best = self.low[idx], here.copy()
+        best_feet = self.feet[idx]
+        improved = np.zeros(idx.size, dtype=bool)
+        for q, t in zip(projected, landed, strict=True):
+            trial = np.where(centre, q[owner][:, None, :], corners)
+            new_low, new_bad, new_flip = _corner_figures(trial, star_normals)
+            low_s = np.minimum.reduceat(new_low, seg)
+            gain = (
+                (low_s > best_low + MIN_GAIN)
+                & (np.add.reduceat(new_bad, seg) <= base_bad)
+                & (np.add.reduceat(new_flip, seg) <= base_flip)
+            )
+            best_low = np.where(gain, low_s, best_low)
+            best[gain] = q[gain]
+            best_feet[gain] = t[gain]
+            improved |= gain
+        return improved, best, best_feet
+
+    def move(
+        self, idx: np.ndarray, improved: np.ndarray, best: np.ndarray, best_feet: np.ndarray
+    ) -> None:
+        """Move the vertices of ``idx`` that found a better position (``improved``:
+        to ``best`` on input triangles ``best_feet``); the others wait until a
+        neighbour moves."""
+        self.waiting[idx[~improved]] = True
+        go = idx[improved]
+        if go.size == 0:
+            return
+        cells, n = self.cells, self.source.shape[0]
+        self.out[go] = best[improved]
+        self.feet[go] = best_feet[improved]
+        self.moved[go] = True
+        # the cells around a moved vertex have new figures, and their vertices new stars
+        touched = _marked(self.stars.members(go)[0], cells.shape[0])
+        figures = _cell_figures(self.out, cells[touched], self.normals[touched])
+        self.cell_low[touched], self.cell_bad[touched], self.cell_flip[touched] = figures
+        renew = _marked(cells[touched], n)
+        self.low[renew] = self.stars.minimum(self.cell_low, renew)
+        # the neighbours of a moved vertex (those of its cells) have a new star: they
+        # may try again
+        self.waiting[renew] &= ~self.movable[renew]
+
+
 def polish_angles(
     image: np.ndarray,
     source: np.ndarray,
@@ -315,97 +437,16 @@ def polish_angles(
         smaller smallest angle or more angles below 30 degrees.
     """
     tree = centroid_tree(source, cells) if tree is None else tree
-    n = source.shape[0]
-    out = image.copy()
-    normals = cell_normals(source, cells)
-    stars = _Stars(cells, n)
-    edges = _unique_edges(cells)
-    my_u, my_v = (e[block(comm, e.size)] for e in edges)  # each rank compares a block
-    mean = _VertexOperators(cells, n).mean
-    movable = movable & (stars.degree > 0)
-    waiting = ~movable
-    moved = np.zeros(n, dtype=bool)
-    steps = np.asarray(STEPS)[:, None, None]
-    _, _, feet = closest_points(out, source, cells, tree=tree, return_triangles=True, comm=comm)
-    cell_low, cell_bad, cell_flip = _cell_figures(out, cells, normals)
-    low = stars.minimum(cell_low)  # per vertex, kept up to date
-
-    def moves(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Whether each vertex of ``idx`` (no two in one cell) found a better
-        position, the position and its input triangle."""
-        if idx.size == 0:
-            return np.zeros(0, dtype=bool), np.empty((0, 3)), np.empty(0, dtype=np.int64)
-        star, seg = stars.members(idx)
-        base_bad = np.add.reduceat(cell_bad[star], seg)
-        base_flip = np.add.reduceat(cell_flip[star], seg)
-        here = out[idx]
-        target = mean[idx] @ out  # the neighbours' mean (idx are vertices of cells)
-        # every step's proposal at once, each projected from the vertex's triangle
-        proposals = (here + steps * (target - here)).reshape(-1, 3)
-        projected, _, landed = closest_points(
-            proposals,
-            source,
-            cells,
-            tree=tree,
-            start=np.tile(feet[idx], len(STEPS)),
-            return_triangles=True,
-        )
-        projected = projected.reshape(len(STEPS), idx.size, 3)
-        landed = landed.reshape(len(STEPS), idx.size)
-        # each star's cells with its centre vertex at each proposal (stars share no cell)
-        owner = np.repeat(np.arange(idx.size), np.diff(np.append(seg, star.size)))
-        star_cells = cells[star]
-        corners = np.take(out, star_cells, axis=0)
-        centre = (star_cells == idx[owner][:, None])[..., None]
-        star_normals = normals[star]
-        best_low, best = low[idx], here.copy()
-        best_feet = feet[idx]
-        improved = np.zeros(idx.size, dtype=bool)
-        for q, t in zip(projected, landed, strict=True):
-            trial = np.where(centre, q[owner][:, None, :], corners)
-            new_low, new_bad, new_flip = _corner_figures(trial, star_normals)
-            low_s = np.minimum.reduceat(new_low, seg)
-            gain = (
-                (low_s > best_low + MIN_GAIN)
-                & (np.add.reduceat(new_bad, seg) <= base_bad)
-                & (np.add.reduceat(new_flip, seg) <= base_flip)
-            )
-            best_low = np.where(gain, low_s, best_low)
-            best[gain] = q[gain]
-            best_feet[gain] = t[gain]
-            improved |= gain
-        return improved, best, best_feet
-
+    state = _Polish(image, source, cells, movable, tree, comm)
     for _ in range(max_rounds):
-        candidate = ~waiting
-        if not candidate.any():
+        idx = state.movers()
+        if idx is None:
             break
-        # the local minima of (smallest star angle, index) among the candidates move:
-        # of two neighbouring candidates u < v, v is beaten unless u's star is worse
-        # by more than TIE
-        both = candidate[my_u] & candidate[my_v]
-        eu, ev = my_u[both], my_v[both]
-        u_beaten = low[ev] < low[eu] - TIE
-        beaten = np.zeros(n, dtype=bool)
-        beaten[eu[u_beaten]] = True
-        beaten[ev[~u_beaten]] = True
-        idx = np.flatnonzero(candidate & ~any_over_ranks(comm, beaten))
-        found = moves(idx[block(comm, idx.size)])
-        improved, best, best_feet = (gather_rows(comm, a, idx.size) for a in found)
-        waiting[idx[~improved]] = True
-        go = idx[improved]
-        if go.size == 0:
-            continue
-        out[go] = best[improved]
-        feet[go] = best_feet[improved]
-        moved[go] = True
-        # the cells around a moved vertex have new figures, and their vertices new stars
-        touched = _marked(stars.members(go)[0], cells.shape[0])
-        figures = _cell_figures(out, cells[touched], normals[touched])
-        cell_low[touched], cell_bad[touched], cell_flip[touched] = figures
-        renew = _marked(cells[touched], n)
-        low[renew] = stars.minimum(cell_low, renew)
-        # the neighbours of a moved vertex (those of its cells) have a new star: they
-        # may try again
-        waiting[renew] &= ~movable[renew]
-    return out, int(moved.sum())
+        improved, best, best_feet = state.moves(idx[block(comm, idx.size)])
+        state.move(  # every rank gets every block's moves, in order
+            idx,
+            gather_rows(comm, improved, idx.size),
+            gather_rows(comm, best, idx.size),
+            gather_rows(comm, best_feet, idx.size),
+        )
+    return state.out, int(state.moved.sum())

@@ -9,7 +9,7 @@ import pytest
 
 import qcfem
 from qcfem import examples
-from qcfem.cli.commands import main
+from qcfem.cli import main
 from qcfem.examples import shapes
 from qcfem.mesh.io import SUPPORTED_SUFFIXES
 
@@ -221,7 +221,7 @@ def test_console_script_error_exit(tmp_path):
         [
             sys.executable,
             "-m",
-            "qcfem.cli.commands",
+            "qcfem",
             "map",
             str(tmp_path / "s.obj"),
             "-o",
@@ -398,7 +398,7 @@ def test_progress_in_a_log(tmp_path):
         [
             sys.executable,
             "-m",
-            "qcfem.cli.commands",
+            "qcfem",
             "map",
             str(tmp_path / "s.vtu"),
             "--target",
@@ -431,7 +431,7 @@ def test_help_and_version_load_no_dolfinx():
     (mpi4py is loaded by the dolfinx wheel's set-up in ``qcfem/__init__``.)"""
     code = (
         "import sys\n"
-        "from qcfem.cli.commands import main\n"
+        "from qcfem.cli import main\n"
         "for argv in (['--help'], ['--version'], ['map', '--help']):\n"
         "    try:\n"
         "        main(argv)\n"

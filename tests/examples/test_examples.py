@@ -6,7 +6,7 @@ from mpi4py import MPI
 
 import qcfem
 from qcfem import examples
-from qcfem.cli.commands import main
+from qcfem.cli import main
 from qcfem.mesh.validate import validate_surface
 
 #: name -> (genus, boundary loops)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import qcfem
-from qcfem.cli.commands import main
+from qcfem.cli import main
 from qcfem.examples import refinement as convergence
 from qcfem.examples import shapes
 

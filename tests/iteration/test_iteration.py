@@ -15,9 +15,11 @@ from qcfem.errors import InputError
 from qcfem.examples import shapes
 from qcfem.geometry import metrics
 from qcfem.iteration.phase import PhaseSmoother
-from qcfem.iteration.qc import MU_BOUND, QCIteration
+from qcfem.iteration.qc import QCIteration
 from qcfem.lsqc.beltrami import as_complex, as_pairs, cell_values, mu_from_input, mu_to_input
+from qcfem.lsqc.boundary import PrescribedBoundary
 from qcfem.lsqc.problem import LSQCProblem
+from qcfem.options import MU_BOUND, IterationOptions
 
 K = 0.3 + 0.2j
 
@@ -338,7 +340,9 @@ def test_line_search_value_matches_assembled_qc(sector):
     """The recorded QC after each line search (a closed form in t) equals QC_{mu_{k+1}}(f_k)
     assembled from the forms: checked in the callback, where mu is updated and f is not."""
     points, cells, image, _ = sector
-    problem = qcfem.LSQCProblem(qcfem.create_surface_mesh(points, cells), target=image)
+    problem = qcfem.LSQCProblem(
+        qcfem.create_surface_mesh(points, cells), boundary=PrescribedBoundary(target=image)
+    )
     checked = []
 
     def check(record):
@@ -346,7 +350,7 @@ def test_line_search_value_matches_assembled_qc(sector):
             assembled = problem.qc_distortion()
             checked.append(abs(assembled - record.qc_line_search) / max(record.qc, 1e-300))
 
-    qcfem.QCIteration(problem, max_iter=15, tol=0.0, callback=check).run()
+    qcfem.QCIteration(problem, IterationOptions(max_iter=15, tol=0.0), callback=check).run()
     assert len(checked) == 14
     assert max(checked) < 1e-12
 
@@ -359,7 +363,9 @@ def test_step_cap_keeps_mu_below_one():
     """From a folded start Algorithm 4 gives |mu_smooth| = 1.695 on every cell: the step
     is capped so that max |mu_k + t d| is exactly the bound, from zero and non-zero mu_k."""
     points, cells, image = examples.sector(12)
-    problem = LSQCProblem(qcfem.create_surface_mesh(points, cells), target=image)
+    problem = LSQCProblem(
+        qcfem.create_surface_mesh(points, cells), boundary=PrescribedBoundary(target=image)
+    )
     iteration = QCIteration(problem)
     n = len(cells)
     rng = np.random.default_rng(0)
@@ -378,13 +384,15 @@ def test_folded_start_every_iterate_below_one():
     """The fold demo's target: the LSCM folds (|mu| up to 30), every iterate mu_k has
     |mu| <= 1 - 1e-3 on every cell, and the iteration unfolds the map."""
     points, cells, image = examples.sector(24)
-    problem = LSQCProblem(qcfem.create_surface_mesh(points, cells), target=image)
+    problem = LSQCProblem(
+        qcfem.create_surface_mesh(points, cells), boundary=PrescribedBoundary(target=image)
+    )
     largest = []
 
     def check(record):
         largest.append(np.abs(as_complex(cell_values(problem.mu))).max())
 
-    result = QCIteration(problem, max_iter=60, callback=check).run()
+    result = QCIteration(problem, IterationOptions(max_iter=60), callback=check).run()
     assert result.history[0].folds > 0.1 * len(cells)
     assert result.history[0].mu_abs_max > 10
     assert max(largest) <= MU_BOUND * (1 + 1e-12)
@@ -519,9 +527,9 @@ def test_clip_and_start_checks():
     with pytest.raises(InputError, match="starting mu"):
         QCIteration(problem).run(np.full(problem.frames.angles.shape[0], 1.2 + 0j))
     with pytest.raises(InputError, match="max_iter"):
-        QCIteration(problem, max_iter=0)
+        QCIteration(problem, IterationOptions(max_iter=0))
     with pytest.raises(InputError, match="tol"):
-        QCIteration(problem, tol=-1)
+        QCIteration(problem, IterationOptions(tol=-1))
 
 
 def test_area_weighted_mean(square):
@@ -529,7 +537,7 @@ def test_area_weighted_mean(square):
     points, cells = square
     surface = qcfem.create_surface_mesh(points, cells)
     problem = LSQCProblem(surface)
-    iteration = QCIteration(problem, area_weighted=True)
+    iteration = QCIteration(problem, IterationOptions(area_weighted=True))
     rng = np.random.default_rng(5)
     p = points[cells]
     area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)

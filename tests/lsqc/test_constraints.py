@@ -10,10 +10,12 @@ import pytest
 from doc_reference import cell_areas, constrained_lsqc, unit_normals
 
 import qcfem
-from qcfem.cli.commands import main
+from qcfem.cli import main
 from qcfem.examples import shapes
 from qcfem.geometry.metrics import map_quality, surface_area
-from qcfem.lsqc.problem import DEFAULT_EPS, LSQCProblem
+from qcfem.lsqc.boundary import PrescribedBoundary
+from qcfem.lsqc.problem import LSQCProblem
+from qcfem.options import DEFAULT_EPS, SolverOptions
 
 CONSTRAINTS = ["normal", "area"]
 
@@ -256,7 +258,7 @@ def test_closed_surface_without_constraint_or_data(closed_surfaces):
         qcfem.lsqc_map(points, cells)
     surface = qcfem.create_surface_mesh(points, cells)
     with pytest.raises(qcfem.InputError, match="choose a constraint"):
-        LSQCProblem(surface, fixed=np.zeros(points.shape, dtype=bool))
+        LSQCProblem(surface, boundary=PrescribedBoundary(fixed=np.zeros(points.shape, dtype=bool)))
 
 
 @pytest.mark.parametrize("eps", [0.0, -1e-3, float("nan")])
@@ -264,9 +266,7 @@ def test_eps_must_be_positive(closed_surfaces, eps):
     """eps <= 0 (or NaN) with the normal constraint: InputError saying eps must be positive."""
     points, cells = closed_surfaces["torus"]
     with pytest.raises(qcfem.InputError, match="eps must be a positive number"):
-        qcfem.lsqc_map(points, cells, constraint="normal", eps=eps)
-    # without the normal constraint eps is not used
-    qcfem.lsqc_map(points, cells, constraint="area", eps=eps)
+        qcfem.lsqc_map(points, cells, constraint="normal", solver=SolverOptions(eps=eps))
 
 
 def test_unknown_constraint(closed_surfaces):

@@ -24,7 +24,8 @@ from doc_reference import constrained_lsqc
 import qcfem
 from qcfem.examples import shapes
 from qcfem.geometry.metrics import surface_area
-from qcfem.lsqc.problem import DEFAULT_EPS, LSQCProblem
+from qcfem.lsqc.problem import LSQCProblem
+from qcfem.options import DEFAULT_EPS
 
 
 def smooth_mu(points: np.ndarray, cells: np.ndarray) -> np.ndarray:

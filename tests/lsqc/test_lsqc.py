@@ -14,7 +14,9 @@ import scipy.sparse.linalg
 import qcfem
 from qcfem.examples import shapes
 from qcfem.lsqc.beltrami import mu_from_input
+from qcfem.lsqc.boundary import PrescribedBoundary
 from qcfem.lsqc.problem import LSQCProblem
+from qcfem.options import SolverOptions
 
 K = 0.3 + 0.2j  # f(z) = z + K conj(z), |K| < 1
 NX = 10  # grid intervals of the perturbed square; mesh size 1 / NX
@@ -307,7 +309,9 @@ def test_problem_reuse_matches_fresh_problems(square, affine):
     points, cells = square
     image, _ = affine
     surface = qcfem.create_surface_mesh(points, cells)
-    problem = LSQCProblem(surface, target=image, solver="direct")
+    problem = LSQCProblem(
+        surface, boundary=PrescribedBoundary(target=image), solver=SolverOptions(method="direct")
+    )
     ksp, matrix = problem.system.ksp, problem.system.A.handle
     rng = np.random.default_rng(5)
     m = len(cells)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import qcfem
-from qcfem.cli.commands import main
+from qcfem.cli import main
 from qcfem.errors import InputError, MeshError
 from qcfem.lsqc.structure import (
     QUAD_ANGLE_CAP,
@@ -26,6 +26,7 @@ from qcfem.lsqc.structure import (
     valence_angles,
 )
 from qcfem.mesh.io import read_surface, write_surface
+from qcfem.options import IterationOptions
 
 
 def quad_grid(
@@ -451,7 +452,12 @@ def test_remesh_shared_quads(
         pytest.skip(f"{name} is not in {shared_meshes}")
     from qcfem.remeshing.driver import remesh
 
-    result = remesh(path, constraint=constraint, max_iter=60, max_deviation=max_deviation)
+    result = remesh(
+        path,
+        constraint=constraint,
+        iteration=IterationOptions(max_iter=60),
+        max_deviation=max_deviation,
+    )
     r = result.report
     assert r["folds"] == 0
     assert r["weight"] > 0  # a remeshed surface, not the input handed back

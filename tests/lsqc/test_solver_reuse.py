@@ -15,11 +15,13 @@ from petsc4py import PETSc
 
 import qcfem
 from qcfem import examples
-from qcfem.cli.commands import main
+from qcfem.cli import main
 from qcfem.examples import shapes
 from qcfem.lsqc.beltrami import mu_from_input
-from qcfem.lsqc.linear import ReusePolicy, krylov_type
+from qcfem.lsqc.boundary import PrescribedBoundary
+from qcfem.lsqc.linear import krylov_type
 from qcfem.lsqc.problem import LSQCProblem
+from qcfem.options import ReusePolicy, SolverOptions
 
 CONSTRAINTS = ("none", "normal", "area")
 
@@ -52,7 +54,7 @@ def run(case: str, constraint: str, solver: str, comm=MPI.COMM_WORLD) -> qcfem.M
             constraint=constraint,
             max_iter=40,
             tol=0.0,
-            solver=solver,
+            solver=SolverOptions(method=solver),
             comm=comm,
         )
     points, cells = shapes.torus()
@@ -63,7 +65,7 @@ def run(case: str, constraint: str, solver: str, comm=MPI.COMM_WORLD) -> qcfem.M
         mu0=smooth_mu(points, cells),
         max_iter=40,
         tol=0.0,
-        solver=solver,
+        solver=SolverOptions(method=solver),
         comm=comm,
     )
 
@@ -93,10 +95,17 @@ def test_reuse_gives_the_direct_map(case, constraint):
     assert direct.problem.system.ksp.getType() == "preonly"
 
 
-def cylinder_problem(solver: str, **kwargs) -> tuple[LSQCProblem, np.ndarray, np.ndarray]:
+def cylinder_problem(
+    solver: str, *, constraint: str = "none", **options: object
+) -> tuple[LSQCProblem, np.ndarray, np.ndarray]:
     points, cells, target = examples.cylinder(32, 10)
     surface = qcfem.create_surface_mesh(points, cells)
-    problem = LSQCProblem(surface, target=target, solver=solver, **kwargs)
+    problem = LSQCProblem(
+        surface,
+        boundary=PrescribedBoundary(target=target),
+        constraint=constraint,
+        solver=SolverOptions(method=solver, **options),
+    )
     return problem, points, cells
 
 
@@ -172,10 +181,9 @@ def test_loose_tolerance_stays_within_the_residual_check(constraint):
     for solver, policy in (("reuse", ReusePolicy(rtol=0.5)), ("direct", None)):
         problem = LSQCProblem(
             qcfem.create_surface_mesh(points, cells),
-            target=target,
+            boundary=PrescribedBoundary(target=target),
             constraint=constraint,
-            solver=solver,
-            reuse=policy,
+            solver=SolverOptions(method=solver, reuse=policy or ReusePolicy()),
         )
         solve_for(problem, mu)
         maps.append(solve_for(problem, 1.3 * mu))
@@ -352,7 +360,7 @@ def test_singular_system_is_reported_under_reuse():
     fixed = np.zeros(points.shape, dtype=bool)
     fixed[surface.boundary_vertices, 0] = True
     with pytest.raises(qcfem.SolverError, match="singular"):
-        qcfem.lsqc_map(surface, fixed=fixed, solver="reuse")
+        qcfem.lsqc_map(surface, fixed=fixed, solver=SolverOptions(method="reuse"))
 
 
 def test_cli_solver_option(tmp_path):
@@ -387,7 +395,9 @@ def test_identity_solves_the_system(constraint):
     round-off floor and the residual check accept the new factor's solution."""
     points, cells, _ = examples.cylinder(16, 6)
     fixed = np.isclose(points[:, 2], 0.0)
-    result = qcfem.lsqc_map(points, cells, fixed=fixed, constraint=constraint, solver="reuse")
+    result = qcfem.lsqc_map(
+        points, cells, fixed=fixed, constraint=constraint, solver=SolverOptions(method="reuse")
+    )
     assert np.abs(result.points - points).max() < 1e-10
     assert result.problem.timings.solver.factorisations == 1
 
@@ -407,9 +417,9 @@ def test_out_of_core_factor_gives_the_same_map(tmp_path, monkeypatch):
     for options in (None, {**DEFAULT_PETSC_OPTIONS, **OUT_OF_CORE_OPTIONS}):
         problem = LSQCProblem(
             qcfem.create_surface_mesh(points, cells, MPI.COMM_SELF),
-            target=target,
+            boundary=PrescribedBoundary(target=target),
             constraint="normal",
-            petsc_options=options,
+            solver=SolverOptions(petsc_options=options),
         )
         maps.append([solve_for(problem, mu), solve_for(problem, 1.1 * mu)])
         assert bool(list(ooc.iterdir())) == (options is not None)
@@ -417,18 +427,6 @@ def test_out_of_core_factor_gives_the_same_map(tmp_path, monkeypatch):
     assert not list(ooc.iterdir())
     for got, expected in zip(maps[1], maps[0], strict=True):
         assert relative(got, expected) < 1e-10
-
-
-def test_cli_out_of_core_option():
-    """``qcfem map/remesh --out-of-core`` adds ICNTL(22) = 1 to the default options."""
-    from qcfem.cli import commands as cli
-
-    for command in (["map", "in.off", "-o", "out.vtu"], ["remesh", "in.off", "-o", "out.off"]):
-        args = cli._parser().parse_args([*command, "--out-of-core"])
-        options = cli._petsc_options(args.petsc_option, args.out_of_core)
-        assert options["mat_mumps_icntl_22"] == 1
-        assert options["pc_factor_mat_solver_type"] == "mumps"
-        assert cli._petsc_options([], False) is None
 
 
 def test_cli_krylov_rtol_needs_the_reuse_solver(tmp_path, capsys):

@@ -8,7 +8,7 @@ import scipy.spatial
 from doc_reference import native_w2
 
 import qcfem
-from qcfem.cli.commands import main
+from qcfem.cli import main
 from qcfem.examples import shapes
 from qcfem.lsqc.structure import CellFrames, triangle_angles, valence_angles
 

@@ -12,7 +12,7 @@ import pytest
 from mpi4py import MPI
 
 import qcfem
-from qcfem.cli.commands import main
+from qcfem.cli import main
 from qcfem.examples import shapes
 from qcfem.iteration.phase import PhaseSmoother
 from qcfem.lsqc.beltrami import mu_from_input, mu_to_input

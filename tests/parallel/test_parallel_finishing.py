@@ -15,7 +15,7 @@ from mpi4py import MPI
 from qcfem.examples import shapes
 from qcfem.geometry.metrics import extent, folds, largest_distance_to_surface
 from qcfem.geometry.projection import centroid_tree, closest_points
-from qcfem.remeshing.driver import repair_folds, restore_fidelity
+from qcfem.remeshing.passes import repair_folds, restore_fidelity
 from qcfem.remeshing.polish import best_smoothing, polish_angles, tangential_smoothing
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "remeshing"))

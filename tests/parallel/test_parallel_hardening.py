@@ -11,6 +11,7 @@ from mpi4py import MPI
 
 import qcfem
 from qcfem.examples import shapes
+from qcfem.options import SolverOptions
 
 pytestmark = pytest.mark.parallel
 WORLD = MPI.COMM_WORLD
@@ -85,7 +86,13 @@ def test_eps_error_on_every_rank():
     """eps = 0 with the normal constraint: InputError on every rank."""
     points, cells, _ = torus()
     with pytest.raises(qcfem.InputError, match="eps must be a positive number"):
-        qcfem.lsqc_map(on_root(points), on_root(cells), constraint="normal", eps=0.0, comm=WORLD)
+        qcfem.lsqc_map(
+            on_root(points),
+            on_root(cells),
+            constraint="normal",
+            solver=SolverOptions(eps=0.0),
+            comm=WORLD,
+        )
 
 
 def test_other_ranks_sleep_while_rank_0_works():

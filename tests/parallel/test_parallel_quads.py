@@ -13,6 +13,7 @@ from mpi4py import MPI
 
 import qcfem
 from qcfem.errors import InputError, MeshError
+from qcfem.options import IterationOptions
 from qcfem.remeshing.driver import remesh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "lsqc"))
@@ -63,8 +64,9 @@ def test_remesh_equals_serial() -> None:
     points, cells = quad_torus(20, 10)
     rng = np.random.default_rng(2)
     points = points + 0.03 * rng.uniform(-1, 1, points.shape)
-    par = remesh(_on_root(points), _on_root(cells), comm=WORLD, max_iter=30)
-    ser = remesh(points, cells, comm=MPI.COMM_SELF, max_iter=30)
+    iteration = IterationOptions(max_iter=30)
+    par = remesh(_on_root(points), _on_root(cells), comm=WORLD, iteration=iteration)
+    ser = remesh(points, cells, comm=MPI.COMM_SELF, iteration=iteration)
     for key in ("structure", "weight", "iterations", "folds"):
         assert par.report[key] == ser.report[key], key
     if WORLD.rank == 0:

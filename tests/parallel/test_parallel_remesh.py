@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
+from qcfem.options import REMESH_ITERATION, RemeshOptions
 from qcfem.remeshing.driver import remesh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "remeshing"))
@@ -38,8 +39,9 @@ def test_sliding_remesh_equals_serial():
     points, cells = shapes.rectangle(12, 12)
     points[:, 0] **= 2.0
     points[:, 1] **= 1.6
-    par = remesh(points, cells, max_iter=60, slide_boundary=True, comm=WORLD)
-    ser = remesh(points, cells, max_iter=60, slide_boundary=True, comm=MPI.COMM_SELF)
+    options = RemeshOptions(iteration=REMESH_ITERATION.replace(max_iter=60), slide_boundary=True)
+    par = remesh(points, cells, options=options, comm=WORLD)
+    ser = remesh(points, cells, options=options, comm=MPI.COMM_SELF)
     for key in ("weight", "iterations", "folds", "boundary_vertices_fixed"):
         assert par.report[key] == ser.report[key], key
     assert par.report["boundary_vertices_sliding"] == 44

@@ -17,7 +17,9 @@ from petsc4py import PETSc
 import qcfem
 from qcfem import examples
 from qcfem.lsqc.beltrami import mu_from_input
+from qcfem.lsqc.boundary import PrescribedBoundary
 from qcfem.lsqc.problem import LSQCProblem
+from qcfem.options import SolverOptions
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "lsqc"))
 from test_solver_reuse import run, smooth_mu  # noqa: E402  (40 QC iterations, tol = 0)
@@ -60,8 +62,14 @@ def test_parallel_mu_jump_refactorises():
     (on every rank), and the map equals the direct solve's."""
     points, cells, target = examples.cylinder()
     surface = qcfem.create_surface_mesh(points, cells, WORLD)
-    problem = LSQCProblem(surface, target=target if WORLD.rank == 0 else None)
-    direct = LSQCProblem(surface, target=target if WORLD.rank == 0 else None, solver="direct")
+    problem = LSQCProblem(
+        surface, boundary=PrescribedBoundary(target=target if WORLD.rank == 0 else None)
+    )
+    direct = LSQCProblem(
+        surface,
+        boundary=PrescribedBoundary(target=target if WORLD.rank == 0 else None),
+        solver=SolverOptions(method="direct"),
+    )
     assert problem.system.A.getType() == PETSc.Mat.Type.MPIBAIJ
     assert problem.system.P.getType() == PETSc.Mat.Type.MPIAIJ
     stats = problem.timings.solver
@@ -91,8 +99,15 @@ def test_parallel_freed_factored_matrix_is_rebuilt(constraint, monkeypatch):
     points, cells, target = examples.cylinder()
     surface = qcfem.create_surface_mesh(points, cells, WORLD)
     target = target if WORLD.rank == 0 else None
-    problem = LSQCProblem(surface, target=target, constraint=constraint)
-    direct = LSQCProblem(surface, target=target, constraint=constraint, solver="direct")
+    problem = LSQCProblem(
+        surface, boundary=PrescribedBoundary(target=target), constraint=constraint
+    )
+    direct = LSQCProblem(
+        surface,
+        boundary=PrescribedBoundary(target=target),
+        constraint=constraint,
+        solver=SolverOptions(method="direct"),
+    )
     stats = problem.timings.solver
     mu = smooth_mu(points, cells, 0.2)
     rng = np.random.default_rng(3)
@@ -118,7 +133,9 @@ def test_parallel_nest_operator_equals_the_monolithic_matrix(constraint):
     points, cells, target = examples.cylinder()
     surface = qcfem.create_surface_mesh(points, cells, WORLD)
     problem = LSQCProblem(
-        surface, target=target if WORLD.rank == 0 else None, constraint=constraint
+        surface,
+        boundary=PrescribedBoundary(target=target if WORLD.rank == 0 else None),
+        constraint=constraint,
     )
     system = problem.system
     assert system.A.getType() == PETSc.Mat.Type.NEST

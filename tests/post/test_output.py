@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import qcfem
-from qcfem.cli.commands import main
+from qcfem.cli import main
 from qcfem.examples import shapes
 from qcfem.post.output import dilatation, map_fields, stretch_vectors
 

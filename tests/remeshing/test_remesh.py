@@ -16,10 +16,13 @@ import numpy as np
 import pytest
 
 import qcfem
-from qcfem.cli.commands import main
+from qcfem.cli import main
 from qcfem.examples import shapes
 from qcfem.geometry import metrics
-from qcfem.remeshing.driver import angle_statistics, remesh, repair_folds
+from qcfem.geometry.metrics import angle_statistics
+from qcfem.options import REMESH_ITERATION, RemeshOptions
+from qcfem.remeshing.driver import remesh
+from qcfem.remeshing.passes import repair_folds
 
 
 def jittered_torus(seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
@@ -170,13 +173,13 @@ def test_two_components():
     p2, c2 = jittered_torus(seed=2)
     points = np.vstack([p1, 0.5 * p2 + [3.0, 0.0, 0.0]])
     cells = np.vstack([c1, c2 + len(p1)])
-    result = remesh(points, cells, max_iter=30)
+    result = remesh(points, cells, iteration=REMESH_ITERATION.replace(max_iter=30))
     r = result.report
     assert r["components"] == 2 and r["boundary_loops"] == 0
     assert r["folds"] == 0 and r["output_min_angle_deg"] > r["input_min_angle_deg"]
     assert r["deviation_input_to_output"] <= 5e-3 and r["deviation_output_to_input"] < 1e-9
     with pytest.raises(qcfem.InputError, match="2 separate components"):
-        remesh(points, cells, constraint="area", max_iter=5)
+        remesh(points, cells, constraint="area", iteration=REMESH_ITERATION.replace(max_iter=5))
 
 
 def test_slide_boundary():
@@ -189,8 +192,9 @@ def test_slide_boundary():
     points, cells = shapes.rectangle(12, 12)
     points[:, 0] **= 2.0
     points[:, 1] **= 1.6
-    fixed = remesh(points, cells, max_iter=60).report
-    result = remesh(points, cells, max_iter=60, slide_boundary=True)
+    options = RemeshOptions(iteration=REMESH_ITERATION.replace(max_iter=60))
+    fixed = remesh(points, cells, options=options).report
+    result = remesh(points, cells, options=options, slide_boundary=True)
     r, out = result.report, result.points
     assert r["folds"] == 0 and r["slide_boundary"]
     assert r["output_min_angle_deg"] > 30.0 > fixed["output_min_angle_deg"]
@@ -221,26 +225,45 @@ def test_smooth_boundary_loop_keeps_two_vertices():
     assert np.array_equal(back[curves.fixed], moved[curves.fixed])  # fixed ones untouched
 
 
-def test_remesh_iteration_limit_is_the_same_in_the_cli():
-    """qcfem remesh's --max-iter default is the Python default (written twice so that
-    --help does not import dolfinx)."""
-    from qcfem.cli import commands as cli
-    from qcfem.remeshing.driver import REMESH_MAX_ITER
+def test_remesh_report_is_typed_and_gives_the_report_dict():
+    """RemeshReport: as_dict() in the report's key order (a map's run before the
+    output figures, the native run's after the |mu| ones), read-only item access, the
+    CLI's summary line; an unknown keyword names itself."""
+    import dataclasses
 
-    assert cli._REMESH_MAX_ITER == REMESH_MAX_ITER
-    assert (
-        cli._parser().parse_args(["remesh", "in.off", "-o", "out.off"]).max_iter == REMESH_MAX_ITER
+    points, cells = jittered_torus(seed=6)
+    report = remesh(points, cells, iteration=REMESH_ITERATION.replace(max_iter=3)).report
+    figures = report.as_dict()
+    json.dumps(figures)
+    head = ["vertices", "cells", "constraint", "components", "slide_boundary"]
+    head += ["boundary_vertices_fixed", "boundary_vertices_sliding", "boundary_loops"]
+    head += ["structure", "weight", "input_min_angle_deg", "input_max_angle_deg"]
+    head += ["input_angle_std_deg", "input_share_below_30_deg"]
+    run = ["start", "iterations", "stop_reason", "best_iteration", "solver", "vertices_put_back"]
+    run += ["map_min_angle_deg", "map_share_below_30_deg", "finish_sweeps"]
+    run += ["finish_vertices_polished", "finish_vertices_put_back"]
+    output = ["output_min_angle_deg", "output_max_angle_deg", "output_angle_std_deg"]
+    output += ["output_share_below_30_deg", "folds", "deviation_output_to_input"]
+    output += ["deviation_input_to_output"]
+    mu = ["mu_abs_mean", "mu_abs_max", "mu_abs_min", "mu_abs_std"]
+    mu += [f"input_{k}" for k in mu]
+    tail = ["tried", "processes", "seconds", "seconds_map", "seconds_finish"]
+    assert list(figures) == head + run + output + mu + tail
+    assert list(figures["tried"][0]) == ["weight", *run, *output]
+    assert report["folds"] == report.accepted.output.folds == figures["folds"]
+    assert "tried" in report and "nothing" not in report and report.get("nothing", 7) == 7
+    assert report.keys() == list(figures)
+    with pytest.raises(KeyError):
+        report["nothing"]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        report.weight = 0.0  # type: ignore[misc]
+    native = dataclasses.replace(
+        report, accepted=dataclasses.replace(report.accepted, stop_reason="native", solver=None)
     )
-
-
-def test_krylov_tolerances_are_the_same_in_the_cli():
-    """--krylov-rtol defaults to the Python defaults of a map and of remeshing."""
-    from qcfem.cli import commands as cli
-    from qcfem.lsqc.linear import ReusePolicy
-    from qcfem.remeshing.driver import REMESH_REUSE
-
-    args = cli._parser().parse_args(["map", "in.off", "-o", "out.vtu"])
-    cli.check_options(args)
-    assert args.krylov_rtol == cli._MAP_RTOL == ReusePolicy().rtol
-    assert cli._REMESH_RTOL == REMESH_REUSE.rtol > ReusePolicy().rtol
-    assert REMESH_REUSE.refactor_after > ReusePolicy().refactor_after
+    native_run = run[:4] + ["vertices_put_back", "solver"] + run[6:]
+    assert list(native.as_dict()) == head + output + mu + native_run + tail
+    line = report.summary("in.off", "out.off")
+    assert line.startswith(f"remesh of in.off ({report['structure']}): min angle ")
+    assert line.endswith(f"{report['seconds']:.1f} s -> out.off") and "% -> " in line
+    with pytest.raises(qcfem.InputError, match="max_iter"):
+        remesh(points, cells, max_iter=3)

@@ -1,0 +1,53 @@
+"""``qcfem info MESH``: validate a mesh and print its topology as JSON."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # pragma: no cover
+    from mpi4py import MPI
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(sub: Any) -> None:
+    """Add ``qcfem info`` to the subcommands ``sub``."""
+    i = sub.add_parser("info", help="validate a mesh and print its topology")
+    i.add_argument("source")
+
+
+def run(args: argparse.Namespace, comm: MPI.Comm) -> None:
+    """Print vertices, cells, cell type, components, Euler characteristic, boundary
+    loops, genus and the validation notes of the mesh (rank 0).
+
+    Raises:
+        InputError: The mesh cannot be read.
+        MeshError: The mesh is not a valid surface.
+    """
+    from qcfem.mesh.io import read_surface
+    from qcfem.mesh.validate import validate_surface
+    from qcfem.parallel import run_on_root
+
+    def info() -> None:
+        data = read_surface(args.source)
+        s = validate_surface(data.points, data.cells, name=os.path.basename(args.source))
+        print(
+            json.dumps(
+                {
+                    "vertices": int(data.points.shape[0]),
+                    "cells": int(data.cells.shape[0]),
+                    "cell_type": s.cell_type,
+                    "components": s.num_components,
+                    "euler_characteristic": s.euler_characteristic,
+                    "boundary_loops": s.num_boundary_loops,
+                    "genus": s.genus,
+                    "notes": list(s.notes),
+                },
+                indent=2,
+            )
+        )
+
+    run_on_root(comm, info)

@@ -1,0 +1,144 @@
+"""``qcfem remesh INPUT -o OUTPUT``: better cells with the same connectivity, by
+a quasiconformal map of the surface onto itself (paper Section 6.2,
+:func:`qcfem.remesh`).
+
+The options are those of :class:`~qcfem.options.RemeshOptions`, with its QC
+Iteration (:data:`~qcfem.options.REMESH_ITERATION`) and linear solves
+(:data:`~qcfem.options.REMESH_SOLVER`); they are checked before anything is read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from typing import TYPE_CHECKING, Any
+
+from qcfem.cli.arguments import (
+    add_krylov_rtol,
+    add_option,
+    add_out_of_core,
+    add_petsc_option,
+    build_options,
+    solver_options,
+)
+from qcfem.cli.common import Progress, check_outputs, load_npy, surface, write_outputs
+from qcfem.options import (
+    REMESH_CONSTRAINTS,
+    REMESH_ITERATION,
+    REMESH_SOLVER,
+    REMESH_STRUCTURES,
+    RemeshOptions,
+)
+
+if TYPE_CHECKING:  # pragma: no cover
+    from mpi4py import MPI
+
+__all__ = ["add_parser", "check_options", "run"]
+
+log = logging.getLogger("qcfem")
+
+
+def _add_remesh_options(r: argparse.ArgumentParser) -> None:
+    """The flags of :class:`~qcfem.options.RemeshOptions` and its QC Iteration."""
+    add_option(
+        r,
+        RemeshOptions,
+        "structure",
+        choices=REMESH_STRUCTURES,
+        help="ideal cell shapes: '{default}' (default) blends paper Algorithm 5's valence "
+        "angles with the input's own until the smallest angle does not get worse",
+    )
+    r.add_argument(
+        "--angles", help=".npy (cells, 3) or (cells, 4) target angles in radians (overrides)"
+    )
+    add_option(r, RemeshOptions, "constraint", choices=REMESH_CONSTRAINTS, help="")
+    add_option(r, REMESH_ITERATION, "max_iter", help="QC Iteration limit (default {default})")
+    add_option(r, REMESH_ITERATION, "tol", help="QC Iteration stop rule (see map)")
+    add_option(
+        r,
+        RemeshOptions,
+        "project",
+        flag="--no-project",
+        help="do not project the interior vertices onto the input surface",
+    )
+    add_option(
+        r,
+        RemeshOptions,
+        "slide_boundary",
+        help="let boundary vertices slide along their boundary loop (corners stay; normal "
+        "constraint)",
+    )
+    add_option(
+        r,
+        RemeshOptions,
+        "finish",
+        flag="--no-finish",
+        help="return the map's result without the finishing passes (tangential smoothing and "
+        "accept-if-better moves of the worst vertices, qcfem.remeshing.polish)",
+    )
+
+
+def add_parser(sub: Any) -> None:
+    """Add ``qcfem remesh`` to the subcommands ``sub``."""
+    r = sub.add_parser(
+        "remesh",
+        help="better cells, same connectivity: a quasiconformal map of a surface onto itself",
+        description="Move the vertices of INPUT along its surface so that the cells approach "
+        "an ideal shape (paper Section 6.2); connectivity and boundary vertices are kept.",
+    )
+    r.add_argument("source", metavar="INPUT", help="triangle mesh (.off .obj .ply .stl .vtu ...)")
+    r.add_argument("-o", "--output", required=True, help="remeshed mesh (same vertices, cells)")
+    _add_remesh_options(r)
+    add_krylov_rtol(r, REMESH_SOLVER.reuse, "remeshing, whose result is measured in degrees")
+    add_petsc_option(r, "PETSc option for the linear solver (repeatable), as for map")
+    add_out_of_core(r)
+    r.add_argument("--report", help="write a JSON report")
+    r.add_argument("--picture", help="PNG of input and output coloured by |mu|")
+    r.add_argument(
+        "--histogram", help="PNG histograms of |mu| and of the angles, input against output"
+    )
+    r.add_argument("--quiet", action="store_true", help="no progress or messages")
+
+
+def check_options(args: argparse.Namespace) -> RemeshOptions:
+    """The :class:`~qcfem.options.RemeshOptions` of the parsed flags, before any work.
+
+    Raises:
+        InputError: An option value out of range, naming its flag.
+    """
+    iteration = build_options(args, REMESH_ITERATION)
+    solver = solver_options(args, REMESH_SOLVER)
+    return build_options(args, RemeshOptions(), iteration=iteration, solver=solver)
+
+
+def run(args: argparse.Namespace, comm: MPI.Comm) -> None:
+    """Run ``qcfem remesh``: check the options, read on rank 0, remesh, write on rank 0.
+
+    Raises:
+        InputError: Options, inputs or outputs a user can correct.
+    """
+    from qcfem.lsqc.structure import AngleStructure
+    from qcfem.mesh.io import read_surface
+    from qcfem.parallel import run_on_root
+    from qcfem.remeshing.driver import remesh
+
+    options = check_options(args)
+    run_on_root(comm, check_outputs, args)
+
+    def read() -> dict[str, Any]:
+        data = read_surface(args.source)
+        angles = load_npy(args.angles, "--angles") if args.angles else None
+        return {"data": data, "angles": angles}
+
+    inputs = run_on_root(comm, read) or {}
+    data = inputs.get("data")
+    mesh = surface(args, data, comm)
+    structure = AngleStructure(inputs.get("angles"), name="angles") if args.angles else None
+    progress = Progress(options.iteration.max_iter, enabled=comm.rank == 0 and not args.quiet)
+    try:
+        result = remesh(mesh, options=options, structure=structure, callback=progress)
+    finally:
+        progress.close()
+    report = dict(result.report.as_dict(), source=args.source, output=args.output)
+    run_on_root(comm, write_outputs, args, data, result, report, result.input_mu)
+    log.info(result.report.summary(args.source, args.output))

@@ -1,0 +1,400 @@
+"""The passes of a remesh after each map (paper Section 6.2), on numpy arrays.
+
+:func:`qcfem.remesh` runs, for each tried blend weight and start, a QC
+Iteration (the *map*, :mod:`qcfem.remeshing.driver`) and then these passes on
+its result, each with one job:
+
+1. :func:`project`: put the interior vertices back onto the input surface
+   (the normal constraint is linearised at the source, so tangential moves
+   leave a curved surface by a second-order amount), and sliding boundary
+   vertices onto their boundary loop;
+2. :func:`repair`: give folded cells back their input positions, ring by ring
+   (:func:`repair_folds`, and :func:`unslide_folds` for sliding vertices);
+3. :func:`restore`: keep the input within ``max_deviation`` of the output
+   (:func:`restore_fidelity`), then repair again;
+4. :func:`finish`: tangential smoothing and angle polishing
+   (:mod:`qcfem.remeshing.polish`), kept only if neither figure gets worse;
+5. :func:`measure` and :func:`acceptable`: the result's figures, and whether
+   a blend may be taken ("never worse").
+
+Every pass reads the input from a :class:`RemeshInput`, the same on every
+rank: under MPI each rank computes a block of the rows (:mod:`qcfem.parallel`),
+so the passes give the result of one process, bit for bit.  Nothing here
+needs dolfinx.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from mpi4py import MPI
+from scipy.spatial import cKDTree
+
+from qcfem.geometry.metrics import (
+    angle_statistics,
+    distance_to_surface,
+    extent,
+    folds,
+    largest_distance_to_surface,
+    triangulate,
+)
+from qcfem.geometry.projection import centroid_tree, closest_points
+from qcfem.options import RemeshOptions
+from qcfem.remeshing.polish import best_smoothing, neighbour_mean, polish_angles
+from qcfem.remeshing.sliding import BoundaryCurves
+from qcfem.reports import AngleFigures, FinishFigures, MeshFigures, RemeshRun
+
+if TYPE_CHECKING:  # pragma: no cover
+    from qcfem.mesh.surface import SurfaceMesh
+
+__all__ = [
+    "Finished",
+    "RemeshInput",
+    "acceptable",
+    "finish",
+    "measure",
+    "project",
+    "project_to_surface",
+    "repair",
+    "repair_folds",
+    "restore",
+    "restore_fidelity",
+    "unslide_folds",
+]
+
+
+@dataclass(frozen=True)
+class RemeshInput:
+    """The input of a remesh and what every pass needs of it, the same on every rank.
+
+    Attributes:
+        points: ``(n, 3)`` input positions.
+        cells: ``(m, 3)`` or ``(m, 4)`` cells.
+        used: ``(n,)`` bool, the vertices of some cell.
+        boundary_vertices: ``(n,)`` bool, the boundary vertices.
+        boundary_edges: ``(k, 2)`` boundary edges.
+        movable: ``(n,)`` bool, the vertices the passes may move (used, interior).
+        tree: The input's :func:`qcfem.geometry.projection.centroid_tree`.
+        limit: ``options.max_deviation`` times the input's size (a distance).
+        curves: The boundary loops sliding vertices move along (``None`` when
+            ``options.slide_boundary`` is off).
+        options: The remesh's options.
+        finishes: Whether :func:`finish` runs its passes (normal constraint,
+            projection on, triangles, ``options.finish``).
+        comm: The ranks that share the work.
+        angles: The input's own angle figures.
+    """
+
+    points: np.ndarray
+    cells: np.ndarray
+    used: np.ndarray
+    boundary_vertices: np.ndarray
+    boundary_edges: np.ndarray
+    movable: np.ndarray
+    tree: cKDTree
+    limit: float
+    curves: BoundaryCurves | None
+    options: RemeshOptions
+    finishes: bool
+    comm: MPI.Comm
+    angles: AngleFigures
+
+    @classmethod
+    def broadcast(cls, surface: SurfaceMesh, options: RemeshOptions) -> RemeshInput:
+        """Rank 0's validated input of ``surface``, on every rank of its communicator."""
+        src, comm = surface.source, surface.comm
+        fields = None
+        if src is not None:
+            fields = (src.points, src.cells, src.used, src.boundary_vertices, src.boundary_edges)
+        points, cells, used, boundary_vertices, boundary_edges = comm.bcast(fields, root=0)
+        curves = BoundaryCurves(points, boundary_edges) if options.slide_boundary else None
+        finishes = (
+            options.finish
+            and options.constraint == "normal"
+            and options.project
+            and surface.cell_type == "triangle"  # the finishing passes are written for them
+        )
+        return cls(
+            points=points,
+            cells=cells,
+            used=used,
+            boundary_vertices=boundary_vertices,
+            boundary_edges=boundary_edges,
+            movable=used & ~boundary_vertices,
+            tree=centroid_tree(points, triangulate(cells)),
+            limit=options.max_deviation * extent(points[used]),
+            curves=curves,
+            options=options,
+            finishes=finishes,
+            comm=comm,
+            angles=AngleFigures.from_dict(angle_statistics(points, cells)),
+        )
+
+
+def project_to_surface(
+    image: np.ndarray,
+    source: np.ndarray,
+    cells: np.ndarray,
+    movable: np.ndarray,
+    tree: cKDTree | None = None,
+    comm: MPI.Comm | None = None,
+) -> np.ndarray:
+    """``image`` with the ``movable`` vertices moved to their closest points on the source.
+
+    ``tree`` is the source's :func:`qcfem.geometry.projection.centroid_tree`, when projecting
+    repeatedly onto the same surface; ``comm``: ranks that share the work
+    (:func:`qcfem.geometry.projection.closest_points`).
+    """
+    out = image.copy()
+    triangles = triangulate(cells)
+    out[movable] = closest_points(image[movable], source, triangles, tree=tree, comm=comm)[0]
+    return out
+
+
+def repair_folds(
+    image: np.ndarray,
+    source: np.ndarray,
+    cells: np.ndarray,
+    movable: np.ndarray,
+    relax: int = 3,
+    tree: cKDTree | None = None,
+    comm: MPI.Comm | None = None,
+) -> tuple[np.ndarray, int]:
+    """Remove the folds of a remeshed image, locally.
+
+    Around the folded cells (their vertices, growing by one ring each pass),
+    first ``relax`` passes move the vertices to the mean of their neighbours,
+    projected onto the source surface (a local Laplacian relaxation, which
+    usually untangles a fold and keeps the cells good); what is still folded
+    then gets its input positions back, ring by ring.  The input is
+    fold-free, so the loop ends.
+
+    ``tree`` is the source's :func:`qcfem.geometry.projection.centroid_tree` (built here
+    when not given); ``comm``: ranks that share the projections
+    (:func:`qcfem.geometry.projection.closest_points`).
+
+    Returns:
+        The repaired image and the number of vertices moved by the repair.
+    """
+    tree = centroid_tree(source, triangulate(cells)) if tree is None else tree
+    out = image.copy()
+    touched = np.zeros(source.shape[0], dtype=bool)
+    region = np.zeros_like(touched)
+    for attempt in range(relax + source.shape[0]):
+        bad = folds(source, out, cells)
+        if bad.size == 0:
+            return out, int(touched.sum())
+        grow = np.zeros_like(touched)
+        grow[cells[bad].ravel()] = True
+        grow[cells[np.any(grow[cells], axis=1)].ravel()] = True  # and their neighbours
+        region |= grow & movable
+        if not region.any():
+            break
+        if attempt < relax:
+            target = neighbour_mean(out, cells)[region]
+            found = closest_points(target, source, triangulate(cells), tree=tree, comm=comm)
+            out[region] = found[0]
+        else:
+            out[region] = source[region]
+        touched |= region
+    out[movable] = source[movable]
+    return out, int(movable.sum())
+
+
+def restore_fidelity(
+    image: np.ndarray,
+    source: np.ndarray,
+    cells: np.ndarray,
+    movable: np.ndarray,
+    limit: float,
+    comm: MPI.Comm | None = None,
+) -> tuple[np.ndarray, int]:
+    """Put input vertices back where the input is farther than ``limit`` from the output.
+
+    A remeshed surface whose vertices lie on the input can still cut across
+    a sharp or strongly curved region, leaving input vertices off it.  Those
+    vertices (then their neighbours, ring by ring) get their input positions
+    back until every input vertex is within ``limit`` (a distance) of the
+    output; the input itself satisfies that, so the loop ends.  ``comm``: ranks
+    that share the distances (:func:`qcfem.geometry.metrics.distance_to_surface`).
+
+    Returns:
+        The image and the number of vertices put back.
+    """
+    out = image.copy()
+    back = np.zeros(source.shape[0], dtype=bool)
+    near = np.arange(source.shape[0])
+    while True:
+        distances = distance_to_surface(source, out, cells, near=near, within=limit, comm=comm)
+        far = distances > limit
+        if not far.any():
+            return out, int(back.sum())
+        new = far & movable & ~back
+        if not new.any():  # grow by one ring around what is still far
+            new[cells[np.any(far[cells], axis=1)].ravel()] = True
+            new &= movable & ~back
+            if not new.any():
+                out[movable] = source[movable]
+                return out, int(movable.sum())
+        out[new] = source[new]
+        back |= new
+
+
+def unslide_folds(
+    image: np.ndarray,
+    source: np.ndarray,
+    cells: np.ndarray,
+    curves: BoundaryCurves,
+    movable: np.ndarray,
+    tree: cKDTree,
+    comm: MPI.Comm | None = None,
+) -> tuple[np.ndarray, int]:
+    """Give sliding boundary vertices of still-folded cells their input positions back.
+
+    :func:`repair_folds` moves interior vertices only; a fold that a sliding
+    vertex causes is undone here, ring by ring, then repaired again.
+
+    Returns:
+        The image and the number of sliding vertices put back.
+    """
+    out, back = image.copy(), np.zeros(source.shape[0], dtype=bool)
+    while True:
+        bad = folds(source, out, cells)
+        if bad.size == 0:
+            return out, int(back.sum())
+        near = np.zeros_like(back)
+        near[cells[bad].ravel()] = True
+        near[cells[np.any(near[cells], axis=1)].ravel()] = True
+        new = near & curves.sliding & ~back
+        if not new.any():
+            new = curves.sliding & ~back  # the last resort: every sliding vertex
+            if not new.any():
+                return out, int(back.sum())
+        out[new] = source[new]
+        back |= new
+        out, _ = repair_folds(out, source, cells, movable, tree=tree, comm=comm)
+
+
+def project(src: RemeshInput, image: np.ndarray) -> np.ndarray:
+    """Sliding vertices onto their boundary loop; under the normal constraint (with
+    ``options.project``) the interior vertices onto the input surface."""
+    if src.curves is not None:
+        image = src.curves.project(image)
+    if src.options.project and src.options.constraint == "normal":
+        image = project_to_surface(
+            image, src.points, src.cells, src.movable, src.tree, comm=src.comm
+        )
+    return image
+
+
+def repair(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
+    """No folds: :func:`repair_folds`, then :func:`unslide_folds` when sliding.
+
+    Returns:
+        The image and the number of vertices put back.
+    """
+    pts, tri, movable = src.points, src.cells, src.movable
+    image, reverted = repair_folds(image, pts, tri, movable, tree=src.tree, comm=src.comm)
+    if src.curves is not None:
+        image, back = unslide_folds(image, pts, tri, src.curves, movable, src.tree, src.comm)
+        reverted += back
+    return image, reverted
+
+
+def restore(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
+    """Under the normal constraint, keep the input within ``limit`` of the output
+    (:func:`restore_fidelity`, sliding vertices included), then repair what that folds.
+
+    Returns:
+        The image and the number of vertices put back.
+    """
+    if src.options.constraint != "normal":
+        return image, 0
+    pts, tri, movable = src.points, src.cells, src.movable
+    either = movable if src.curves is None else movable | src.curves.sliding
+    image, kept = restore_fidelity(image, pts, tri, either, src.limit, comm=src.comm)
+    image, again = repair_folds(image, pts, tri, movable, tree=src.tree, comm=src.comm)
+    return image, kept + again
+
+
+@dataclass(frozen=True)
+class Finished:
+    """What :func:`finish` returns.
+
+    Attributes:
+        image: The finished image (the map's result when nothing was kept).
+        figures: The map's own figures and what the passes did.
+        seconds: Time spent in the finishing passes (0 when they did not run).
+    """
+
+    image: np.ndarray
+    figures: FinishFigures
+    seconds: float
+
+
+def finish(src: RemeshInput, image: np.ndarray) -> Finished:
+    """The finishing passes on a repaired result, when ``src.finishes``.
+
+    Smoothing (:func:`qcfem.remeshing.polish.best_smoothing`) then polishing
+    (:func:`qcfem.remeshing.polish.polish_angles`), else polishing alone, each
+    followed by :func:`restore_fidelity` and :func:`repair_folds`; the first
+    whose result is fold-free and makes neither the smallest angle nor the
+    share below 30 degrees worse than the map's is kept.
+    """
+    angles = angle_statistics(image, src.cells)
+    low, share = angles["min_angle_deg"], angles["share_below_30_deg"]
+    if not src.finishes:
+        return Finished(image, FinishFigures(low, share), 0.0)
+    t0 = time.perf_counter()
+    pts, tri, movable, tree, comm = src.points, src.cells, src.movable, src.tree, src.comm
+    figures = FinishFigures(low, share)
+    out = image
+    for smooth in (True, False):
+        trial, sweeps = image, 0
+        if smooth:
+            trial, sweeps = best_smoothing(
+                trial, pts, tri, movable, src.limit, tree=tree, comm=comm
+            )
+        trial, polished = polish_angles(trial, pts, tri, movable, tree=tree, comm=comm)
+        trial, kept = restore_fidelity(trial, pts, tri, movable, src.limit, comm=comm)
+        trial, again = repair_folds(trial, pts, tri, movable, tree=tree, comm=comm)
+        after = angle_statistics(trial, tri)
+        if (
+            after["min_angle_deg"] >= low
+            and after["share_below_30_deg"] <= share
+            and folds(pts, trial, tri).size == 0
+        ):
+            out = trial
+            figures = FinishFigures(low, share, sweeps, polished, kept + again)
+            break
+    return Finished(out, figures, time.perf_counter() - t0)
+
+
+def measure(src: RemeshInput, image: np.ndarray) -> MeshFigures:
+    """Quality of ``image`` against the input: angles, folds and the two deviations."""
+    used, comm = src.used, src.comm
+    size = extent(src.points[used])
+    angles = AngleFigures.from_dict(angle_statistics(image, src.cells))
+    count = int(folds(src.points, image, src.cells).size)
+    near = np.flatnonzero(used)  # each vertex is near its own image
+    out_to_in = largest_distance_to_surface(
+        image[used], src.points, src.cells, near=near, comm=comm
+    )
+    in_to_out = largest_distance_to_surface(
+        src.points[used], image, src.cells, near=near, comm=comm
+    )
+    return MeshFigures(angles, count, out_to_in / size, in_to_out / size)
+
+
+def acceptable(run: RemeshRun, before: AngleFigures, max_deviation: float) -> bool:
+    """Fold-free, neither figure worse than the input's (``before``), one of them
+    better, and the input within ``max_deviation`` of the output ("never worse")."""
+    out = run.output
+    low, share = out.angles.min_angle_deg, out.angles.share_below_30_deg
+    low0, share0 = before.min_angle_deg, before.share_below_30_deg
+    better = low > low0 * (1 + 1e-6) or share < share0 - 1e-9  # not round-off
+    close = out.deviation_input_to_output <= max_deviation
+    return out.folds == 0 and low >= low0 and share <= share0 and better and close

@@ -1,0 +1,468 @@
+"""Typed reports of a map and of a remesh: the figures ``qcfem map/remesh --report`` write.
+
+A report is a frozen dataclass with one field per figure.  :meth:`Report.as_dict`
+gives the JSON dictionary (the keys in the order of the fields, the figures of
+a Teichmüller map only for one), and item access ``report["folds"]`` reads a
+field by its key, read-only, so that code indexing a report keeps working.
+Each report formats its own one-line summary (:meth:`MapReport.summary`), the
+line the command line logs.
+
+This module imports neither dolfinx nor PETSc: reports are plain data.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from qcfem.geometry.metrics import MuStatistics
+
+__all__ = [
+    "AngleFigures",
+    "FinishFigures",
+    "MapReport",
+    "MeshFigures",
+    "MuFigures",
+    "RemeshReport",
+    "RemeshRun",
+    "Report",
+    "TriedRun",
+]
+
+
+class Report:
+    """What every report shares: read-only item access and :meth:`as_dict`.
+
+    A subclass is a frozen dataclass.  Fields listed in ``_OPTIONAL`` are left
+    out of :meth:`as_dict` (and of item access) while they are ``None``.
+    """
+
+    #: Fields that are figures only of some runs (``None`` otherwise).
+    _OPTIONAL: frozenset[str] = frozenset()
+
+    def keys(self) -> list[str]:
+        """The keys of :meth:`as_dict`, in order."""
+        return [
+            f.name
+            for f in fields(self)  # type: ignore[arg-type]
+            if not (f.name in self._OPTIONAL and getattr(self, f.name) is None)
+        ]
+
+    def as_dict(self) -> dict[str, Any]:
+        """The report as a JSON-ready dictionary (a copy: changing it leaves the report)."""
+        return {key: copy.deepcopy(getattr(self, key)) for key in self.keys()}
+
+    def __getitem__(self, key: str) -> Any:
+        if key not in self.keys():
+            raise KeyError(key)
+        return getattr(self, key)
+
+    def get(self, key: str, default: Any = None) -> Any:
+        """The figure ``key``, or ``default`` when the report has none."""
+        return self[key] if key in self else default
+
+    def __contains__(self, key: object) -> bool:
+        return isinstance(key, str) and key in self.keys()
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.keys())
+
+    def __len__(self) -> int:
+        return len(self.keys())
+
+
+#: The figures of a Teichmüller map (Algorithm 2) that an LSQC map has not.
+_ITERATION_FIELDS = frozenset(
+    {
+        "iterations",
+        "stop_reason",
+        "stop_detail",
+        "best_iteration",
+        "stopping",
+        "solves",
+        "history",
+        "timings",
+    }
+)
+
+
+@dataclass(frozen=True)
+class MapReport(Report):
+    """The figures of a computed map, identical on every rank.
+
+    Made by :func:`qcfem.post.report.map_report`.
+
+    Attributes:
+        vertices, cells: Size of the input.
+        cell_type: ``"triangle"`` or ``"quadrilateral"``.
+        method: ``"lsqc"`` (Algorithm 1) or ``"teichmuller"`` (Algorithm 2).
+        constraint: ``"none"``, ``"normal"`` (Section 4.1) or ``"area"`` (4.2).
+        structure: Name of the reference structure.
+        prescribed_coordinates: Number of prescribed coordinates.
+        pinned_vertex: A vertex was fixed because nothing was prescribed
+            (Remark 4.2).
+        qc_distortion: ``QC_mu(f)`` for the ``mu`` of the last solve.
+        mu_abs_mean, mu_abs_max, mu_abs_min, mu_abs_std: ``|mu|`` of the map's
+            Beltrami coefficient (Algorithm 3).
+        folds: Cells whose image orientation disagrees with the source normal.
+        fold_cells: The first 100 of them.
+        min_angle_deg, max_angle_deg: Interior angles of the image.
+        area_ratio: Area of the image over that of the source.
+        max_deviation: Largest distance from an output vertex to the input
+            surface over the input's size (:func:`qcfem.geometry.metrics.extent`).
+        normal_residual: ``|<v, N>|_L2 / |v|_L2`` of the displacement.
+        seconds: Wall time of the whole computation.
+        setup_seconds: Of which setting up the problem.
+        processes: MPI processes.
+        mesh: The input's topology (components, genus, notes, ...).
+        solver: The strategy (``"direct"`` or ``"reuse"``), the Krylov method
+            and the counters of :class:`qcfem.lsqc.linear.SolverStats`.
+        iterations: Teichmüller maps: iterations run.
+        stop_reason: A key of :data:`qcfem.iteration.stopping.REASONS`.
+        stop_detail: Its meaning.
+        best_iteration: The returned iterate (fewest folds, then lowest
+            ``|mu|`` max up to a band, then lowest QC).
+        stopping: The stopping tolerances.
+        solves: Iterations plus backtracks.
+        history: One record per iteration (:meth:`IterationRecord.as_dict`).
+        timings: Seconds per phase (:meth:`qcfem.lsqc.problem.Timings.as_dict`).
+    """
+
+    _OPTIONAL = _ITERATION_FIELDS
+
+    vertices: int
+    cells: int
+    cell_type: str
+    method: str
+    constraint: str
+    structure: str
+    prescribed_coordinates: int
+    pinned_vertex: bool
+    qc_distortion: float
+    mu_abs_mean: float
+    mu_abs_max: float
+    mu_abs_min: float
+    mu_abs_std: float
+    folds: int
+    fold_cells: list[int]
+    min_angle_deg: float
+    max_angle_deg: float
+    area_ratio: float
+    max_deviation: float
+    normal_residual: float
+    seconds: float
+    setup_seconds: float
+    processes: int
+    mesh: dict[str, Any]
+    solver: dict[str, Any]
+    iterations: int | None = None
+    stop_reason: str | None = None
+    stop_detail: str | None = None
+    best_iteration: int | None = None
+    stopping: dict[str, Any] | None = None
+    solves: int | None = None
+    history: list[dict[str, Any]] | None = None
+    timings: dict[str, float] | None = None
+
+    def summary(self, source: str, output: str, seconds: float | None = None) -> str:
+        """The one line ``qcfem map`` logs for this map.
+
+        Args:
+            source: The input's name (the command's source file).
+            output: Where the map was written.
+            seconds: The wall time to print; default :attr:`seconds`.
+        """
+        return (
+            f"{self.method} map of {source}: {self.cells:d} cells, QC {self.qc_distortion:.3e}, "
+            f"|mu| mean {self.mu_abs_mean:.4f} max {self.mu_abs_max:.4f}, {self.folds:d} "
+            f"folds, {self.seconds if seconds is None else seconds:.1f} s -> {output}"
+        )
+
+
+# ---------------------------------------------------------------------------------------
+# RemeshReport (the remesh helper's part) goes below this line.
+# ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class AngleFigures:
+    """Interior angles of a mesh (:func:`qcfem.geometry.metrics.angle_statistics`).
+
+    Attributes:
+        min_angle_deg: Smallest interior angle, degrees.
+        max_angle_deg: Largest interior angle, degrees.
+        angle_std_deg: Standard deviation of the angles, degrees.
+        share_below_30_deg: Share of the angles below 30 degrees.
+    """
+
+    min_angle_deg: float
+    max_angle_deg: float
+    angle_std_deg: float
+    share_below_30_deg: float
+
+    @classmethod
+    def from_dict(cls, figures: Mapping[str, float]) -> AngleFigures:
+        """From :func:`qcfem.geometry.metrics.angle_statistics`'s dict."""
+        return cls(**{f.name: figures[f.name] for f in fields(cls)})
+
+    def as_dict(self, prefix: str = "") -> dict[str, float]:
+        """The figures as a dict whose keys start with ``prefix`` (``"input_"``)."""
+        return {f"{prefix}{f.name}": getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class MuFigures:
+    """``|mu|`` of a Beltrami coefficient (:func:`qcfem.geometry.metrics.mu_statistics`)."""
+
+    mu_abs_mean: float
+    mu_abs_max: float
+    mu_abs_min: float
+    mu_abs_std: float
+
+    @classmethod
+    def from_dict(cls, figures: MuStatistics) -> MuFigures:
+        """From :func:`qcfem.geometry.metrics.mu_statistics`'s dict."""
+        return cls(**figures)
+
+    def as_dict(self, prefix: str = "") -> dict[str, float]:
+        """The figures as a dict whose keys start with ``prefix`` (``"input_"``)."""
+        return {f"{prefix}{f.name}": getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class MeshFigures:
+    """Quality of a remeshed image against the input.
+
+    Attributes:
+        angles: The image's angles (``output_*`` keys).
+        folds: Folded cells.
+        deviation_output_to_input: Largest distance of an output vertex to the
+            input surface, over the input's size
+            (:func:`qcfem.geometry.metrics.extent`).
+        deviation_input_to_output: The same of the input's vertices to the output.
+    """
+
+    angles: AngleFigures
+    folds: int
+    deviation_output_to_input: float
+    deviation_input_to_output: float
+
+    def as_dict(self) -> dict[str, Any]:
+        """``output_*``, ``folds`` and the two deviations, in the report's order."""
+        return {
+            **self.angles.as_dict("output_"),
+            "folds": self.folds,
+            "deviation_output_to_input": self.deviation_output_to_input,
+            "deviation_input_to_output": self.deviation_input_to_output,
+        }
+
+
+@dataclass(frozen=True)
+class FinishFigures:
+    """The map's own figures and what the finishing passes did to its result.
+
+    Attributes:
+        map_min_angle_deg: Smallest angle of the result before finishing.
+        map_share_below_30_deg: Its share of angles below 30 degrees.
+        finish_sweeps: Tangential smoothing sweeps kept (0: none).
+        finish_vertices_polished: Vertices moved by the angle polishing.
+        finish_vertices_put_back: Vertices the finished result's repairs put
+            back; ``None`` (no key) when the finishing passes were not kept.
+    """
+
+    map_min_angle_deg: float
+    map_share_below_30_deg: float
+    finish_sweeps: int = 0
+    finish_vertices_polished: int = 0
+    finish_vertices_put_back: int | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        """The ``map_*`` and ``finish_*`` keys."""
+        out: dict[str, Any] = {
+            "map_min_angle_deg": self.map_min_angle_deg,
+            "map_share_below_30_deg": self.map_share_below_30_deg,
+            "finish_sweeps": self.finish_sweeps,
+            "finish_vertices_polished": self.finish_vertices_polished,
+        }
+        if self.finish_vertices_put_back is not None:
+            out["finish_vertices_put_back"] = self.finish_vertices_put_back
+        return out
+
+
+@dataclass(frozen=True)
+class RemeshRun:
+    """One run of a remesh: a QC Iteration from one start and the passes after it.
+
+    Attributes:
+        start: ``"zero"`` (``mu = 0``, the paper), ``"input"`` (the input's own
+            coefficient) or, for the native structure, ``"input"`` with no map.
+        iterations: QC iterations run (0 without a map).
+        stop_reason: Why the iteration stopped; ``"native"`` when no map ran.
+        best_iteration: The iteration whose map was kept.
+        solver: What the run's linear solves did, as in a map's report
+            (``None`` without a map).
+        vertices_put_back: Vertices the repairs after the map put back.
+        finish: The finishing passes.
+        output: The result's figures.
+    """
+
+    start: str
+    iterations: int
+    stop_reason: str
+    best_iteration: int
+    solver: dict[str, Any] | None
+    vertices_put_back: int
+    finish: FinishFigures
+    output: MeshFigures
+
+    @property
+    def mapped(self) -> bool:
+        """Whether a map ran (not the native structure's identity)."""
+        return self.stop_reason != "native"
+
+    def run_dict(self) -> dict[str, Any]:
+        """The run's keys without the output figures, in today's order (a map's
+        ``solver`` comes before ``vertices_put_back``, the native run's after)."""
+        out: dict[str, Any] = {
+            "start": self.start,
+            "iterations": self.iterations,
+            "stop_reason": self.stop_reason,
+            "best_iteration": self.best_iteration,
+        }
+        solver = copy.deepcopy(self.solver)
+        if self.mapped:
+            out.update(solver=solver, vertices_put_back=self.vertices_put_back)
+        else:
+            out.update(vertices_put_back=self.vertices_put_back, solver=solver)
+        return {**out, **self.finish.as_dict()}
+
+    def as_dict(self) -> dict[str, Any]:
+        """The run's keys and its output figures."""
+        return {**self.run_dict(), **self.output.as_dict()}
+
+
+@dataclass(frozen=True)
+class TriedRun:
+    """An entry of the remesh report's ``tried`` list: a blend weight and its run."""
+
+    weight: float
+    run: RemeshRun
+
+    def as_dict(self) -> dict[str, Any]:
+        """``{"weight": ..., **run}``."""
+        return {"weight": self.weight, **self.run.as_dict()}
+
+
+@dataclass(frozen=True)
+class RemeshReport(Report):
+    """The figures of a remesh (:func:`qcfem.remesh`), on every rank.
+
+    Its keys are those of :meth:`as_dict` (the JSON of ``qcfem remesh
+    --report``), not its fields: the input's, the accepted run's and the
+    ``|mu|`` figures are nested typed values (:class:`AngleFigures`,
+    :class:`RemeshRun`, :class:`MuFigures`), whose keys :meth:`as_dict` spreads
+    out in today's order.  ``report["key"]``, ``report.get("key")`` and
+    ``"key" in report`` read those keys, read-only.
+
+    Attributes:
+        vertices: Input vertices.
+        cells: Input cells.
+        constraint: ``"normal"`` or ``"area"``.
+        components: Connected components of the input.
+        slide_boundary: Whether boundary vertices could slide.
+        boundary_vertices_fixed: Boundary vertices kept fixed when sliding
+            (``None`` when not sliding).
+        boundary_vertices_sliding: Boundary vertices that could slide.
+        boundary_loops: Boundary loops of the input.
+        structure: Name of the reference structure used.
+        weight: Its blend weight of the ideal structure.
+        input_angles: The input's angles (``input_*`` keys).
+        accepted: The accepted run (its keys, ``output_*``, ``folds`` and the
+            deviations).
+        mu: ``|mu|`` of the map from the input (``mu_abs_*``).
+        input_mu: The input's own ``|mu|`` against the structure
+            (``input_mu_abs_*``).
+        tried: Every run tried, in order.
+        processes: MPI processes.
+        seconds: Wall time of the remesh.
+        seconds_map: Of it, the QC Iterations.
+        seconds_finish: Of it, the finishing passes (the rest is projection,
+            repairs and figures).
+    """
+
+    vertices: int
+    cells: int
+    constraint: str
+    components: int | None
+    slide_boundary: bool
+    boundary_vertices_fixed: int | None
+    boundary_vertices_sliding: int | None
+    boundary_loops: int | None
+    structure: str
+    weight: float
+    input_angles: AngleFigures
+    accepted: RemeshRun
+    mu: MuFigures
+    input_mu: MuFigures
+    tried: tuple[TriedRun, ...]
+    processes: int
+    seconds: float = 0.0
+    seconds_map: float = 0.0
+    seconds_finish: float = 0.0
+
+    def as_dict(self) -> dict[str, Any]:
+        """Today's report dict, key for key and in order (the CLI's JSON).
+
+        A map's run comes before the output figures; the native structure's
+        (no map) after the ``|mu|`` figures.
+        """
+        head = {
+            "vertices": self.vertices,
+            "cells": self.cells,
+            "constraint": self.constraint,
+            "components": self.components,
+            "slide_boundary": self.slide_boundary,
+            "boundary_vertices_fixed": self.boundary_vertices_fixed,
+            "boundary_vertices_sliding": self.boundary_vertices_sliding,
+            "boundary_loops": self.boundary_loops,
+            "structure": self.structure,
+            "weight": self.weight,
+            **self.input_angles.as_dict("input_"),
+        }
+        run, output = self.accepted.run_dict(), self.accepted.output.as_dict()
+        mu = {**self.mu.as_dict(), **self.input_mu.as_dict("input_")}
+        body = {**run, **output, **mu} if self.accepted.mapped else {**output, **mu, **run}
+        return {
+            **head,
+            **body,
+            "tried": [t.as_dict() for t in self.tried],
+            "processes": self.processes,
+            "seconds": self.seconds,
+            "seconds_map": self.seconds_map,
+            "seconds_finish": self.seconds_finish,
+        }
+
+    def keys(self) -> list[str]:
+        """The keys of :meth:`as_dict`, in order."""
+        return list(self.as_dict())
+
+    def __getitem__(self, key: str) -> Any:
+        figures = self.as_dict()
+        if key not in figures:
+            raise KeyError(key)
+        return figures[key]
+
+    def summary(self, source: str, output: str) -> str:
+        """The line ``qcfem remesh`` logs: ``source``'s figures before and after, to ``output``."""
+        out = self.accepted.output
+        deviation = max(out.deviation_output_to_input, out.deviation_input_to_output)
+        return (
+            f"remesh of {source} ({self.structure}): min angle "
+            f"{self.input_angles.min_angle_deg:.2f} -> {out.angles.min_angle_deg:.2f} deg, "
+            f"below 30 deg {100 * self.input_angles.share_below_30_deg:.1f}% -> "
+            f"{100 * out.angles.share_below_30_deg:.1f}%, {out.folds:d} folds, "
+            f"deviation {deviation:.2e}, {self.seconds:.1f} s -> {output}"
+        )
