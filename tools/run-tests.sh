@@ -8,6 +8,8 @@ bash tools/setup-venv.sh
 py=.venv/bin/python
 echo "== ruff"
 .venv/bin/ruff check .
+echo "== mypy"
+.venv/bin/mypy
 echo "== serial tests"
 $py -m pytest -q -m "not parallel" "$@"
 for n in 2 3; do
