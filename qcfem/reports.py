@@ -15,10 +15,10 @@ from __future__ import annotations
 import copy
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, fields
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Self
 
 if TYPE_CHECKING:
-    from qcfem.geometry.metrics import MuStatistics
+    pass
 
 __all__ = [
     "AngleFigures",
@@ -183,12 +183,28 @@ class MapReport(Report):
 
 
 # ---------------------------------------------------------------------------------------
-# RemeshReport (the remesh helper's part) goes below this line.
+# RemeshReport and its parts
 # ---------------------------------------------------------------------------------------
 
 
+class _Figures:
+    """Named float figures, read from and written to the flat dicts of
+    :mod:`qcfem.geometry.metrics` (subclasses are dataclasses)."""
+
+    @classmethod
+    def from_dict(cls, figures: Mapping[str, Any]) -> Self:
+        """From the metrics' dict (its keys are the field names)."""
+        names = [f.name for f in fields(cls)]  # type: ignore[arg-type]
+        return cls(**{name: figures[name] for name in names})
+
+    def as_dict(self, prefix: str = "") -> dict[str, float]:
+        """The figures as a dict whose keys start with ``prefix`` (``"input_"``)."""
+        names = [f.name for f in fields(self)]  # type: ignore[arg-type]
+        return {f"{prefix}{name}": getattr(self, name) for name in names}
+
+
 @dataclass(frozen=True)
-class AngleFigures:
+class AngleFigures(_Figures):
     """Interior angles of a mesh (:func:`qcfem.geometry.metrics.angle_statistics`).
 
     Attributes:
@@ -203,33 +219,15 @@ class AngleFigures:
     angle_std_deg: float
     share_below_30_deg: float
 
-    @classmethod
-    def from_dict(cls, figures: Mapping[str, float]) -> AngleFigures:
-        """From :func:`qcfem.geometry.metrics.angle_statistics`'s dict."""
-        return cls(**{f.name: figures[f.name] for f in fields(cls)})
-
-    def as_dict(self, prefix: str = "") -> dict[str, float]:
-        """The figures as a dict whose keys start with ``prefix`` (``"input_"``)."""
-        return {f"{prefix}{f.name}": getattr(self, f.name) for f in fields(self)}
-
 
 @dataclass(frozen=True)
-class MuFigures:
+class MuFigures(_Figures):
     """``|mu|`` of a Beltrami coefficient (:func:`qcfem.geometry.metrics.mu_statistics`)."""
 
     mu_abs_mean: float
     mu_abs_max: float
     mu_abs_min: float
     mu_abs_std: float
-
-    @classmethod
-    def from_dict(cls, figures: MuStatistics) -> MuFigures:
-        """From :func:`qcfem.geometry.metrics.mu_statistics`'s dict."""
-        return cls(**figures)
-
-    def as_dict(self, prefix: str = "") -> dict[str, float]:
-        """The figures as a dict whose keys start with ``prefix`` (``"input_"``)."""
-        return {f"{prefix}{f.name}": getattr(self, f.name) for f in fields(self)}
 
 
 @dataclass(frozen=True)
