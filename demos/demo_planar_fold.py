@@ -21,18 +21,13 @@
 # Iteration (Algorithm 2) recovers the fold-free Teichmüller map.
 
 # %%
-import os
-from pathlib import Path
-
+import _support
 import numpy as np
-from mpi4py import MPI
 
 import qcfem
 from qcfem.examples import shapes
 
-comm = MPI.COMM_WORLD
-fast = bool(os.environ.get("QCFEM_DEMO_FAST"))
-out = Path(os.environ.get("QCFEM_DEMO_OUTPUT", Path(__file__).parent / "output"))
+comm, fast, out, pictures = _support.settings(__file__)
 
 # %%
 n = 16 if fast else 24
@@ -54,12 +49,10 @@ surface = qcfem.create_surface_mesh(points, cells, comm, name="square")
 # %%
 lscm = qcfem.lsqc_map(surface, target=target)
 teich = qcfem.teichmuller_map(surface, target=target, max_iter=100 if fast else 400)
+_support.summary("LSCM (mu = 0)", lscm.report, comm)
+_support.summary("QC Iteration (Teichmüller)", teich.report, comm)
 if comm.rank == 0:
-    for name, r in [("LSCM", lscm.report), ("Teichmüller", teich.report)]:
-        print(
-            f"{name:12s} folds {r['folds']:4d}  |mu| mean {r['mu_abs_mean']:.4f} "
-            f"max {r['mu_abs_max']:.4f}  (exact Teichmüller |mu| = {exact:.4f})"
-        )
+    print(f"{'exact Teichmüller map':34s} |mu| {exact:.4f}")
     error = np.abs(teich.points - target).max()
     print(f"distance of the Teichmüller result to the exact map: {error:.3e}")
 
@@ -69,10 +62,13 @@ assert teich.report["folds"] == 0
 assert abs(teich.report["mu_abs_mean"] - exact) < 0.02
 
 # %%
-if comm.rank == 0 and not os.environ.get("QCFEM_DEMO_NO_PICTURES"):
+if comm.rank == 0:
+    for name, r in [("lscm", lscm), ("teichmuller", teich)]:
+        _support.write_map(out / f"planar_fold_{name}.vtu", points, r.points, cells, r.mu)
+    print("ParaView files in", out)
+if comm.rank == 0 and pictures:
     from qcfem.post import plot
 
-    out.mkdir(parents=True, exist_ok=True)
     plot.render_surfaces(
         out / "planar_fold_mu.png",
         [

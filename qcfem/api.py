@@ -106,6 +106,34 @@ class MapResult(Destroyable):
         """The source surface."""
         return self.problem.surface
 
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the mapped mesh with every field ``qcfem map`` writes (collective).
+
+        Cell data ``mu_re``, ``mu_im``, ``mu_abs``, ``K``, ``stretch`` and point
+        data ``source``, ``displacement`` (:func:`qcfem.post.output.write_map`),
+        in the input's vertex and cell order: in the file for ``.vtu``, ``.vtk``,
+        ``.xdmf``, ``.msh``, in a sidecar ``.npz`` for the other formats.
+        Rank 0 writes; its errors are raised on every rank.
+
+        Raises:
+            MeshError: The file could not be written.
+            InputError: A surface made from a distributed dolfinx mesh (no input
+                copy on rank 0: write its Functions instead).
+        """
+        from qcfem.post.output import input_cells, write_map
+
+        surface = self.surface
+        if not surface.has_input:
+            raise InputError("save needs a surface made from arrays or a file (qcfem.load)")
+
+        def write() -> None:
+            source = surface.source
+            assert source is not None and self.points is not None and self.mu is not None
+            cells = input_cells(source.cells, source.flipped)
+            write_map(path, source.points, self.points, cells, self.mu)
+
+        run_on_root(surface.comm, write)
+
     def destroy(self) -> None:
         """Free the PETSc objects of :attr:`problem` (collective; idempotent)."""
         self.problem.destroy()

@@ -3,9 +3,12 @@
 the options of :mod:`qcfem.options` added by :mod:`qcfem.cli.arguments`.
 
 Errors a user can cause print one line on stderr and exit with status 2; no
-output file is left behind.  Options are checked before anything is read or
-computed, and ``qcfem --help`` and ``qcfem --version`` load neither dolfinx nor
-PETSc.
+output file is left behind.  Every subcommand's ``check(args, comm)`` checks
+its options and output paths before anything is read or computed (and before
+dolfinx and PETSc are loaded); ``run(args, comm, checked)`` then does the work.
+Ctrl-C prints ``interrupted: nothing written`` and exits with status 130 (under
+``mpiexec`` too: the run is aborted on every rank), and ``qcfem --help`` and
+``qcfem --version`` load neither dolfinx nor PETSc.
 """
 
 from __future__ import annotations
@@ -13,6 +16,8 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import time
+from typing import Any
 
 from qcfem import __version__
 from qcfem.cli import convergence, example, info, remesh
@@ -21,7 +26,8 @@ from qcfem.errors import QcfemError
 
 __all__ = ["build_parser", "main"]
 
-#: The subcommands: modules with ``add_parser(subparsers)`` and ``run(args, comm)``.
+#: The subcommands: modules with ``add_parser(subparsers)``, ``check(args, comm)`` (the
+#: options and outputs, before any work) and ``run(args, comm, checked)``.
 COMMANDS = {
     "map": map_command,
     "remesh": remesh,
@@ -48,17 +54,30 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``qcfem`` command.
 
     Returns:
-        0, or 2 after a one-line error a user can correct (:class:`~qcfem.errors.QcfemError`).
+        0; 2 after a one-line error a user can correct (:class:`~qcfem.errors.QcfemError`);
+        130 after Ctrl-C (nothing written).
     """
     args = build_parser().parse_args(argv)  # --help and --version end here: no MPI, no dolfinx
-    from mpi4py import MPI
+    try:
+        from mpi4py import MPI
+    except KeyboardInterrupt:
+        return _interrupted(None)
+    comm = MPI.COMM_WORLD
+    try:
+        return _run(args, comm)
+    except KeyboardInterrupt:
+        return _interrupted(comm)
 
+
+def _run(args: argparse.Namespace, comm: Any) -> int:
+    """Check, then run the subcommand of ``args``; the status of :func:`main`."""
     from qcfem import log as qlog
 
-    comm = MPI.COMM_WORLD
     qlog.configure(logging.WARNING if getattr(args, "quiet", False) else logging.INFO, comm)
+    command = COMMANDS[args.command]
     try:
-        COMMANDS[args.command].run(args, comm)
+        checked = command.check(args, comm)  # before anything is read
+        command.run(args, comm, checked)
     except QcfemError as exc:
         if comm.rank == 0:
             print(f"qcfem: error: {exc}", file=sys.stderr)
@@ -72,3 +91,16 @@ def main(argv: list[str] | None = None) -> int:
             comm.Abort(1)
         raise
     return 0
+
+
+def _interrupted(comm: Any) -> int:
+    """Ctrl-C: one line, status 130.  The outputs are written atomically and removed
+    again when the interrupt comes between them, so nothing is left behind.  Under
+    ``mpiexec`` the ranks may be inside different MPI calls: the run is aborted."""
+    if comm is None or comm.rank == 0:
+        print("qcfem: interrupted: nothing written", file=sys.stderr, flush=True)
+    if comm is not None and comm.size > 1:
+        if comm.rank != 0:
+            time.sleep(0.5)  # let rank 0 print its line first
+        comm.Abort(130)
+    return 130

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from qcfem.errors import InputError
+from qcfem.post.output import sidecar_path
 
 if TYPE_CHECKING:  # pragma: no cover
     from mpi4py import MPI
@@ -32,6 +33,7 @@ __all__ = [
     "Progress",
     "check_outputs",
     "load_npy",
+    "output_paths",
     "sidecar_path",
     "surface",
     "write_json",
@@ -98,45 +100,83 @@ def load_npy(path: str, option: str) -> np.ndarray:
     Raises:
         InputError: The file cannot be read as a ``.npy`` array.
     """
+    magic = np.lib.format.MAGIC_PREFIX
+    try:
+        with open(path, "rb") as stream:
+            head = stream.read(len(magic))
+    except OSError as exc:
+        raise InputError(f"{option} {path}: cannot read it ({exc.strerror})") from None
+    if head != magic:
+        what = "it is empty" if not head else "it does not start as a .npy file does"
+        raise InputError(f"{option} {path}: expected a .npy file (written by numpy.save); {what}")
     try:
         return np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{option} {path}: cannot read a .npy array ({exc})") from exc
-
-
-def sidecar_path(output: str | os.PathLike[str]) -> Path:
-    """The ``.npz`` written next to an output mesh whose format holds no cell data.
-
-    ``x.off`` -> ``x.npz``: arrays ``mu`` (complex), the cell data ``mu_re``,
-    ``mu_im``, ``mu_abs``, ``K``, ``stretch`` and the point data ``source``,
-    ``displacement`` of :func:`qcfem.post.output.map_fields`.
-    """
-    return Path(output).with_suffix(".npz")
-
-
-def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    """Write an ``.npz`` of ``arrays`` atomically."""
-    from qcfem.mesh.io import atomic_write
-
-    def dump(tmp: Path) -> None:
-        with open(tmp, "wb") as stream:
-            np.savez(stream, **arrays)  # type: ignore[arg-type]
-
-    try:
-        atomic_write(path, dump)
+    except ValueError as exc:
+        if "pickle" in str(exc):  # object arrays: numpy's advice would be unsafe
+            raise InputError(
+                f"{option} {path}: expected a .npy file of numbers or booleans; it holds "
+                "Python objects, which qcfem does not load"
+            ) from None
+        raise InputError(f"{option} {path}: cannot read the .npy array ({exc})") from None
     except OSError as exc:
-        raise InputError(f"could not write {path}: {exc}") from None
+        raise InputError(f"{option} {path}: cannot read the .npy array ({exc})") from None
 
 
-def check_outputs(args: argparse.Namespace) -> None:
-    """Fail before computing when an output cannot be written (rank 0).
+#: Suffixes of ``--picture`` (pyvista's screenshots) and ``--histogram`` (matplotlib).
+PICTURE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+HISTOGRAM_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".pdf", ".svg", ".eps")
+
+
+def output_paths(args: argparse.Namespace) -> list[tuple[str, str]]:
+    """``(option, path)`` of every file the command will write (``-o`` first, then its
+    ``.npz`` sidecar when the format holds no data, the report and the pictures).
 
     Raises:
-        InputError: The folder of ``-o``, ``--report``, ``--picture``,
-            ``--histogram`` or ``--history-file`` does not exist or is not writable.
+        MeshError: ``-o`` has no supported mesh suffix.
     """
     from qcfem.mesh.io import holds_data
 
+    outputs = [("-o", args.output)]
+    if not holds_data(args.output):
+        outputs.append(("-o (its sidecar)", str(sidecar_path(args.output))))
+    outputs += [("--report", args.report), ("--picture", args.picture)]
+    outputs += [("--histogram", args.histogram)]
+    outputs += [("--history-file", getattr(args, "history_file", None))]
+    return [(option, path) for option, path in outputs if path is not None]
+
+
+def _check_suffix(option: str, path: str, suffixes: tuple[str, ...]) -> None:
+    if os.path.splitext(path)[1].lower() not in suffixes:
+        raise InputError(f"{option} {path}: give a file name ending in {', '.join(suffixes)}")
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """Fail before reading or computing when an output cannot be written (rank 0).
+
+    Raises:
+        InputError: ``-o`` without a mesh suffix, a picture without an image
+            suffix, an output that is an existing folder, two outputs of one
+            name, or a folder that does not exist or is not writable.
+    """
+    from qcfem.mesh.io import SUPPORTED_SUFFIXES, holds_data
+
+    _check_suffix("-o", args.output, SUPPORTED_SUFFIXES)
+    if args.picture:
+        _check_suffix("--picture", args.picture, PICTURE_SUFFIXES)
+    if args.histogram:
+        _check_suffix("--histogram", args.histogram, HISTOGRAM_SUFFIXES)
+    seen: dict[str, str] = {}
+    for option, path in output_paths(args):
+        if os.path.isdir(path) and not (option == "--history-file" and path.endswith(".bp")):
+            raise InputError(f"{option} {path} is a folder; give a file name")
+        other = seen.setdefault(os.path.abspath(path), option)
+        if other != option:
+            raise InputError(f"{other} and {option} both name {path}; give two file names")
+        folder = os.path.dirname(os.path.abspath(path))
+        if not os.path.isdir(folder):
+            raise InputError(f"{option} {path}: the folder {folder} does not exist")
+        if not os.access(folder, os.W_OK):
+            raise InputError(f"{option} {path}: the folder {folder} is not writable")
     if not holds_data(args.output):
         log.warning(
             "-o %s: %s files hold no cell data; mu, |mu|, K and the other arrays go to %s "
@@ -145,17 +185,6 @@ def check_outputs(args: argparse.Namespace) -> None:
             Path(args.output).suffix[1:].upper(),
             sidecar_path(args.output),
         )
-    outputs = [("-o", args.output), ("--report", args.report)]
-    outputs += [("--picture", args.picture), ("--histogram", args.histogram)]
-    outputs += [("--history-file", getattr(args, "history_file", None))]
-    for option, path in outputs:
-        if path is None:
-            continue
-        folder = os.path.dirname(os.path.abspath(path))
-        if not os.path.isdir(folder):
-            raise InputError(f"{option} {path}: the folder {folder} does not exist")
-        if not os.access(folder, os.W_OK):
-            raise InputError(f"{option} {path}: the folder {folder} is not writable")
 
 
 def write_json(path: str, data: dict[str, Any]) -> None:
@@ -182,19 +211,21 @@ def write_outputs(
 
     ``result`` has ``points`` and ``mu`` (a map's or a remesh's result).
     """
-    from qcfem.mesh.io import holds_data, write_surface
-    from qcfem.post.output import map_fields
+    from qcfem.post.output import write_map
 
-    point_data, cell_data = map_fields(data.points, result.points, data.cells, result.mu)
-    write_surface(
-        args.output, result.points, data.cells, cell_data=cell_data, point_data=point_data
-    )
-    if not holds_data(args.output):
-        _write_npz(sidecar_path(args.output), {"mu": result.mu, **cell_data, **point_data})
-    if args.report:
-        write_json(args.report, report)
-    if args.picture or args.histogram:
-        _pictures(args, data, result, source_mu)
+    pictures = [Path(p) for p in (args.picture, args.histogram) if p]
+    written = [p for p in pictures if not p.exists()]  # pyvista does not write atomically
+    try:  # all or nothing: an error or Ctrl-C removes what was already written
+        written += write_map(args.output, data.points, result.points, data.cells, result.mu)
+        if args.report:
+            write_json(args.report, report)
+            written.append(Path(args.report))
+        if pictures:
+            _pictures(args, data, result, source_mu)
+    except BaseException:
+        for path in written:
+            path.unlink(missing_ok=True)
+        raise
 
 
 def _pictures(
@@ -206,13 +237,18 @@ def _pictures(
     name = os.path.basename(args.output)
     if args.picture:
         assert source_mu is not None  # computed whenever a picture is asked for
-        plot.render_surfaces(
-            args.picture,
+        mu_row = plot.Row(
             [
                 (data.points, data.cells, np.abs(source_mu), os.path.basename(args.source)),
                 (result.points, data.cells, np.abs(result.mu), name),
-            ],
+            ]
         )
+        rows = [mu_row]
+        if args.command == "remesh":  # angle quality first: the cells got better, or not
+            smallest = [plot.min_angles(p, data.cells) for p in (data.points, result.points)]
+            quality = [(p[0], p[1], a, p[3]) for p, a in zip(mu_row.panels, smallest, strict=True)]
+            rows.insert(0, plot.Row(quality, "min angle (deg)", cmap="RdYlGn"))
+        plot.render_rows(args.picture, rows)
     if args.histogram:
         series = [(result.mu, name)]
         if source_mu is not None:

@@ -14,7 +14,7 @@ from qcfem.errors import InputError
 if TYPE_CHECKING:  # pragma: no cover
     from mpi4py import MPI
 
-__all__ = ["add_parser", "run"]
+__all__ = ["add_parser", "check", "run"]
 
 
 def add_parser(sub: Any) -> None:
@@ -38,18 +38,27 @@ def add_parser(sub: Any) -> None:
     c.add_argument("--quiet", action="store_true", help="print the table only")
 
 
-def run(args: argparse.Namespace, comm: MPI.Comm) -> None:
-    """Run the study and print its table on rank 0.
+def check(args: argparse.Namespace, comm: MPI.Comm) -> None:
+    """The sizes and the table file, before any work.
 
     Raises:
-        InputError: A size not positive, or a table file that is not .json or .csv.
+        InputError: A size not positive, or a table file that is not .json or .csv,
+            is a folder or is in a folder that does not exist.
     """
-    from qcfem.examples import refinement
-
     if any(not (np.isfinite(h) and h > 0) for h in args.sizes):
         raise InputError(f"--sizes must be positive numbers, got {args.sizes}")
     if args.output and Path(args.output).suffix not in (".json", ".csv"):
         raise InputError(f"--output must end in .json or .csv, got {args.output}")
+    if args.output and Path(args.output).is_dir():
+        raise InputError(f"--output {args.output} is a folder; give a file name")
+    if args.output and not Path(args.output).absolute().parent.is_dir():
+        raise InputError(f"--output {args.output}: its folder does not exist")
+
+
+def run(args: argparse.Namespace, comm: MPI.Comm, checked: None = None) -> None:
+    """Run the study (:func:`check` ed) and print its table on rank 0."""
+    from qcfem.examples import refinement
+
     study = refinement.study(
         args.problem, args.sizes, output=args.output, comm=comm, verbose=not args.quiet
     )

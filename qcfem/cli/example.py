@@ -15,7 +15,7 @@ from qcfem.errors import InputError
 if TYPE_CHECKING:  # pragma: no cover
     from mpi4py import MPI
 
-__all__ = ["add_parser", "check_example_options", "run"]
+__all__ = ["add_parser", "check", "check_example_options", "run"]
 
 log = logging.getLogger("qcfem")
 
@@ -68,17 +68,22 @@ def check_example_options(args: argparse.Namespace) -> None:
         args.size = DEFAULT_SIZE
 
 
-def run(args: argparse.Namespace, comm: MPI.Comm) -> None:
-    """Write the example's files into ``--output-dir`` (rank 0).
+def check(args: argparse.Namespace, comm: MPI.Comm) -> None:
+    """:func:`check_example_options`, and ``--output-dir`` is not a file.
 
     Raises:
-        InputError: Options out of range (:func:`check_example_options`).
+        InputError: Options out of range, or an output folder that is a file.
     """
+    check_example_options(args)
+    if Path(args.output_dir).exists() and not Path(args.output_dir).is_dir():
+        raise InputError(f"--output-dir {args.output_dir} is a file, not a folder")
+
+
+def run(args: argparse.Namespace, comm: MPI.Comm, checked: None = None) -> None:
+    """Write the example's files into ``--output-dir`` (rank 0)."""
     from qcfem.examples import EXAMPLES, data_mesh, gmsh_example
     from qcfem.mesh.io import read_surface, write_surface
     from qcfem.parallel import run_on_root
-
-    check_example_options(args)
 
     def write() -> None:
         folder = Path(args.output_dir)

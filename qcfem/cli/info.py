@@ -10,16 +10,30 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:  # pragma: no cover
     from mpi4py import MPI
 
-__all__ = ["add_parser", "run"]
+__all__ = ["add_parser", "check", "run"]
 
 
 def add_parser(sub: Any) -> None:
     """Add ``qcfem info`` to the subcommands ``sub``."""
-    i = sub.add_parser("info", help="validate a mesh and print its topology")
-    i.add_argument("source")
+    i = sub.add_parser(
+        "info",
+        help="validate a mesh and print its topology",
+        description="Read MESH, validate it as qcfem does before a map (orientation, "
+        "manifold edges and vertices, degenerate cells) and print as JSON its vertices, "
+        "cells, cell type, components, Euler characteristic, boundary loops, genus and "
+        "the notes of the validation.  Exit status 2, with one line, for a mesh qcfem "
+        "cannot use.",
+    )
+    i.add_argument(
+        "source", metavar="MESH", help="surface mesh (.off .obj .ply .stl .vtu .vtk .msh .xdmf)"
+    )
 
 
-def run(args: argparse.Namespace, comm: MPI.Comm) -> None:
+def check(args: argparse.Namespace, comm: MPI.Comm) -> None:
+    """Nothing to check before reading: ``qcfem info`` has no options and writes nothing."""
+
+
+def run(args: argparse.Namespace, comm: MPI.Comm, checked: None = None) -> None:
     """Print vertices, cells, cell type, components, Euler characteristic, boundary
     loops, genus and the validation notes of the mesh (rank 0).
 

@@ -3,7 +3,7 @@ lsqc``, paper Algorithm 1) or a Teichmüller map by the QC Iteration (``--method
 teichmuller``, Algorithm 2; the default without ``--mu``), written as a mesh
 with the same vertices and cells as SOURCE.  Runs unchanged under ``mpiexec``.
 
-The options are checked (:func:`check_options`) before anything is read.
+The options and outputs are checked (:func:`check`) before anything is read.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
     from qcfem.lsqc.structure import ReferenceStructure
 
-__all__ = ["MapSettings", "add_parser", "check_options", "run"]
+__all__ = ["MapSettings", "add_parser", "check", "check_options", "run"]
 
 log = logging.getLogger("qcfem")
 
@@ -95,7 +95,15 @@ def _add_inputs(m: argparse.ArgumentParser) -> None:
         help="PNG of the source and the result coloured by |mu| (needs the plot extra)",
     )
     m.add_argument("--histogram", help="PNG histogram of |mu| per cell (needs matplotlib)")
-    m.add_argument("--constraint", choices=CONSTRAINTS, default="none")
+    m.add_argument(
+        "--constraint",
+        choices=CONSTRAINTS,
+        default="none",
+        help="none (default): only the prescribed coordinates; normal: the vertices move "
+        "in the surface's tangent planes, for a map of a closed or partly prescribed "
+        "surface onto itself (paper Section 4.1, see --eps); area: the map keeps the cell "
+        "areas (Section 4.2)",
+    )
 
 
 def _add_iteration(m: argparse.ArgumentParser) -> None:
@@ -177,7 +185,12 @@ def add_parser(sub: Any) -> None:
     m = sub.add_parser(
         "map",
         help="map a surface mesh (LSQC or Teichmüller)",
-        description="Compute a quasiconformal map of SOURCE with prescribed boundary data.",
+        description="Compute a quasiconformal map of SOURCE with prescribed boundary data.  "
+        "The progress lines of the QC Iteration give QC, the QC distortion QC_mu(f): the "
+        "squared L2 norm of the Beltrami residual f_zbar - mu f_z of the map f for the "
+        "current mu, which the least-squares solve minimises (docs/conventions.md); "
+        "mu_max and mu_mean are the largest and mean |mu| over the cells, folds the "
+        "number of folded cells.",
     )
     _add_inputs(m)
     add_option(
@@ -360,18 +373,31 @@ def _compute(
         progress.close()
 
 
-def run(args: argparse.Namespace, comm: MPI.Comm) -> None:
-    """Run ``qcfem map``: check the options, read on rank 0, map, write on rank 0.
+def check(args: argparse.Namespace, comm: MPI.Comm) -> MapSettings:
+    """The options (:func:`check_options`) and the output paths
+    (:func:`~qcfem.cli.common.check_outputs`, rank 0), before anything is read.
 
     Raises:
-        InputError: Options, inputs or outputs a user can correct.
+        InputError: Options or outputs a user can correct.
+    """
+    from qcfem.parallel import run_on_root
+
+    settings = check_options(args)
+    run_on_root(comm, check_outputs, args)
+    return settings
+
+
+def run(args: argparse.Namespace, comm: MPI.Comm, settings: MapSettings) -> None:
+    """Run ``qcfem map`` with the :func:`check` ed ``settings``: read on rank 0, map,
+    write on rank 0.
+
+    Raises:
+        InputError: Inputs a user can correct.
     """
     from qcfem import api
     from qcfem.parallel import run_on_root
 
-    settings = check_options(args)
     t0 = time.perf_counter()
-    run_on_root(comm, check_outputs, args)  # unusable outputs: fail before computing
     inputs = run_on_root(comm, _read_inputs, args) or {}
     data = inputs.get("data")
     mesh = surface(args, data, comm)

@@ -33,7 +33,7 @@ from qcfem.options import (
 if TYPE_CHECKING:  # pragma: no cover
     from mpi4py import MPI
 
-__all__ = ["add_parser", "check_options", "run"]
+__all__ = ["add_parser", "check", "check_options", "run"]
 
 log = logging.getLogger("qcfem")
 
@@ -51,7 +51,14 @@ def _add_remesh_options(r: argparse.ArgumentParser) -> None:
     r.add_argument(
         "--angles", help=".npy (cells, 3) or (cells, 4) target angles in radians (overrides)"
     )
-    add_option(r, RemeshOptions, "constraint", choices=REMESH_CONSTRAINTS, help="")
+    add_option(
+        r,
+        RemeshOptions,
+        "constraint",
+        choices=REMESH_CONSTRAINTS,
+        help="{default} (default): the vertices stay on the surface (paper Section 4.1); "
+        "area: the cells keep their areas instead (Section 4.2)",
+    )
     add_option(r, REMESH_ITERATION, "max_iter", help="QC Iteration limit (default {default})")
     add_option(r, REMESH_ITERATION, "tol", help="QC Iteration stop rule (see map)")
     add_option(
@@ -86,14 +93,22 @@ def add_parser(sub: Any) -> None:
         description="Move the vertices of INPUT along its surface so that the cells approach "
         "an ideal shape (paper Section 6.2); connectivity and boundary vertices are kept.",
     )
-    r.add_argument("source", metavar="INPUT", help="triangle mesh (.off .obj .ply .stl .vtu ...)")
+    r.add_argument(
+        "source",
+        metavar="INPUT",
+        help="triangle or quadrilateral mesh (.off .obj .ply .stl .vtu .vtk .msh .xdmf)",
+    )
     r.add_argument("-o", "--output", required=True, help="remeshed mesh (same vertices, cells)")
     _add_remesh_options(r)
     add_krylov_rtol(r, REMESH_SOLVER.reuse, "remeshing, whose result is measured in degrees")
     add_petsc_option(r, "PETSc option for the linear solver (repeatable), as for map")
     add_out_of_core(r)
     r.add_argument("--report", help="write a JSON report")
-    r.add_argument("--picture", help="PNG of input and output coloured by |mu|")
+    r.add_argument(
+        "--picture",
+        help="PNG of input and output coloured by the smallest angle of each cell, and "
+        "below by |mu| (needs the plot extra)",
+    )
     r.add_argument(
         "--histogram", help="PNG histograms of |mu| and of the angles, input against output"
     )
@@ -111,19 +126,31 @@ def check_options(args: argparse.Namespace) -> RemeshOptions:
     return build_options(args, RemeshOptions(), iteration=iteration, solver=solver)
 
 
-def run(args: argparse.Namespace, comm: MPI.Comm) -> None:
-    """Run ``qcfem remesh``: check the options, read on rank 0, remesh, write on rank 0.
+def check(args: argparse.Namespace, comm: MPI.Comm) -> RemeshOptions:
+    """The options (:func:`check_options`) and the output paths
+    (:func:`~qcfem.cli.common.check_outputs`, rank 0), before anything is read.
 
     Raises:
-        InputError: Options, inputs or outputs a user can correct.
+        InputError: Options or outputs a user can correct.
+    """
+    from qcfem.parallel import run_on_root
+
+    options = check_options(args)
+    run_on_root(comm, check_outputs, args)
+    return options
+
+
+def run(args: argparse.Namespace, comm: MPI.Comm, options: RemeshOptions) -> None:
+    """Run ``qcfem remesh`` with the :func:`check` ed ``options``: read on rank 0,
+    remesh, write on rank 0.
+
+    Raises:
+        InputError: Inputs a user can correct.
     """
     from qcfem.lsqc.structure import AngleStructure
     from qcfem.mesh.io import read_surface
     from qcfem.parallel import run_on_root
     from qcfem.remeshing.driver import remesh
-
-    options = check_options(args)
-    run_on_root(comm, check_outputs, args)
 
     def read() -> dict[str, Any]:
         data = read_surface(args.source)

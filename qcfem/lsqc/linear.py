@@ -388,6 +388,7 @@ class LinearSystem(Destroyable):
     def _petsc_options(self, settings: SolverOptions) -> dict[str, object]:
         """The KSP options of the strategy (module docstring)."""
         petsc_options = settings.petsc_dict()
+        self._user_options = list(petsc_options or ())
         options = dict(DEFAULT_PETSC_OPTIONS if petsc_options is None else petsc_options)
         if self.solver == "reuse" and str(options.get("pc_type", "")) in _FACTOR_PCS:
             if str(options.get("ksp_type", "preonly")) == "preonly":
@@ -415,6 +416,9 @@ class LinearSystem(Destroyable):
         self._A.setOptionsPrefix(f"{prefix}A_")
         self._options = PETSc.Options(prefix)
         self._own_options = [k for k in options if not self._options.hasName(k)]
+        # the caller's own options (not qcfem's defaults): checked after the first solve
+        ours = {*DEFAULT_PETSC_OPTIONS, *OUT_OF_CORE_OPTIONS, *BLR_OPTIONS}
+        self._check_used = [k for k in self._user_options if k not in ours]
         # kept for a factorisation after release(), which reads them again
         self._option_values = {k: options[k] for k in self._own_options}
         for key in self._own_options:
@@ -618,6 +622,7 @@ class LinearSystem(Destroyable):
         self._check_alive()
         try:
             failure = self._attempt(refactor=self._refactor or not self.reusing)
+            self._check_options_used()
             if failure is not None and self.reusing and not self._last_refactored:
                 self.stats.retries += 1
                 if not np.isfinite(self._x.norm()):
@@ -697,6 +702,26 @@ class LinearSystem(Destroyable):
                 "(too few prescribed coordinates, or a constraint is needed)"
             )
         return None
+
+    def _check_options_used(self) -> None:
+        """After the first solve (setup and factorisation have read their options): an
+        option of ``petsc_options`` that PETSc never read, as ``-options_left`` reports it.
+
+        Raises:
+            InputError: An unknown, misspelt or inapplicable option, named.
+        """
+        # petsc4py's Options(prefix).used(name) does not add the prefix: ask with it
+        prefix, database = self._options.prefix or "", PETSc.Options()
+        unused = [k for k in self._check_used if not database.used(f"{prefix}{k}")]
+        self._check_used = []
+        if unused:
+            from qcfem.errors import InputError
+
+            names = ", ".join(f"{k}={self._option_values.get(k, '')}".rstrip("=") for k in unused)
+            raise InputError(
+                f"PETSc did not use the solver option{'s' if len(unused) > 1 else ''} {names} "
+                "(unknown, misspelt, or not for this solver; PETSc's -help lists the options)"
+            )
 
     def _tolerance(self) -> float:
         """The Krylov method's absolute tolerance: ``rtol |A x_ref - b|`` (collective).

@@ -153,6 +153,8 @@ def read_surface(path: str | os.PathLike) -> SurfaceData:
     suffix = mesh_suffix(path)
     if not path.is_file():
         raise MeshError(f"{path}: no such file")
+    if path.stat().st_size == 0:
+        raise MeshError(f"{path} is empty (0 bytes), not a mesh file")
     try:
         points, cells, cell_type = _READERS[suffix](path)
     except QcfemError:
@@ -212,8 +214,18 @@ def write_surface(
 
 
 def _describe(err: BaseException) -> str:
+    """``Type: message`` of a reader's error; without a message, its cause or where it
+    was raised (meshio raises a bare ``ReadError`` for a truncated or foreign file)."""
     text = str(err).strip()
-    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+    if text:
+        return f"{type(err).__name__}: {text}"
+    cause = err.__cause__ or err.__context__
+    if cause is not None and str(cause).strip():
+        return f"{type(err).__name__} ({type(cause).__name__}: {str(cause).strip()})"
+    return (
+        f"{type(err).__name__} without a message: the file is truncated, or not written "
+        "in this format"
+    )
 
 
 def _surface_data(points: np.ndarray, cells: np.ndarray, cell_type: str, name: str) -> SurfaceData:

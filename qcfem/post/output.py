@@ -14,14 +14,95 @@ cells), the arrays ``qcfem map`` writes with the mapped mesh:
   and ``stretch``, a frame-free 3-vector per cell along the direction of
   maximal stretch (:func:`stretch_vectors`).
 
-Nothing here needs dolfinx or MPI.
+:func:`write_map` writes a map's mesh with these fields (and, for a format
+that holds no data, a sidecar ``.npz``): what ``qcfem map`` and ``qcfem
+remesh`` write, and :meth:`qcfem.MapResult.save` and
+:meth:`qcfem.RemeshResult.save`.  Nothing here needs dolfinx or MPI.
 """
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
 
-__all__ = ["dilatation", "map_fields", "stretch_vectors"]
+__all__ = [
+    "dilatation",
+    "input_cells",
+    "map_fields",
+    "sidecar_path",
+    "stretch_vectors",
+    "write_map",
+]
+
+
+def sidecar_path(output: str | os.PathLike[str]) -> Path:
+    """The ``.npz`` written next to an output mesh whose format holds no cell data.
+
+    ``x.off`` -> ``x.npz``: arrays ``mu`` (complex), the cell data ``mu_re``,
+    ``mu_im``, ``mu_abs``, ``K``, ``stretch`` and the point data ``source``,
+    ``displacement`` of :func:`map_fields`.
+    """
+    return Path(output).with_suffix(".npz")
+
+
+def input_cells(cells: np.ndarray, flipped: np.ndarray | None) -> np.ndarray:
+    """The cells as the input listed them, from validated cells and their ``flipped`` mask.
+
+    A flipped triangle ``(a, b, c)`` is ``(b, a, c)`` and a quadrilateral
+    ``(a, b, c, d)`` is ``(b, a, d, c)`` (:class:`qcfem.mesh.validate.ValidSurface`):
+    the same swap undoes it.
+    """
+    if flipped is None or not np.any(flipped):
+        return cells
+    order = [1, 0, 2] if cells.shape[1] == 3 else [1, 0, 3, 2]
+    out = cells.copy()
+    out[flipped] = cells[flipped][:, order]
+    return out
+
+
+def write_map(
+    path: str | os.PathLike[str],
+    source: np.ndarray,
+    image: np.ndarray,
+    cells: np.ndarray,
+    mu: np.ndarray,
+) -> list[Path]:
+    """Write the mapped mesh ``image`` with the fields of :func:`map_fields`, atomically.
+
+    For a format that holds no data (OFF, OBJ, PLY, STL) the fields and ``mu``
+    go to :func:`sidecar_path`.  Each file is complete or not there.
+
+    Returns:
+        The files written.
+
+    Raises:
+        MeshError: The mesh could not be written (nothing is left behind).
+        InputError: The sidecar could not be written (the mesh is removed again).
+    """
+    from qcfem.errors import InputError
+    from qcfem.mesh.io import atomic_write, holds_data, write_surface
+
+    point_data, cell_data = map_fields(source, image, cells, mu)
+    write_surface(path, image, cells, cell_data=cell_data, point_data=point_data)
+    written = [Path(path)]
+    if holds_data(path):
+        return written
+    arrays = {"mu": np.asarray(mu, dtype=np.complex128), **cell_data, **point_data}
+
+    def dump(tmp: Path) -> None:
+        with open(tmp, "wb") as stream:
+            np.savez(stream, **arrays)  # type: ignore[arg-type]
+
+    try:
+        atomic_write(sidecar_path(path), dump)
+    except BaseException as exc:
+        Path(path).unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise InputError(f"could not write {sidecar_path(path)}: {exc}") from None
+        raise
+    return [*written, sidecar_path(path)]
 
 
 def dilatation(mu: np.ndarray) -> np.ndarray:

@@ -48,6 +48,7 @@ processes allows and give the result of one process.
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -69,6 +70,7 @@ from qcfem.lsqc.structure import (
 )
 from qcfem.mesh.surface import SurfaceMesh
 from qcfem.options import RemeshOptions, with_overrides
+from qcfem.post.output import input_cells
 from qcfem.remeshing import passes
 from qcfem.remeshing.passes import RemeshInput
 from qcfem.reports import (
@@ -104,6 +106,8 @@ class RemeshResult:
         input_mu: ``(m,)`` Beltrami coefficient of the input itself relative to
             the same structure (rank 0): how far its cells are from the ideal.
         history: Per-iteration records of the accepted run.
+        source: ``(n, 3)`` the input's vertex positions (rank 0).
+        cells: ``(m, 3)`` or ``(m, 4)`` the input's cells, as listed (rank 0).
     """
 
     points: np.ndarray | None
@@ -111,6 +115,25 @@ class RemeshResult:
     report: RemeshReport
     input_mu: np.ndarray | None = None
     history: list[IterationRecord] = field(default_factory=list)
+    source: np.ndarray | None = None
+    cells: np.ndarray | None = None
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the remeshed surface with every field ``qcfem remesh`` writes.
+
+        As :meth:`qcfem.MapResult.save` (:func:`qcfem.post.output.write_map`):
+        the map from the input, in the input's vertex and cell order.  Call it
+        on every rank; the rank that holds the points (rank 0) writes.
+
+        Raises:
+            MeshError: The file could not be written.
+        """
+        from qcfem.post.output import write_map
+
+        if self.points is None or self.mu is None:
+            return  # not rank 0
+        assert self.source is not None and self.cells is not None  # set with the points
+        write_map(path, self.source, self.points, self.cells, self.mu)
 
 
 @dataclass(frozen=True)
@@ -347,7 +370,10 @@ def _result(surface: SurfaceMesh, src: RemeshInput, blends: list[Blend], t0: flo
         seconds_map=seconds.map,
         seconds_finish=comm.bcast(seconds.finish, root=0),
     )
-    return RemeshResult(image, mu, report, input_mu, last.chosen.history)
+    source = surface.source
+    cells = input_cells(source.cells, source.flipped) if source is not None else None
+    points = src.points if comm.rank == 0 else None
+    return RemeshResult(image, mu, report, input_mu, last.chosen.history, points, cells)
 
 
 def remesh(

@@ -41,14 +41,17 @@ def cylinder():
 
 
 def test_render_surfaces(tmp_path, cylinder):
-    """Two panels of 400 x 420 pixels, both drawn; the colour follows the values."""
+    """Two panels of 400 x 420 pixels and the colour-bar column, all drawn; the colour
+    follows the values."""
     points, cells, values = cylinder
     panels = [(points, cells, values, "source"), (1.2 * points, cells, values[::-1], "map")]
     plot.render_surfaces(tmp_path / "p.png", panels)
     pixels = read_png(tmp_path / "p.png")
-    assert pixels.shape == (420, 800, 3)
-    for half in (pixels[:, :400], pixels[:, 400:]):
+    assert pixels.shape == (420, 800 + plot.BAR_WIDTH, 3)
+    for half in (pixels[:, :400], pixels[:, 400:800]):
         assert_not_blank(half)
+    bar = pixels[:, 800:]  # the colour bar, in a column of its own
+    assert (np.abs(bar - bar[0, 0]).max(axis=2) > 0.1).mean() > 0.02
     # other values, other colours (same geometry and camera)
     flat = [(points, cells, np.zeros(len(cells)), "source"), panels[1]]
     plot.render_surfaces(tmp_path / "q.png", flat, clim=(0.0, 0.5))
@@ -83,7 +86,8 @@ def test_cli_pictures(tmp_path):
     args += ["--picture", str(tmp_path / "p.png"), "--histogram", str(tmp_path / "h.png")]
     assert main(args) == 0
     picture, histogram = read_png(tmp_path / "p.png"), read_png(tmp_path / "h.png")
-    assert picture.shape == (420, 800, 3) and histogram.shape == (420, 720, 3)
+    assert picture.shape == (420, 800 + plot.BAR_WIDTH, 3)
+    assert histogram.shape == (420, 720, 3)
     assert_not_blank(picture[:, :400])
-    assert_not_blank(picture[:, 400:])
+    assert_not_blank(picture[:, 400:800])
     assert_not_blank(histogram)
