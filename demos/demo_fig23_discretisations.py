@@ -96,7 +96,16 @@ for name in ("T", "Q1", "Q2"):
     p, c, target = meshes[name] if comm.rank == 0 else (None, None, None)
     t0 = time.perf_counter()
     result = qcfem.teichmuller_map(
-        p, c, target=target, structure=qcfem.EquiangularStructure(), max_iter=max_iter, comm=comm
+        p,
+        c,
+        target=target,
+        structure=qcfem.EquiangularStructure(),
+        max_iter=max_iter,
+        # the paper's Algorithm 4, which is combinatorial: Q1 and Q2 give the same map.
+        # qcfem's default smoothing measures the source's cells, which Q2 curves, so
+        # there the two maps differ (by 3.7e-3 of the image's size)
+        smoothing="edge",
+        comm=comm,
     )
     seconds = time.perf_counter() - t0
     results[name] = result

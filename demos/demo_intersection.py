@@ -68,9 +68,15 @@ if comm.rank == 0:
 
 # %%
 lscm = qcfem.lsqc_map(surface, target=target)
-teich = qcfem.teichmuller_map(surface, target=target, max_iter=max_iter)
+# the paper's iteration (Algorithm 4 with the line search), as in its Figure 15
+teich = qcfem.teichmuller_map(surface, target=target, max_iter=max_iter, smoothing="edge")
+# qcfem's default phase smoothing at a length scale: on this multiply connected
+# surface (Remark 5.1) it stops sooner but with a larger |mu| max (measured: 27
+# iterations, max 0.1661, against 219 and 0.1482)
+default = qcfem.teichmuller_map(surface, target=target, max_iter=max_iter)
 _support.summary("LSCM", lscm.report, comm)
 _support.summary("QC Iteration (Teichmüller)", teich.report, comm)
+_support.summary("QC Iteration, qcfem's default", default.report, comm)
 if comm.rank == 0:
     a = np.abs(teich.mu)
     band = np.mean(np.abs(a - np.median(a)) < 0.05)

@@ -53,7 +53,9 @@ def read(name: str) -> qcfem.SurfaceMesh:
 
 def run(label: str, surface, **kwargs) -> tuple[str, list[dict]]:
     """The QC Iteration for ``n`` iterations; its summary line and history."""
-    result = qcfem.teichmuller_map(surface, max_iter=n, tol=0.0, **kwargs)
+    # the paper's iteration (Algorithm 4 and the line search, whose QC decreases);
+    # qcfem's default takes full steps of a smoothing at a length scale instead
+    result = qcfem.teichmuller_map(surface, max_iter=n, tol=0.0, smoothing="edge", **kwargs)
     _support.summary(label, result.report, comm)
     return label, result.report["history"]
 

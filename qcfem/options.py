@@ -37,7 +37,9 @@ __all__ = [
     "MU_BOUND",
     "REMESH_CONSTRAINTS",
     "REMESH_STRUCTURES",
+    "SMOOTHINGS",
     "SOLVER_METHODS",
+    "STEPS",
     "IterationOptions",
     "RemeshOptions",
     "ReusePolicy",
@@ -55,6 +57,13 @@ REMESH_CONSTRAINTS = ("normal", "area")
 #: The named ideal structures of a remesh (``"auto"`` blends valence angles
 #: towards the input's own, :mod:`qcfem.remeshing.driver`).
 REMESH_STRUCTURES = ("auto", "valence", "equiangular", "native")
+
+#: The phase smoothings of the QC Iteration (:mod:`qcfem.iteration.phase`): the
+#: first is the default.
+SMOOTHINGS = ("auto", "edge", "diffusion", "harmonic")
+
+#: The steps of the QC Iteration: the line search (Section 5.4) or the full step.
+STEPS = ("line", "full")
 
 #: The strategies of the linear solves (:mod:`qcfem.lsqc.linear`).
 SOLVER_METHODS = ("direct", "reuse")
@@ -221,6 +230,29 @@ class IterationOptions:
         anderson: Anderson acceleration depth; 0 is the paper's iteration.
         mu_bound: Largest ``|mu|`` a step may reach, in ``(0, 1)``.
         max_backtracks: Halvings of a step that folds a fold-free map.
+        smoothing: The phase smoothing (:mod:`qcfem.iteration.phase`):
+            ``"auto"`` (issue 24: the connection diffusion at a length scale
+            while the least-squares start folds, then the harmonic-phase
+            projection; the iteration count does not grow with refinement),
+            ``"edge"`` (the paper's Algorithm 4, one Jacobi step through the
+            edges), ``"diffusion"`` or ``"harmonic"`` (one stage only).
+        smoothing_length: The length scale of ``"diffusion"`` and
+            ``"harmonic"``, a fraction of the surface's diameter, positive.
+        local_smoothing: The harmonic stage's mesh-scale diffusion, in mean cell
+            sizes, ``>= 0``.
+        fine_length: With ``"auto"``, a last stage: the harmonic projection at
+            this fraction of the diameter, weaker than ``smoothing_length``'s, so
+            that the discrete extremal map keeps the phase freedom of a few cells
+            (measured on the quick-start cylinder under the normal constraint:
+            ``|mu|`` max 0.3183 with two stages, 0.2942 with this one); ``>= 0``,
+            0 drops the stage.
+        patience: Stop (``"no_progress"``), or go on to the next stage from the
+            best iterate, when the best iterate was not bettered in this many
+            iterations; ``None``: ``4 window``, or 0 (never) with ``"edge"``.
+        step: ``"line"`` (the line search of Section 5.4) or ``"full"`` (the
+            full smoothing step ``t = 1`` of Lui et al., capped for ``|mu| <
+            mu_bound``); ``None``: ``"full"``, or ``"line"`` with ``"edge"``
+            (the line search stalls with the length-scale smoothers).
     """
 
     max_iter: int = field(default=200, metadata=_help("maximum number of QC iterations"))
@@ -238,6 +270,38 @@ class IterationOptions:
     mu_bound: float = field(default=MU_BOUND, metadata=_help("largest |mu| a step may reach"))
     max_backtracks: int = field(
         default=3, metadata=_help("halvings of a step that folds a fold-free map")
+    )
+    smoothing: str = field(
+        default="auto",
+        metadata=_help(
+            "phase smoothing: auto (connection diffusion at a length scale while the start "
+            "folds, then the harmonic-phase projection), edge (the paper's Algorithm 4 with "
+            "the line search), diffusion or harmonic (one stage)"
+        ),
+    )
+    smoothing_length: float = field(
+        default=0.1,
+        metadata=_help("length scale of the phase smoothing, a fraction of the diameter"),
+    )
+    local_smoothing: float = field(
+        default=1.0, metadata=_help("mesh-scale diffusion of the harmonic stage, in cell sizes")
+    )
+    fine_length: float = field(
+        default=0.03,
+        metadata=_help(
+            "length of auto's last stage, a weaker harmonic projection (0: no such stage)"
+        ),
+    )
+    patience: int | None = field(
+        default=None,
+        metadata=_help(
+            "stop when the best iterate was not bettered in this many iterations "
+            "(default 4 window; never with edge smoothing)"
+        ),
+    )
+    step: str | None = field(
+        default=None,
+        metadata=_help("line (line search) or full (t = 1) steps (default: line with edge)"),
     )
 
     def __post_init__(self) -> None:
@@ -258,6 +322,43 @@ class IterationOptions:
         object.__setattr__(self, "mu_bound", bound)
         object.__setattr__(self, "clip", bool(self.clip))
         object.__setattr__(self, "area_weighted", bool(self.area_weighted))
+        self._check_smoothing()
+
+    def _check_smoothing(self) -> None:
+        """Validate the phase smoothing's fields (issue 24)."""
+        _one_of(self.smoothing, SMOOTHINGS, "smoothing")
+        rule = "a positive number (a fraction of the surface's diameter)"
+        length = _number(self.smoothing_length, "smoothing_length", rule)
+        if length <= 0.0:
+            raise InputError(f"smoothing_length must be {rule}, got {self.smoothing_length!r}")
+        object.__setattr__(self, "smoothing_length", length)
+        rule = "a finite number >= 0 (in cell sizes)"
+        fine = _number(self.fine_length, "fine_length", "a finite number >= 0")
+        if fine < 0.0:
+            raise InputError(f"fine_length must be a finite number >= 0, got {self.fine_length!r}")
+        object.__setattr__(self, "fine_length", fine)
+        local = _number(self.local_smoothing, "local_smoothing", rule)
+        if local < 0.0:
+            raise InputError(f"local_smoothing must be {rule}, got {self.local_smoothing!r}")
+        object.__setattr__(self, "local_smoothing", local)
+        if self.patience is not None:
+            object.__setattr__(self, "patience", _integer(self.patience, "patience", 0))
+        if self.step is not None:
+            _one_of(self.step, STEPS, "step")
+
+    @property
+    def resolved_patience(self) -> int:
+        """:attr:`patience`, or its default: ``4 window``, 0 (never) with ``"edge"``."""
+        if self.patience is not None:
+            return self.patience
+        return 0 if self.smoothing == "edge" else 4 * self.window
+
+    @property
+    def resolved_step(self) -> str:
+        """:attr:`step`, or its default: ``"line"`` with ``"edge"``, else ``"full"``."""
+        if self.step is not None:
+            return self.step
+        return "line" if self.smoothing == "edge" else "full"
 
     def replace(self, **changes: Any) -> IterationOptions:
         """A copy with ``changes``, validated again."""
@@ -273,8 +374,14 @@ class IterationOptions:
 #: (smallest angle, share below 30 degrees) were at least as good on 12, the
 #: smallest angle better on 7 and worse on 5 (by at most 0.65 degrees), the
 #: share better on 9 and worse on 2; 200 iterations had taken 7x as long as 50
-#: for figures within a few percent either way.
-REMESH_ITERATION = IterationOptions(max_iter=20)
+#: for figures within a few percent either way (measured with Algorithm 4's
+#: smoothing, the default then).  With the length-scale smoothing (issue 24) it
+#: runs without the last, fine stage (``fine_length=0``): that stage refines the
+#: map's ``|mu|`` max, not the cells, and on 9 shipped meshes the remesh was then
+#: never worse than with Algorithm 4 on the smallest angle (fertility-femus 9.41
+#: -> 10.49 degrees, double-torus-quads under 60 iterations 48.53 -> 48.85), where
+#: with it double-torus-quads got worse (47.93; ``benchmarks/README.md``).
+REMESH_ITERATION = IterationOptions(max_iter=20, fine_length=0.0)
 
 #: The linear solves of a remesh (:class:`ReusePolicy`): Krylov tolerance
 #: ``1e-6`` relative to the identity map's residual instead of the ``1e-10`` of

@@ -74,6 +74,19 @@ class Report:
         return len(self.keys())
 
 
+#: A Teichmüller gap above this is "far from Teichmüller form" in the summary line:
+#: ``|mu|`` max 10% above its mean, where a Teichmüller map has ``|mu|`` constant.
+FAR_FROM_TEICHMULLER = 0.1
+
+#: How the summary line words each stop reason (:data:`qcfem.iteration.stopping.REASONS`).
+_STOPPED = {
+    "converged": "converged",
+    "exact": "exact",
+    "stalled": "stalled (the line search made no step)",
+    "no_progress": "no progress",
+    "max_iter": "stopped at max_iter, not converged",
+}
+
 #: The figures of a Teichmüller map (Algorithm 2) that an LSQC map has not.
 _ITERATION_FIELDS = frozenset(
     {
@@ -81,6 +94,7 @@ _ITERATION_FIELDS = frozenset(
         "stop_reason",
         "stop_detail",
         "best_iteration",
+        "teichmuller_gap",
         "stopping",
         "solves",
         "history",
@@ -125,6 +139,9 @@ class MapReport(Report):
         stop_detail: Its meaning.
         best_iteration: The returned iterate (fewest folds, then lowest
             ``|mu|`` max up to a band, then lowest QC).
+        teichmuller_gap: How far the map is from Teichmüller form (``|mu|``
+            constant): ``(|mu| max - |mu| mean) / |mu| mean``, 0 for a
+            Teichmüller map (issue 24).
         stopping: The stopping tolerances.
         solves: Iterations plus backtracks.
         history: One record per iteration (:meth:`IterationRecord.as_dict`).
@@ -162,6 +179,7 @@ class MapReport(Report):
     stop_reason: str | None = None
     stop_detail: str | None = None
     best_iteration: int | None = None
+    teichmuller_gap: float | None = None
     stopping: dict[str, Any] | None = None
     solves: int | None = None
     history: list[dict[str, Any]] | None = None
@@ -169,6 +187,9 @@ class MapReport(Report):
 
     def summary(self, source: str, output: str, seconds: float | None = None) -> str:
         """The one line ``qcfem map`` logs for this map.
+
+        A Teichmüller map's line says how the QC Iteration ended
+        (:meth:`iteration_summary`).
 
         Args:
             source: The input's name (the command's source file).
@@ -178,8 +199,29 @@ class MapReport(Report):
         return (
             f"{self.method} map of {source}: {self.cells:d} cells, QC {self.qc_distortion:.3e}, "
             f"|mu| mean {self.mu_abs_mean:.4f} max {self.mu_abs_max:.4f}, {self.folds:d} "
-            f"folds, {self.seconds if seconds is None else seconds:.1f} s -> {output}"
+            f"folds, {self.iteration_summary()}"
+            f"{self.seconds if seconds is None else seconds:.1f} s -> {output}"
         )
+
+    def iteration_summary(self) -> str:
+        """How the QC Iteration ended, for :meth:`summary` (empty for an LSQC map).
+
+        The iterations and the stop reason (plainly ``stopped at max_iter, not
+        converged`` at the limit), the returned iterate when it is not the last
+        one, and the Teichmüller gap, ``far from Teichmüller form`` above
+        :data:`FAR_FROM_TEICHMULLER`; e.g. "25 iterations, converged, returned
+        iterate 14, Teichmüller gap 0.0204, ".
+        """
+        if self.iterations is None or self.stop_reason is None:
+            return ""
+        text = f"{self.iterations:d} iterations, {_STOPPED.get(self.stop_reason, self.stop_reason)}"
+        if self.best_iteration is not None and self.best_iteration != self.iterations - 1:
+            text += f", returned iterate {self.best_iteration:d}"
+        if self.teichmuller_gap is not None:
+            text += f", Teichmüller gap {self.teichmuller_gap:.4f}"
+            if self.teichmuller_gap > FAR_FROM_TEICHMULLER:
+                text += " (far from Teichmüller form)"
+        return text + ", "
 
 
 # ---------------------------------------------------------------------------------------

@@ -29,6 +29,7 @@ from qcfem.cli.common import Progress, check_outputs, load_npy, surface, write_o
 from qcfem.errors import InputError, format_indices
 from qcfem.options import (
     CONSTRAINTS,
+    SMOOTHINGS,
     SOLVER_METHODS,
     IterationOptions,
     ReusePolicy,
@@ -150,6 +151,8 @@ def _add_iteration(m: argparse.ArgumentParser) -> None:
         "search (5x-10x fewer iterations on simply connected problems; default {default}: "
         "the paper's iteration)",
     )
+    add_option(m, IterationOptions, "smoothing", default=None, choices=SMOOTHINGS)
+    add_option(m, IterationOptions, "smoothing_length", default=None, metavar="L")
     m.add_argument(
         "--history-file",
         metavar="SERIES",

@@ -5,9 +5,27 @@ From ``mu_0 = 0`` (or a given start) repeat:
 1. the least-squares QC map ``f_k`` for ``mu_k`` (:class:`LSQCProblem`);
 2. its Beltrami coefficient (Algorithm 3) and its folded cells (reversed or
    collapsed against the source normal, :class:`qcfem.lsqc.folds.FoldCounter`);
-3. ``|mu|`` projected onto its mean, the phase smoothed once (Algorithm 4);
-4. the line search ``mu_{k+1} = mu_k + t (mu_smooth - mu_k)`` minimising
-   ``QC_mu(f_k)`` over ``t >= 0`` (Section 5.4).
+3. ``|mu|`` projected onto its mean, the phase smoothed
+   (:attr:`~qcfem.options.IterationOptions.smoothing`, :mod:`qcfem.iteration.phase`):
+
+   * ``"auto"`` (the default, issue 24): stages at a length scale, a fixed
+     fraction of the surface's diameter, so that the iteration count does not
+     grow with refinement.  While the least-squares start folds, stage 1, the
+     connection diffusion (:class:`~qcfem.iteration.phase.DiffusionPhaseSmoother`),
+     unfolds it and clears the phase vortices its folds leave; when its stop
+     rule holds, or its best iterate was not bettered for ``patience``
+     iterations (then from that best iterate), stage 2, the harmonic-phase
+     projection (:class:`~qcfem.iteration.phase.HarmonicPhaseSmoother`, the
+     Teichmüller form) at ``smoothing_length``, and stage 3, the same
+     projection at the shorter ``fine_length``, each until its stop rule
+     holds.  A fold-free start goes to stage 2 at once;
+   * ``"edge"``: one Jacobi step through the edges (Algorithm 4);
+   * ``"diffusion"`` or ``"harmonic"``: one stage only;
+
+4. ``mu_{k+1} = mu_k + t (mu_smooth - mu_k)``: ``t`` the line search's,
+   minimising ``QC_mu(f_k)`` over ``t >= 0`` (Section 5.4, the default with
+   ``"edge"``), or the full step ``t = 1`` of Lui et al. (the default with the
+   length-scale smoothers, where the line search stalls: ``t -> 0``).
 
 Departures from the paper, each to make the result trustworthy:
 
@@ -31,7 +49,9 @@ Departures from the paper, each to make the result trustworthy:
   not the last one.  The map returned
   is always the solve of the coefficient returned.
 * The iteration stops when it has converged (:class:`qcfem.iteration.stopping.StopRule`),
-  not at ``QC <= tol``, which a multiply connected problem never reaches.
+  not at ``QC <= tol``, which a multiply connected problem never reaches, or
+  (``"no_progress"``) when its best iterate was not bettered for ``patience``
+  iterations.
 
 Everything reuses the problem's compiled forms, PETSc matrix (same nonzero
 pattern, so MUMPS keeps its symbolic analysis) and solver.
@@ -54,7 +74,11 @@ from qcfem.errors import InputError
 from qcfem.forms import qc as qcforms
 from qcfem.iteration.anderson import AndersonMixing
 from qcfem.iteration.history import HistoryWriter
-from qcfem.iteration.phase import PhaseSmoother
+from qcfem.iteration.phase import (
+    DiffusionPhaseSmoother,
+    HarmonicPhaseSmoother,
+    PhaseSmoother,
+)
 from qcfem.iteration.stopping import BestIterate, StopRule
 from qcfem.lsqc.beltrami import (
     BeltramiEvaluator,
@@ -64,6 +88,7 @@ from qcfem.lsqc.beltrami import (
     set_cell_values,
 )
 from qcfem.lsqc.folds import FoldCounter
+from qcfem.lsqc.linear import Destroyable
 from qcfem.lsqc.problem import LSQCProblem
 from qcfem.options import IterationOptions
 
@@ -95,6 +120,10 @@ class IterationRecord:
         folded_through: Every halving folded too, so the full step was taken
             (one more solve) and ``f_{k+1}`` is folded; the fold-free ``f_k``
             stays a candidate for the result.
+        stage: Index of the smoothing stage of this iteration (``"auto"``: 0 the
+            diffusion, 1 the harmonic-phase projection).
+        restarted: The next stage started here from the best iterate (no
+            progress for ``patience`` iterations), not from this one.
         seconds: Time of each phase in this iteration.
     """
 
@@ -109,6 +138,8 @@ class IterationRecord:
     backtracks: int = 0
     folded_through: bool = False
     accelerated: bool = False
+    stage: int = 0
+    restarted: bool = False
     seconds: dict[str, float] = field(default_factory=dict)
 
     def as_dict(self) -> dict:
@@ -125,6 +156,8 @@ class IterationRecord:
             "backtracks": self.backtracks,
             "folded_through": self.folded_through,
             "accelerated": self.accelerated,
+            "stage": self.stage,
+            "restarted": self.restarted,
             "seconds": self.seconds,
         }
 
@@ -141,7 +174,7 @@ class IterationResult:
         reason: Why the iteration stopped: a key of :data:`qcfem.iteration.stopping.REASONS`.
         best: Index of the returned iterate in ``history``.
         stopping: The stopping tolerances (``tol``, ``window``, ``rate_max``,
-            ``mu_bound``, ``max_backtracks``).
+            ``mu_bound``, ``max_backtracks``, ``smoothing``, ``patience``, ...).
     """
 
     f: dolfinx.fem.Function
@@ -176,6 +209,17 @@ class _Line:
 
 
 @dataclass
+class _Run:
+    """The state of one :meth:`QCIteration.run` across iterations: its rules and stage."""
+
+    rule: StopRule
+    stage_rule: StopRule  # its own rule, so that tol = 0 runs the same stages
+    best: BestIterate = field(default_factory=BestIterate)
+    stage: int = 0
+    saved: _Iterate | None = None
+
+
+@dataclass
 class _Iterate:
     """Copies of the state of one iterate: map, multiplier, coefficient, its Beltrami."""
 
@@ -185,7 +229,16 @@ class _Iterate:
     beltrami: np.ndarray
 
 
-class QCIteration:
+#: The stages of each phase smoothing (:attr:`IterationOptions.smoothing`).
+STAGES = {
+    "auto": ("diffusion", "harmonic", "fine"),
+    "edge": ("edge",),
+    "diffusion": ("diffusion",),
+    "harmonic": ("harmonic",),
+}
+
+
+class QCIteration(Destroyable):
     """Teichmüller-type maps by the QC Iteration on an :class:`LSQCProblem`.
 
     Args:
@@ -205,8 +258,14 @@ class QCIteration:
             a proposal that leaves the ``|mu|`` bound, or folds a fold-free map,
             falls back to the plain step.  Measured on the half annulus (default
             stop rule): 23, 42, 72 iterations at 512, 2048, 8192 cells against
-            127, 436, 834 without, same ``|mu|`` to 0.1%.
+            127, 436, 834 without, same ``|mu|`` to 0.1%.  ``smoothing``,
+            ``smoothing_length``, ``local_smoothing``, ``patience`` and
+            ``step``: the phase smoothing's stages and the step (module
+            docstring; issue 24).
         callback: Called with each :class:`IterationRecord`.
+
+    The length-scale smoothers hold PETSc objects (:class:`qcfem.iteration.phase.CellSystem`):
+    :meth:`run` frees them when it returns, and so does :meth:`destroy`.
     """
 
     def __init__(
@@ -233,7 +292,12 @@ class QCIteration:
             else:
                 d1, d2 = x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]
             weights = 0.5 * np.linalg.norm(np.cross(d1, d2), axis=1)
-        self.smoother = PhaseSmoother(p.surface, p.frames.edge_theta, weights)
+        self._weights = weights
+        self.stages = tuple(s for s in STAGES[o.smoothing] if s != "fine" or o.fine_length > 0)
+        self.patience = o.resolved_patience
+        self.full_step = o.resolved_step == "full"
+        #: The phase smoother of the current stage (Algorithm 4's until a run starts).
+        self.smoother: PhaseSmoother = PhaseSmoother(p.surface, p.frames.edge_theta, weights)
         self.num_owned = self.smoother.num_owned
         self.anderson = AndersonMixing(o.anderson, self.comm, self.num_owned)
         self.mu_new = dolfinx.fem.Function(p.W, name="mu_smooth")
@@ -242,6 +306,68 @@ class QCIteration:
             qcforms.line_search_terms(p.f, p.mu, self.mu_new, p.kinv, w, p.dx)
         )
         self.extent = self._extent()
+
+    # -- the phase smoothing's stages (issue 24) ---------------------------------------------
+    def _enter_stage(self, stage: int) -> None:
+        """Make the smoother of ``stage`` the current one, freeing the previous one."""
+        p, o = self.problem, self.options
+        self.smoother.destroy()
+        surface, theta, weights = p.surface, p.frames.edge_theta, self._weights
+        name = self.stages[stage]
+        if name == "diffusion":
+            length = o.smoothing_length
+            self.smoother = DiffusionPhaseSmoother(surface, theta, weights, length=length)
+        elif name in ("harmonic", "fine"):
+            length = o.smoothing_length if name == "harmonic" else o.fine_length
+            self.smoother = HarmonicPhaseSmoother(
+                surface, theta, weights, length=length, local=o.local_smoothing
+            )
+        else:
+            self.smoother = PhaseSmoother(surface, theta, weights)
+
+    def _smooth(self, mu_b: np.ndarray, seconds: dict[str, float]) -> None:
+        """Step 3 into :attr:`mu_new`: ``|mu_b|`` mean and the smoothed phase (Algorithm 4
+        or a length-scale smoother of :mod:`qcfem.iteration.phase`)."""
+        t = time.perf_counter()
+        set_cell_values(self.mu_new, as_pairs(self.smoother(mu_b)))
+        self.mu_new.x.scatter_forward()
+        seconds["smooth"] = seconds.get("smooth", 0.0) + time.perf_counter() - t
+
+    def _next_stage(
+        self,
+        run: _Run,
+        record: IterationRecord,
+        mu_b: np.ndarray,
+        folds: int,
+        stale: bool,
+    ) -> tuple[np.ndarray, int]:
+        """Go on to the next stage: from this iterate (its rule converged) or, ``stale``
+        (no progress for ``patience`` iterations), from the best one.  Both stop rules
+        start again from the iterate's figures.
+
+        Returns:
+            The Beltrami coefficient and folds of the iterate the stage starts from.
+        """
+        run.stage += 1
+        self._enter_stage(run.stage)
+        if stale:
+            assert run.saved is not None  # the best iterate so far
+            self._restore(run.saved)
+            mu_b, folds = run.saved.beltrami.copy(), run.best.folds
+            record.restarted = True
+        self._smooth(mu_b, record.seconds)
+        figures = (record.qc, record.mu_abs_mean, record.mu_abs_max, record.displacement)
+        for rule in (run.rule, run.stage_rule):
+            rule.reset()
+            rule.update(*figures)
+        return mu_b, folds
+
+    def destroy(self) -> None:
+        """Free the PETSc objects of the current smoother (collective; idempotent).
+
+        The problem is the caller's: :meth:`LSQCProblem.destroy` frees it.
+        """
+        self.smoother.destroy()
 
     # -- reductions ------------------------------------------------------------------------
     def _sums(self) -> np.ndarray:
@@ -347,23 +473,42 @@ class QCIteration:
         """
         p = self.problem
         p.set_mu(self._checked_start(mu0))
-        rule, best = self.stop_rule, BestIterate()
-        rule.reset()
+        tol, window = self.options.tol, self.options.window
+        run = _Run(StopRule(tol=tol, window=window), StopRule(tol=tol or 5e-3, window=window))
         self.anderson.reset()
+        try:
+            reason, history = self._iterate(run)
+        finally:
+            self.destroy()
+        # max_iter >= 1, and the first iterate is the best so far
+        assert run.saved is not None and run.best.iteration is not None
+        self._restore(run.saved)
+        return IterationResult(
+            p.f,
+            as_complex(cell_values(p.mu)),
+            run.saved.beltrami,
+            history,
+            reason,
+            run.best.iteration,
+            self._stopping(run.rule, run.best),
+        )
+
+    def _iterate(self, run: _Run) -> tuple[str, list[IterationRecord]]:
+        """The iterations of :meth:`run`: the stop reason and the records."""
+        p = self.problem
         history: list[IterationRecord] = []
-        reason = "max_iter"
         mu_b, folds, seconds = self._solve()
+        # the diffusion stage is there to unfold a folded start and clear the phase
+        # vortices of its folds; a fold-free start goes to the next stage at once (on the
+        # torus with boundary the diffusion drifts away from the extremal map)
+        run.stage = 1 if len(self.stages) > 1 and folds == 0 else 0
+        self._enter_stage(run.stage)
         previous = p.f.x.array.copy()
-        saved: _Iterate | None = None
         backtracks = 0
         for k in range(self.options.max_iter):
             mu_max, mu_mean = self._mu_figures(mu_b)
             displacement = self._displacement(previous) if k > 0 else 0.0
-
-            t = time.perf_counter()
-            set_cell_values(self.mu_new, as_pairs(self.smoother(mu_b)))  # Algorithm 4
-            self.mu_new.x.scatter_forward()
-            seconds["smooth"] = time.perf_counter() - t
+            self._smooth(mu_b, seconds)
 
             t = time.perf_counter()
             qc, num, den, energy = self._sums()
@@ -378,12 +523,19 @@ class QCIteration:
                 backtracks=backtracks,
                 seconds=seconds,
             )
-            if best.offer(k, folds, mu_max, qc):
-                saved = self._save(mu_b)
-            converged = rule.update(qc, mu_mean, mu_max, displacement)
+            if run.best.offer(k, folds, mu_max, qc):
+                run.saved = self._save(mu_b)
+            converged = run.rule.update(qc, mu_mean, mu_max, displacement)
+            staged = run.stage_rule.update(qc, mu_mean, mu_max, displacement)
+            stale = self.options.tol > 0 and run.best.stale(k, self.patience)
+            if (staged or stale) and run.stage + 1 < len(self.stages):
+                mu_b, folds = self._next_stage(run, record, mu_b, folds, stale)
+                converged = stale = False
+                qc, num, den, energy = self._sums()
+            record.stage = run.stage
             mu_k = cell_values(p.mu).copy()
             line = _Line(qc, num, den, mu_k, cell_values(self.mu_new) - mu_k)
-            done = self._update(k, record, line, energy, converged)
+            done = self._update(k, record, line, energy, converged, stale)
             seconds["line_search"] = time.perf_counter() - t
             for phase in ("beltrami", "smooth", "line_search"):
                 setattr(p.timings, phase, getattr(p.timings, phase) + seconds[phase])
@@ -391,23 +543,10 @@ class QCIteration:
             if self.callback is not None:
                 self.callback(record)
             if done is not None:
-                reason = done
-                break
+                return done, history
             previous = p.f.x.array.copy()
             mu_b, folds, seconds, backtracks = self._next_iterate(record, line, folds == 0)
-
-        # max_iter >= 1, and the first iterate is the best so far
-        assert saved is not None and best.iteration is not None
-        self._restore(saved)
-        return IterationResult(
-            p.f,
-            as_complex(cell_values(p.mu)),
-            saved.beltrami,
-            history,
-            reason,
-            best.iteration,
-            self._stopping(rule, best),
-        )
+        return "max_iter", history  # pragma: no cover - the last iteration returns
 
     def _checked_start(self, mu0: np.ndarray | None) -> np.ndarray:
         """``mu0`` (default 0), or InputError on every rank when it leaves the bound."""
@@ -424,12 +563,20 @@ class QCIteration:
         return mu0
 
     def _update(
-        self, k: int, record: IterationRecord, line: _Line, energy: float, converged: bool
+        self,
+        k: int,
+        record: IterationRecord,
+        line: _Line,
+        energy: float,
+        converged: bool,
+        stale: bool = False,
     ) -> str | None:
-        """Stop (the reason), or step 4: set ``mu_{k+1}`` by the line search (Section 5.4).
+        """Stop (the reason), or step 4: set ``mu_{k+1}`` by the line search (Section 5.4)
+        or the full step.
 
         Sets ``line.step`` and the record's step and ``qc_line_search``; with
-        Anderson acceleration the proposal replaces the plain update.
+        Anderson acceleration the proposal replaces the plain update.  ``stale``:
+        the best iterate was not bettered for ``patience`` iterations.
         """
         tol = self.options.tol
         qc, num, den = line.qc, line.num, line.den
@@ -437,12 +584,14 @@ class QCIteration:
             return "exact"
         if converged:
             return "converged"
+        if stale:
+            return "no_progress"
         if k == self.options.max_iter - 1:
             return "max_iter"
         # QC at round-off: every t > 0 raises it from 0, the line search is
         # degenerate; take Lui et al.'s full smoothing step instead
         exact_map = qc <= EXACT * energy
-        full = exact_map or self.anderson.depth > 0
+        full = exact_map or self.anderson.depth > 0 or self.full_step
         line.step = self._step(num, den, line.mu_k, line.direction, full=full)
         if tol > 0 and line.step == 0.0:
             return "stalled"  # mu unchanged: the next solve would repeat this one
@@ -500,6 +649,9 @@ class QCIteration:
             "max_backtracks": self.options.max_backtracks,
             "clip": self.options.clip,
             "anderson": self.anderson.depth,
+            "smoothing": self.options.smoothing,
+            "patience": self.patience,
+            "step": "full" if self.full_step else "line",
         }
 
     def _step(

@@ -28,6 +28,7 @@ REASONS = {
     "exact": "the map solves the Beltrami equation of mu to round-off and smoothing keeps mu",
     "stalled": "the line search made no step: the next solve would repeat this one",
     "max_iter": "the iteration limit was reached",
+    "no_progress": "the returned (best) iterate was not bettered for `patience` iterations",
 }
 
 
@@ -171,6 +172,12 @@ class BestIterate:
         self.iteration, self.folds = iteration, int(folds)
         self.mu_max, self.qc = float(mu_max), float(qc)
         return True
+
+    def stale(self, iteration: int, patience: int) -> bool:
+        """The best iterate was not bettered in the ``patience`` iterations up to
+        ``iteration`` (never when ``patience`` is 0): the ``"no_progress"`` stop."""
+        best = self.iteration
+        return patience > 0 and best is not None and iteration - best >= patience
 
     def as_dict(self) -> dict:
         """The order's figures, JSON-ready."""

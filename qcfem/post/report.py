@@ -15,6 +15,16 @@ if TYPE_CHECKING:
     from qcfem.lsqc.problem import LSQCProblem
 
 
+def teichmuller_gap(mu: np.ndarray) -> float:
+    """How far ``mu`` is from Teichmüller form (``|mu|`` constant, issue 24).
+
+    ``(|mu| max - |mu| mean) / |mu| mean`` over the cells (0 when ``mu = 0``).
+    """
+    a = np.abs(mu)
+    mean = float(a.mean()) if a.size else 0.0
+    return (float(a.max()) - mean) / mean if mean > 0 else 0.0
+
+
 def map_report(
     problem: LSQCProblem,
     image: np.ndarray | None,
@@ -51,7 +61,8 @@ def map_report(
         Teichmüller maps add ``iterations``, ``stop_reason`` (a key of
         :data:`qcfem.iteration.stopping.REASONS`) with its meaning ``stop_detail``,
         ``best_iteration`` (the returned iterate: fewest folds, then lowest
-        ``|mu|`` max up to a band, then lowest QC), ``stopping`` (the
+        ``|mu|`` max up to a band, then lowest QC), ``teichmuller_gap``
+        (``(|mu| max - |mu| mean) / |mu| mean``: 0 in Teichmüller form), ``stopping`` (the
         tolerances), ``solves`` (iterations plus backtracks), ``history`` and
         ``timings``.
     """
@@ -86,18 +97,21 @@ def map_report(
                 "krylov": problem.system.ksp.getType() if problem.system.reusing else None,
                 **problem.timings.solver.as_dict(),
             },
-            **({} if iteration is None else _iteration_figures(problem, iteration)),
+            **({} if iteration is None else _iteration_figures(problem, iteration, mu)),
         )
     return comm.bcast(report, root=0)
 
 
-def _iteration_figures(problem: LSQCProblem, iteration: IterationResult) -> dict[str, Any]:
+def _iteration_figures(
+    problem: LSQCProblem, iteration: IterationResult, mu: np.ndarray
+) -> dict[str, Any]:
     """The fields of :class:`qcfem.reports.MapReport` only a Teichmüller map has."""
     return {
         "iterations": iteration.iterations,
         "stop_reason": iteration.reason,
         "stop_detail": REASONS[iteration.reason],
         "best_iteration": iteration.best,
+        "teichmuller_gap": teichmuller_gap(mu),
         "stopping": dict(iteration.stopping),
         "solves": iteration.iterations + sum(r.backtracks for r in iteration.history),
         "history": [r.as_dict() for r in iteration.history],

@@ -348,11 +348,13 @@ def test_iteration_options(tmp_path, capsys):
         assert main([*base, "-o", str(tmp_path / "o.vtu"), "--report", str(out), *extra]) == 0
         return json.loads(out.read_text())
 
-    free = report("--tol", "0", "--max-iter", "12")
-    clipped = report("--tol", "0", "--max-iter", "12", "--clip")
+    edge = ("--smoothing", "edge")  # the line search (the default takes full steps)
+    free = report("--tol", "0", "--max-iter", "12", *edge)
+    clipped = report("--tol", "0", "--max-iter", "12", "--clip", *edge)
     assert max(h["step"] for h in free["history"][:-1]) > 1.0
     assert max(h["step"] for h in clipped["history"][:-1]) == 1.0
     assert clipped["stopping"]["clip"] is True and free["stopping"]["clip"] is False
+    assert free["stopping"]["smoothing"] == "edge" and free["stopping"]["step"] == "line"
     points, cells, target = examples.sector(12)
     qcfem.write_surface(tmp_path / "sector.vtu", points, cells)
     qcfem.write_surface(tmp_path / "sector-target.vtu", target, cells)
@@ -371,6 +373,7 @@ def test_iteration_options(tmp_path, capsys):
     qcfem.write_surface(tmp_path / "sq-target.vtu", annulus, square_cells)
     args = ["map", str(tmp_path / "sq.vtu"), "--target", str(tmp_path / "sq-target.vtu")]
     args += ["-o", str(tmp_path / "sq-out.vtu"), "--report", str(out), "--quiet", "--tol", "0"]
+    args += edge  # the steps below are the line search's
     runs = []
     for extra in ([], ["--area-weighted"]):
         assert main([*args, "--max-iter", "3", *extra]) == 0

@@ -405,7 +405,9 @@ def test_returned_map_fold_free_where_plain_ends_folded():
     from iteration 19 (backtracking cannot prevent it) and is still folded at 60, the
     iterate plain Algorithm 2 returns.  The result is the best fold-free iterate."""
     points, cells, image = examples.sector(48)
-    result = qcfem.teichmuller_map(points, cells, target=image, max_iter=60, tol=0.0)
+    result = qcfem.teichmuller_map(
+        points, cells, target=image, max_iter=60, tol=0.0, smoothing="edge"
+    )
     history, report = result.report["history"], result.report
     assert history[-1]["folds"] > 0  # what plain Algorithm 2 would hand back
     assert any(h["backtracks"] > 0 for h in history)
@@ -425,6 +427,7 @@ def test_fertility_equiangular_fold_free(shared_meshes):
         structure=qcfem.EquiangularStructure(),
         constraint="normal",
         max_iter=200,
+        smoothing="edge",  # Algorithm 4 (the default does not drift there)
     )
     report = result.report
     print(
@@ -438,7 +441,8 @@ def test_fertility_equiangular_fold_free(shared_meshes):
 
 def test_quick_start_stops_when_done():
     """The README cylinder stops by itself in fewer than 60 iterations, |mu| mean and max
-    within 0.5% of a 1000-iteration run (measured 58 iterations, 4e-4 and 5e-4)."""
+    within 0.5% of a 1000-iteration run (measured 19 iterations, 1.7e-4 and 4.9e-5; with
+    smoothing="edge", Algorithm 4: 58 iterations, 4e-4 and 5e-4)."""
     points, cells, target = examples.cylinder()
     stopped = qcfem.teichmuller_map(points, cells, target=target, max_iter=1000).report
     reference = qcfem.teichmuller_map(points, cells, target=target, max_iter=1000, tol=0.0).report
@@ -456,6 +460,9 @@ def test_quick_start_stops_when_done():
         "max_backtracks": 3,
         "clip": False,
         "anderson": 0,
+        "smoothing": "auto",
+        "patience": 20,
+        "step": "full",
     }
 
 
@@ -517,8 +524,11 @@ def test_clip_and_start_checks():
     """clip=True keeps every step in [0, 1]; unclipped steps exceed 1 on the cylinder; a
     start with |mu| >= 1 is refused."""
     points, cells, target = examples.cylinder(24, 8)
-    clipped = qcfem.teichmuller_map(points, cells, target=target, clip=True, max_iter=20, tol=0)
-    free = qcfem.teichmuller_map(points, cells, target=target, max_iter=20, tol=0)
+    edge = {"smoothing": "edge"}  # the line search (the default takes full steps)
+    clipped = qcfem.teichmuller_map(
+        points, cells, target=target, clip=True, max_iter=20, tol=0, **edge
+    )
+    free = qcfem.teichmuller_map(points, cells, target=target, max_iter=20, tol=0, **edge)
     clipped_steps = [h["step"] for h in clipped.report["history"][:-1]]
     free_steps = [h["step"] for h in free.report["history"][:-1]]
     assert max(clipped_steps) == 1.0 and min(clipped_steps) >= 0
@@ -591,8 +601,11 @@ def test_anderson_acceleration_same_map_in_far_fewer_iterations():
     against 436), at the same |mu| mean and max to 0.1%; QC still falls, no folds."""
     points, cells = shapes.rectangle(32, 32)
     image, _ = annular_sector(points, T=np.pi)
-    plain = qcfem.teichmuller_map(points, cells, target=image, max_iter=1000).report
-    fast = qcfem.teichmuller_map(points, cells, target=image, max_iter=1000, anderson=5).report
+    edge = {"smoothing": "edge"}  # Algorithm 4 and its line search, where Anderson pays off
+    plain = qcfem.teichmuller_map(points, cells, target=image, max_iter=1000, **edge).report
+    fast = qcfem.teichmuller_map(
+        points, cells, target=image, max_iter=1000, anderson=5, **edge
+    ).report
     assert fast["stop_reason"] == plain["stop_reason"] == "converged"
     assert fast["iterations"] < 0.15 * plain["iterations"]
     assert fast["stopping"]["anderson"] == 5

@@ -49,7 +49,14 @@ def jittered_cylinder():
 def test_trajectory_matches_scipy_reference(reference, jittered_cylinder, clip):
     points, cells, fixed, target = jittered_cylinder
     ours = qcfem.teichmuller_map(
-        points, cells, target=target, fixed=fixed, max_iter=12, tol=0.0, clip=clip
+        points,
+        cells,
+        target=target,
+        fixed=fixed,
+        max_iter=12,
+        tol=0.0,
+        clip=clip,
+        smoothing="edge",  # the reference is Algorithm 4 with the line search
     )
     f, mu_b, history = reference.ScipyQC(points, cells, fixed, target).run(12, clip=clip)
     assert len(history) == len(ours.history) == 12

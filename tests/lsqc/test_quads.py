@@ -26,7 +26,7 @@ from qcfem.lsqc.structure import (
     valence_angles,
 )
 from qcfem.mesh.io import read_surface, write_surface
-from qcfem.options import IterationOptions
+from qcfem.options import REMESH_ITERATION
 
 
 def quad_grid(
@@ -455,7 +455,7 @@ def test_remesh_shared_quads(
     result = remesh(
         path,
         constraint=constraint,
-        iteration=IterationOptions(max_iter=60),
+        iteration=REMESH_ITERATION.replace(max_iter=60),
         max_deviation=max_deviation,
     )
     r = result.report
