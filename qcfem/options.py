@@ -377,10 +377,11 @@ class IterationOptions:
 #: for figures within a few percent either way (measured with Algorithm 4's
 #: smoothing, the default then).  With the length-scale smoothing (issue 24) it
 #: runs without the last, fine stage (``fine_length=0``): that stage refines the
-#: map's ``|mu|`` max, not the cells, and on 9 shipped meshes the remesh was then
-#: never worse than with Algorithm 4 on the smallest angle (fertility-femus 9.41
-#: -> 10.49 degrees, double-torus-quads under 60 iterations 48.53 -> 48.85), where
-#: with it double-torus-quads got worse (47.93; ``benchmarks/README.md``).
+#: map's ``|mu|`` max, not the cells.  On 8 shipped triangle meshes the smallest
+#: angle was then better than with Algorithm 4 on 5 (fertility-femus 9.41 ->
+#: 10.49 degrees), equal on 2 and worse on torus-with-boundary (28.53 -> 28.02),
+#: and on double-torus-quads (60 iterations) 48.53 -> 48.85, where the fine stage
+#: gave 47.93 (``benchmarks/README.md``).
 REMESH_ITERATION = IterationOptions(max_iter=20, fine_length=0.0)
 
 #: The linear solves of a remesh (:class:`ReusePolicy`): Krylov tolerance

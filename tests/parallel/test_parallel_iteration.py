@@ -73,7 +73,7 @@ def torus_with_boundary() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 @pytest.mark.parametrize("case", ["sector", "torus"])
 def test_default_smoothing_equals_serial(case):
     """Issue 24's default (the diffusion stage from the folded sector start, then the
-    harmonic-phase stage; PETSc solves on the distributed dual graph): the same
+    harmonic-phase stages; PETSc solves on the distributed dual graph): the same
     iterations, stop reason, stages and figures as in serial."""
     points, cells, target = examples.sector(32) if case == "sector" else torus_with_boundary()
     par = qcfem.teichmuller_map(points, cells, target=target, comm=WORLD)
@@ -84,8 +84,8 @@ def test_default_smoothing_equals_serial(case):
         return tuple((h["stage"], h["restarted"]) for h in report["history"])
 
     assert stages(par.report) == stages(ser.report)
-    if case == "sector":
-        assert {h["stage"] for h in ser.report["history"]} == {0, 1}
+    if case == "sector":  # every stage runs: diffusion, harmonic, the fine harmonic one
+        assert {h["stage"] for h in ser.report["history"]} == {0, 1, 2}
     for key in ("mu_abs_mean", "mu_abs_max", "teichmuller_gap"):
         assert par.report[key] == pytest.approx(ser.report[key], rel=1e-9)
     err = WORLD.bcast(relative(par.points, ser.points) if WORLD.rank == 0 else None, root=0)
