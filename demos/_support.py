@@ -138,3 +138,32 @@ def history_plot(path: str | os.PathLike, runs: list[tuple[str, list[dict]]], ti
     fig.tight_layout()
     fig.savefig(os.fspath(path), dpi=110)
     plt.close(fig)
+
+
+def remesh_picture(
+    path: str | os.PathLike,
+    panels: list[tuple[np.ndarray, np.ndarray, np.ndarray, str]],
+    mu_clim: tuple[float, float] | None = None,
+) -> None:
+    """A remesh picture as ``qcfem remesh --picture`` draws it (rank 0).
+
+    Angle quality first (the smallest angle of each cell,
+    :func:`qcfem.post.plot.min_angles`: did the cells get better?), the
+    ``|mu|`` view second, one camera for both rows.
+
+    Args:
+        path: Output PNG.
+        panels: ``(points, cells, mu, title)`` per column (input first).
+        mu_clim: Colour range of the ``|mu|`` row (default: its data range).
+    """
+    from qcfem.post import plot
+
+    quality = [(p, c, plot.min_angles(p, c), title) for p, c, _, title in panels]
+    mu = [(p, c, np.abs(m), title) for p, c, m, title in panels]
+    plot.render_rows(
+        path,
+        [
+            plot.Row(quality, "min angle (deg)", cmap="RdYlGn"),
+            plot.Row(mu, "|mu|", clim=mu_clim),
+        ],
+    )

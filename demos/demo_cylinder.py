@@ -27,6 +27,7 @@
 import os
 from pathlib import Path
 
+import _support
 import numpy as np
 from mpi4py import MPI
 
@@ -70,13 +71,7 @@ teich = qcfem.teichmuller_map(surface, target=target, max_iter=60 if fast else 3
 teich95 = qcfem.teichmuller_map(surface, target=lifted(0.95), max_iter=60 if fast else 300)
 
 for name, result in [("LSCM", lscm), ("Teichmüller", teich), ("Teichmüller, 95%", teich95)]:
-    r = result.report
-    if comm.rank == 0:
-        print(
-            f"{name:17s} QC {r['qc_distortion']:.3e}  |mu| mean {r['mu_abs_mean']:.4f} "
-            f"max {r['mu_abs_max']:.4f} std {r['mu_abs_std']:.4f}  folds {r['folds']}  "
-            f"iterations {r.get('iterations', 0)}  {r['seconds']:.1f} s"
-        )
+    _support.summary(name, result.report, comm)
 
 # %% [markdown]
 # The Teichmüller map has a much narrower `|mu|` distribution (its standard

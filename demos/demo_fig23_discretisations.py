@@ -37,9 +37,9 @@
 
 # %%
 import os
-import time
 from pathlib import Path
 
+import _support
 import numpy as np
 from mpi4py import MPI
 
@@ -94,7 +94,6 @@ if comm.rank == 0:
 results = {}
 for name in ("T", "Q1", "Q2"):
     p, c, target = meshes[name] if comm.rank == 0 else (None, None, None)
-    t0 = time.perf_counter()
     result = qcfem.teichmuller_map(
         p,
         c,
@@ -107,15 +106,8 @@ for name in ("T", "Q1", "Q2"):
         smoothing="edge",
         comm=comm,
     )
-    seconds = time.perf_counter() - t0
     results[name] = result
-    r = result.report
-    if comm.rank == 0:
-        print(
-            f"{name:3s} |mu| mean {r['mu_abs_mean']:.4f} max {r['mu_abs_max']:.4f} "
-            f"std {r['mu_abs_std']:.4f}  folds {r['folds']}  iterations {r['iterations']} "
-            f"({r['stop_reason']})  {seconds:.1f} s"
-        )
+    _support.summary(name, result.report, comm)
 
 # %% [markdown]
 # The two quadrilateral meshes give the same map, vertex by vertex; the

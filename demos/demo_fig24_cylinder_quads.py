@@ -34,9 +34,9 @@
 
 # %%
 import os
-import time
 from pathlib import Path
 
+import _support
 import numpy as np
 from mpi4py import MPI
 
@@ -94,19 +94,11 @@ results = {}
 for name in ("A", "B"):
     p, c = meshes[name] if comm.rank == 0 else (None, None)
     target = lifted(p) if comm.rank == 0 else None
-    t0 = time.perf_counter()
     result = qcfem.teichmuller_map(
         p, c, target=target, structure=qcfem.ValenceStructure(), max_iter=max_iter, comm=comm
     )
-    seconds = time.perf_counter() - t0
     results[name] = result
-    r = result.report
-    if comm.rank == 0:
-        print(
-            f"{name} |mu| mean {r['mu_abs_mean']:.4f} max {r['mu_abs_max']:.4f} "
-            f"std {r['mu_abs_std']:.4f}  folds {r['folds']}  iterations {r['iterations']} "
-            f"({r['stop_reason']})  {seconds:.1f} s"
-        )
+    _support.summary(name, result.report, comm)
 
 # %% [markdown]
 # Both maps fold nowhere and are near-Teichmüller (`|mu|` nearly constant);

@@ -57,6 +57,8 @@ def run(label: str, surface, **kwargs) -> tuple[str, list[dict]]:
     # qcfem's default takes full steps of a smoothing at a length scale instead
     result = qcfem.teichmuller_map(surface, max_iter=n, tol=0.0, smoothing="edge", **kwargs)
     _support.summary(label, result.report, comm)
+    slug = "".join(c if c.isalnum() else "_" for c in label.lower()).strip("_")
+    result.save(out / f"history_{slug}.vtu")  # collective: rank 0 writes
     return label, result.report["history"]
 
 

@@ -103,19 +103,14 @@ if comm.rank == 0:
         from qcfem.post import plot
 
         clim = (0.0, float(np.quantile(np.abs(input_mu), 0.98)))
-        plot.render_surfaces(
+        _support.remesh_picture(
             out / "fertility_mu.png",
             [
-                (points, cells, np.abs(input_mu), "input"),
-                (
-                    results["normal"].points,
-                    cells,
-                    np.abs(results["normal"].mu),
-                    "normal constraint",
-                ),
-                (results["area"].points, cells, np.abs(results["area"].mu), "area constraint"),
+                (points, cells, input_mu, "input"),
+                (results["normal"].points, cells, results["normal"].mu, "normal constraint"),
+                (results["area"].points, cells, results["area"].mu, "area constraint"),
             ],
-            clim=clim,
+            mu_clim=clim,
         )
         plot.mu_histogram(
             out / "fertility_hist.png",

@@ -28,7 +28,6 @@
 
 # %%
 import _support
-import numpy as np
 
 import qcfem
 from qcfem import examples
@@ -97,14 +96,14 @@ if comm.rank == 0:
 
         for structure in ("equiangular", "valence"):
             normal, area = results[(structure, "normal")], results[(structure, "area")]
-            plot.render_surfaces(
+            _support.remesh_picture(
                 out / f"kitten_{structure}_mu.png",
                 [
-                    (points, cells, np.abs(normal.input_mu), f"input ({structure})"),
-                    (normal.points, cells, np.abs(normal.mu), "normal constraint"),
-                    (area.points, cells, np.abs(area.mu), "area constraint"),
+                    (points, cells, normal.input_mu, f"input ({structure})"),
+                    (normal.points, cells, normal.mu, "normal constraint"),
+                    (area.points, cells, area.mu, "area constraint"),
                 ],
-                clim=(0.0, 1.0),
+                mu_clim=(0.0, 1.0),
             )
             plot.mu_histogram(
                 out / f"kitten_{structure}_hist.png",

@@ -91,14 +91,14 @@ if comm.rank == 0:
     if pictures:
         from qcfem.post import plot
 
-        plot.render_surfaces(
+        _support.remesh_picture(
             out / "moai_mu.png",
             [
-                (points, cells, np.abs(input_mu), "input"),
-                (results["normal"].points, cells, np.abs(results["normal"].mu), "normal"),
-                (results["area"].points, cells, np.abs(results["area"].mu), "area"),
+                (points, cells, input_mu, "input"),
+                (results["normal"].points, cells, results["normal"].mu, "normal"),
+                (results["area"].points, cells, results["area"].mu, "area"),
             ],
-            clim=(0.0, float(np.quantile(np.abs(input_mu), 0.98))),
+            mu_clim=(0.0, float(np.quantile(np.abs(input_mu), 0.98))),
         )
         plot.mu_histogram(
             out / "moai_hist.png",

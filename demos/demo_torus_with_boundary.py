@@ -20,6 +20,7 @@
 import os
 from pathlib import Path
 
+import _support
 import numpy as np
 from mpi4py import MPI
 
@@ -64,12 +65,7 @@ if comm.rank == 0:
 lscm = qcfem.lsqc_map(surface, target=target)
 teich = qcfem.teichmuller_map(surface, target=target, max_iter=40 if fast else 300)
 for name, result in [("LSCM", lscm), ("Teichmüller", teich)]:
-    r = result.report
-    if comm.rank == 0:
-        print(
-            f"{name:12s} QC {r['qc_distortion']:.3e}  |mu| mean {r['mu_abs_mean']:.4f} "
-            f"max {r['mu_abs_max']:.4f} std {r['mu_abs_std']:.4f}  folds {r['folds']}"
-        )
+    _support.summary(name, result.report, comm)
 
 # %% [markdown]
 # The iteration trades a larger mean distortion for a much more uniform one.
@@ -77,6 +73,13 @@ for name, result in [("LSCM", lscm), ("Teichmüller", teich)]:
 # %%
 assert teich.report["folds"] == 0
 assert teich.report["mu_abs_std"] < lscm.report["mu_abs_std"]
+
+# %%
+if comm.rank == 0:
+    out.mkdir(parents=True, exist_ok=True)
+comm.barrier()
+lscm.save(out / "torus_with_boundary_lscm.vtu")  # collective: rank 0 writes
+teich.save(out / "torus_with_boundary_teichmuller.vtu")
 
 # %%
 if comm.rank == 0 and not os.environ.get("QCFEM_DEMO_NO_PICTURES"):

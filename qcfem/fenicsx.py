@@ -39,9 +39,9 @@ on that frame.  See the conventions page of the documentation.
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TypedDict, Unpack
 
 import dolfinx.fem
 import dolfinx.la
@@ -51,7 +51,7 @@ from mpi4py import MPI
 
 from qcfem.errors import InputError
 from qcfem.iteration.history import check_history_path
-from qcfem.iteration.qc import IterationRecord, run_iteration
+from qcfem.iteration.qc import IterationRecord, IterationResult, run_iteration
 from qcfem.lsqc.beltrami import BeltramiEvaluator, as_complex, cell_values, set_cell_values
 from qcfem.lsqc.boundary import BoundaryData
 from qcfem.lsqc.problem import LSQCProblem
@@ -59,6 +59,8 @@ from qcfem.lsqc.structure import ReferenceStructure
 from qcfem.mesh.surface import SurfaceMesh, cell_partitioner, coordinate_element
 from qcfem.options import IterationOptions, SolverOptions, with_overrides
 from qcfem.post.output import dilatation, stretch_vectors
+from qcfem.post.report import map_report
+from qcfem.reports import MapReport
 
 __all__ = [
     "FunctionBoundary",
@@ -429,6 +431,11 @@ class MapFunctions:
             destroyed once the results were copied out (its Functions ``mu``,
             ``x`` and ``f`` and its surface remain; solving again raises
             ``RuntimeError``).
+        report: The figures of the map, the same :class:`qcfem.reports.MapReport`
+            as the numpy API's (``report.as_dict()``, ``report.summary(...)``),
+            computed from the distributed data
+            (:func:`qcfem.post.report.distributed_figures`); ``fold_cells``
+            are global cell indices of ``mesh``.
         history: Per-iteration records (Teichmüller maps).
         stop_reason: Why the QC Iteration stopped (``None`` for LSQC maps).
     """
@@ -440,6 +447,7 @@ class MapFunctions:
     K: dolfinx.fem.Function
     stretch: dolfinx.fem.Function
     problem: LSQCProblem
+    report: MapReport
     history: list[IterationRecord] = field(default_factory=list)
     stop_reason: str | None = None
 
@@ -494,20 +502,34 @@ def _problem(
     return problem, transfer
 
 
-class _IterationFields(TypedDict, total=False):
-    """The fields of :class:`MapFunctions` that only a QC Iteration gives."""
-
-    history: list[IterationRecord]
-    stop_reason: str | None
-
-
 def _functions(
-    problem: LSQCProblem, transfer: _Transfer | None, **extra: Unpack[_IterationFields]
+    problem: LSQCProblem,
+    transfer: _Transfer | None,
+    method: str,
+    t0: float,
+    iteration: IterationResult | None = None,
 ) -> MapFunctions:
-    """The result Functions of a solved problem, on the user's mesh."""
+    """The result Functions and report of a solved problem, on the user's mesh.
+
+    ``method``, ``t0`` (the start, :func:`time.perf_counter`) and ``iteration``
+    go to the report (:func:`qcfem.post.report.map_report`).
+    """
     problem.system.release()  # the solves are done: free the factor first
     surface, f = problem.surface, problem.f
     mu = as_complex(cell_values(BeltramiEvaluator(f, problem.kinv, problem.W).compute()))
+    cell_ids = None
+    if transfer is not None:  # fold_cells in the numbering of the user's mesh
+        cell_ids = transfer.cells[: surface.num_owned_cells]
+    report = map_report(
+        problem,
+        None,
+        None,
+        method,
+        time.perf_counter() - t0,
+        iteration,
+        local_mu=mu,
+        cell_ids=cell_ids,
+    )
     dofs = problem.V.dofmap.list
     source = surface.local_cell_points().reshape(-1, 3)
     mapped = f.x.array.reshape(-1, 3)[dofs].reshape(-1, 3)
@@ -551,7 +573,9 @@ def _functions(
         K=out["K"],
         stretch=out["stretch"],
         problem=problem,
-        **extra,
+        report=report,
+        history=[] if iteration is None else iteration.history,
+        stop_reason=None if iteration is None else iteration.reason,
     )
 
 
@@ -595,18 +619,19 @@ def lsqc_map_functions(
         constraint, structure, solver: As :func:`qcfem.lsqc_map`.
 
     Returns:
-        The map and its coefficient as Functions on ``mesh``.
+        The map and its coefficient as Functions on ``mesh``, and its report.
 
     Raises:
         InputError: On every rank: a mesh qcfem cannot use, nothing
             prescribed on a surface without a constraint, ``|mu| >= 1``.
     """
+    t0 = time.perf_counter()
     problem, transfer = _problem(mesh, boundary, fixed, structure, constraint, solver)
     with problem:  # the results are copied out: the PETSc objects go on every path
         if mu is not None:
             problem.set_mu(_local_mu(mu, problem, transfer))
         problem.solve()
-        return _functions(problem, transfer)
+        return _functions(problem, transfer, "lsqc", t0)
 
 
 def teichmuller_map_functions(
@@ -633,12 +658,13 @@ def teichmuller_map_functions(
 
     Returns:
         The best iterate and its coefficient as Functions on ``mesh``, with
-        the iteration history and stop reason.
+        the iteration history, stop reason and report.
 
     Raises:
         InputError: For a keyword that is not an iteration option, and as
             :func:`lsqc_map_functions`.
     """
+    t0 = time.perf_counter()
     options = with_overrides(iteration or IterationOptions(), overrides)
     if history_file is not None:
         history_file = check_history_path(history_file)
@@ -648,4 +674,4 @@ def teichmuller_map_functions(
         outcome = run_iteration(
             problem, start, options, callback=callback, history_file=history_file
         )
-        return _functions(problem, transfer, history=outcome.history, stop_reason=outcome.reason)
+        return _functions(problem, transfer, "teichmuller", t0, outcome)

@@ -102,3 +102,117 @@ def compare_with_numpy_path(
         "iterations": (len(result.history), len(reference.history)),
         "stop": (result.stop_reason, reference.report["stop_reason"]),
     }
+
+
+#: The figures of a map's report that depend on the map, compared across the paths.
+REPORT_FIGURES = (
+    "vertices",
+    "cells",
+    "cell_type",
+    "method",
+    "prescribed_coordinates",
+    "qc_distortion",
+    "mu_abs_mean",
+    "mu_abs_max",
+    "mu_abs_min",
+    "mu_abs_std",
+    "folds",
+    "fold_cells",
+    "min_angle_deg",
+    "max_angle_deg",
+    "area_ratio",
+    "max_deviation",
+    "normal_residual",
+    "iterations",
+    "stop_reason",
+    "best_iteration",
+    "teichmuller_gap",
+)
+
+
+def mirrored(x: np.ndarray) -> np.ndarray:
+    """``x -> (3, N)``: the unit square mirrored onto ``[0.5, 1.5] x [0, 0.5]``.
+
+    Its LSQC map is this affine map: every cell folds (``|mu| = 3``), and half
+    of the image lies off the square, above cells that may be on other ranks.
+    """
+    out = np.array(x, dtype=np.float64, copy=True)
+    out[0] = 1.5 - x[0]
+    out[1] = 0.5 * x[1]
+    return out
+
+
+def square_mesh(comm: MPI.Comm, ghosted: bool = True):
+    """The unit square of 16 x 16 intervals (512 triangles) as a distributed dolfinx mesh."""
+    import dolfinx.mesh
+
+    from qcfem.examples import shapes
+    from qcfem.mesh.surface import coordinate_element
+
+    points, cells = shapes.rectangle(16, 16)
+    rank0 = comm.rank == 0
+    mode = dolfinx.mesh.GhostMode.shared_facet if ghosted else dolfinx.mesh.GhostMode.none
+    return dolfinx.mesh.create_mesh(
+        comm,
+        cells if rank0 else np.zeros((0, 3), np.int64),
+        coordinate_element("triangle"),
+        points if rank0 else np.zeros((0, 3)),
+        dolfinx.mesh.create_cell_partitioner(mode, 2),
+    )
+
+
+def compare_reports(case: str, ghosted: bool = True, quads: bool = False) -> dict | None:
+    """The dolfinx path's report on ``COMM_WORLD`` against the numpy API's, serially.
+
+    ``case``: ``"cylinder"`` (the Teichmüller map of the lifted gmsh cylinder)
+    or ``"mirror"`` (the LSQC map of the unit square onto its mirror image).
+    The numpy API runs on ``COMM_SELF`` on rank 0, on the gathered mesh (its
+    cells in dolfinx's global numbering, so ``fold_cells`` compare).
+
+    Returns:
+        On rank 0: ``{"ours": ..., "serial": ...}`` the two reports' dictionaries
+        and ``"keys"`` the keys of each (``None`` elsewhere).
+    """
+    comm = MPI.COMM_WORLD
+    if case == "cylinder":
+        mesh = gmsh_shapes.dolfinx_mesh("cylinder", 0.25, comm, ghosted=ghosted, quads=quads)
+        result = fenicsx.teichmuller_map_functions(mesh, boundary=lifted, max_iter=6, tol=0)
+        boundary, run = lifted, qcfem.teichmuller_map
+        extra: dict = {"max_iter": 6, "tol": 0}
+    else:
+        mesh = square_mesh(comm, ghosted)
+        result = fenicsx.lsqc_map_functions(mesh, boundary=mirrored)
+        boundary, run, extra = mirrored, qcfem.lsqc_map, {}
+    points, cells = gathered(mesh)
+    if comm.rank != 0:
+        return None
+    target = boundary(points.T).T
+    serial = run(points, cells, target=target, comm=MPI.COMM_SELF, **extra)
+    ours = result.report
+    return {
+        "ours": ours.as_dict(),
+        "serial": serial.report.as_dict(),
+        "keys": (ours.keys(), serial.report.keys()),
+        "type": type(ours).__name__,
+    }
+
+
+def assert_same_figures(found: dict, rtol: float = 1e-9) -> None:
+    """The two reports of :func:`compare_reports` agree on every figure of the map."""
+    ours, serial = found["ours"], found["serial"]
+    assert found["type"] == "MapReport" and found["keys"][0] == found["keys"][1]
+    for key in REPORT_FIGURES:
+        if key not in serial:
+            continue
+        a, b = ours[key], serial[key]
+        if isinstance(b, float):
+            assert a == pytest_approx(b, rtol), (key, a, b)
+        else:
+            assert a == b, (key, a, b)
+
+
+def pytest_approx(value: float, rtol: float):
+    """``pytest.approx`` with an absolute floor for figures that are (near) zero."""
+    import pytest
+
+    return pytest.approx(value, rel=rtol, abs=1e-12)

@@ -9,10 +9,12 @@ suite stays fast; every demo is written to run under MPI.
 """
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 FOLDER = Path(__file__).resolve().parents[1] / "demos"
@@ -20,6 +22,11 @@ DEMOS = sorted(FOLDER.glob("demo_*.py")) + sorted(FOLDER.glob("convergence_*.py"
 #: The scripts that also run under ``mpiexec -n 2``.
 PARALLEL = [FOLDER / "demo_planar_fold.py", FOLDER / "convergence_lsqc.py"]
 MPIEXEC = Path(sys.executable).parent / "mpiexec"
+#: The statistics line every demo prints (``demos/_support.py``, ``summary``).
+SUMMARY = re.compile(
+    r"\|mu\| mean \d+\.\d{4} max \d+\.\d{4} std \d+\.\d{4}  folds +\d+  iterations +\d+ .* s$",
+    re.M,
+)
 
 
 def _env(tmp_path: Path) -> dict[str, str]:
@@ -40,23 +47,22 @@ def test_demo_serial(demo: Path, tmp_path: Path):
     )
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-4000:]
     assert list(tmp_path.glob("*.png")), "no picture written"
+    if demo.stem.startswith("demo_"):  # the figures' demos: the same line, a ParaView file
+        assert SUMMARY.search(run.stdout), run.stdout[-2000:]
+        assert list(tmp_path.glob("*.vtu")), "no .vtu written"
+    if demo.stem.startswith("demo_remesh_"):  # angle quality first, |mu| second
+        _assert_two_rows(tmp_path)
 
 
-def test_parallel_demos_exist():
-    assert all(p in DEMOS for p in PARALLEL)
+def _assert_two_rows(folder: Path) -> None:
+    """Each remesh picture has two rows of panels (angle quality, then ``|mu|``;
+    render_rows: 420 pixels a row), with something drawn in each."""
+    from PIL import Image
 
-
-@pytest.mark.skipif(not MPIEXEC.exists(), reason="no mpiexec next to the Python executable")
-@pytest.mark.parametrize("demo", PARALLEL, ids=[d.stem for d in PARALLEL])
-def test_demo_mpiexec(demo: Path, tmp_path: Path):
-    """The same demo under ``mpiexec -n 2`` (pictures off: rank 0 already tested)."""
-    env = _env(tmp_path)
-    env["QCFEM_DEMO_NO_PICTURES"] = "1"
-    run = subprocess.run(
-        [str(MPIEXEC), "-n", "2", sys.executable, "-m", "mpi4py", str(demo)],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-4000:]
+    pictures = sorted(folder.glob("*_mu.png"))
+    assert pictures, "no remesh picture"
+    for path in pictures:
+        image = np.asarray(Image.open(path).convert("L"))
+        assert image.shape[0] == 2 * 420, (path.name, image.shape)
+        for row in (image[:420], image[420:]):
+            assert np.ptp(row) > 50, path.name

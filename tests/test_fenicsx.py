@@ -7,7 +7,7 @@ import dolfinx.fem
 import dolfinx.mesh
 import numpy as np
 import pytest
-from fenicsx_cases import compare_with_numpy_path, lifted
+from fenicsx_cases import assert_same_figures, compare_reports, compare_with_numpy_path, lifted
 from mpi4py import MPI
 
 import qcfem
@@ -28,6 +28,36 @@ def test_equals_the_numpy_path(quads):
     assert diff["iterations"] == (6, 6) and diff["stop"] == ("max_iter", "max_iter")
     for key in ("map", "mu_abs", "mu", "K"):
         assert diff[key] < 1e-10, (key, diff[key])
+
+
+@pytest.mark.parametrize(
+    ("case", "quads"),
+    [("cylinder", False), ("cylinder", True), ("mirror", False)],
+    ids=["cylinder", "cylinder-quads", "mirror"],
+)
+def test_report_equals_the_numpy_apis(case, quads):
+    """``result.report`` is the numpy API's MapReport with the same figures, computed
+    without an input copy on rank 0 (the mirror: every cell folds, |mu| = 3, half the
+    image off the square)."""
+    found = MPI.COMM_WORLD.bcast(compare_reports(case, quads=quads))
+    assert_same_figures(found)
+    if case == "mirror":
+        ours = found["ours"]
+        assert ours["folds"] == 512 and ours["fold_cells"] == list(range(100))
+        assert ours["max_deviation"] == pytest.approx(0.5 / np.sqrt(2.0), rel=1e-12)
+        assert ours["area_ratio"] == pytest.approx(0.5, rel=1e-12)
+
+
+def test_report_summary_and_dict(cylinder):
+    """The report of an LSQC map of a dolfinx mesh: no iteration fields; its summary line."""
+    r = fenicsx.lsqc_map_functions(cylinder, boundary=lifted)
+    assert isinstance(r.report, qcfem.reports.MapReport)
+    figures = r.report.as_dict()
+    assert figures["method"] == "lsqc" and "iterations" not in figures
+    assert figures["processes"] == MPI.COMM_WORLD.size and figures["seconds"] > 0
+    assert figures["cells"] == cylinder.topology.index_map(2).size_global
+    line = r.report.summary("cylinder", "out.vtu")
+    assert line.startswith("lsqc map of cylinder:") and "0 folds" in line
 
 
 def test_functions_and_names(cylinder):

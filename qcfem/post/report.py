@@ -1,12 +1,27 @@
-"""The report of a map: the figures ``qcfem map --report`` writes as JSON."""
+"""The report of a map: the figures ``qcfem map --report`` writes as JSON.
+
+Two ways to the same figures: on rank 0 from the input and the gathered map
+(the numpy API and the command line), or from the distributed data alone by
+MPI reductions (a surface made from a distributed dolfinx mesh, which has no
+input copy on rank 0: :func:`distributed_figures`).
+"""
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from mpi4py import MPI
 
-from qcfem.geometry.metrics import map_quality, mu_statistics
+from qcfem.geometry.metrics import (
+    MuStatistics,
+    corner_angles,
+    corner_normals,
+    distance_to_surface,
+    map_quality,
+    mu_statistics,
+    triangulate,
+)
 from qcfem.iteration.stopping import REASONS
 from qcfem.reports import MapReport
 
@@ -21,8 +36,14 @@ def teichmuller_gap(mu: np.ndarray) -> float:
     ``(|mu| max - |mu| mean) / |mu| mean`` over the cells (0 when ``mu = 0``).
     """
     a = np.abs(mu)
-    mean = float(a.mean()) if a.size else 0.0
-    return (float(a.max()) - mean) / mean if mean > 0 else 0.0
+    if not a.size:
+        return 0.0
+    return _gap(float(a.mean()), float(a.max()))
+
+
+def _gap(mean: float, top: float) -> float:
+    """:func:`teichmuller_gap` from ``|mu|`` mean and max."""
+    return (top - mean) / mean if mean > 0 else 0.0
 
 
 def map_report(
@@ -32,16 +53,21 @@ def map_report(
     method: str,
     seconds: float,
     iteration: IterationResult | None = None,
+    *,
+    local_mu: np.ndarray | None = None,
+    cell_ids: np.ndarray | None = None,
 ) -> MapReport:
-    """Figures of a computed map, identical on every rank.
+    """Figures of a computed map, identical on every rank (collective): measured on rank
+    0 with the input, else by :func:`distributed_figures` (``local_mu``, ``cell_ids``).
 
     Args:
         problem: The problem that computed the map (its ``f`` and ``mu``).
-        image: ``(n, 3)`` mapped positions in input order (rank 0).
-        mu: ``(m,)`` Beltrami coefficient of the map per input cell (rank 0).
+        image: ``(n, 3)`` mapped positions in input order (rank 0, with input).
+        mu: ``(m,)`` Beltrami coefficient per input cell (rank 0, with input).
         method: ``"lsqc"`` or ``"teichmuller"``.
         seconds: Wall time of the whole computation.
         iteration: The QC Iteration outcome, for Teichmüller maps.
+        local_mu, cell_ids: Without input: as :func:`distributed_figures`.
 
     Returns:
         A :class:`qcfem.reports.MapReport` (the same on every rank):
@@ -70,11 +96,12 @@ def map_report(
     comm = surface.comm
     qc = problem.qc_distortion()
     normal_residual = problem.normal_residual()
+    figures = None
+    if not surface.has_input:  # the distributed path: given the local mu
+        figures = distributed_figures(problem, _given(local_mu), cell_ids)
     report = None
     if comm.rank == 0:
-        source = surface.source
-        # rank 0 holds the input and the gathered results
-        assert source is not None and image is not None and mu is not None
+        figures = figures or _input_figures(problem, image, mu)
         report = MapReport(
             vertices=int(surface.num_input_vertices),
             cells=int(surface.num_input_cells),
@@ -85,8 +112,7 @@ def map_report(
             prescribed_coordinates=int(problem.num_prescribed),
             pinned_vertex=bool(problem.pinned),
             qc_distortion=qc,
-            **mu_statistics(mu),
-            **map_quality(source.points, image, source.cells, source.used),
+            **figures,
             normal_residual=normal_residual,
             seconds=seconds,
             setup_seconds=problem.timings.setup,
@@ -97,23 +123,195 @@ def map_report(
                 "krylov": problem.system.ksp.getType() if problem.system.reusing else None,
                 **problem.timings.solver.as_dict(),
             },
-            **({} if iteration is None else _iteration_figures(problem, iteration, mu)),
+            **({} if iteration is None else _iteration_figures(problem, iteration, figures)),
         )
     return comm.bcast(report, root=0)
 
 
-def _iteration_figures(
-    problem: LSQCProblem, iteration: IterationResult, mu: np.ndarray
+def _given(array: np.ndarray | None) -> np.ndarray:
+    """``array``, which the caller must have given."""
+    assert array is not None
+    return array
+
+
+def _input_figures(
+    problem: LSQCProblem, image: np.ndarray | None, mu: np.ndarray | None
 ) -> dict[str, Any]:
-    """The fields of :class:`qcfem.reports.MapReport` only a Teichmüller map has."""
+    """:func:`mu_statistics` and :func:`map_quality` on rank 0, from the input."""
+    source = problem.surface.source  # rank 0 holds the input and the gathered results
+    assert source is not None and image is not None and mu is not None
+    return {
+        **mu_statistics(mu),
+        **map_quality(source.points, image, source.cells, source.used),
+    }
+
+
+def _iteration_figures(
+    problem: LSQCProblem, iteration: IterationResult, figures: dict[str, Any]
+) -> dict[str, Any]:
+    """The fields of :class:`qcfem.reports.MapReport` only a Teichmüller map has.
+
+    ``figures``: the map's ``mu_abs_mean`` and ``mu_abs_max``, which give its
+    :func:`teichmuller_gap`.
+    """
+    mean, top = figures["mu_abs_mean"], figures["mu_abs_max"]
     return {
         "iterations": iteration.iterations,
         "stop_reason": iteration.reason,
         "stop_detail": REASONS[iteration.reason],
         "best_iteration": iteration.best,
-        "teichmuller_gap": teichmuller_gap(mu),
+        "teichmuller_gap": _gap(mean, top),
         "stopping": dict(iteration.stopping),
         "solves": iteration.iterations + sum(r.backtracks for r in iteration.history),
         "history": [r.as_dict() for r in iteration.history],
         "timings": problem.timings.as_dict(),
     }
+
+
+#: Points per rank and round of :func:`_largest_distance`.
+DEVIATION_BATCH = 1024
+
+
+def distributed_figures(
+    problem: LSQCProblem, local_mu: np.ndarray, cell_ids: np.ndarray | None = None
+) -> dict[str, Any]:
+    """The figures of :func:`mu_statistics` and :func:`map_quality`, from distributed data.
+
+    For a surface without input on rank 0 (a distributed dolfinx mesh):
+    each rank measures its owned cells and nodes and MPI reductions combine
+    them (sums, minima, maxima; ``|mu|`` std in two passes, as numpy's), so
+    nothing is gathered except for ``max_deviation``: the distance of an
+    image vertex to the source surface needs the source cells of every rank,
+    so :func:`_largest_distance` sends every rank the few image vertices that
+    could be the farthest (those whose distance to the rank's own cells is
+    not below the largest exact distance found so far), in rounds of
+    :data:`DEVIATION_BATCH` per rank, and takes the minimum over the ranks of
+    their distances.  The same figures as on rank 0, up to round-off.
+
+    Args:
+        problem: The solved problem (its surface and map ``f``).
+        local_mu: ``(num_local_cells,)`` complex, the map's Beltrami
+            coefficient per local cell (ghost rows ignored).
+        cell_ids: ``(num_owned_cells,)`` the global index of each owned cell
+            for ``fold_cells``; default the surface's global cell numbering.
+
+    Returns:
+        ``mu_abs_mean``, ``mu_abs_max``, ``mu_abs_min``, ``mu_abs_std``,
+        ``folds``, ``fold_cells`` (the first 100 global indices),
+        ``min_angle_deg``, ``max_angle_deg``, ``area_ratio`` and
+        ``max_deviation``, the same on every rank.
+    """
+    surface = problem.surface
+    n = surface.num_owned_cells
+    ids = surface.cell_input_index[:n] if cell_ids is None else np.asarray(cell_ids)
+    source, image, nodes = _local_corners(problem)
+    figures: dict[str, Any] = dict(_mu_figures(surface.comm, np.abs(local_mu[:n])))
+    figures.update(_cell_figures(surface.comm, source[:n], image[:n], ids))
+    figures["max_deviation"] = _deviation(problem, nodes)
+    return figures
+
+
+def _local_corners(problem: LSQCProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Source and image corners ``(num_local_cells, k, 3)`` of the local cells, listed
+    cyclically, and the image of every local geometry node ``(num_nodes, 3)``."""
+    geometry = problem.surface.mesh.geometry
+    dofmap = geometry.dofmaps[0]
+    image_nodes = np.zeros_like(geometry.x)
+    image_nodes[dofmap] = problem.f.x.array.reshape(-1, 3)[problem.V.dofmap.list]
+    order = [0, 1, 3, 2] if dofmap.shape[1] == 4 else [0, 1, 2]  # tensor order -> cyclic
+    cells = dofmap[:, order]
+    return geometry.x[cells], image_nodes[cells], image_nodes
+
+
+def _mu_figures(comm: MPI.Comm, a: np.ndarray) -> MuStatistics:
+    """:func:`mu_statistics` of the owned cells' ``|mu|`` ``a`` over every rank."""
+    count = comm.allreduce(a.size, op=MPI.SUM)
+    mean = comm.allreduce(float(a.sum()), op=MPI.SUM) / count
+    square = comm.allreduce(float(np.square(a - mean).sum()), op=MPI.SUM)
+    return {
+        "mu_abs_mean": mean,
+        "mu_abs_max": comm.allreduce(float(a.max(initial=-np.inf)), op=MPI.MAX),
+        "mu_abs_min": comm.allreduce(float(a.min(initial=np.inf)), op=MPI.MIN),
+        "mu_abs_std": float(np.sqrt(square / count)),
+    }
+
+
+def _areas(p: np.ndarray) -> np.ndarray:
+    """Areas of cells given by their cyclic corners ``(m, k, 3)`` (quads as two triangles)."""
+    area = 0.5 * np.linalg.norm(corner_normals(p[:, :3]), axis=1)
+    if p.shape[1] == 4:
+        area += 0.5 * np.linalg.norm(corner_normals(p[:, [0, 2, 3]]), axis=1)
+    return area
+
+
+def _cell_figures(
+    comm: MPI.Comm, source: np.ndarray, image: np.ndarray, ids: np.ndarray
+) -> dict[str, Any]:
+    """Folds, angles and area ratio of the owned cells' corners over every rank."""
+    dots = np.einsum("ij,ij->i", corner_normals(image), corner_normals(source))
+    folded = np.sort(ids[dots <= 0.0])
+    first = np.sort(np.concatenate(comm.allgather(folded[:100])))[:100]
+    angles = np.degrees(corner_angles(image))
+    area = comm.allreduce(np.array([_areas(image).sum(), _areas(source).sum()]), op=MPI.SUM)
+    return {
+        "folds": comm.allreduce(int(folded.size), op=MPI.SUM),
+        "fold_cells": [int(i) for i in first],
+        "min_angle_deg": comm.allreduce(float(angles.min(initial=np.inf)), op=MPI.MIN),
+        "max_angle_deg": comm.allreduce(float(angles.max(initial=-np.inf)), op=MPI.MAX),
+        "area_ratio": float(area[0] / area[1]),
+    }
+
+
+def _deviation(problem: LSQCProblem, image_nodes: np.ndarray) -> float:
+    """``max_deviation``: the largest distance of an image vertex to the source surface
+    over the source's :func:`qcfem.geometry.metrics.extent`, over every rank."""
+    surface = problem.surface
+    comm = surface.comm
+    geometry = surface.mesh.geometry
+    owned = geometry.index_map().size_local
+    x = geometry.x[:owned]
+    centre = comm.allreduce(x.sum(axis=0), op=MPI.SUM) / geometry.index_map().size_global
+    radius = float(np.linalg.norm(x - centre, axis=1).max(initial=0.0))
+    size = 2.0 * comm.allreduce(radius, op=MPI.MAX)
+    dofmap = geometry.dofmaps[0]
+    cells = dofmap[:, [0, 1, 3, 2]] if dofmap.shape[1] == 4 else dofmap  # cyclic
+    triangles = triangulate(np.asarray(cells, dtype=np.int64))
+    mine = image_nodes[:owned]
+    upper = np.zeros(0)
+    if owned:  # each owned node starts from a triangle of its own
+        upper = distance_to_surface(mine, geometry.x, triangles, near=np.arange(owned))
+    far = _largest_distance(comm, mine, upper, geometry.x, triangles)
+    return far / size if size > 0 else 0.0
+
+
+def _largest_distance(
+    comm: MPI.Comm,
+    points: np.ndarray,
+    upper: np.ndarray,
+    surf_points: np.ndarray,
+    triangles: np.ndarray,
+) -> float:
+    """The largest distance of the ranks' ``points`` to the union of their triangles.
+
+    ``upper``: each point's distance to its own rank's triangles, an upper
+    bound of the true distance.  Rounds: every rank sends the next
+    :data:`DEVIATION_BATCH` of its points by decreasing ``upper`` that could
+    exceed the largest true distance found so far; every rank measures them
+    all against its triangles and the minimum over the ranks is their true
+    distance.  The rounds end when no point could exceed it.
+    """
+    order = np.argsort(-upper, kind="stable")
+    best, done = 0.0, 0
+    while True:
+        batch = order[done : done + DEVIATION_BATCH]
+        batch = batch[upper[batch] > best]
+        sent = np.concatenate([np.zeros((0, 3)), *comm.allgather(points[batch])])
+        if sent.shape[0] == 0:
+            return best
+        done += DEVIATION_BATCH
+        near = np.full(sent.shape[0], np.inf)
+        if triangles.shape[0]:
+            near = distance_to_surface(sent, surf_points, triangles)
+        exact = np.empty_like(near)
+        comm.Allreduce(near, exact, op=MPI.MIN)
+        best = max(best, float(exact.max()))

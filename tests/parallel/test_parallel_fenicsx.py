@@ -8,7 +8,14 @@ data, itself the serial result up to solver round-off.
 
 import numpy as np
 import pytest
-from fenicsx_cases import compare_with_numpy_path, gathered, gathered_map, lifted
+from fenicsx_cases import (
+    assert_same_figures,
+    compare_reports,
+    compare_with_numpy_path,
+    gathered,
+    gathered_map,
+    lifted,
+)
 from mpi4py import MPI
 
 from qcfem import fenicsx
@@ -27,6 +34,21 @@ def test_equals_the_numpy_path(ghosted, quads):
     assert diff["iterations"] == (6, 6) and diff["stop"] == ("max_iter", "max_iter")
     for key in ("map", "mu_abs", "mu", "K"):
         assert diff[key] < 1e-9, (key, diff[key])
+
+
+@pytest.mark.parametrize(
+    ("case", "quads"),
+    [("cylinder", False), ("cylinder", True), ("mirror", False)],
+    ids=["cylinder", "cylinder-quads", "mirror"],
+)
+@pytest.mark.parametrize("ghosted", [True, False], ids=["ghosted", "unghosted"])
+def test_report_equals_the_serial_one(case, quads, ghosted):
+    """``result.report`` under mpiexec has the figures of the serial numpy API's report
+    (MPI reductions, nothing gathered on rank 0; the mirror's image lies over cells of
+    the other rank, so its deviation needs them)."""
+    found = WORLD.bcast(compare_reports(case, ghosted=ghosted, quads=quads), root=0)
+    assert_same_figures(found)
+    assert found["ours"]["processes"] == WORLD.size and found["serial"]["processes"] == 1
 
 
 def test_mesh_is_distributed_and_used_as_is():
