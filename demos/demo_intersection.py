@@ -70,9 +70,9 @@ if comm.rank == 0:
 lscm = qcfem.lsqc_map(surface, target=target)
 # the paper's iteration (Algorithm 4 with the line search), as in its Figure 15
 teich = qcfem.teichmuller_map(surface, target=target, max_iter=max_iter, smoothing="edge")
-# qcfem's default phase smoothing at a length scale: on this multiply connected
-# surface (Remark 5.1) it stops sooner but with a larger |mu| max (measured: 27
-# iterations, max 0.1661, against 219 and 0.1482)
+# qcfem's default: the phase smoothed at a length scale, then, on a surface that is
+# not a disk (Remark 5.1), a stage of Algorithm 4 when that stops on no progress
+# (measured: 49 iterations to the same |mu| max 0.1482 as the paper's 219)
 default = qcfem.teichmuller_map(surface, target=target, max_iter=max_iter)
 _support.summary("LSCM", lscm.report, comm)
 _support.summary("QC Iteration (Teichmüller)", teich.report, comm)

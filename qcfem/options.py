@@ -233,7 +233,10 @@ class IterationOptions:
         smoothing: The phase smoothing (:mod:`qcfem.iteration.phase`):
             ``"auto"`` (issue 24: the connection diffusion at a length scale
             while the least-squares start folds, then the harmonic-phase
-            projection; the iteration count does not grow with refinement),
+            projection; the iteration count does not grow with refinement; on
+            a surface that is not a topological disk, when these stop on no
+            progress, Algorithm 4 with the line search from where the
+            projection started, the better of the two results kept),
             ``"edge"`` (the paper's Algorithm 4, one Jacobi step through the
             edges), ``"diffusion"`` or ``"harmonic"`` (one stage only).
         smoothing_length: The length scale of ``"diffusion"`` and
@@ -275,7 +278,8 @@ class IterationOptions:
         default="auto",
         metadata=_help(
             "phase smoothing: auto (connection diffusion at a length scale while the start "
-            "folds, then the harmonic-phase projection), edge (the paper's Algorithm 4 with "
+            "folds, then the harmonic-phase projection, then on a surface that is not a disk "
+            "Algorithm 4 if that stops on no progress), edge (the paper's Algorithm 4 with "
             "the line search), diffusion or harmonic (one stage)"
         ),
     )

@@ -18,7 +18,17 @@ From ``mu_0 = 0`` (or a given start) repeat:
      projection (:class:`~qcfem.iteration.phase.HarmonicPhaseSmoother`, the
      Teichmüller form) at ``smoothing_length``, and stage 3, the same
      projection at the shorter ``fine_length``, each until its stop rule
-     holds.  A fold-free start goes to stage 2 at once;
+     holds.  A fold-free start goes to stage 2 at once.  On a surface that is
+     not a topological disk (``surface.summary``: genus > 0 or more than one
+     boundary loop) phase smoothing cannot reach the extremal map (paper,
+     Remark 5.1): when the last of these stages stops on no progress, stage 4
+     runs Algorithm 4 with the line search from the iterate stage 2 started
+     from, as a run of its own (its own best iterate, patience halved), and the
+     result is the better of the two best iterates by folds, then ``|mu|`` max.
+     Measured (``max``, iterations): intersection 0.1482 in 49 (edge 0.1482 in
+     219, stages 1-3 alone 0.1661 in 27); torus with boundary at 2308 / 9232 /
+     36928 cells 0.2964 / 0.3058 / 0.3144 in 61 / 63 / 66 (edge 0.2964 /
+     0.3109 / 0.3144 in 204 / 253 / 1000);
    * ``"edge"``: one Jacobi step through the edges (Algorithm 4);
    * ``"diffusion"`` or ``"harmonic"``: one stage only;
 
@@ -121,7 +131,8 @@ class IterationRecord:
             (one more solve) and ``f_{k+1}`` is folded; the fold-free ``f_k``
             stays a candidate for the result.
         stage: Index of the smoothing stage of this iteration (``"auto"``: 0 the
-            diffusion, 1 the harmonic-phase projection).
+            diffusion, 1 the harmonic-phase projection, 2 the fine one, 3
+            Algorithm 4 on a surface that is not a disk).
         restarted: The next stage started here from the best iterate (no
             progress for ``patience`` iterations), not from this one.
         seconds: Time of each phase in this iteration.
@@ -217,6 +228,9 @@ class _Run:
     best: BestIterate = field(default_factory=BestIterate)
     stage: int = 0
     saved: _Iterate | None = None
+    first: tuple[BestIterate, _Iterate | None] | None = None  # the stages before "edge"
+    start: _Iterate | None = None  # where the harmonic stage started
+    start_folds: int = 0
 
 
 @dataclass
@@ -293,9 +307,10 @@ class QCIteration(Destroyable):
                 d1, d2 = x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]
             weights = 0.5 * np.linalg.norm(np.cross(d1, d2), axis=1)
         self._weights = weights
-        self.stages = tuple(s for s in STAGES[o.smoothing] if s != "fine" or o.fine_length > 0)
+        self.stages = self._stage_names(p.surface.summary)
         self.patience = o.resolved_patience
         self.full_step = o.resolved_step == "full"
+        self._edge_stage = False  # the current stage is Algorithm 4's (its own step)
         #: The phase smoother of the current stage (Algorithm 4's until a run starts).
         self.smoother: PhaseSmoother = PhaseSmoother(p.surface, p.frames.edge_theta, weights)
         self.num_owned = self.smoother.num_owned
@@ -308,6 +323,16 @@ class QCIteration(Destroyable):
         self.extent = self._extent()
 
     # -- the phase smoothing's stages (issue 24) ---------------------------------------------
+    def _stage_names(self, summary: dict) -> tuple[str, ...]:
+        """The stages of :attr:`IterationOptions.smoothing` on this surface: ``"auto"`` ends
+        with Algorithm 4's stage on a surface that is not a topological disk."""
+        o = self.options
+        stages = tuple(s for s in STAGES[o.smoothing] if s != "fine" or o.fine_length > 0)
+        disk = summary.get("genus", 0) == 0 and summary.get("boundary_loops", 1) == 1
+        if o.smoothing == "auto" and not disk:
+            stages += ("edge",)
+        return stages
+
     def _enter_stage(self, stage: int) -> None:
         """Make the smoother of ``stage`` the current one, freeing the previous one."""
         p, o = self.problem, self.options
@@ -324,6 +349,11 @@ class QCIteration(Destroyable):
             )
         else:
             self.smoother = PhaseSmoother(surface, theta, weights)
+        self._edge_stage = name == "edge" and o.smoothing == "auto"
+
+    def _patience(self) -> int:
+        """The current stage's patience: :attr:`patience`, and half of it in the edge stage."""
+        return max(1, self.patience // 2) if self._edge_stage else self.patience
 
     def _smooth(self, mu_b: np.ndarray, seconds: dict[str, float]) -> None:
         """Step 3 into :attr:`mu_new`: ``|mu_b|`` mean and the smoothed phase (Algorithm 4
@@ -332,6 +362,13 @@ class QCIteration(Destroyable):
         set_cell_values(self.mu_new, as_pairs(self.smoother(mu_b)))
         self.mu_new.x.scatter_forward()
         seconds["smooth"] = seconds.get("smooth", 0.0) + time.perf_counter() - t
+
+    def _advance(self, run: _Run, staged: bool, stale: bool) -> bool:
+        """Go on to the next stage: its rule converged or no progress; the edge stage only
+        on no progress (the phase smoothing at a length scale is stuck, Remark 5.1)."""
+        if run.stage + 1 >= len(self.stages):
+            return False
+        return stale or (staged and self.stages[run.stage + 1] != "edge")
 
     def _next_stage(
         self,
@@ -350,11 +387,19 @@ class QCIteration(Destroyable):
         """
         run.stage += 1
         self._enter_stage(run.stage)
-        if stale:
+        if self._edge_stage:  # Algorithm 4 from where the harmonic stage started, a run
+            assert run.start is not None  # of its own with its own best iterate
+            run.first, run.best, run.saved = (run.best, run.saved), BestIterate(), None
+            self._restore(run.start)
+            mu_b, folds = run.start.beltrami.copy(), run.start_folds
+            record.restarted = True
+        elif stale:
             assert run.saved is not None  # the best iterate so far
             self._restore(run.saved)
             mu_b, folds = run.saved.beltrami.copy(), run.best.folds
             record.restarted = True
+        if self.stages[run.stage] == "harmonic":
+            run.start, run.start_folds = self._save(mu_b), folds
         self._smooth(mu_b, record.seconds)
         figures = (record.qc, record.mu_abs_mean, record.mu_abs_max, record.displacement)
         for rule in (run.rule, run.stage_rule):
@@ -480,6 +525,7 @@ class QCIteration(Destroyable):
             reason, history = self._iterate(run)
         finally:
             self.destroy()
+        self._pick(run)
         # max_iter >= 1, and the first iterate is the best so far
         assert run.saved is not None and run.best.iteration is not None
         self._restore(run.saved)
@@ -493,6 +539,20 @@ class QCIteration(Destroyable):
             self._stopping(run.rule, run.best),
         )
 
+    @staticmethod
+    def _pick(run: _Run) -> None:
+        """After an edge stage: the better of its best iterate and that of the stages
+        before it, by folds, then ``|mu|`` max (the extremal criterion)."""
+        if run.first is None:
+            return
+        best, saved = run.first
+        if (
+            run.saved is None
+            or run.best.iteration is None
+            or (best.folds, best.mu_max) <= (run.best.folds, run.best.mu_max)
+        ):
+            run.best, run.saved = best, saved
+
     def _iterate(self, run: _Run) -> tuple[str, list[IterationRecord]]:
         """The iterations of :meth:`run`: the stop reason and the records."""
         p = self.problem
@@ -503,6 +563,8 @@ class QCIteration(Destroyable):
         # torus with boundary the diffusion drifts away from the extremal map)
         run.stage = 1 if len(self.stages) > 1 and folds == 0 else 0
         self._enter_stage(run.stage)
+        if self.stages[run.stage] == "harmonic":
+            run.start, run.start_folds = self._save(mu_b), folds
         previous = p.f.x.array.copy()
         backtracks = 0
         for k in range(self.options.max_iter):
@@ -527,8 +589,8 @@ class QCIteration(Destroyable):
                 run.saved = self._save(mu_b)
             converged = run.rule.update(qc, mu_mean, mu_max, displacement)
             staged = run.stage_rule.update(qc, mu_mean, mu_max, displacement)
-            stale = self.options.tol > 0 and run.best.stale(k, self.patience)
-            if (staged or stale) and run.stage + 1 < len(self.stages):
+            stale = self.options.tol > 0 and run.best.stale(k, self._patience())
+            if self._advance(run, staged, stale):
                 mu_b, folds = self._next_stage(run, record, mu_b, folds, stale)
                 converged = stale = False
                 qc, num, den, energy = self._sums()
@@ -591,7 +653,8 @@ class QCIteration(Destroyable):
         # QC at round-off: every t > 0 raises it from 0, the line search is
         # degenerate; take Lui et al.'s full smoothing step instead
         exact_map = qc <= EXACT * energy
-        full = exact_map or self.anderson.depth > 0 or self.full_step
+        full_step = self.full_step and not (self._edge_stage and self.options.step is None)
+        full = exact_map or self.anderson.depth > 0 or full_step
         line.step = self._step(num, den, line.mu_k, line.direction, full=full)
         if tol > 0 and line.step == 0.0:
             return "stalled"  # mu unchanged: the next solve would repeat this one

@@ -156,3 +156,27 @@ def test_edge_option_is_algorithm_4():
     assert {h["stage"] for h in result.report["history"]} == {0}
     with pytest.raises(qcfem.InputError, match="smoothing must be one of auto, edge"):
         qcfem.teichmuller_map(points, cells, target=image, smoothing="nope")
+
+
+def test_multiply_connected_default_not_worse_than_edge():
+    """On the torus with boundary (fold-free start, not a topological disk) the length-scale
+    stages stop on no progress (Remark 5.1) and ``"auto"`` ends with Algorithm 4 from where
+    they started: |mu| max no worse than ``smoothing="edge"``'s (measured 0.2964 both, 61
+    iterations; the stages before it 0.3006), in a bounded count, fold-free."""
+    from qcfem.examples import data_mesh
+
+    data = qcfem.read_surface(data_mesh("torus-with-boundary.off"))
+    surface = qcfem.create_surface_mesh(data.points, data.cells)
+    b = surface.boundary_vertices
+    m = data.points[b].mean(axis=0)
+    target = data.points.copy()
+    target[b] = m + (data.points[b] - m) * [1.6, 1.0, 0.6] + [0.0, 1.0, 0.0]
+    auto = qcfem.teichmuller_map(surface, target=target, max_iter=200).report
+    edge = qcfem.teichmuller_map(
+        surface, target=target, max_iter=200, smoothing="edge", patience=10
+    ).report
+    assert auto["folds"] == 0 and edge["folds"] == 0
+    assert auto["stop_reason"] == "no_progress"
+    assert auto["iterations"] < 100
+    assert auto["mu_abs_max"] <= edge["mu_abs_max"] * (1 + 1e-9)
+    assert any(h["stage"] == 3 for h in auto["history"])  # the edge stage ran
