@@ -30,19 +30,9 @@ if TYPE_CHECKING:
     from qcfem.lsqc.problem import LSQCProblem
 
 
-def teichmuller_gap(mu: np.ndarray) -> float:
-    """How far ``mu`` is from Teichmüller form (``|mu|`` constant, issue 24).
-
-    ``(|mu| max - |mu| mean) / |mu| mean`` over the cells (0 when ``mu = 0``).
-    """
-    a = np.abs(mu)
-    if not a.size:
-        return 0.0
-    return _gap(float(a.mean()), float(a.max()))
-
-
 def _gap(mean: float, top: float) -> float:
-    """:func:`teichmuller_gap` from ``|mu|`` mean and max."""
+    """How far a map is from Teichmüller form (``|mu|`` constant, issue 24), from its
+    ``|mu|`` mean and max: ``(max - mean) / mean`` (0 when ``mu = 0``)."""
     return (top - mean) / mean if mean > 0 else 0.0
 
 
