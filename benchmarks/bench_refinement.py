@@ -25,7 +25,9 @@ Problems (``level`` is the grid parameter):
   (Delaunay) mesh of the square of size ``1/level``; ``sector-perturbed``: the grid
   with its interior vertices moved by 30% of the spacing;
 * ``torus``: the shipped torus-with-boundary.off refined ``level`` times by
-  midpoint subdivision, the demo's boundary data (no exact map).
+  midpoint subdivision, the demo's boundary data (no exact map);
+* ``intersection``: the shipped intersection.off (genus 0, six boundary loops)
+  refined ``level`` times, ``demo_intersection``'s boundary data (no exact map).
 
 Reported: cells, iterations, stop reason, best iterate, seconds, |mu| mean/max of
 the result, the exact |mu| and the max of |mu| of the vertex interpolant of the
@@ -107,6 +109,18 @@ def case(name: str, level: int):
         m = p[b].mean(axis=0)
         t = p.copy()
         t[b] = m + (p[b] - m) * [1.6, 1.0, 0.6] + [0.0, 1.0, 0.0]
+        return p, c, t, None, None, {}
+    if name == "intersection":  # genus 0, six boundary loops; demo_intersection's data
+        data = qcfem.read_surface(examples.data_mesh("intersection.off"))
+        p, c = data.points, data.cells
+        for _ in range(level):
+            p, c = shapes.midpoint_subdivision(p, c)
+        b = qcfem.create_surface_mesh(p, c).boundary_vertices
+        t, end = p.copy(), np.abs(p).max()
+        on = [b & np.isclose(np.abs(p[:, axis]), end) for axis in range(3)]
+        t[on[0], 0] += 0.75 * np.sign(p[on[0], 0])
+        t[on[1]] = p[on[1]] * [1.4, 1.0, 1.4]
+        t[on[2]] = p[on[2]] * [1.3, 0.7, 1.0]
         return p, c, t, None, None, {}
     raise SystemExit(f"unknown problem {name}")
 

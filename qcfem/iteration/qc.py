@@ -21,14 +21,13 @@ From ``mu_0 = 0`` (or a given start) repeat:
      holds.  A fold-free start goes to stage 2 at once.  On a surface that is
      not a topological disk (``surface.summary``: genus > 0 or more than one
      boundary loop) phase smoothing cannot reach the extremal map (paper,
-     Remark 5.1): when the last of these stages stops on no progress, stage 4
-     runs Algorithm 4 with the line search from the iterate stage 2 started
-     from, as a run of its own (its own best iterate, patience halved), and the
-     result is the better of the two best iterates by folds, then ``|mu|`` max.
-     Measured (``max``, iterations): intersection 0.1482 in 49 (edge 0.1482 in
-     219, stages 1-3 alone 0.1661 in 27); torus with boundary at 2308 / 9232 /
-     36928 cells 0.2964 / 0.3058 / 0.3144 in 61 / 63 / 66 (edge 0.2964 /
-     0.3109 / 0.3144 in 204 / 253 / 1000);
+     Remark 5.1): every stage's patience is halved, and when the last of these
+     stages stops on no progress, stage 4 runs Algorithm 4 with the line search
+     from the iterate stage 2 started from, as a run of its own (its own best
+     iterate), and the result is the better of the two best iterates by folds,
+     then ``|mu|`` max.  Measured (``max``, iterations; ``bench_refinement.py``):
+     torus with boundary at 2308 / 9232 / 36928 cells 0.2964 / 0.3058 / 0.3144
+     in 41 / 43 / 46 (edge 0.2964 / 0.3109 / 0.3144 in 204 / 253 / 1000);
    * ``"edge"``: one Jacobi step through the edges (Algorithm 4);
    * ``"diffusion"`` or ``"harmonic"``: one stage only;
 
@@ -352,8 +351,13 @@ class QCIteration(Destroyable):
         self._edge_stage = name == "edge" and o.smoothing == "auto"
 
     def _patience(self) -> int:
-        """The current stage's patience: :attr:`patience`, and half of it in the edge stage."""
-        return max(1, self.patience // 2) if self._edge_stage else self.patience
+        """The current stage's patience: :attr:`patience`, and half of it in every stage on
+        a surface that is not a disk (``"auto"`` with its edge stage).  There each stage's
+        best iterate comes within its first five iterations and ``|mu|`` mean only grows
+        after it (Remark 5.1; torus with boundary, intersection), so waiting longer only
+        costs iterations (torus with boundary at 2308 / 9232 cells: 61 / 63 -> 41 / 43
+        iterations to the same iterate)."""
+        return max(1, self.patience // 2) if "edge" in self.stages[1:] else self.patience
 
     def _smooth(self, mu_b: np.ndarray, seconds: dict[str, float]) -> None:
         """Step 3 into :attr:`mu_new`: ``|mu_b|`` mean and the smoothed phase (Algorithm 4
