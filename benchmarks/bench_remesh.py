@@ -32,7 +32,7 @@ import qcfem
 from qcfem.geometry import metrics
 from qcfem.geometry.metrics import angle_statistics
 from qcfem.mesh.surface import create_surface_mesh
-from qcfem.options import REMESH_ITERATION, REMESH_SOLVER, RemeshOptions
+from qcfem.options import REMESH_SOLVER, RemeshOptions
 from qcfem.remeshing.driver import remesh
 from qcfem.remeshing.polish import tangential_smoothing
 
@@ -80,6 +80,9 @@ def main() -> None:
         "--rtol", type=float, default=None, help="remesh's Krylov tolerance (its default)"
     )
     p.add_argument(
+        "--patience", type=int, default=None, help="remesh's QC Iteration patience (its default)"
+    )
+    p.add_argument(
         "--smoother-from",
         type=Path,
         default=None,
@@ -108,8 +111,10 @@ def main() -> None:
         row["input"] = figures(src.points, src.points, src.cells)
         t0 = time.perf_counter()
         options = RemeshOptions()
-        if args.max_iter is not None:
-            iteration = REMESH_ITERATION.replace(max_iter=args.max_iter)
+        changes = {"max_iter": args.max_iter, "patience": args.patience}
+        changes = {k: v for k, v in changes.items() if v is not None}
+        if changes:
+            iteration = options.iteration.replace(**changes)
             options = dataclasses.replace(options, iteration=iteration)
         if args.rtol is not None:
             reuse = dataclasses.replace(REMESH_SOLVER.reuse, rtol=args.rtol)

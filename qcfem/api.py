@@ -52,6 +52,7 @@ __all__ = [
     "MapResult",
     "as_surface",
     "beltrami_coefficient",
+    "continue_teichmuller_map",
     "lsqc_map",
     "qc_distortion",
     "teichmuller_map",
@@ -300,6 +301,31 @@ def teichmuller_map(
         outcome = run_iteration(
             problem, start, options, callback=callback, history_file=history_file
         )
+        return _result(problem, "teichmuller", t0, outcome)
+
+
+def continue_teichmuller_map(
+    result: MapResult,
+    iteration: IterationOptions,
+    callback: Callable[[IterationRecord], None] | None = None,
+) -> MapResult:
+    """The QC Iteration of ``result`` continued on its problem (forms, matrices and
+    solver kept), from the coefficient its map was solved with.
+
+    For :func:`qcfem.remesh`, which judges a blend after a few iterations and runs
+    the rest only for an acceptable one.  ``result`` shares its problem with the
+    result returned: destroy one of them.
+
+    Args:
+        result: A :func:`teichmuller_map` result whose problem is alive.
+        iteration: The options of the continued run (its own ``max_iter``).
+        callback: Called after each iteration with its record (all ranks).
+    """
+    t0 = time.perf_counter()
+    problem = result.problem
+    with _destroyed_on_error(problem):
+        start = as_complex(cell_values(problem.mu)).copy()
+        outcome = run_iteration(problem, start, iteration, callback=callback)
         return _result(problem, "teichmuller", t0, outcome)
 
 

@@ -37,6 +37,7 @@ __all__ = [
     "MU_BOUND",
     "REMESH_CONSTRAINTS",
     "REMESH_STRUCTURES",
+    "REMESH_PROJECTIONS",
     "SMOOTHINGS",
     "SOLVER_METHODS",
     "STEPS",
@@ -57,6 +58,9 @@ REMESH_CONSTRAINTS = ("normal", "area")
 #: The named ideal structures of a remesh (``"auto"`` blends valence angles
 #: towards the input's own, :mod:`qcfem.remeshing.driver`).
 REMESH_STRUCTURES = ("auto", "valence", "equiangular", "native")
+
+#: Where a remesh puts the vertices it moved (:attr:`RemeshOptions.projection`).
+REMESH_PROJECTIONS = ("flat", "smooth")
 
 #: The phase smoothings of the QC Iteration (:mod:`qcfem.iteration.phase`): the
 #: first is the default.
@@ -424,6 +428,11 @@ class RemeshOptions:
             tangential smoothing and local angle polishing.
         slide_boundary: Let boundary vertices slide along their boundary loop
             (normal constraint only).
+        projection: Where the vertices that moved end, under the normal
+            constraint with ``project``: ``"flat"``, on the input's triangles, or
+            ``"smooth"``, on the smooth surface through the input's vertices
+            (:class:`qcfem.geometry.smooth.PhongSurface`; flat at creases), for a
+            mesh of a curved surface whose geometry a PDE solved on it sees.
         iteration: The QC Iteration (default :data:`REMESH_ITERATION`, 20
             iterations).
         solver: The linear solves (default :data:`REMESH_SOLVER`, Krylov
@@ -445,11 +454,15 @@ class RemeshOptions:
     slide_boundary: bool = field(
         default=False, metadata=_help("let boundary vertices slide along the boundary")
     )
+    projection: str = field(
+        default="flat", metadata=_help("the surface the moved vertices are projected onto")
+    )
     iteration: IterationOptions = field(default_factory=lambda: REMESH_ITERATION)
     solver: SolverOptions = field(default_factory=lambda: REMESH_SOLVER)
 
     def __post_init__(self) -> None:
         _one_of(self.structure, REMESH_STRUCTURES, "structure")
+        _one_of(self.projection, REMESH_PROJECTIONS, "projection")
         if self.constraint not in REMESH_CONSTRAINTS:
             raise InputError(
                 f"remeshing needs the normal or area constraint, got {self.constraint!r}"

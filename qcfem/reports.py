@@ -13,9 +13,10 @@ This module imports neither dolfinx nor PETSc: reports are plain data.
 from __future__ import annotations
 
 import copy
+from collections import Counter
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, fields
-from typing import TYPE_CHECKING, Any, Self
+from dataclasses import MISSING, dataclass, fields
+from typing import TYPE_CHECKING, Any, ClassVar, Self
 
 if TYPE_CHECKING:
     pass
@@ -231,18 +232,38 @@ class MapReport(Report):
 
 class _Figures:
     """Named float figures, read from and written to the flat dicts of
-    :mod:`qcfem.geometry.metrics` (subclasses are dataclasses)."""
+    :mod:`qcfem.geometry.metrics` (subclasses are dataclasses).
+
+    The fields named in ``_TAIL`` were added later: a dict without them still
+    loads (they default to ``None``), and they are left out of :meth:`as_dict`
+    (whose keys keep their order in the reports) and given by :meth:`tail_dict`,
+    which the reports append at their end.
+    """
+
+    #: Fields given by :meth:`tail_dict` instead of :meth:`as_dict`.
+    _TAIL: ClassVar[tuple[str, ...]] = ()
 
     @classmethod
     def from_dict(cls, figures: Mapping[str, Any]) -> Self:
-        """From the metrics' dict (its keys are the field names)."""
-        names = [f.name for f in fields(cls)]  # type: ignore[arg-type]
-        return cls(**{name: figures[name] for name in names})
+        """From the metrics' dict (its keys are the field names; a field with a
+        default may be missing)."""
+        known = fields(cls)  # type: ignore[arg-type]
+        return cls(
+            **{f.name: figures[f.name] for f in known if f.name in figures or f.default is MISSING}
+        )
 
     def as_dict(self, prefix: str = "") -> dict[str, float]:
         """The figures as a dict whose keys start with ``prefix`` (``"input_"``)."""
-        names = [f.name for f in fields(self)]  # type: ignore[arg-type]
+        names = [f.name for f in fields(self) if f.name not in self._TAIL]  # type: ignore[arg-type]
         return {f"{prefix}{name}": getattr(self, name) for name in names}
+
+    def tail_dict(self, prefix: str = "") -> dict[str, Any]:
+        """The ``_TAIL`` figures that are set, keys starting with ``prefix``."""
+        return {
+            f"{prefix}{name}": getattr(self, name)
+            for name in self._TAIL
+            if getattr(self, name) is not None
+        }
 
 
 @dataclass(frozen=True)
@@ -253,13 +274,21 @@ class AngleFigures(_Figures):
         min_angle_deg: Smallest interior angle, degrees.
         max_angle_deg: Largest interior angle, degrees.
         angle_std_deg: Standard deviation of the angles, degrees.
-        share_below_30_deg: Share of the angles below 30 degrees.
+        share_below_30_deg: Share of the angles below 30 degrees (a fraction
+            of all the cells' angles).
+        cells_below_10_deg: Cells whose smallest angle is below 10 degrees
+            (``None``: not measured, a dict from before they were).
+        cells_below_30_deg: Cells whose smallest angle is below 30 degrees.
     """
+
+    _TAIL = ("cells_below_10_deg", "cells_below_30_deg")
 
     min_angle_deg: float
     max_angle_deg: float
     angle_std_deg: float
     share_below_30_deg: float
+    cells_below_10_deg: int | None = None
+    cells_below_30_deg: int | None = None
 
 
 @dataclass(frozen=True)
@@ -380,8 +409,12 @@ class RemeshRun:
         return {**out, **self.finish.as_dict()}
 
     def as_dict(self) -> dict[str, Any]:
-        """The run's keys and its output figures."""
-        return {**self.run_dict(), **self.output.as_dict()}
+        """The run's keys and its output figures (the cell counts last)."""
+        return {
+            **self.run_dict(),
+            **self.output.as_dict(),
+            **self.output.angles.tail_dict("output_"),
+        }
 
 
 @dataclass(frozen=True)
@@ -394,6 +427,18 @@ class TriedRun:
     def as_dict(self) -> dict[str, Any]:
         """``{"weight": ..., **run}``."""
         return {"weight": self.weight, **self.run.as_dict()}
+
+
+#: Deviations (over the input's size) at most this count as "the output is the input".
+_SAME_DEVIATION = 1e-12
+
+
+def _pair(before: float, after: float, digits: int = 2) -> str:
+    """``"before -> after"`` with ``digits`` decimals, more (up to 6) when two different
+    values would print the same."""
+    while digits < 6 and before != after and f"{before:.{digits}f}" == f"{after:.{digits}f}":
+        digits += 1
+    return f"{before:.{digits}f} -> {after:.{digits}f}"
 
 
 @dataclass(frozen=True)
@@ -431,6 +476,11 @@ class RemeshReport(Report):
         seconds_map: Of it, the QC Iterations.
         seconds_finish: Of it, the finishing passes (the rest is projection,
             repairs and figures).
+        max_deviation: The option ``max_deviation``: how far (over the input's
+            size) the output may leave the input for a run to be accepted
+            (``None``: not recorded).
+        unchanged: Whether the output is the input, bit for bit (``None``: not
+            recorded; :attr:`output_equals_input` then judges from the figures).
     """
 
     vertices: int
@@ -452,9 +502,29 @@ class RemeshReport(Report):
     seconds: float = 0.0
     seconds_map: float = 0.0
     seconds_finish: float = 0.0
+    max_deviation: float | None = None
+    unchanged: bool | None = None
+
+    @property
+    def output_equals_input(self) -> bool:
+        """Whether the output is the input: :attr:`unchanged` when recorded, else
+        the output's angle figures equal the input's and both deviations are 0."""
+        if self.unchanged is not None:
+            return self.unchanged
+        out = self.accepted.output
+        return out.angles == self.input_angles and (
+            max(out.deviation_output_to_input, out.deviation_input_to_output) <= _SAME_DEVIATION
+        )
+
+    @property
+    def worse_than_input(self) -> bool:
+        """Whether the output's smallest angle is below the input's (``auto`` never
+        is; an explicit structure can be)."""
+        return self.accepted.output.angles.min_angle_deg < self.input_angles.min_angle_deg
 
     def as_dict(self) -> dict[str, Any]:
-        """Today's report dict, key for key and in order (the CLI's JSON).
+        """Today's report dict, key for key and in order (the CLI's JSON); the keys
+        added since at the end.
 
         A map's run comes before the output figures; the native structure's
         (no map) after the ``|mu|`` figures.
@@ -483,6 +553,11 @@ class RemeshReport(Report):
             "seconds": self.seconds,
             "seconds_map": self.seconds_map,
             "seconds_finish": self.seconds_finish,
+            **self.input_angles.tail_dict("input_"),
+            **self.accepted.output.angles.tail_dict("output_"),
+            "max_deviation": self.max_deviation,
+            "output_equals_input": self.output_equals_input,
+            "worse_than_input": self.worse_than_input,
         }
 
     def keys(self) -> list[str]:
@@ -496,13 +571,94 @@ class RemeshReport(Report):
         return figures[key]
 
     def summary(self, source: str, output: str) -> str:
-        """The line ``qcfem remesh`` logs: ``source``'s figures before and after, to ``output``."""
-        out = self.accepted.output
+        """The line ``qcfem remesh`` logs: ``source``'s figures before and after, to ``output``.
+
+        The smallest angle and the share of angles below 30 degrees, input ->
+        output; what improved (:meth:`verdict`: plainly ``no improvement: output
+        = input (why)`` when nothing did); the cells with an angle below 10 and
+        below 30 degrees; folds; the deviation; the time.
+        """
+        out, before = self.accepted.output, self.input_angles
         deviation = max(out.deviation_output_to_input, out.deviation_input_to_output)
         return (
             f"remesh of {source} ({self.structure}): min angle "
-            f"{self.input_angles.min_angle_deg:.2f} -> {out.angles.min_angle_deg:.2f} deg, "
-            f"below 30 deg {100 * self.input_angles.share_below_30_deg:.1f}% -> "
-            f"{100 * out.angles.share_below_30_deg:.1f}%, {out.folds:d} folds, "
-            f"deviation {deviation:.2e}, {self.seconds:.1f} s -> {output}"
+            f"{before.min_angle_deg:.2f} -> {out.angles.min_angle_deg:.2f} deg, "
+            f"below 30 deg {100 * before.share_below_30_deg:.1f}% -> "
+            f"{100 * out.angles.share_below_30_deg:.1f}%, {self.verdict()}, "
+            f"{self._cell_counts()}{out.folds:d} folds, deviation {deviation:.2e} of the "
+            f"input's size, {self.seconds:.1f} s -> {output}"
         )
+
+    def verdict(self) -> str:
+        """What the remesh did to the two figures, for :meth:`summary`.
+
+        ``"no improvement: output = input (...)"`` with the reason
+        (:meth:`unchanged_reason`) when :attr:`output_equals_input`; else which
+        figures improved (``"improved: smallest angle and share below 30
+        deg"``), and which got worse than the input's (``"smallest angle worse
+        than the input's: 25.80 -> 25.50 deg"``).
+        """
+        if self.output_equals_input:
+            return f"no improvement: output = input ({self.unchanged_reason()})"
+        before, after = self.input_angles, self.accepted.output.angles
+        improved = [
+            name
+            for name, better in (
+                ("smallest angle", after.min_angle_deg > before.min_angle_deg),
+                ("share below 30 deg", after.share_below_30_deg < before.share_below_30_deg),
+            )
+            if better
+        ]
+        parts = ["improved: " + " and ".join(improved) if improved else "neither figure improved"]
+        if self.worse_than_input:
+            pair = _pair(before.min_angle_deg, after.min_angle_deg)
+            parts.append(f"smallest angle worse than the input's: {pair} deg")
+        if after.share_below_30_deg > before.share_below_30_deg:
+            parts.append("share below 30 deg worse than the input's")
+        return "; ".join(parts)
+
+    def unchanged_reason(self) -> str:
+        """Why the output is the input: what became of the maps tried (each was
+        rejected, :meth:`rejection`), e.g. ``"every blend tried folded"``."""
+        reasons = [self.rejection(t.run) for t in self.tried if t.run.mapped]
+        if not reasons:
+            return "the native structure keeps the input, and the finishing passes moved nothing"
+        counts = Counter(reasons)
+        if len(counts) == 1:
+            return f"every blend tried {reasons[0]}"
+        listed = ", ".join(f"{n:d} {reason}" for reason, n in counts.items())
+        return f"of the {len(reasons):d} maps tried, {listed}"
+
+    def rejection(self, run: RemeshRun) -> str:
+        """Why ``run`` was not accepted, the first that applies: it folded, moved the
+        surface more than :attr:`max_deviation`, made the smallest angle or the share
+        below 30 degrees worse than the input's, or improved neither."""
+        out, before = run.output, self.input_angles
+        low, share = out.angles.min_angle_deg, out.angles.share_below_30_deg
+        if out.folds > 0:
+            return "folded"
+        if self.max_deviation is not None and out.deviation_input_to_output > self.max_deviation:
+            return f"moved the surface more than max_deviation {self.max_deviation:g}"
+        if low < before.min_angle_deg:
+            return "made the smallest angle worse"
+        if share > before.share_below_30_deg:
+            return "raised the share below 30 deg"
+        better = low > before.min_angle_deg * (1 + 1e-6) or share < before.share_below_30_deg - 1e-9
+        if not better:  # by more than round-off, as the remesh asks
+            return "improved neither figure"
+        if self.max_deviation is None:  # better on both figures: only the deviation is left
+            return "moved the surface more than max_deviation"
+        return "was not kept"
+
+    def _cell_counts(self) -> str:
+        """``"cells below 10 deg 5 -> 0, below 30 deg 120 -> 31, "`` (empty when the
+        figures have no counts)."""
+        before, after = self.input_angles, self.accepted.output.angles
+        pairs = [
+            (before.cells_below_10_deg, after.cells_below_10_deg),
+            (before.cells_below_30_deg, after.cells_below_30_deg),
+        ]
+        if any(a is None or b is None for a, b in pairs):
+            return ""
+        (a10, b10), (a30, b30) = pairs
+        return f"cells below 10 deg {a10} -> {b10}, below 30 deg {a30} -> {b30}, "

@@ -49,11 +49,29 @@ class Progress:
     A tqdm bar on a terminal, started by the first iteration (so input errors
     are not preceded by an empty bar); one log line every ``every`` iterations
     when stderr is not a terminal (no carriage-return updates in log files).
+
+    A computation of several QC Iterations (``qcfem remesh``: one per blend
+    weight and start) calls :meth:`begin` with each one's label: a new bar
+    described by it, or log lines prefixed by it.
     """
 
     def __init__(self, total: int, enabled: bool, every: int = 10) -> None:
         self.total, self.enabled, self.every = total, enabled, every
         self.bar: Any = None
+        self.label: str | None = None
+
+    def begin(self, label: str) -> None:
+        """Start the progress of the next QC Iteration, described by ``label`` (e.g.
+        ``"valence*0.5+native*0.5, from the input"``).
+
+        Closes the current bar; the next iteration starts a bar titled ``label``.
+        In log mode, logs ``"label: started"`` and prefixes the iteration lines
+        with ``"label: "``.
+        """
+        self.close()
+        self.label = label
+        if self.enabled and not sys.stderr.isatty():
+            log.info("%s: started", label)
 
     def __call__(self, record: IterationRecord) -> None:
         if not self.enabled:
@@ -67,19 +85,22 @@ class Progress:
         if not sys.stderr.isatty():
             if record.iteration % self.every == 0:
                 text = " ".join(f"{k} {v}" for k, v in figures.items())
-                log.info("QC iteration %d: %s", record.iteration, text)
+                prefix = "" if self.label is None else f"{self.label}: "
+                log.info("%sQC iteration %d: %s", prefix, record.iteration, text)
             return
         if self.bar is None:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=self.total, desc="QC iteration", unit="it", file=sys.stderr)
+            desc = "QC iteration" if self.label is None else self.label
+            self.bar = tqdm(total=self.total, desc=desc, unit="it", file=sys.stderr)
         self.bar.set_postfix(**figures)
         self.bar.update(1)
 
     def close(self) -> None:
-        """Close the bar, if one was started."""
+        """Close the bar, if one was started (the next iteration starts a new one)."""
         if self.bar is not None:
             self.bar.close()
+            self.bar = None
 
 
 def surface(args: argparse.Namespace, data: SurfaceData | None, comm: MPI.Comm) -> SurfaceMesh:

@@ -25,6 +25,7 @@ from qcfem.cli.common import Progress, check_outputs, load_npy, surface, write_o
 from qcfem.options import (
     REMESH_CONSTRAINTS,
     REMESH_ITERATION,
+    REMESH_PROJECTIONS,
     REMESH_SOLVER,
     REMESH_STRUCTURES,
     RemeshOptions,
@@ -74,6 +75,15 @@ def _add_remesh_options(r: argparse.ArgumentParser) -> None:
         "slide_boundary",
         help="let boundary vertices slide along their boundary loop (corners stay; normal "
         "constraint)",
+    )
+    add_option(
+        r,
+        RemeshOptions,
+        "projection",
+        choices=REMESH_PROJECTIONS,
+        help="where the moved vertices end: on the input's triangles ('{default}', default) "
+        "or 'smooth', on the smooth (Phong) surface through the input's vertices, flat at "
+        "creases: for meshes of curved surfaces that a PDE solve will see",
     )
     add_option(
         r,
@@ -169,3 +179,14 @@ def run(args: argparse.Namespace, comm: MPI.Comm, options: RemeshOptions) -> Non
     report = dict(result.report.as_dict(), source=args.source, output=args.output)
     run_on_root(comm, write_outputs, args, data, result, report, result.input_mu)
     log.info(result.report.summary(args.source, args.output))
+    if result.report.worse_than_input:  # an explicit structure can do this; say so, even --quiet
+        before = result.report.input_angles.min_angle_deg
+        after = result.report.accepted.output.angles.min_angle_deg
+        log.warning(
+            "%s: the smallest angle is worse than the input's (%.2f -> %.2f deg) with the "
+            "structure %s; --structure auto is never worse than the input",
+            args.output,
+            before,
+            after,
+            result.report.structure,
+        )

@@ -71,16 +71,113 @@ def _cross(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
 #: Angles below this (degrees) count as bad in the remeshing figures.
 BAD_ANGLE_DEG = 30.0
 
+#: A cell with an angle below this (degrees) is a sliver in the remeshing figures.
+SLIVER_ANGLE_DEG = 10.0
+
 
 def angle_statistics(points: np.ndarray, cells: np.ndarray) -> dict[str, float]:
-    """Smallest, largest, spread and share below 30 degrees of the interior angles."""
+    """Smallest, largest, spread and share below 30 degrees of the interior angles,
+    and the cells with an angle below 10 and below 30 degrees.
+
+    Returns:
+        ``min_angle_deg``, ``max_angle_deg``, ``angle_std_deg`` (degrees),
+        ``share_below_30_deg`` (fraction of all the cells' angles), and
+        ``cells_below_10_deg``, ``cells_below_30_deg`` (``int`` counts of the
+        cells whose smallest angle is below :data:`SLIVER_ANGLE_DEG`,
+        :data:`BAD_ANGLE_DEG`).
+    """
     angles = np.degrees(interior_angles(points, cells))
+    smallest = angles.min(axis=1)
     return {
-        "min_angle_deg": float(angles.min()),
+        "min_angle_deg": float(smallest.min()),
         "max_angle_deg": float(angles.max()),
         "angle_std_deg": float(angles.std()),
         "share_below_30_deg": float(np.mean(angles < BAD_ANGLE_DEG)),
+        "cells_below_10_deg": int(np.count_nonzero(smallest < SLIVER_ANGLE_DEG)),
+        "cells_below_30_deg": int(np.count_nonzero(smallest < BAD_ANGLE_DEG)),
     }
+
+
+def cell_angle_range(points: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The smallest and the largest interior angle of each cell, in degrees.
+
+    Args:
+        points: ``(n, 3)`` vertex positions.
+        cells: ``(m, 3)`` triangles or ``(m, 4)`` quadrilaterals listed cyclically.
+
+    Returns:
+        ``(min_angle, max_angle)``, two ``(m,)`` arrays (the cell fields
+        ``min_angle`` and ``max_angle`` of :func:`qcfem.post.output.map_fields`).
+    """
+    angles = np.degrees(interior_angles(points, cells))
+    return angles.min(axis=1), angles.max(axis=1)
+
+
+def radius_ratio(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """The radius ratio ``2 r / R`` of each triangle: 1 equilateral, 0 degenerate.
+
+    ``r`` is the inradius and ``R`` the circumradius; with side lengths ``a, b,
+    c`` and area ``A``, ``2 r / R = 16 A^2 / ((a + b + c) a b c)``, computed
+    from the cross product of two sides (no cancellation for thin triangles).
+    A triangle with a side of length zero gets 0.
+
+    Args:
+        points: ``(n, 3)`` vertex positions.
+        cells: ``(m, 3)`` triangles.
+
+    Returns:
+        ``(m,)`` in ``[0, 1]``.
+    """
+    p = np.take(points, cells, axis=0)
+    sides = np.linalg.norm(np.roll(p, -1, axis=1) - p, axis=2)  # (m, 3)
+    cross2 = sum(c * c for c in _cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))  # (2 A)^2
+    denominator = sides.sum(axis=1) * sides.prod(axis=1)
+    ok = denominator > 0
+    return np.where(ok, 4.0 * cross2 / np.where(ok, denominator, 1.0), 0.0)
+
+
+def quad_shape(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """The shape quality of each quadrilateral: 1 for a square, <= 0 when not convex.
+
+    The smallest over the four corners of ``2 (e1 x e2) . n / (|e1|^2 +
+    |e2|^2)``, where ``e1``, ``e2`` are the corner's two edges (to the next and
+    from the previous corner) and ``n`` the cell's unit normal
+    (:func:`cell_normals`): 2 over the Frobenius condition number of the
+    corner's Jacobian ``[e1, e2]`` (Knupp's *shape* metric; VTK's quad
+    ``Shape`` is the same, with 0 where this is negative).  It is ``1`` at a
+    corner of a square, ``sin(angle)`` at a corner of a rhombus, ``2 h / (1 +
+    h^2)`` at a corner of a ``1 x h`` rectangle, and negative at a reflex
+    corner; so it sees both the corner angles and the aspect ratio, as the
+    radius ratio does for triangles.
+
+    Args:
+        points: ``(n, 3)`` vertex positions.
+        cells: ``(m, 4)`` quadrilaterals listed cyclically.
+
+    Returns:
+        ``(m,)`` at most 1 (0 for a cell with a collapsed edge or zero normal).
+    """
+    p = np.take(points, cells, axis=0)
+    normal = corner_normals(p)
+    length = np.linalg.norm(normal, axis=1)
+    unit = normal / np.where(length > 0, length, 1.0)[:, None]
+    e1 = np.roll(p, -1, axis=1) - p
+    e2 = np.roll(p, 1, axis=1) - p
+    det = np.einsum("ijk,ik->ij", np.stack(_cross(e1, e2), axis=-1), unit)
+    norms = np.einsum("ijk,ijk->ij", e1, e1) + np.einsum("ijk,ijk->ij", e2, e2)
+    ok = norms > 0
+    corner = np.where(ok, 2.0 * det / np.where(ok, norms, 1.0), 0.0)
+    return np.where(length > 0, corner.min(axis=1), 0.0)
+
+
+def shape_quality(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """The shape quality of each cell, 1 for the ideal shape and 0 for a degenerate cell.
+
+    Triangles: :func:`radius_ratio` (1 equilateral); quadrilaterals:
+    :func:`quad_shape` (1 square).  The cell field ``quality`` of
+    :func:`qcfem.post.output.map_fields`.
+    """
+    return radius_ratio(points, cells) if cells.shape[1] == 3 else quad_shape(points, cells)
 
 
 def surface_area(points: np.ndarray, cells: np.ndarray) -> float:

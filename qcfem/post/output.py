@@ -12,7 +12,13 @@ cells), the arrays ``qcfem map`` writes with the mapped mesh:
   ``mu_abs`` = ``|mu|``, ``K`` = ``(1 + |mu|) / |1 - |mu||`` (the dilatation:
   the ratio of the largest to the smallest stretch of the map on the cell),
   and ``stretch``, a frame-free 3-vector per cell along the direction of
-  maximal stretch (:func:`stretch_vectors`).
+  maximal stretch (:func:`stretch_vectors`);
+* cell data of the image's cell shapes (:func:`shape_fields`): ``min_angle``
+  and ``max_angle``, the smallest and largest corner angle of each cell in
+  degrees, and ``quality``, 1 for an ideal cell and 0 for a degenerate one
+  (the radius ratio ``2 r / R`` of a triangle, the shape metric of a
+  quadrilateral: :func:`qcfem.geometry.metrics.shape_quality`).  In ParaView,
+  *Threshold* on ``min_angle`` (e.g. below 10) finds the slivers.
 
 :func:`write_map` writes a map's mesh with these fields (and, for a format
 that holds no data, a sidecar ``.npz``): what ``qcfem map`` and ``qcfem
@@ -31,6 +37,7 @@ __all__ = [
     "dilatation",
     "input_cells",
     "map_fields",
+    "shape_fields",
     "sidecar_path",
     "stretch_vectors",
     "write_map",
@@ -41,8 +48,9 @@ def sidecar_path(output: str | os.PathLike[str]) -> Path:
     """The ``.npz`` written next to an output mesh whose format holds no cell data.
 
     ``x.off`` -> ``x.npz``: arrays ``mu`` (complex), the cell data ``mu_re``,
-    ``mu_im``, ``mu_abs``, ``K``, ``stretch`` and the point data ``source``,
-    ``displacement`` of :func:`map_fields`.
+    ``mu_im``, ``mu_abs``, ``K``, ``stretch``, ``min_angle``, ``max_angle``,
+    ``quality`` and the point data ``source``, ``displacement`` of
+    :func:`map_fields`.
     """
     return Path(output).with_suffix(".npz")
 
@@ -182,6 +190,25 @@ def stretch_vectors(source: np.ndarray, image: np.ndarray, cells: np.ndarray) ->
     return out
 
 
+def shape_fields(points: np.ndarray, cells: np.ndarray) -> dict[str, np.ndarray]:
+    """The cell shapes of a mesh, named as ``qcfem map`` and ``qcfem remesh`` write them.
+
+    Args:
+        points: ``(n, 3)`` positions.
+        cells: ``(m, 3)`` triangles or ``(m, 4)`` quadrilaterals listed cyclically.
+
+    Returns:
+        ``min_angle``, ``max_angle`` (degrees,
+        :func:`qcfem.geometry.metrics.cell_angle_range`) and ``quality``
+        (:func:`qcfem.geometry.metrics.shape_quality`), each ``(m,)``.
+    """
+    from qcfem.geometry.metrics import cell_angle_range, shape_quality
+
+    points = np.asarray(points, dtype=np.float64)
+    smallest, largest = cell_angle_range(points, cells)
+    return {"min_angle": smallest, "max_angle": largest, "quality": shape_quality(points, cells)}
+
+
 def map_fields(
     source: np.ndarray, image: np.ndarray, cells: np.ndarray, mu: np.ndarray
 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
@@ -195,7 +222,9 @@ def map_fields(
 
     Returns:
         ``(point_data, cell_data)``: ``source``, ``displacement``; ``mu_re``,
-        ``mu_im``, ``mu_abs``, ``K``, ``stretch`` (see the module docstring).
+        ``mu_im``, ``mu_abs``, ``K``, ``stretch`` and the image's
+        ``min_angle``, ``max_angle``, ``quality`` (:func:`shape_fields`; see
+        the module docstring).
     """
     source = np.asarray(source, dtype=np.float64)
     image = np.asarray(image, dtype=np.float64)
@@ -207,5 +236,6 @@ def map_fields(
         "mu_abs": np.abs(mu),
         "K": dilatation(mu),
         "stretch": stretch_vectors(source, image, cells),
+        **shape_fields(image, cells),
     }
     return point_data, cell_data

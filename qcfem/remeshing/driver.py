@@ -6,7 +6,9 @@ structure (Algorithm 5's valence angles by default): the image's cells take
 shapes close to the ideal ones, with the distortion spread evenly.
 :func:`remesh` runs, for each blend weight it tries, the pipeline
 
-    map -> project -> repair -> restore fidelity -> finish -> measure -> accept
+    map -> project -> repair -> restore fidelity -> measure -> accept
+
+and finishes the run it takes (``finish -> measure``),
 
 whose passes after the map live in :mod:`qcfem.remeshing.passes`:
 
@@ -34,8 +36,11 @@ whose passes after the map live in :mod:`qcfem.remeshing.passes`:
   smoothing, with the best sweep count that folds nothing, keeps the input
   within ``max_deviation`` and does not raise the share of angles below 30
   degrees (0 sweeps when none helps), then by accept-if-better moves of
-  the vertices with the worst stars (:mod:`qcfem.remeshing.polish`).  Each blend is
-  judged after its finishing; the report gives the map's own figures too.
+  the vertices with the worst stars that keep the input near the surface
+  (:mod:`qcfem.remeshing.polish`).  The passes never make a result worse, so
+  each blend is judged before them and only the run taken is finished (the
+  finishing took 12 of 16 s on ``fertility-femus`` when every run was); the
+  report gives the map's own figures too.
 
 Boundary vertices keep their positions.
 
@@ -57,7 +62,14 @@ from typing import Any
 import numpy as np
 from mpi4py import MPI
 
-from qcfem.api import Surface, as_surface, beltrami_coefficient, teichmuller_map
+from qcfem.api import (
+    MapResult,
+    Surface,
+    as_surface,
+    beltrami_coefficient,
+    continue_teichmuller_map,
+    teichmuller_map,
+)
 from qcfem.errors import InputError
 from qcfem.geometry.metrics import mu_statistics
 from qcfem.iteration.qc import IterationRecord
@@ -74,6 +86,7 @@ from qcfem.post.output import input_cells
 from qcfem.remeshing import passes
 from qcfem.remeshing.passes import RemeshInput
 from qcfem.reports import (
+    FinishFigures,
     MuFigures,
     RemeshReport,
     RemeshRun,
@@ -84,6 +97,11 @@ __all__ = ["AUTO_WEIGHTS", "STRUCTURES", "RemeshResult", "remesh"]
 
 #: Weights of the ideal structure tried by ``structure="auto"``, in order.
 AUTO_WEIGHTS = (1.0, 0.5, 0.25, 0.0)
+
+#: Under ``structure="auto"`` each blend is first judged after this many QC
+#: iterations; only an acceptable one runs the rest of its iterations, from where
+#: the probe ended (a blend that is not acceptable then seldom becomes so).
+PROBE = 5
 
 #: Named ideal structures.
 STRUCTURES: dict[str, type[ReferenceStructure]] = {
@@ -149,12 +167,14 @@ class Seconds:
 
 @dataclass(frozen=True)
 class Candidate:
-    """One run of a blend: its report entry, iteration history, image (every rank), time."""
+    """One run of a blend: its report entry, iteration history, image (every rank), time
+    and, for a probe to continue, its map."""
 
     run: RemeshRun
     history: list[IterationRecord]
     image: np.ndarray
     seconds: Seconds
+    map: MapResult | None = None  # an acceptable probe's map, its problem alive
 
 
 @dataclass(frozen=True)
@@ -184,34 +204,77 @@ class MapPass:
     Attributes:
         surface: The distributed input.
         src: The input on every rank.
-        callback: Called with each iteration's record.
+        callback: Called with each iteration's record; its ``begin(label)``, if it
+            has one, before each run with the run's structure and start.
     """
 
     surface: SurfaceMesh
     src: RemeshInput
     callback: Callable[[IterationRecord], None] | None
 
-    def __call__(self, structure: ReferenceStructure, start: str) -> Candidate:
+    def __call__(
+        self, structure: ReferenceStructure, start: str, max_iter: int | None = None
+    ) -> Candidate:
         """Map from ``start`` (``"zero"``: ``mu = 0``; ``"input"``: the input's own
-        coefficient, ``f_0`` the identity), then project, repair, restore, finish."""
+        coefficient, ``f_0`` the identity) for at most ``max_iter`` iterations (default
+        the options'), then project, repair and restore (:mod:`qcfem.remeshing.passes`).
+        A run stopped short of the options' ``max_iter`` whose result is acceptable
+        keeps its map's problem, for :meth:`more`."""
         src, options, comm = self.src, self.src.options, self.src.comm
         mu0 = self._input_mu(structure) if start == "input" else None
-        curves = src.curves
+        self._begin(f"{structure.name}, from {'mu = 0' if start == 'zero' else 'the input'}")
+        iteration = options.iteration
+        if max_iter is not None:
+            iteration = iteration.replace(max_iter=max_iter)
         t_map = time.perf_counter()
+        curves = src.curves
         result = teichmuller_map(
             self.surface,
             mu0=mu0,
             structure=structure,
             constraint=options.constraint,
             fixed=None if curves is None or comm.rank != 0 else curves.fixed,
-            iteration=options.iteration,
+            iteration=iteration,
             solver=options.solver,
             callback=self.callback,
         )
-        seconds_map = time.perf_counter() - t_map
+        candidate = self._candidate(result, start, time.perf_counter() - t_map)
+        short = iteration.max_iter < options.iteration.max_iter
+        if short and passes.acceptable(candidate.run, src.angles, options.max_deviation):
+            return replace(candidate, map=result)
         # the factor and matrices are not needed again: free them before the finishing
         # passes (collective; out of core, this removes the factor's files)
         result.problem.destroy()
+        return candidate
+
+    def more(self, structure: ReferenceStructure, probe: Candidate) -> Candidate:
+        """The rest of the options' iterations after the acceptable ``probe`` (a run of
+        ``structure``), from its coefficient, on its problem (which this frees)."""
+        assert probe.map is not None  # kept by __call__
+        options = self.src.options
+        self._begin(f"{structure.name}, continued")
+        rest = options.iteration.max_iter - probe.run.iterations
+        t_map = time.perf_counter()
+        try:
+            result = continue_teichmuller_map(
+                probe.map, options.iteration.replace(max_iter=rest), callback=self.callback
+            )
+        finally:
+            probe.map.problem.destroy()
+        return self._candidate(result, probe.run.start, time.perf_counter() - t_map, probe)
+
+    def _begin(self, label: str) -> None:
+        """Progress labelled by blend (:class:`qcfem.cli.common.Progress`)."""
+        begin = getattr(self.callback, "begin", None)
+        if begin is not None:
+            begin(label)
+
+    def _candidate(
+        self, result: MapResult, start: str, seconds_map: float, after: Candidate | None = None
+    ) -> Candidate:
+        """The map's result projected, repaired and restored, measured (``after``: the
+        run it continues, whose iterations and history come first)."""
+        src, comm = self.src, self.src.comm
         image = np.empty_like(src.points)
         if comm.rank == 0:
             image[:] = result.points
@@ -219,19 +282,22 @@ class MapPass:
         image = passes.project(src, image)
         image, reverted = passes.repair(src, image)
         image, kept = passes.restore(src, image)
-        done = passes.finish(src, image)
         report = result.report
+        angles = passes.measure(src, image)
+        done = 0 if after is None else after.run.iterations
         run = RemeshRun(
             start=start,
-            iterations=report["iterations"],
+            iterations=done + report["iterations"],
             stop_reason=report["stop_reason"],
-            best_iteration=report["best_iteration"],
+            best_iteration=done + report["best_iteration"],
             solver=report["solver"],
             vertices_put_back=reverted + kept,
-            finish=done.figures,
-            output=passes.measure(src, done.image),
+            finish=FinishFigures(angles.angles.min_angle_deg, angles.angles.share_below_30_deg),
+            output=angles,
         )
-        return Candidate(run, result.history, done.image, Seconds(seconds_map, done.seconds))
+        history = list(result.history) if after is None else [*after.history, *result.history]
+        # the time of this run alone: the probe it continues is a candidate of its own
+        return Candidate(run, history, image, Seconds(seconds_map, 0.0))
 
     def _input_mu(self, structure: ReferenceStructure) -> np.ndarray | None:
         """The input's own coefficient against ``structure``, within the iteration's
@@ -249,7 +315,7 @@ class MapPass:
 
 def native(src: RemeshInput) -> Candidate:
     """The native structure's run: no map, the input itself, finished."""
-    done = passes.finish(src, src.points.copy())
+    image = src.points.copy()
     run = RemeshRun(
         start="input",
         iterations=0,
@@ -257,10 +323,23 @@ def native(src: RemeshInput) -> Candidate:
         best_iteration=0,
         solver=None,  # no map, no solve
         vertices_put_back=0,
-        finish=done.figures,
-        output=passes.measure(src, done.image),
+        finish=FinishFigures(src.angles.min_angle_deg, src.angles.share_below_30_deg),
+        output=passes.measure(src, image),
     )
-    return Candidate(run, [], done.image, Seconds(0.0, done.seconds))
+    return finished(src, Candidate(run, [], image, Seconds()))
+
+
+def finished(src: RemeshInput, candidate: Candidate) -> Candidate:
+    """``candidate`` after the finishing passes (:func:`qcfem.remeshing.passes.finish`)
+    and the lift onto the smooth surface (:func:`qcfem.remeshing.passes.lift`),
+    measured again; only the run a remesh takes is finished."""
+    done = passes.finish(src, candidate.image)
+    image, lifted = passes.lift(src, done.image)
+    if done.seconds == 0.0 and lifted == 0:  # the passes did not run
+        return candidate
+    run = replace(candidate.run, finish=done.figures, output=passes.measure(src, image))
+    seconds = candidate.seconds + Seconds(0.0, done.seconds)
+    return Candidate(run, candidate.history, image, seconds)
 
 
 def blend(
@@ -272,28 +351,48 @@ def blend(
     """The runs of one blend weight of ``ideal``, and the best acceptable one.
 
     The paper's start (``mu = 0``) first; if its result folds, from the input
-    (fold-free, and the iteration keeps its best iterate fold-free).  The
-    acceptable runs (:func:`qcfem.remeshing.passes.acceptable`) are preferred,
-    then the fewest folds, then the largest smallest angle.
+    (fold-free, and the iteration keeps its best iterate fold-free).  Under
+    ``auto`` (several weights) each start first runs :data:`PROBE` iterations;
+    an acceptable probe then runs the rest of the iterations from its result,
+    which is taken if it is acceptable too.  The runs are judged before the
+    finishing passes, which never make a result worse: the acceptable runs
+    (:func:`qcfem.remeshing.passes.acceptable`) are preferred, then the fewest
+    folds, then the largest smallest angle; the run taken, and only it, is
+    finished (:func:`finished`).
     """
     structure = BlendedStructure(ideal, weight) if len(weights) > 1 else ideal
     if weight == 0.0:  # the native structure maps the input onto itself
         run = native(mapper.src)
         return Blend(weight, structure, (run,), run, final=True)
+    src = mapper.src
+    budget = src.options.iteration.max_iter
+    first = min(PROBE, budget) if len(weights) > 1 else budget  # auto: probe each blend
+
+    def ok(c: Candidate) -> bool:
+        return passes.acceptable(c.run, src.angles, src.options.max_deviation)
+
     candidates: list[Candidate] = []
     for start in ("zero", "input"):
-        candidates.append(mapper(structure, start))
+        candidates.append(mapper(structure, start, max_iter=first))
         if candidates[-1].run.output.folds == 0:
             break
-    src = mapper.src
-    good = [
-        c for c in candidates if passes.acceptable(c.run, src.angles, src.options.max_deviation)
-    ]
-    chosen = max(
-        good or candidates,
-        key=lambda c: (-c.run.output.folds, c.run.output.angles.min_angle_deg),
-    )
+    good = [c for c in candidates if ok(c)]
+    key = lambda c: (-c.run.output.folds, c.run.output.angles.min_angle_deg)  # noqa: E731
+    chosen = max(good or candidates, key=key)
+    if chosen.map is not None:  # the probe is acceptable: the rest of the iterations
+        more = mapper.more(structure, chosen)
+        candidates.append(more)
+        if ok(more):
+            good, chosen = [more], more
+    for c in candidates:  # no other run keeps its problem; destroy() is idempotent
+        if c.map is not None:
+            c.map.problem.destroy()
     final = bool(good) or len(weights) == 1
+    if final:
+        done = finished(src, chosen)
+        if passes.acceptable(done.run, src.angles, src.options.max_deviation) or not good:
+            candidates = [done if c is chosen else c for c in candidates]
+            chosen = done
     return Blend(weight, structure, tuple(candidates), chosen, final)
 
 
@@ -350,6 +449,8 @@ def _report(
         input_mu=MuFigures.from_dict(mu_statistics(input_mu)),
         tried=tuple(TriedRun(b.weight, c.run) for b in blends for c in b.candidates),
         processes=src.comm.size,
+        max_deviation=src.options.max_deviation,
+        unchanged=bool(np.array_equal(last.chosen.image, src.points)),
     )
 
 
@@ -404,7 +505,9 @@ def remesh(
         structure: A :class:`ReferenceStructure`, which overrides
             ``options.structure``; a name is the same as the override
             ``structure=name``.
-        callback: Called with each iteration's record.
+        callback: Called with each iteration's record; its ``begin(label)``, if it has
+            one, before each QC Iteration with its blend and start (``"valence*0.5+native*0.5,
+            from mu = 0"``).
         comm: Communicator for a new mesh.
         **overrides: :class:`qcfem.options.RemeshOptions` fields replacing
             those of ``options`` (``remesh(P, C, constraint="area")``); an

@@ -13,8 +13,11 @@ its result, each with one job:
 3. :func:`restore`: keep the input within ``max_deviation`` of the output
    (:func:`restore_fidelity`), then repair again;
 4. :func:`finish`: tangential smoothing and angle polishing
-   (:mod:`qcfem.remeshing.polish`), kept only if neither figure gets worse;
-5. :func:`measure` and :func:`acceptable`: the result's figures, and whether
+   (:mod:`qcfem.remeshing.polish`; quadrilaterals: :mod:`qcfem.remeshing.quads`,
+   by corner angles), kept only if neither figure gets worse;
+5. :func:`lift`: with ``projection="smooth"``, the moved vertices of the run taken
+   from the input's triangles onto its smooth (Phong) surface;
+6. :func:`measure` and :func:`acceptable`: the result's figures, and whether
    a blend may be taken ("never worse").
 
 Every pass reads the input from a :class:`RemeshInput`, the same on every
@@ -42,8 +45,10 @@ from qcfem.geometry.metrics import (
     triangulate,
 )
 from qcfem.geometry.projection import centroid_tree, closest_points
+from qcfem.geometry.smooth import PhongSurface
 from qcfem.options import RemeshOptions
 from qcfem.remeshing.polish import best_smoothing, neighbour_mean, polish_angles
+from qcfem.remeshing.quads import best_quad_smoothing, polish_quad_angles
 from qcfem.remeshing.sliding import BoundaryCurves
 from qcfem.reports import AngleFigures, FinishFigures, MeshFigures, RemeshRun
 
@@ -55,6 +60,7 @@ __all__ = [
     "RemeshInput",
     "acceptable",
     "finish",
+    "lift",
     "measure",
     "project",
     "project_to_surface",
@@ -64,6 +70,12 @@ __all__ = [
     "restore_fidelity",
     "unslide_folds",
 ]
+
+
+#: Rounds of fidelity restoration and fold repair in :func:`restore`: the repair's
+#: relaxation moves vertices, which can leave the input farther than the limit again
+#: (the last round's repair only puts vertices back).
+RESTORE_ROUNDS = 4
 
 
 @dataclass(frozen=True)
@@ -83,7 +95,7 @@ class RemeshInput:
             ``options.slide_boundary`` is off).
         options: The remesh's options.
         finishes: Whether :func:`finish` runs its passes (normal constraint,
-            projection on, triangles, ``options.finish``).
+            projection on, ``options.finish``; triangles and quadrilaterals).
         comm: The ranks that share the work.
         angles: The input's own angle figures.
     """
@@ -111,12 +123,7 @@ class RemeshInput:
             fields = (src.points, src.cells, src.used, src.boundary_vertices, src.boundary_edges)
         points, cells, used, boundary_vertices, boundary_edges = comm.bcast(fields, root=0)
         curves = BoundaryCurves(points, boundary_edges) if options.slide_boundary else None
-        finishes = (
-            options.finish
-            and options.constraint == "normal"
-            and options.project
-            and surface.cell_type == "triangle"  # the finishing passes are written for them
-        )
+        finishes = options.finish and options.constraint == "normal" and options.project
         return cls(
             points=points,
             cells=cells,
@@ -315,9 +322,17 @@ def restore(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
         return image, 0
     pts, tri, movable = src.points, src.cells, src.movable
     either = movable if src.curves is None else movable | src.curves.sliding
-    image, kept = restore_fidelity(image, pts, tri, either, src.limit, comm=src.comm)
-    image, again = repair_folds(image, pts, tri, movable, tree=src.tree, comm=src.comm)
-    return image, kept + again
+    total = 0
+    for round in range(RESTORE_ROUNDS):  # the repair's relaxation may move the surface again
+        image, kept = restore_fidelity(image, pts, tri, either, src.limit, comm=src.comm)
+        relax = 3 if round < RESTORE_ROUNDS - 1 else 0  # the last only puts vertices back
+        image, again = repair_folds(
+            image, pts, tri, movable, relax=relax, tree=src.tree, comm=src.comm
+        )
+        total += kept + again
+        if again == 0:
+            break
+    return image, total
 
 
 @dataclass(frozen=True)
@@ -340,7 +355,7 @@ def finish(src: RemeshInput, image: np.ndarray) -> Finished:
 
     Smoothing (:func:`qcfem.remeshing.polish.best_smoothing`) then polishing
     (:func:`qcfem.remeshing.polish.polish_angles`), else polishing alone, each
-    followed by :func:`restore_fidelity` and :func:`repair_folds`; the first
+    followed by :func:`restore` (fidelity and folds); the first
     whose result is fold-free and makes neither the smallest angle nor the
     share below 30 degrees worse than the map's is kept.
     """
@@ -352,15 +367,15 @@ def finish(src: RemeshInput, image: np.ndarray) -> Finished:
     pts, tri, movable, tree, comm = src.points, src.cells, src.movable, src.tree, src.comm
     figures = FinishFigures(low, share)
     out = image
+    quads = tri.shape[1] == 4  # corner angles of quadrilaterals (qcfem.remeshing.quads)
+    smoothing = best_quad_smoothing if quads else best_smoothing
+    polishing = polish_quad_angles if quads else polish_angles
     for smooth in (True, False):
         trial, sweeps = image, 0
         if smooth:
-            trial, sweeps = best_smoothing(
-                trial, pts, tri, movable, src.limit, tree=tree, comm=comm
-            )
-        trial, polished = polish_angles(trial, pts, tri, movable, tree=tree, comm=comm)
-        trial, kept = restore_fidelity(trial, pts, tri, movable, src.limit, comm=comm)
-        trial, again = repair_folds(trial, pts, tri, movable, tree=tree, comm=comm)
+            trial, sweeps = smoothing(trial, pts, tri, movable, src.limit, tree=tree, comm=comm)
+        trial, polished = polishing(trial, pts, tri, movable, tree=tree, limit=src.limit, comm=comm)
+        trial, kept = restore(src, trial)
         after = angle_statistics(trial, tri)
         if (
             after["min_angle_deg"] >= low
@@ -368,9 +383,39 @@ def finish(src: RemeshInput, image: np.ndarray) -> Finished:
             and folds(pts, trial, tri).size == 0
         ):
             out = trial
-            figures = FinishFigures(low, share, sweeps, polished, kept + again)
+            figures = FinishFigures(low, share, sweeps, polished, kept)
             break
     return Finished(out, figures, time.perf_counter() - t0)
+
+
+def lift(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
+    """With ``options.projection == "smooth"`` (normal constraint, ``project``): the
+    vertices that moved, from the input's triangles onto its smooth surface
+    (:class:`qcfem.geometry.smooth.PhongSurface`).  The vertices of cells the lift
+    would fold stay on the triangles, ring by ring.
+
+    Returns:
+        The image and the number of vertices lifted.
+    """
+    o = src.options
+    if o.projection != "smooth" or o.constraint != "normal" or not o.project:
+        return image, 0
+    moved = np.flatnonzero(src.movable & np.any(image != src.points, axis=1))
+    triangles = triangulate(src.cells)
+    feet = closest_points(
+        image[moved], src.points, triangles, tree=src.tree, return_triangles=True, comm=src.comm
+    )[2]
+    lifted = PhongSurface(src.points, triangles).lift(image[moved], feet)
+    out = image.copy()
+    keep = np.ones(moved.size, dtype=bool)
+    while True:
+        out[moved] = np.where(keep[:, None], lifted, image[moved])
+        bad = folds(src.points, out, src.cells)
+        if bad.size == 0 or not keep.any():
+            return out, int(keep.sum())
+        near = np.zeros(src.points.shape[0], dtype=bool)
+        near[src.cells[bad].ravel()] = True
+        keep &= ~near[moved]
 
 
 def measure(src: RemeshInput, image: np.ndarray) -> MeshFigures:

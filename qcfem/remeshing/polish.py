@@ -9,10 +9,11 @@ care of them (:func:`qcfem.remeshing.driver.remesh` runs them after the map):
 * :func:`tangential_smoothing`: the smoother users would otherwise run.
   Each interior vertex moves half-way to the centroid of its neighbours
   within its tangent plane, then onto the input.  :func:`best_smoothing`
-  runs it from the map's result for 0, 1, 2, 4, ... sweeps and keeps the
-  sweep count with the largest smallest angle among those that fold
-  nothing, keep the input within the deviation limit and do not raise the
-  share of angles below 30 degrees above the map's.
+  runs it from the map's result for 0, 1, 2, 4, ... sweeps (until three counts
+  in a row do not better the best) and keeps the sweep count with the
+  largest smallest angle among those that fold nothing, keep the input
+  within the deviation limit and do not raise the share of angles below 30
+  degrees above the map's.
 * :func:`polish_angles`: "smart" (accept-if-better) moves of single
   vertices.  A vertex whose star holds a worse angle than the stars of its
   neighbours tries a few positions towards the centroid of its neighbours,
@@ -20,7 +21,11 @@ care of them (:func:`qcfem.remeshing.driver.remesh` runs them after the map):
   smallest angle of its star, adds no angle below 30 degrees to it and
   folds none of its cells.  The vertices that move in one round share no
   cell, so each move is judged on its own star; a vertex that found no
-  better position waits until a neighbour moves.
+  better position waits until a neighbour moves.  A move must also keep the
+  input positions of its star within the deviation limit (:class:`_StarFidelity`),
+  only vertices at or next to the worst stars try, and, while angles below
+  30 degrees are left, the rounds stop when five in a row changed neither
+  figure.
 
 Nothing here needs dolfinx.  Under MPI every rank runs the passes on the same
 arrays and each computes a block of the rows (``comm``, :mod:`qcfem.parallel`):
@@ -28,6 +33,8 @@ the result is that of one process, on every rank.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 import scipy.sparse
@@ -42,8 +49,13 @@ from qcfem.geometry.metrics import (
     corner_normals,
     distance_to_surface,
     folds,
+    triangulate,
 )
-from qcfem.geometry.projection import centroid_tree, closest_points
+from qcfem.geometry.projection import (
+    centroid_tree,
+    closest_point_on_triangles,
+    closest_points,
+)
 from qcfem.parallel import any_over_ranks, block, gather_rows
 
 __all__ = ["best_smoothing", "polish_angles", "tangential_smoothing", "vertex_normals"]
@@ -54,6 +66,28 @@ STEPS = (1.0, 0.5, 0.25)
 #: A move must raise the smallest angle of its star by this much (degrees).
 MIN_GAIN = 0.01
 
+#: Vertices whose star's smallest angle is below ``max(30, smallest + MARGIN)`` degrees
+#: try to move (:func:`polish_angles`); the others cannot change either figure.
+MARGIN = 10.0
+
+#: :func:`polish_angles` stops when 5 rounds raised the smallest angle by less than
+#: :data:`MIN_GAIN` and removed at most this share of the angles below 30 degrees.
+SETTLED = 0.005
+
+#: A proposal of :func:`polish_angles` that the walk from its vertex's input triangle
+#: finds a surface point for within this share of the deviation limit is projected
+#: there (:func:`qcfem.geometry.projection.closest_points`' ``within``): in a sliver
+#: the closest point is seldom certified, and the tree search took half the time.
+SLACK = 1e-3
+
+#: A polishing move may leave an input position this share of the deviation limit
+#: farther than allowed (:class:`_StarFidelity`): more than round-off, so that the
+#: same moves are taken in serial and under MPI.
+FIDELITY_SLACK = 1e-6
+
+#: Passes of :meth:`_Polish.movers` that fill each round's set of moving vertices.
+FILL = 4
+
 #: Smallest angles (degrees) closer than this are a tie in choosing which vertices
 #: move (the lower index wins), so that round-off (e.g. of a map solved on another
 #: number of processes) does not change the choice on a regular grid.
@@ -61,6 +95,11 @@ TIE = 1e-6
 
 #: Sweep counts :func:`best_smoothing` compares (each continues the previous).
 SWEEPS = (1, 2, 4, 8, 16, 32, 64, 128)
+
+#: :func:`best_smoothing` stops after this many sweep counts in a row that did not
+#: better the best (each doubles the sweeps: 8x as many did not help; on
+#: ``intersection`` the smallest angle falls for 1 and 2 sweeps and peaks at 4).
+PATIENCE = 3
 
 
 def _edges(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -190,6 +229,8 @@ def best_smoothing(
     tree: cKDTree | None = None,
     sweeps: tuple[int, ...] = SWEEPS,
     comm: MPI.Comm | None = None,
+    smoother: Callable[..., np.ndarray] = tangential_smoothing,
+    sound: Callable[[np.ndarray], bool] | None = None,
 ) -> tuple[np.ndarray, int]:
     """:func:`tangential_smoothing` from ``image`` with the best admissible sweep count.
 
@@ -198,30 +239,37 @@ def best_smoothing(
     degrees than ``image``'s.  Best: the largest smallest angle, then the
     smallest share.  Zero sweeps (``image`` itself) compete too.  ``comm``:
     ranks that share the work, as in :func:`tangential_smoothing`.
+    ``smoother`` replaces :func:`tangential_smoothing` (same arguments), and
+    ``sound`` adds a test of admissibility (for quadrilaterals,
+    :func:`qcfem.remeshing.quads.best_quad_smoothing`).
 
     Returns:
         The positions and the sweep count taken.
     """
-    tree = centroid_tree(source, cells) if tree is None else tree
+    tree = centroid_tree(source, triangulate(cells)) if tree is None else tree
     low0, share0 = _key(image, cells)
     best, best_key, taken = image, (low0, -share0), 0
     x, done = image.copy(), 0
     feet = np.full(image.shape[0], -1, dtype=np.int64)
     near = np.arange(source.shape[0])  # each input vertex is near its own image
+    worse = 0  # consecutive counts that did not better the best
     for count in sweeps:
-        x = tangential_smoothing(
+        if worse == PATIENCE:
+            break
+        x = smoother(
             x, cells, movable, count - done, reference=source, tree=tree, feet=feet, comm=comm
         )
         done = count
         low, share = _key(x, cells)
+        worse += 1
         if share > share0 or (low, -share) <= best_key:
             continue
-        if folds(source, x, cells).size:
+        if folds(source, x, cells).size or (sound is not None and not sound(x)):
             continue
         distances = distance_to_surface(source, x, cells, near=near, within=limit, comm=comm)
         if distances.max() > limit:
             continue
-        best, best_key, taken = x.copy(), (low, -share), count
+        best, best_key, taken, worse = x.copy(), (low, -share), count, 0
     return best, taken
 
 
@@ -285,9 +333,63 @@ def _unique_edges(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return key // n, key % n
 
 
+class _StarFidelity:
+    """Whether a move keeps the input positions of its star near the surface.
+
+    A vertex moved off a ridge or a strongly curved spot leaves input positions
+    farther than the deviation limit from the output, which
+    :func:`qcfem.remeshing.passes.restore_fidelity` then undoes, angles and all
+    (``fertility-femus``: polishing raised the smallest angle 10.5 -> 14.9
+    degrees, restoring 85 vertices dropped it to 5.5).  A move is kept only if
+    the input position of every vertex of the star stays within ``limit`` of
+    the star's cells around that vertex, or no farther from them than before
+    the move (the distance to some cells bounds the distance to the surface
+    from above).
+    """
+
+    def __init__(
+        self,
+        state: _Polish,
+        star_cells: np.ndarray,
+        owner: np.ndarray,
+        corners: np.ndarray,
+    ) -> None:
+        self.limit = state.limit
+        if self.limit is None:
+            return
+        k, vertices = star_cells.shape[1], star_cells.ravel()
+        star = np.repeat(owner, k)  # the star of each corner
+        self.order = np.argsort(star * state.source.shape[0] + vertices, kind="stable")
+        key = (star * state.source.shape[0] + vertices)[self.order]
+        self.groups = np.flatnonzero(np.diff(key, prepend=-1))  # one per (star, vertex)
+        group_star = star[self.order][self.groups]
+        self.stars = np.flatnonzero(np.diff(group_star, prepend=-1))
+        self.k, self.p = k, state.source[vertices]
+        # a distance the move leaves alone is measured again with other round-off: the
+        # slack keeps the decision from depending on it (or on a map's solver round-off)
+        self.allowed = np.maximum(self._distance(corners), self.limit) + FIDELITY_SLACK * self.limit
+
+    def _distance(self, corners: np.ndarray) -> np.ndarray:
+        """Per (star, vertex): the vertex's input position's distance to the star's
+        cells around it (``corners``: the star cells' corner positions)."""
+        cell = np.repeat(np.arange(corners.shape[0]), self.k)
+        a, b, c = (corners[cell, i] for i in range(3))
+        d = np.linalg.norm(self.p - closest_point_on_triangles(self.p, a, b, c), axis=1)
+        return np.minimum.reduceat(d[self.order], self.groups)
+
+    def keeps(self, corners: np.ndarray) -> np.ndarray | bool:
+        """Per star, whether the star with the moved vertex (``corners``) keeps it."""
+        if self.limit is None:
+            return True
+        return np.logical_and.reduceat(self._distance(corners) <= self.allowed, self.stars)
+
+
 class _Polish:
     """The state of :func:`polish_angles`: positions, their input triangles and the
     per-cell and per-vertex figures, kept up to date as vertices move."""
+
+    #: Per cell of given corner positions: smallest angle, angles below 30, folded.
+    figures = staticmethod(_cell_figures)
 
     def __init__(
         self,
@@ -297,34 +399,58 @@ class _Polish:
         movable: np.ndarray,
         tree: cKDTree,
         comm: MPI.Comm | None,
+        limit: float | None = None,
     ) -> None:
         n = source.shape[0]
         self.source, self.cells, self.tree, self.comm = source, cells, tree, comm
+        self.limit = limit
         self.out = image.copy()
         self.normals = cell_normals(source, cells)
         self.stars = _Stars(cells, n)
         edges = _unique_edges(cells)
         self.my_u, self.my_v = (e[block(comm, e.size)] for e in edges)  # a block per rank
         self.mean = _VertexOperators(cells, n).mean
-        self.movable = movable & (self.stars.degree > 0)
+        self.cell_low, self.cell_bad, self.cell_flip = self.figures(self.out, cells, self.normals)
+        self.low = self.stars.minimum(self.cell_low)  # per vertex, kept up to date
+        # only a vertex with an angle below the threshold in its star can raise the
+        # smallest angle or lower the share below 30 degrees (a move adds no bad angle)
+        # and their neighbours, whose moves make room for theirs
+        threshold = max(BAD_ANGLE_DEG, float(self.low[movable].min(initial=np.inf)) + MARGIN)
+        near = np.zeros(n, dtype=bool)
+        near[cells[np.any((self.low < threshold)[cells], axis=1)].ravel()] = True
+        self.movable = movable & (self.stars.degree > 0) & near
         self.waiting = ~self.movable
         self.moved = np.zeros(n, dtype=bool)
-        self.feet = closest_points(
-            self.out, source, cells, tree=tree, return_triangles=True, comm=comm
+        self.feet = np.full(n, -1, dtype=np.int64)
+        mine = np.flatnonzero(self.movable)
+        self.feet[mine] = closest_points(
+            self.out[mine], source, cells, tree=tree, return_triangles=True, comm=comm
         )[2]
-        self.cell_low, self.cell_bad, self.cell_flip = _cell_figures(self.out, cells, self.normals)
-        self.low = self.stars.minimum(self.cell_low)  # per vertex, kept up to date
 
     def movers(self) -> np.ndarray | None:
         """The vertices that try to move this round (``None``: none is left).
 
-        The local minima of (smallest star angle, index) among the candidates
-        move: of two neighbouring candidates u < v, v is beaten unless u's star
-        is worse by more than :data:`TIE`.
+        A maximal set of candidates, no two in one cell, by priority: the local
+        minima of (smallest star angle, index) among the candidates move (of two
+        neighbouring candidates u < v, v is beaten unless u's star is worse by more
+        than :data:`TIE`), then, up to :data:`FILL` times, the local minima of the
+        candidates not next to a chosen one.
         """
-        candidate = ~self.waiting
-        if not candidate.any():
+        free = ~self.waiting
+        if not free.any():
             return None
+        chosen = np.zeros_like(free)
+        for _ in range(FILL):
+            new = free & ~self._beaten(free)
+            chosen |= new
+            free &= ~new & ~self._touching(new)
+            if not free.any():
+                break
+        return np.flatnonzero(chosen)
+
+    def _beaten(self, candidate: np.ndarray) -> np.ndarray:
+        """The candidates with a neighbouring candidate of a worse star (or a tie and a
+        lower index), on every rank."""
         low, my_u, my_v = self.low, self.my_u, self.my_v
         both = candidate[my_u] & candidate[my_v]
         eu, ev = my_u[both], my_v[both]
@@ -332,7 +458,15 @@ class _Polish:
         beaten = np.zeros(low.size, dtype=bool)
         beaten[eu[u_beaten]] = True
         beaten[ev[~u_beaten]] = True
-        return np.flatnonzero(candidate & ~any_over_ranks(self.comm, beaten))
+        return any_over_ranks(self.comm, beaten)
+
+    def _touching(self, chosen: np.ndarray) -> np.ndarray:
+        """The vertices that share an edge with a ``chosen`` one, on every rank."""
+        my_u, my_v = self.my_u, self.my_v
+        out = np.zeros(chosen.size, dtype=bool)
+        out[my_u[chosen[my_v]]] = True
+        out[my_v[chosen[my_u]]] = True
+        return any_over_ranks(self.comm, out)
 
     def moves(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Whether each vertex of ``idx`` (no two in one cell) found a better
@@ -355,6 +489,7 @@ class _Polish:
             tree=self.tree,
             start=np.tile(self.feet[idx], len(STEPS)),
             return_triangles=True,
+            within=None if self.limit is None else SLACK * self.limit,
         )
         projected = projected.reshape(len(STEPS), idx.size, 3)
         landed = landed.reshape(len(STEPS), idx.size)
@@ -367,6 +502,7 @@ class _Polish:
         best_low, best = self.low[idx], here.copy()
         best_feet = self.feet[idx]
         improved = np.zeros(idx.size, dtype=bool)
+        fidelity = _StarFidelity(self, star_cells, owner, corners)
         for q, t in zip(projected, landed, strict=True):
             trial = np.where(centre, q[owner][:, None, :], corners)
             new_low, new_bad, new_flip = _corner_figures(trial, star_normals)
@@ -375,6 +511,7 @@ class _Polish:
                 (low_s > best_low + MIN_GAIN)
                 & (np.add.reduceat(new_bad, seg) <= base_bad)
                 & (np.add.reduceat(new_flip, seg) <= base_flip)
+                & fidelity.keeps(trial)
             )
             best_low = np.where(gain, low_s, best_low)
             best[gain] = q[gain]
@@ -398,7 +535,7 @@ class _Polish:
         self.moved[go] = True
         # the cells around a moved vertex have new figures, and their vertices new stars
         touched = _marked(self.stars.members(go)[0], cells.shape[0])
-        figures = _cell_figures(self.out, cells[touched], self.normals[touched])
+        figures = self.figures(self.out, cells[touched], self.normals[touched])
         self.cell_low[touched], self.cell_bad[touched], self.cell_flip[touched] = figures
         renew = _marked(cells[touched], n)
         self.low[renew] = self.stars.minimum(self.cell_low, renew)
@@ -415,6 +552,7 @@ def polish_angles(
     *,
     tree: cKDTree | None = None,
     max_rounds: int = 100,
+    limit: float | None = None,
     comm: MPI.Comm | None = None,
 ) -> tuple[np.ndarray, int]:
     """Raise the smallest angles of ``image`` by local, accept-if-better moves.
@@ -426,6 +564,9 @@ def polish_angles(
         movable: ``(n,)`` bool, the vertices that may move (interior ones).
         tree: The input's :func:`qcfem.geometry.projection.centroid_tree`.
         max_rounds: Limit on the rounds of independent moves.
+        limit: The deviation limit (a distance): a move is taken only if it keeps
+            the vertex's input position within ``limit`` of its star, or no
+            farther than before (:class:`_StarFidelity`); ``None``: no check.
         comm: Ranks that all pass the same arguments and share the work, each
             trying the moves of a block of each round's vertices
             (:mod:`qcfem.parallel`); every rank gets the result of one
@@ -437,10 +578,22 @@ def polish_angles(
         smaller smallest angle or more angles below 30 degrees.
     """
     tree = centroid_tree(source, cells) if tree is None else tree
-    state = _Polish(image, source, cells, movable, tree, comm)
+    return rounds(_Polish(image, source, cells, movable, tree, comm, limit), max_rounds)
+
+
+def rounds(state: _Polish, max_rounds: int) -> tuple[np.ndarray, int]:
+    """The rounds of accept-if-better moves of ``state`` (of :func:`polish_angles`, or of
+    :func:`qcfem.remeshing.quads.polish_quad_angles`) until no vertex is left to try,
+    the figures settle (:func:`_settled`) or ``max_rounds``.
+
+    Returns:
+        The polished positions and the number of vertices moved.
+    """
+    comm = state.comm
+    figures: list[tuple[float, int]] = []
     for _ in range(max_rounds):
         idx = state.movers()
-        if idx is None:
+        if idx is None or _settled(figures):
             break
         improved, best, best_feet = state.moves(idx[block(comm, idx.size)])
         state.move(  # every rank gets every block's moves, in order
@@ -449,4 +602,17 @@ def polish_angles(
             gather_rows(comm, best, idx.size),
             gather_rows(comm, best_feet, idx.size),
         )
+        figures.append((float(state.cell_low.min(initial=np.inf)), int(state.cell_bad.sum())))
     return state.out, int(state.moved.sum())
+
+
+def _settled(figures: list[tuple[float, int]], rounds: int = 5) -> bool:
+    """Whether the last ``rounds`` rounds (of ``figures``: smallest angle, angles below
+    30 degrees, after each) raised the smallest angle by less than :data:`MIN_GAIN`
+    and removed fewer than :data:`SETTLED` of the angles below 30 degrees."""
+    if len(figures) <= rounds:
+        return False
+    (low0, bad0), (low, bad) = figures[-rounds - 1], figures[-1]
+    # with no angle below 30 degrees left the smallest angle alone moves, by jumps (its
+    # vertex waits until a neighbour has moved): the rounds go on
+    return bad > 0 and low < low0 + MIN_GAIN and bad0 - bad <= SETTLED * bad0

@@ -17,10 +17,11 @@ pytestmark = pytest.mark.parallel
 WORLD = MPI.COMM_WORLD
 
 
-def test_remesh_equals_serial():
+@pytest.mark.parametrize("projection", ["flat", "smooth"])
+def test_remesh_equals_serial(projection):
     points, cells = jittered_torus(seed=4)
-    par = remesh(points, cells, comm=WORLD)
-    ser = remesh(points, cells, comm=MPI.COMM_SELF)
+    par = remesh(points, cells, comm=WORLD, projection=projection)
+    ser = remesh(points, cells, comm=MPI.COMM_SELF, projection=projection)
     for key in ("structure", "weight", "iterations", "stop_reason", "best_iteration", "folds"):
         assert par.report[key] == ser.report[key], key
     assert par.report["processes"] == WORLD.size

@@ -248,8 +248,11 @@ def test_remesh_report_is_typed_and_gives_the_report_dict():
     mu = ["mu_abs_mean", "mu_abs_max", "mu_abs_min", "mu_abs_std"]
     mu += [f"input_{k}" for k in mu]
     tail = ["tried", "processes", "seconds", "seconds_map", "seconds_finish"]
+    counts = ["output_cells_below_10_deg", "output_cells_below_30_deg"]  # added later: last
+    tail += ["input_cells_below_10_deg", "input_cells_below_30_deg", *counts]
+    tail += ["max_deviation", "output_equals_input", "worse_than_input"]
     assert list(figures) == head + run + output + mu + tail
-    assert list(figures["tried"][0]) == ["weight", *run, *output]
+    assert list(figures["tried"][0]) == ["weight", *run, *output, *counts]
     assert report["folds"] == report.accepted.output.folds == figures["folds"]
     assert "tried" in report and "nothing" not in report and report.get("nothing", 7) == 7
     assert report.keys() == list(figures)

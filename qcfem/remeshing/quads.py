@@ -1,0 +1,432 @@
+"""Finishing passes of a remeshed quadrilateral surface: smoothing and angle polishing.
+
+A remesh (:func:`qcfem.remesh`, paper Section 6.2) spreads the distortion of
+its map evenly; the finishing passes of :mod:`qcfem.remeshing.polish` then
+take care of the few worst cells, but only of triangles.  This module does the
+same for quadrilateral meshes (cells ``(m, 4)``, corners in cyclic order
+``a, b, c, d``), with the smallest *corner angle* of the quads, and the share
+of corner angles below :data:`qcfem.geometry.metrics.BAD_ANGLE_DEG`, as the
+figures.  Every vertex stays on the input surface: projections go to the
+input's quads split along 0-2 (:func:`qcfem.geometry.metrics.triangulate`).
+
+* :func:`quad_smoothing` and :func:`best_quad_smoothing`: tangential
+  Laplacian sweeps (half-way to the mean of the edge neighbours, within the
+  tangent plane, then onto the input) with the best admissible sweep count,
+  as :func:`qcfem.remeshing.polish.best_smoothing` for triangles.
+* :func:`polish_quad_angles`: accept-if-better moves of single vertices, as
+  :func:`qcfem.remeshing.polish.polish_angles`.  A vertex tries positions
+  towards two targets (:data:`qcfem.remeshing.polish.STEPS` of the way): the
+  mean of its edge neighbours, and the mean over its quads of the position
+  that would make each a parallelogram (``next + previous - opposite``; it
+  helps at irregular vertices: ``double-torus-quads`` 46.5 -> 56.5 degrees,
+  against 52.3 with the first target alone).  Each proposal is projected onto
+  the input, and the best is taken only if it raises the smallest corner
+  angle of its star by more than :data:`qcfem.remeshing.polish.MIN_GAIN`,
+  adds no corner angle below 30 degrees to it, makes none of its quads
+  *unsound* and, given a deviation limit, keeps the input positions of its
+  star near its quads (:class:`qcfem.remeshing.polish._StarFidelity`).  A
+  quad is sound when the normal of each corner, ``(next - corner) x
+  (previous - corner)``, and that of its diagonals agree with the input
+  quad's normal: it is convex and not reversed.  The vertices moving in one
+  round share no quad: not only the ends of an edge but also the two ends of
+  a diagonal exclude each other.
+* :func:`finish_quads`: smoothing then polishing, kept only if neither figure
+  gets worse and nothing folds.
+
+Under MPI every rank passes the same arrays and computes a block of the rows
+(``comm``, :mod:`qcfem.parallel`): every rank gets the result of one process.
+Nothing here needs dolfinx.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse
+from mpi4py import MPI
+from scipy.spatial import cKDTree
+
+from qcfem.geometry.metrics import (
+    BAD_ANGLE_DEG,
+    angle_statistics,
+    cell_normals,
+    corner_angles,
+    corner_normals,
+    folds,
+    triangulate,
+)
+from qcfem.geometry.projection import centroid_tree, closest_point_on_triangles, closest_points
+from qcfem.parallel import block, gather_rows
+from qcfem.remeshing.polish import (
+    MIN_GAIN,
+    STEPS,
+    SWEEPS,
+    _Polish,
+    _StarFidelity,
+    _Stars,
+    _unique_edges,
+    _VertexOperators,
+    best_smoothing,
+    rounds,
+)
+
+__all__ = ["best_quad_smoothing", "finish_quads", "polish_quad_angles", "quad_smoothing"]
+
+
+class _CellStars(_Stars):
+    """:class:`qcfem.remeshing.polish._Stars` of a mesh of ``k``-corner cells."""
+
+    def __init__(self, cells: np.ndarray, n: int) -> None:
+        corners = cells.ravel()
+        order = np.argsort(corners, kind="stable")
+        self.cells = order // cells.shape[1]  # cell of each corner, grouped by vertex
+        self.degree = np.bincount(corners, minlength=n)
+        self.start = np.concatenate([[0], np.cumsum(self.degree)[:-1]])
+
+
+def _unsound(corners: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Per cell of corner positions ``(m, k, 3)``: whether a corner's normal
+    ``(next - corner) x (previous - corner)`` or the cell's own normal
+    (:func:`qcfem.geometry.metrics.corner_normals`) is not along ``normals``
+    ``(m, 3)`` (the input's): a quad that is non-convex, reversed or folded."""
+    m, k = corners.shape[:2]
+    turns = np.stack([corners, np.roll(corners, -1, axis=1), np.roll(corners, 1, axis=1)], 2)
+    at_corner = corner_normals(turns.reshape(m * k, 3, 3)).reshape(m, k, 3)
+    bent = (np.einsum("ijk,ik->ij", at_corner, normals) <= 0.0).any(axis=1)
+    return bent | ((corner_normals(corners) * normals).sum(axis=1) <= 0.0)
+
+
+def _corner_figures(
+    corners: np.ndarray, normals: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per cell of corner positions ``(m, k, 3)``: smallest corner angle (degrees),
+    corner angles below 30 degrees and whether it is :func:`_unsound`."""
+    angles = np.degrees(corner_angles(corners))
+    low, bad = angles.min(axis=1), (angles < BAD_ANGLE_DEG).sum(axis=1)
+    return low, bad, _unsound(corners, normals)
+
+
+def _cell_figures(
+    points: np.ndarray, cells: np.ndarray, normals: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_corner_figures` of ``cells`` at ``points``."""
+    return _corner_figures(np.take(points, cells, axis=0), normals)
+
+
+def _parallelogram_mean(cells: np.ndarray, n: int) -> scipy.sparse.csr_matrix:
+    """``(n, n)`` the mean, over each vertex's quads, of the position that would make
+    the quad a parallelogram: ``next + previous - opposite`` (a vertex of no cell:
+    a zero row, never used)."""
+    corners = cells.ravel()
+    nxt, prv, opp = (np.roll(cells, shift, axis=1).ravel() for shift in (-1, 1, 2))
+    degree = np.bincount(corners, minlength=n).astype(np.float64)
+    weight = 1.0 / degree[corners]
+    return scipy.sparse.csr_matrix(
+        (
+            np.concatenate([weight, weight, -weight]),
+            (np.tile(corners, 3), np.concatenate([nxt, prv, opp])),
+        ),
+        shape=(n, n),
+    )
+
+
+def _key(image: np.ndarray, cells: np.ndarray) -> tuple[float, float]:
+    """Smallest corner angle (degrees) and share of corner angles below 30 degrees."""
+    figures = angle_statistics(image, cells)
+    return figures["min_angle_deg"], figures["share_below_30_deg"]
+
+
+def _new_unsound(
+    source: np.ndarray, before: np.ndarray, after: np.ndarray, cells: np.ndarray
+) -> int:
+    """The number of cells :func:`_unsound` at ``after`` that are sound at ``before``."""
+    normals = cell_normals(source, cells)
+    was = _unsound(np.take(before, cells, axis=0), normals)
+    return int((_unsound(np.take(after, cells, axis=0), normals) & ~was).sum())
+
+
+def quad_smoothing(
+    points: np.ndarray,
+    cells: np.ndarray,
+    movable: np.ndarray,
+    sweeps: int,
+    reference: np.ndarray | None = None,
+    tree: cKDTree | None = None,
+    feet: np.ndarray | None = None,
+    comm: MPI.Comm | None = None,
+) -> np.ndarray:
+    """:func:`qcfem.remeshing.polish.tangential_smoothing` of a quad (or any) mesh.
+
+    The vertices move half-way to the mean of their edge neighbours (the
+    cells' sides, not their diagonals), within the plane of their
+    area-weighted normal, then onto the input surface split into triangles.
+
+    Args:
+        points: ``(n, 3)`` start positions.
+        cells: ``(m, 4)`` quads (or ``(m, 3)`` triangles).
+        movable: ``(n,)`` bool, the vertices that move.
+        sweeps: Number of sweeps.
+        reference: Positions of the input surface (default ``points``).
+        tree: The input's :func:`qcfem.geometry.projection.centroid_tree` of
+            ``triangulate(cells)``.
+        feet: ``(n,)`` int, the input triangle (of ``triangulate(cells)``) of
+            each vertex's last closest point (-1: not known); updated in
+            place, so that passing it again continues the sweeps.
+        comm: Ranks that all pass the same arguments and share the work
+            (:mod:`qcfem.parallel`); every rank gets the result of one process.
+    """
+    reference = points if reference is None else reference
+    triangles = triangulate(cells)
+    tree = centroid_tree(reference, triangles) if tree is None else tree
+    feet = np.full(points.shape[0], -1, dtype=np.int64) if feet is None else feet
+    rows = np.flatnonzero(movable)
+    mine = rows[block(comm, rows.size)]
+    operators = _VertexOperators(cells, points.shape[0], mine)
+    my_cells = cells[block(comm, cells.shape[0])]
+    x = points.copy()
+    for _ in range(sweeps):
+        here = x[mine]
+        d = 0.5 * (operators.neighbour_mean(x) - here)
+        normals = gather_rows(comm, cell_normals(x, my_cells), cells.shape[0])
+        nrm = operators.vertex_normals(x, normals)
+        d -= np.einsum("ij,ij->i", d, nrm)[:, None] * nrm
+        q, _, t = closest_points(
+            here + d, reference, triangles, tree=tree, start=feet[mine], return_triangles=True
+        )
+        x[rows] = gather_rows(comm, q, rows.size)
+        feet[rows] = gather_rows(comm, t, rows.size)
+    return x
+
+
+def best_quad_smoothing(
+    image: np.ndarray,
+    source: np.ndarray,
+    cells: np.ndarray,
+    movable: np.ndarray,
+    limit: float,
+    *,
+    tree: cKDTree | None = None,
+    sweeps: tuple[int, ...] = SWEEPS,
+    comm: MPI.Comm | None = None,
+) -> tuple[np.ndarray, int]:
+    """:func:`quad_smoothing` from ``image`` with the best admissible sweep count.
+
+    Admissible: no folded quad (:func:`qcfem.geometry.metrics.folds`) and no
+    quad unsound (non-convex or reversed) that is sound in ``image``, every
+    input vertex within ``limit`` (a distance) of the result, and no larger
+    share of corner angles below 30 degrees than ``image``'s.  Best: the
+    largest smallest corner angle, then the smallest share.  Zero sweeps
+    (``image`` itself) compete too.
+
+    Returns:
+        The positions and the sweep count taken.
+    """
+    return best_smoothing(
+        image,
+        source,
+        cells,
+        movable,
+        limit,
+        tree=tree,
+        sweeps=sweeps,
+        comm=comm,
+        smoother=quad_smoothing,
+        sound=lambda x: not _new_unsound(source, image, x, cells),
+    )
+
+
+class _QuadFidelity(_StarFidelity):
+    """:class:`qcfem.remeshing.polish._StarFidelity` of quads: the distance to a quad
+    is that to the nearer of its triangles (split along 0-2)."""
+
+    def _distance(self, corners: np.ndarray) -> np.ndarray:
+        """Per (star, vertex): the vertex's input position's distance to the star's
+        quads around it (``corners``: the star quads' corner positions)."""
+        cell = np.repeat(np.arange(corners.shape[0]), self.k)
+        a, b, c, d = (corners[cell, i] for i in range(4))
+        near = np.minimum(
+            np.linalg.norm(self.p - closest_point_on_triangles(self.p, a, b, c), axis=1),
+            np.linalg.norm(self.p - closest_point_on_triangles(self.p, a, c, d), axis=1),
+        )
+        return np.minimum.reduceat(near[self.order], self.groups)
+
+
+class _QuadPolish(_Polish):
+    """The state of :func:`polish_quad_angles`; :meth:`movers` and :meth:`move` are
+    :class:`qcfem.remeshing.polish._Polish`'s, on the sides and diagonals of the
+    quads, so that no two movers share a quad, with the quads' figures."""
+
+    figures = staticmethod(_cell_figures)
+
+    def __init__(
+        self,
+        image: np.ndarray,
+        source: np.ndarray,
+        cells: np.ndarray,
+        movable: np.ndarray,
+        tree: cKDTree,
+        comm: MPI.Comm | None,
+        limit: float | None = None,
+    ) -> None:
+        if cells.ndim != 2 or cells.shape[1] != 4:
+            raise ValueError(f"polish_quad_angles needs (m, 4) quads, got {cells.shape}")
+        n = source.shape[0]
+        self.source, self.cells, self.tree, self.comm = source, cells, tree, comm
+        self.limit = limit
+        self.triangles = triangulate(cells)
+        self.out = image.copy()
+        self.normals = cell_normals(source, cells)
+        self.stars = _CellStars(cells, n)
+        pairs = _unique_edges(np.concatenate([cells, cells[:, [0, 2, 1, 3]]]))  # and diagonals
+        self.my_u, self.my_v = (e[block(comm, e.size)] for e in pairs)
+        self.targets = (_VertexOperators(cells, n).mean, _parallelogram_mean(cells, n))
+        self.movable = movable & (self.stars.degree > 0)
+        self.waiting = ~self.movable
+        self.moved = np.zeros(n, dtype=bool)
+        self.feet = closest_points(
+            self.out, source, self.triangles, tree=tree, return_triangles=True, comm=comm
+        )[2]
+        self.cell_low, self.cell_bad, self.cell_flip = _cell_figures(self.out, cells, self.normals)
+        self.low = self.stars.minimum(self.cell_low)
+
+    def _proposals(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each :data:`qcfem.remeshing.polish.STEPS` step of ``idx`` towards each of its
+        targets (the mean of its edge neighbours, then :func:`_parallelogram_mean`),
+        projected onto the input: ``(proposals, len(idx), 3)`` positions and
+        ``(proposals, len(idx))`` input triangles."""
+        here = self.out[idx]
+        steps = np.asarray(STEPS)[:, None, None]
+        tries = np.concatenate([here + steps * (t[idx] @ self.out - here) for t in self.targets])
+        count = tries.shape[0]
+        projected, _, landed = closest_points(
+            tries.reshape(-1, 3),
+            self.source,
+            self.triangles,
+            tree=self.tree,
+            start=np.tile(self.feet[idx], count),
+            return_triangles=True,
+        )
+        return projected.reshape(count, idx.size, 3), landed.reshape(count, idx.size)
+
+    def moves(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Whether each vertex of ``idx`` (no two in one quad) found a better
+        position, the position and its input triangle."""
+        if idx.size == 0:
+            return np.zeros(0, dtype=bool), np.empty((0, 3)), np.empty(0, dtype=np.int64)
+        star, seg = self.stars.members(idx)
+        base_bad = np.add.reduceat(self.cell_bad[star], seg)
+        was_sound = ~self.cell_flip[star]
+        owner = np.repeat(np.arange(idx.size), np.diff(np.append(seg, star.size)))
+        star_cells = self.cells[star]
+        corners = np.take(self.out, star_cells, axis=0)
+        centre = (star_cells == idx[owner][:, None])[..., None]
+        star_normals = self.normals[star]
+        best_low, best, best_feet = self.low[idx], self.out[idx], self.feet[idx]
+        improved = np.zeros(idx.size, dtype=bool)
+        fidelity = _QuadFidelity(self, star_cells, owner, corners)
+        for q, t in zip(*self._proposals(idx), strict=True):
+            trial = np.where(centre, q[owner][:, None, :], corners)
+            new_low, new_bad, new_flip = _corner_figures(trial, star_normals)
+            low_s = np.minimum.reduceat(new_low, seg)
+            gain = (
+                (low_s > best_low + MIN_GAIN)
+                & (np.add.reduceat(new_bad, seg) <= base_bad)
+                & (np.add.reduceat((new_flip & was_sound).astype(np.int64), seg) == 0)
+                & fidelity.keeps(trial)
+            )
+            best_low = np.where(gain, low_s, best_low)
+            best[gain] = q[gain]
+            best_feet[gain] = t[gain]
+            improved |= gain
+        return improved, best, best_feet
+
+
+def polish_quad_angles(
+    image: np.ndarray,
+    source: np.ndarray,
+    cells: np.ndarray,
+    movable: np.ndarray,
+    *,
+    tree: cKDTree | None = None,
+    max_rounds: int = 100,
+    limit: float | None = None,
+    comm: MPI.Comm | None = None,
+) -> tuple[np.ndarray, int]:
+    """Raise the smallest corner angles of a quad mesh by local, accept-if-better moves.
+
+    Args:
+        image: ``(n, 3)`` positions on the input surface (a remeshing result).
+        source: ``(n, 3)`` input positions: the surface moves are projected onto.
+        cells: ``(m, 4)`` quads, corners in cyclic order.
+        movable: ``(n,)`` bool, the vertices that may move (interior ones).
+        tree: The input's :func:`qcfem.geometry.projection.centroid_tree` of
+            ``triangulate(cells)``.
+        max_rounds: Limit on the rounds of independent moves.
+        limit: The deviation limit (a distance): a move is taken only if it
+            keeps the input position of every vertex of the star within
+            ``limit`` of the star's quads around it, or no farther than before
+            (:class:`qcfem.remeshing.polish._StarFidelity`); ``None``: no check.
+        comm: Ranks that all pass the same arguments and share the work, each
+            trying the moves of a block of each round's vertices
+            (:mod:`qcfem.parallel`); every rank gets the result of one process.
+
+    Returns:
+        The polished positions and the number of vertices moved.  No quad
+        becomes folded, non-convex or reversed that was not before, and no
+        vertex's star gets a smaller smallest corner angle or more corner
+        angles below 30 degrees.
+    """
+    tree = centroid_tree(source, triangulate(cells)) if tree is None else tree
+    return rounds(_QuadPolish(image, source, cells, movable, tree, comm, limit), max_rounds)
+
+
+def finish_quads(
+    image: np.ndarray,
+    source: np.ndarray,
+    cells: np.ndarray,
+    movable: np.ndarray,
+    limit: float,
+    *,
+    tree: cKDTree | None = None,
+    smooth: bool = True,
+    comm: MPI.Comm | None = None,
+) -> tuple[np.ndarray, int, int]:
+    """The finishing passes of a quad mesh: :func:`best_quad_smoothing` (if
+    ``smooth``) then :func:`polish_quad_angles`, kept only if never worse.
+
+    Args:
+        image: ``(n, 3)`` positions on the input surface (a repaired remeshing result).
+        source: ``(n, 3)`` input positions.
+        cells: ``(m, 4)`` quads.
+        movable: ``(n,)`` bool, the vertices that may move.
+        limit: The deviation limit (a distance): of every input vertex from
+            the smoothed surface, and of the polishing moves (``limit`` of
+            :func:`polish_quad_angles`, which bounds each vertex's distance to
+            its star's quads only: a caller that needs the bound exactly runs
+            :func:`qcfem.remeshing.passes.restore_fidelity` afterwards).
+        tree: The input's :func:`qcfem.geometry.projection.centroid_tree` of
+            ``triangulate(cells)``.
+        smooth: Whether to smooth before polishing.
+        comm: Ranks that share the work (:mod:`qcfem.parallel`).
+
+    Returns:
+        The positions, the sweep count and the number of vertices polished:
+        ``(image, 0, 0)`` unless the result folds nothing, makes no quad
+        unsound that was sound, and has neither a smaller smallest corner
+        angle nor a larger share of corner angles below 30 degrees than ``image``.
+    """
+    tree = centroid_tree(source, triangulate(cells)) if tree is None else tree
+    low0, share0 = _key(image, cells)
+    out, sweeps = image, 0
+    if smooth:
+        out, sweeps = best_quad_smoothing(
+            image, source, cells, movable, limit, tree=tree, comm=comm
+        )
+    out, polished = polish_quad_angles(
+        out, source, cells, movable, tree=tree, limit=limit, comm=comm
+    )
+    low, share = _key(out, cells)
+    if low < low0 or share > share0:
+        return image, 0, 0
+    if folds(source, out, cells).size or _new_unsound(source, image, out, cells):
+        return image, 0, 0
+    return out, sweeps, polished

@@ -1,0 +1,60 @@
+"""The Phong surface that ``qcfem remesh --projection smooth`` puts moved vertices on."""
+
+import numpy as np
+import pytest
+
+from qcfem.examples import shapes
+from qcfem.geometry.smooth import PhongSurface
+from qcfem.remeshing.driver import remesh
+
+
+def _midpoints(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    return points[triangles].mean(axis=1)
+
+
+def test_the_lift_keeps_a_plane_and_the_vertices():
+    points, cells = shapes.rectangle(6, 5, perturb=0.3, seed=2)
+    surface = PhongSurface(points, cells)
+    centres = _midpoints(points, cells)
+    assert np.allclose(surface.lift(centres, np.arange(len(cells))), centres, rtol=0, atol=1e-15)
+    corners = points[cells[:, 1]]
+    assert np.allclose(surface.lift(corners, np.arange(len(cells))), corners, atol=1e-15)
+
+
+def test_the_lift_comes_closer_to_the_sphere():
+    points, cells = shapes.icosphere(2)  # 320 triangles, vertices on the unit sphere
+    centres = _midpoints(points, cells)
+    lifted = PhongSurface(points, cells).lift(centres, np.arange(len(cells)))
+    flat = np.abs(np.linalg.norm(centres, axis=1) - 1)
+    smooth = np.abs(np.linalg.norm(lifted, axis=1) - 1)
+    # measured: the centroids' distance to the sphere falls by 2.15x (mean), 2.33x (max)
+    assert smooth.mean() < 0.6 * flat.mean() and smooth.max() < 0.6 * flat.max()
+
+
+def test_creases_stay_flat():
+    # a cube of two triangles per face: every vertex normal is 55 degrees off its faces
+    points = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+    quads = [[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]]
+    cells = np.array([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))])
+    surface = PhongSurface(points, cells)
+    assert np.all(surface.alpha == 0.0)
+    centres = _midpoints(points, cells)
+    assert np.array_equal(surface.lift(centres, np.arange(len(cells))), centres)
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e3])
+def test_remesh_on_the_smooth_surface_stays_near_the_sphere(scale):
+    points, cells = shapes.icosphere(3)
+    rng = np.random.default_rng(4)
+    step = 0.3 * 2 * np.pi / (5 * 2**3)  # 30% of the edge length, tangentially
+    points = points + step * rng.normal(size=points.shape)
+    points /= np.linalg.norm(points, axis=1, keepdims=True)
+    runs = {s: remesh(scale * points, cells, projection=s) for s in ("flat", "smooth")}
+    moved = np.any(runs["flat"].points != scale * points, axis=1)
+    assert moved.sum() > 0.5 * len(points)
+    off = {s: np.abs(np.linalg.norm(r.points[moved] / scale, axis=1) - 1) for s, r in runs.items()}
+    # measured: the moved vertices' mean distance to the sphere falls by 3.0x
+    assert off["smooth"].mean() < 0.5 * off["flat"].mean()
+    report = runs["smooth"].report
+    assert report["folds"] == 0
+    assert report["deviation_input_to_output"] <= report["max_deviation"]
