@@ -52,7 +52,6 @@ __all__ = [
     "MapResult",
     "as_surface",
     "beltrami_coefficient",
-    "continue_teichmuller_map",
     "lsqc_map",
     "qc_distortion",
     "teichmuller_map",
@@ -140,7 +139,7 @@ class MapResult(Destroyable):
         self.problem.destroy()
 
 
-def _result(
+def map_result(
     problem: LSQCProblem, method: str, t0: float, iteration: IterationResult | None = None
 ) -> MapResult:
     """The result of the solved ``problem``: map and ``mu`` in input order, the report."""
@@ -188,18 +187,18 @@ def lsqc_map(
         The map, its Beltrami coefficient and report.
     """
     t0 = time.perf_counter()
-    problem = _problem(
+    problem = map_problem(
         as_surface(surface, cells, comm), structure, constraint, fixed, target, solver
     )
     with _destroyed_on_error(problem):
-        local_mu = _local_mu(problem.surface, mu)
-        if local_mu is not None:
-            problem.set_mu(local_mu)
+        mine = local_mu(problem.surface, mu)
+        if mine is not None:
+            problem.set_mu(mine)
         problem.solve()
-        return _result(problem, "lsqc", t0)
+        return map_result(problem, "lsqc", t0)
 
 
-def _problem(
+def map_problem(
     surface: SurfaceMesh,
     structure: ReferenceStructure | None,
     constraint: str,
@@ -212,7 +211,7 @@ def _problem(
     return LSQCProblem(surface, structure, constraint=constraint, boundary=boundary, solver=solver)
 
 
-def _local_mu(surface: SurfaceMesh, mu: np.ndarray | None) -> np.ndarray | None:
+def local_mu(surface: SurfaceMesh, mu: np.ndarray | None) -> np.ndarray | None:
     """A user's ``mu`` given on rank 0 (checked), for the local cells; ``None`` if not given."""
     comm = surface.comm
     if comm.bcast(mu is not None if comm.rank == 0 else None, root=0):
@@ -293,40 +292,15 @@ def teichmuller_map(
     options = with_overrides(iteration or IterationOptions(), overrides)
     if history_file is not None:
         history_file = check_history_path(history_file)
-    problem = _problem(
+    problem = map_problem(
         as_surface(surface, cells, comm), structure, constraint, fixed, target, solver
     )
     with _destroyed_on_error(problem):
-        start = _local_mu(problem.surface, mu0)
+        start = local_mu(problem.surface, mu0)
         outcome = run_iteration(
             problem, start, options, callback=callback, history_file=history_file
         )
-        return _result(problem, "teichmuller", t0, outcome)
-
-
-def continue_teichmuller_map(
-    result: MapResult,
-    iteration: IterationOptions,
-    callback: Callable[[IterationRecord], None] | None = None,
-) -> MapResult:
-    """The QC Iteration of ``result`` continued on its problem (forms, matrices and
-    solver kept), from the coefficient its map was solved with.
-
-    For :func:`qcfem.remesh`, which judges a blend after a few iterations and runs
-    the rest only for an acceptable one.  ``result`` shares its problem with the
-    result returned: destroy one of them.
-
-    Args:
-        result: A :func:`teichmuller_map` result whose problem is alive.
-        iteration: The options of the continued run (its own ``max_iter``).
-        callback: Called after each iteration with its record (all ranks).
-    """
-    t0 = time.perf_counter()
-    problem = result.problem
-    with _destroyed_on_error(problem):
-        start = as_complex(cell_values(problem.mu)).copy()
-        outcome = run_iteration(problem, start, iteration, callback=callback)
-        return _result(problem, "teichmuller", t0, outcome)
+        return map_result(problem, "teichmuller", t0, outcome)
 
 
 def _map_functions(
@@ -437,9 +411,9 @@ def qc_distortion(
     s = as_surface(surface, cells, comm)
     f, kinv = _map_functions(s, structure, image)
     m = dolfinx.fem.Function(s.dg0_space((2,)))
-    local_mu = _local_mu(s, mu)
-    if local_mu is not None:
-        set_cell_values(m, as_pairs(local_mu))
+    mine = local_mu(s, mu)
+    if mine is not None:
+        set_cell_values(m, as_pairs(mine))
     dx = ufl.Measure(
         "dx", domain=s.mesh, metadata={"quadrature_degree": QUADRATURE_DEGREE[s.cell_type]}
     )

@@ -30,7 +30,9 @@ whose passes after the map live in :mod:`qcfem.remeshing.passes`:
   weight starts from ``mu = 0`` (the paper) and, if that result folds, from
   the input's own coefficient (``f_0`` is the identity, fold-free).
   Weight 0 is the native structure, whose result is the input itself, so
-  the rule always ends;
+  the rule always ends.  A weight whose map is not acceptable after
+  :data:`PROBE` iterations is given up there (``igl-camelhead``: three
+  weights tried in 30 iterations instead of 59);
 * *finishing* (``finish=True``, normal constraint): the map evens out the
   distortion, not the worst cells.  Its result is finished by tangential
   smoothing, with the best sweep count that folds nothing, keeps the input
@@ -63,16 +65,17 @@ import numpy as np
 from mpi4py import MPI
 
 from qcfem.api import (
-    MapResult,
     Surface,
     as_surface,
     beltrami_coefficient,
-    continue_teichmuller_map,
-    teichmuller_map,
+    local_mu,
+    map_problem,
+    map_result,
 )
 from qcfem.errors import InputError
 from qcfem.geometry.metrics import mu_statistics
-from qcfem.iteration.qc import IterationRecord
+from qcfem.iteration.qc import IterationRecord, run_iteration
+from qcfem.lsqc.problem import LSQCProblem
 from qcfem.lsqc.structure import (
     BlendedStructure,
     EquiangularStructure,
@@ -98,9 +101,9 @@ __all__ = ["AUTO_WEIGHTS", "STRUCTURES", "RemeshResult", "remesh"]
 #: Weights of the ideal structure tried by ``structure="auto"``, in order.
 AUTO_WEIGHTS = (1.0, 0.5, 0.25, 0.0)
 
-#: Under ``structure="auto"`` each blend is first judged after this many QC
-#: iterations; only an acceptable one runs the rest of its iterations, from where
-#: the probe ended (a blend that is not acceptable then seldom becomes so).
+#: Under ``structure="auto"`` each blend's map is judged after this many QC
+#: iterations too: one that is not acceptable then is given up (it seldom becomes
+#: so); an acceptable one runs on undisturbed.
 PROBE = 5
 
 #: Named ideal structures.
@@ -167,14 +170,20 @@ class Seconds:
 
 @dataclass(frozen=True)
 class Candidate:
-    """One run of a blend: its report entry, iteration history, image (every rank), time
-    and, for a probe to continue, its map."""
+    """One run of a blend: its report entry, iteration history, image (every rank), time."""
 
     run: RemeshRun
     history: list[IterationRecord]
     image: np.ndarray
     seconds: Seconds
-    map: MapResult | None = None  # an acceptable probe's map, its problem alive
+
+
+class _Rejected(Exception):  # noqa: N818  (not an error: the probe's verdict)
+    """A probing run's map is not acceptable after :data:`PROBE` iterations."""
+
+    def __init__(self, candidate: Candidate) -> None:
+        super().__init__("probe not acceptable")
+        self.candidate = candidate
 
 
 @dataclass(frozen=True)
@@ -212,56 +221,65 @@ class MapPass:
     src: RemeshInput
     callback: Callable[[IterationRecord], None] | None
 
-    def __call__(
-        self, structure: ReferenceStructure, start: str, max_iter: int | None = None
-    ) -> Candidate:
+    def __call__(self, structure: ReferenceStructure, start: str, probe: bool = False) -> Candidate:
         """Map from ``start`` (``"zero"``: ``mu = 0``; ``"input"``: the input's own
-        coefficient, ``f_0`` the identity) for at most ``max_iter`` iterations (default
-        the options'), then project, repair and restore (:mod:`qcfem.remeshing.passes`).
-        A run stopped short of the options' ``max_iter`` whose result is acceptable
-        keeps its map's problem, for :meth:`more`."""
+        coefficient, ``f_0`` the identity), then project, repair and restore
+        (:mod:`qcfem.remeshing.passes`).  With ``probe``, the run stops after
+        :data:`PROBE` iterations if its map then is not acceptable (stop reason
+        ``"probe"``); an acceptable one goes on undisturbed."""
         src, options, comm = self.src, self.src.options, self.src.comm
         mu0 = self._input_mu(structure) if start == "input" else None
         self._begin(f"{structure.name}, from {'mu = 0' if start == 'zero' else 'the input'}")
-        iteration = options.iteration
-        if max_iter is not None:
-            iteration = iteration.replace(max_iter=max_iter)
         t_map = time.perf_counter()
         curves = src.curves
-        result = teichmuller_map(
-            self.surface,
-            mu0=mu0,
-            structure=structure,
-            constraint=options.constraint,
-            fixed=None if curves is None or comm.rank != 0 else curves.fixed,
-            iteration=iteration,
-            solver=options.solver,
-            callback=self.callback,
+        fixed = None if curves is None or comm.rank != 0 else curves.fixed
+        problem = map_problem(
+            self.surface, structure, options.constraint, fixed, None, options.solver
         )
-        candidate = self._candidate(result, start, time.perf_counter() - t_map)
-        short = iteration.max_iter < options.iteration.max_iter
-        if short and passes.acceptable(candidate.run, src.angles, options.max_deviation):
-            return replace(candidate, map=result)
-        # the factor and matrices are not needed again: free them before the finishing
-        # passes (collective; out of core, this removes the factor's files)
-        result.problem.destroy()
-        return candidate
+        # the factor and matrices are freed before the finishing passes (collective; out
+        # of core, this removes the factor's files)
+        with problem:
+            callback = self._probe(problem, start, t_map) if probe else self.callback
+            try:
+                outcome = run_iteration(
+                    problem, local_mu(problem.surface, mu0), options.iteration, callback=callback
+                )
+            except _Rejected as rejected:
+                return rejected.candidate
+            result = map_result(problem, "teichmuller", t_map, outcome)
+        report = result.report
+        return self._candidate(
+            result.points,
+            start,
+            (report["iterations"], report["stop_reason"], report["best_iteration"]),
+            report["solver"],
+            result.history,
+            time.perf_counter() - t_map,
+        )
 
-    def more(self, structure: ReferenceStructure, probe: Candidate) -> Candidate:
-        """The rest of the options' iterations after the acceptable ``probe`` (a run of
-        ``structure``), from its coefficient, on its problem (which this frees)."""
-        assert probe.map is not None  # kept by __call__
-        options = self.src.options
-        self._begin(f"{structure.name}, continued")
-        rest = options.iteration.max_iter - probe.run.iterations
-        t_map = time.perf_counter()
-        try:
-            result = continue_teichmuller_map(
-                probe.map, options.iteration.replace(max_iter=rest), callback=self.callback
-            )
-        finally:
-            probe.map.problem.destroy()
-        return self._candidate(result, probe.run.start, time.perf_counter() - t_map, probe)
+    def _probe(
+        self, problem: LSQCProblem, start: str, t_map: float
+    ) -> Callable[[IterationRecord], None]:
+        """The callback of a probing run: after :data:`PROBE` iterations (of more), the
+        current map is projected, repaired, restored and measured, and the run is
+        given up (:class:`_Rejected`) if that is not acceptable."""
+        src, history = self.src, []
+        budget = src.options.iteration.max_iter
+
+        def callback(record: IterationRecord) -> None:
+            history.append(record)
+            if self.callback is not None:
+                self.callback(record)
+            if record.iteration != PROBE - 1 or budget <= PROBE:
+                return
+            figures = (PROBE, "probe", PROBE - 1)
+            seconds = time.perf_counter() - t_map
+            stats = problem.timings.solver.as_dict()
+            candidate = self._candidate(problem.image(), start, figures, stats, history, seconds)
+            if not passes.acceptable(candidate.run, src.angles, src.options.max_deviation):
+                raise _Rejected(candidate)
+
+        return callback
 
     def _begin(self, label: str) -> None:
         """Progress labelled by blend (:class:`qcfem.cli.common.Progress`)."""
@@ -270,34 +288,37 @@ class MapPass:
             begin(label)
 
     def _candidate(
-        self, result: MapResult, start: str, seconds_map: float, after: Candidate | None = None
+        self,
+        points: np.ndarray | None,
+        start: str,
+        figures: tuple[int, str, int],
+        solver: dict[str, Any] | None,
+        history: list[IterationRecord],
+        seconds_map: float,
     ) -> Candidate:
-        """The map's result projected, repaired and restored, measured (``after``: the
-        run it continues, whose iterations and history come first)."""
+        """A map's positions (rank 0) projected, repaired and restored, measured;
+        ``figures``: its iterations, stop reason and best iteration."""
         src, comm = self.src, self.src.comm
         image = np.empty_like(src.points)
         if comm.rank == 0:
-            image[:] = result.points
+            image[:] = points
         comm.Bcast(image, root=0)
         image = passes.project(src, image)
         image, reverted = passes.repair(src, image)
         image, kept = passes.restore(src, image)
-        report = result.report
         angles = passes.measure(src, image)
-        done = 0 if after is None else after.run.iterations
+        iterations, stop_reason, best = figures
         run = RemeshRun(
             start=start,
-            iterations=done + report["iterations"],
-            stop_reason=report["stop_reason"],
-            best_iteration=done + report["best_iteration"],
-            solver=report["solver"],
+            iterations=iterations,
+            stop_reason=stop_reason,
+            best_iteration=best,
+            solver=solver,
             vertices_put_back=reverted + kept,
             finish=FinishFigures(angles.angles.min_angle_deg, angles.angles.share_below_30_deg),
             output=angles,
         )
-        history = list(result.history) if after is None else [*after.history, *result.history]
-        # the time of this run alone: the probe it continues is a candidate of its own
-        return Candidate(run, history, image, Seconds(seconds_map, 0.0))
+        return Candidate(run, list(history), image, Seconds(seconds_map, 0.0))
 
     def _input_mu(self, structure: ReferenceStructure) -> np.ndarray | None:
         """The input's own coefficient against ``structure``, within the iteration's
@@ -365,28 +386,19 @@ def blend(
         run = native(mapper.src)
         return Blend(weight, structure, (run,), run, final=True)
     src = mapper.src
-    budget = src.options.iteration.max_iter
-    first = min(PROBE, budget) if len(weights) > 1 else budget  # auto: probe each blend
-
-    def ok(c: Candidate) -> bool:
-        return passes.acceptable(c.run, src.angles, src.options.max_deviation)
-
+    probe = len(weights) > 1  # auto: a blend whose probe is not acceptable is given up
     candidates: list[Candidate] = []
     for start in ("zero", "input"):
-        candidates.append(mapper(structure, start, max_iter=first))
+        candidates.append(mapper(structure, start, probe=probe))
         if candidates[-1].run.output.folds == 0:
             break
-    good = [c for c in candidates if ok(c)]
-    key = lambda c: (-c.run.output.folds, c.run.output.angles.min_angle_deg)  # noqa: E731
-    chosen = max(good or candidates, key=key)
-    if chosen.map is not None:  # the probe is acceptable: the rest of the iterations
-        more = mapper.more(structure, chosen)
-        candidates.append(more)
-        if ok(more):
-            good, chosen = [more], more
-    for c in candidates:  # no other run keeps its problem; destroy() is idempotent
-        if c.map is not None:
-            c.map.problem.destroy()
+    good = [
+        c for c in candidates if passes.acceptable(c.run, src.angles, src.options.max_deviation)
+    ]
+    chosen = max(
+        good or candidates,
+        key=lambda c: (-c.run.output.folds, c.run.output.angles.min_angle_deg),
+    )
     final = bool(good) or len(weights) == 1
     if final:
         done = finished(src, chosen)
