@@ -364,24 +364,36 @@ class _StarFidelity:
         self.groups = np.flatnonzero(np.diff(key, prepend=-1))  # one per (star, vertex)
         group_star = star[self.order][self.groups]
         self.stars = np.flatnonzero(np.diff(group_star, prepend=-1))
-        self.k, self.p = k, state.source[vertices]
+        self.k, self.p, self.corner_star = k, state.source[vertices], star
         # a distance the move leaves alone is measured again with other round-off: the
         # slack keeps the decision from depending on it (or on a map's solver round-off)
-        self.allowed = np.maximum(self._distance(corners), self.limit) + FIDELITY_SLACK * self.limit
+        slack = FIDELITY_SLACK * self.limit
+        self.allowed = np.maximum(self._distance(corners), self.limit) + slack
 
-    def _distance(self, corners: np.ndarray) -> np.ndarray:
+    def _distance(self, corners: np.ndarray, which: np.ndarray | None = None) -> np.ndarray:
         """Per (star, vertex): the vertex's input position's distance to the star's
-        cells around it (``corners``: the star cells' corner positions)."""
-        cell = np.repeat(np.arange(corners.shape[0]), self.k)
-        a, b, c = (corners[cell, i] for i in range(3))
-        d = np.linalg.norm(self.p - closest_point_on_triangles(self.p, a, b, c), axis=1)
+        cells around it (``corners``: the star cells' corner positions); only for the
+        stars ``which`` (per star, bool; default all), 0 for the others."""
+        rows = np.arange(self.p.shape[0])
+        if which is not None:
+            rows = np.flatnonzero(which[self.corner_star])
+        d = np.zeros(self.p.shape[0])
+        d[rows] = self._to_cells(self.p[rows], corners[rows // self.k])
         return np.minimum.reduceat(d[self.order], self.groups)
 
-    def keeps(self, corners: np.ndarray) -> np.ndarray | bool:
-        """Per star, whether the star with the moved vertex (``corners``) keeps it."""
+    @staticmethod
+    def _to_cells(p: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        """Distance of each point to the triangle ``cells`` (corner positions) of its row."""
+        a, b, c = cells[:, 0], cells[:, 1], cells[:, 2]
+        return np.linalg.norm(p - closest_point_on_triangles(p, a, b, c), axis=1)
+
+    def keeps(self, corners: np.ndarray, which: np.ndarray) -> np.ndarray:
+        """Per star of ``which`` (bool per star), whether the star with the moved vertex
+        (``corners``) keeps it; ``which`` itself without a limit."""
         if self.limit is None:
-            return True
-        return np.logical_and.reduceat(self._distance(corners) <= self.allowed, self.stars)
+            return which
+        near = self._distance(corners, which) <= self.allowed
+        return which & np.logical_and.reduceat(near, self.stars)
 
 
 class _Polish:
@@ -511,8 +523,8 @@ class _Polish:
                 (low_s > best_low + MIN_GAIN)
                 & (np.add.reduceat(new_bad, seg) <= base_bad)
                 & (np.add.reduceat(new_flip, seg) <= base_flip)
-                & fidelity.keeps(trial)
             )
+            gain = fidelity.keeps(trial, gain)  # measured only where the angles gain
             best_low = np.where(gain, low_s, best_low)
             best[gain] = q[gain]
             best_feet[gain] = t[gain]

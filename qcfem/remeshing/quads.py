@@ -238,16 +238,15 @@ class _QuadFidelity(_StarFidelity):
     """:class:`qcfem.remeshing.polish._StarFidelity` of quads: the distance to a quad
     is that to the nearer of its triangles (split along 0-2)."""
 
-    def _distance(self, corners: np.ndarray) -> np.ndarray:
-        """Per (star, vertex): the vertex's input position's distance to the star's
-        quads around it (``corners``: the star quads' corner positions)."""
-        cell = np.repeat(np.arange(corners.shape[0]), self.k)
-        a, b, c, d = (corners[cell, i] for i in range(4))
-        near = np.minimum(
-            np.linalg.norm(self.p - closest_point_on_triangles(self.p, a, b, c), axis=1),
-            np.linalg.norm(self.p - closest_point_on_triangles(self.p, a, c, d), axis=1),
+    @staticmethod
+    def _to_cells(p: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        """Distance of each point to the quad ``cells`` (corner positions) of its row:
+        to the nearer of its triangles."""
+        a, b, c, d = (cells[:, i] for i in range(4))
+        return np.minimum(
+            np.linalg.norm(p - closest_point_on_triangles(p, a, b, c), axis=1),
+            np.linalg.norm(p - closest_point_on_triangles(p, a, c, d), axis=1),
         )
-        return np.minimum.reduceat(near[self.order], self.groups)
 
 
 class _QuadPolish(_Polish):
@@ -331,8 +330,8 @@ class _QuadPolish(_Polish):
                 (low_s > best_low + MIN_GAIN)
                 & (np.add.reduceat(new_bad, seg) <= base_bad)
                 & (np.add.reduceat((new_flip & was_sound).astype(np.int64), seg) == 0)
-                & fidelity.keeps(trial)
             )
+            gain = fidelity.keeps(trial, gain)
             best_low = np.where(gain, low_s, best_low)
             best[gain] = q[gain]
             best_feet[gain] = t[gain]
