@@ -469,6 +469,11 @@ class RemeshOptions:
             )
         if self.slide_boundary and self.constraint != "normal":
             raise InputError("sliding boundary vertices need the normal constraint")
+        if self.projection == "smooth" and (self.constraint != "normal" or not self.project):
+            raise InputError(
+                "projection 'smooth' puts the moved vertices on a smooth surface through the "
+                "input's: it needs the normal constraint with projection on"
+            )
         deviation = _number(self.max_deviation, "max_deviation")
         if deviation <= 0.0:
             raise InputError(f"max_deviation must be positive, got {self.max_deviation!r}")

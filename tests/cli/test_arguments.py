@@ -78,6 +78,9 @@ def test_option_errors_name_the_flag():
         map_command.check_options(parse(*MAP, "--constraint", "normal", "--eps", "0"))
     with pytest.raises(InputError, match="sliding boundary vertices need the normal"):
         remesh_command.check_options(parse(*REMESH, "--slide-boundary", "--constraint", "area"))
+    for flags in (["--constraint", "area"], ["--no-project"]):
+        with pytest.raises(InputError, match="projection 'smooth' .* needs the normal constraint"):
+            remesh_command.check_options(parse(*REMESH, "--projection", "smooth", *flags))
 
 
 def test_cli_out_of_core_option():
