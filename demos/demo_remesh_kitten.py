@@ -49,12 +49,6 @@ if comm.rank == 0:
 
 # %% [markdown]
 # ## Four remeshings: two structures, two constraints
-#
-# With the paper's iteration (Algorithm 4 with the line search), as in its
-# Figures 19 and 20.  qcfem's default smoothing at a length scale cannot reach
-# the extremal map on a surface with 18 boundary loops (paper Remark 5.1): under
-# the area constraint with the equi-angular structure it ends at `|mu|` mean
-# 0.408 against Algorithm 4's 0.281 and the input's 0.352 (measured 18 Dec 2026).
 
 # %%
 results = {}
@@ -65,7 +59,7 @@ for structure in ("equiangular", "valence"):
             surface,
             structure=structure,
             constraint=constraint,
-            iteration=REMESH_ITERATION.replace(max_iter=max_iter, smoothing="edge"),
+            iteration=REMESH_ITERATION.replace(max_iter=max_iter),
         )
         r = results[key].report
         _support.summary(f"{structure}, {constraint} constraint", r, comm)

@@ -23,9 +23,12 @@ From ``mu_0 = 0`` (or a given start) repeat:
      boundary loop) phase smoothing cannot reach the extremal map (paper,
      Remark 5.1): every stage's patience is halved, and when the last of these
      stages stops on no progress, stage 4 runs Algorithm 4 with the line search
-     from the iterate stage 2 started from, as a run of its own (its own best
+     from the first iterate (the paper's start), as a run of its own (its own best
      iterate), and the result is the better of the two best iterates by folds,
-     then ``|mu|`` max.  Measured (``max``, iterations; ``bench_refinement.py``):
+     then ``|mu|`` max.  (From where stage 2 started, after a folded start's
+     stage 1, the kitten with 18 holes under the area constraint ended at
+     ``|mu|`` mean 0.408 instead of Algorithm 4's 0.281.)  Measured (``max``,
+     iterations; ``bench_refinement.py``):
      torus with boundary at 2308 / 9232 / 36928 cells 0.2964 / 0.3058 / 0.3144
      in 41 / 43 / 46 (edge 0.2964 / 0.3109 / 0.3144 in 204 / 253 / 1000);
    * ``"edge"``: one Jacobi step through the edges (Algorithm 4);
@@ -228,7 +231,7 @@ class _Run:
     stage: int = 0
     saved: _Iterate | None = None
     first: tuple[BestIterate, _Iterate | None] | None = None  # the stages before "edge"
-    start: _Iterate | None = None  # where the harmonic stage started
+    start: _Iterate | None = None  # the first iterate, where the edge stage starts
     start_folds: int = 0
 
 
@@ -391,7 +394,7 @@ class QCIteration(Destroyable):
         """
         run.stage += 1
         self._enter_stage(run.stage)
-        if self._edge_stage:  # Algorithm 4 from where the harmonic stage started, a run
+        if self._edge_stage:  # Algorithm 4 from the first iterate (the paper's), a run
             assert run.start is not None  # of its own with its own best iterate
             run.first, run.best, run.saved = (run.best, run.saved), BestIterate(), None
             self._restore(run.start)
@@ -402,8 +405,6 @@ class QCIteration(Destroyable):
             self._restore(run.saved)
             mu_b, folds = run.saved.beltrami.copy(), run.best.folds
             record.restarted = True
-        if self.stages[run.stage] == "harmonic":
-            run.start, run.start_folds = self._save(mu_b), folds
         self._smooth(mu_b, record.seconds)
         figures = (record.qc, record.mu_abs_mean, record.mu_abs_max, record.displacement)
         for rule in (run.rule, run.stage_rule):
@@ -567,7 +568,7 @@ class QCIteration(Destroyable):
         # torus with boundary the diffusion drifts away from the extremal map)
         run.stage = 1 if len(self.stages) > 1 and folds == 0 else 0
         self._enter_stage(run.stage)
-        if self.stages[run.stage] == "harmonic":
+        if "edge" in self.stages[1:]:  # where the edge stage will start
             run.start, run.start_folds = self._save(mu_b), folds
         previous = p.f.x.array.copy()
         backtracks = 0
