@@ -7,7 +7,7 @@ defaults (``qcfem``) and with ``projection="smooth"`` (``qcfem_smooth``: the
 moved vertices on the Phong surface through the input's vertices,
 :mod:`qcfem.geometry.smooth`), and the tangential Laplacian smoother users
 would otherwise run (:func:`qcfem.remeshing.polish.tangential_smoothing`, with
-the rule of ``bench_remesh.best_smoothing``: sweeps ``1, 2, 4, ..., 256``, the
+the rule of ``bench_remesh.smoothed``: sweeps ``1, 2, 4, ..., 256``, the
 best fold-free count, largest min angle then smallest share below 30 degrees,
 whose input lies within 0.5% of the size from the output).
 
@@ -70,14 +70,13 @@ import scipy.sparse
 import scipy.sparse.linalg
 import scipy.spatial
 import ufl
-from bench_remesh import figures
+from bench_remesh import figures, smoothed
 from mpi4py import MPI
 from petsc4py import PETSc
 from slepc4py import SLEPc
 
 from qcfem.mesh.validate import validate_surface
 from qcfem.remeshing.driver import remesh
-from qcfem.remeshing.polish import tangential_smoothing
 
 #: Exact nonzero Laplace-Beltrami eigenvalues of the unit sphere, l = 1, 2, 3.
 SPHERE_EIGENVALUES = np.repeat([2.0, 6.0, 12.0], [3, 5, 7])
@@ -85,7 +84,6 @@ METHODS = ("input", "qcfem", "qcfem_smooth", "smoother")
 
 #: The qcfem runs: ``qcfem remesh`` with its defaults, and with ``--projection smooth``.
 QCFEM = {"qcfem": "flat", "qcfem_smooth": "smooth"}
-SWEEPS = (1, 2, 4, 8, 16, 32, 64, 128, 256)
 QUADRATURE = {"quadrature_degree": 6}
 
 
@@ -188,28 +186,6 @@ CASES: dict[str, Callable[[], Case]] = {
     f.__name__: f
     for f in (mc_sphere, uv_sphere, jitter_icosphere, graded_square, delaunay_square, warped_square)
 }
-
-
-# -- the smoother: bench_remesh.best_smoothing's rule, keeping the positions -----------------
-def smoother(points: np.ndarray, cells: np.ndarray, movable: np.ndarray) -> tuple[np.ndarray, dict]:
-    """The best admissible sweep count of the tangential smoother and its positions."""
-    t0 = time.perf_counter()
-    best: tuple[tuple[float, float], np.ndarray, dict] | None = None
-    image, done = points.copy(), 0
-    for sweeps in SWEEPS:  # continue from the previous count
-        image = tangential_smoothing(image, cells, movable, sweeps - done, reference=points)
-        done = sweeps
-        f = figures(points, image, cells)
-        ok = f["folds"] == 0 and f["deviation_input_to_output"] <= 5e-3
-        key = (f["min_angle_deg"], -f["share_below_30_deg"])
-        if ok and (best is None or key > best[0]):
-            best = (key, image.copy(), {"sweeps": sweeps, **f})
-    if best is None:
-        image, info = points.copy(), {"sweeps": 0, **figures(points, points, cells)}
-    else:
-        image, info = best[1], best[2]
-    info["seconds"] = time.perf_counter() - t0
-    return image, info
 
 
 def run_qcfem(points: np.ndarray, cells: np.ndarray, projection: str) -> tuple[np.ndarray, dict]:
@@ -380,7 +356,7 @@ def run_case(case: Case) -> dict:
         except Exception as exc:  # noqa: BLE001  (reported, the other methods still run)
             row[method] = {"error": "".join(traceback.format_exception_only(exc)).strip()}
             print(f"{case.name}: qcfem remesh failed:\n{traceback.format_exc()}", flush=True)
-    positions["smoother"], row["smoother"] = smoother(case.points, cells, movable)
+    positions["smoother"], row["smoother"] = smoothed(case.points, cells, movable)
     for method, x in positions.items():
         t0 = time.perf_counter()
         row[method] |= fe_figures(case, x)

@@ -53,22 +53,35 @@ def figures(source: np.ndarray, image: np.ndarray, cells: np.ndarray) -> dict:
     }
 
 
-def best_smoothing(points: np.ndarray, cells: np.ndarray, movable: np.ndarray) -> dict:
-    """The best admissible sweep count of the tangential smoother."""
+#: The smoother's sweep counts (each continues the previous).
+SWEEPS = (1, 2, 4, 8, 16, 32, 64, 128, 256)
+
+
+def smoothed(points: np.ndarray, cells: np.ndarray, movable: np.ndarray) -> tuple[np.ndarray, dict]:
+    """The tangential smoother at its best admissible sweep count: its positions and
+    figures (the input itself, 0 sweeps, when no count is admissible)."""
     t0 = time.perf_counter()
-    best = None
+    best: tuple[tuple[float, float], np.ndarray, dict] | None = None
     image, done = points.copy(), 0
-    for sweeps in (1, 2, 4, 8, 16, 32, 64, 128, 256):  # continue from the previous count
+    for sweeps in SWEEPS:  # continue from the previous count
         image = tangential_smoothing(image, cells, movable, sweeps - done, reference=points)
         done = sweeps
         f = figures(points, image, cells)
         ok = f["folds"] == 0 and f["deviation_input_to_output"] <= 5e-3
         key = (f["min_angle_deg"], -f["share_below_30_deg"])
         if ok and (best is None or key > best[0]):
-            best = (key, {"sweeps": sweeps, **f})
-    out = best[1] if best else {"sweeps": 0, **figures(points, points, cells)}
+            best = (key, image.copy(), {"sweeps": sweeps, **f})
+    if best is None:
+        image, out = points.copy(), {"sweeps": 0, **figures(points, points, cells)}
+    else:
+        image, out = best[1], best[2]
     out["seconds"] = time.perf_counter() - t0
-    return out
+    return image, out
+
+
+def best_smoothing(points: np.ndarray, cells: np.ndarray, movable: np.ndarray) -> dict:
+    """The figures of the tangential smoother at its best admissible sweep count."""
+    return smoothed(points, cells, movable)[1]
 
 
 def main() -> None:

@@ -176,14 +176,20 @@ def tangential_smoothing(
 ) -> np.ndarray:
     """``sweeps`` tangential Laplacian sweeps (half-way), projected onto the input.
 
+    The vertices move half-way to the mean of their edge neighbours (the cells'
+    sides), within the plane of their area-weighted normal, then onto the input
+    surface (quadrilaterals split into triangles along 0-2).
+
     Args:
         points: ``(n, 3)`` start positions.
-        cells: ``(m, 3)`` triangles.
+        cells: ``(m, 3)`` triangles or ``(m, 4)`` quadrilaterals.
         movable: ``(n,)`` bool, the vertices that move.
         sweeps: Number of sweeps.
         reference: Positions of the input surface (default ``points``).
-        tree: The input's :func:`qcfem.geometry.projection.centroid_tree`.
-        feet: ``(n,)`` int, the input triangle of each vertex's last closest
+        tree: The input's :func:`qcfem.geometry.projection.centroid_tree` (of
+            ``triangulate(cells)``).
+        feet: ``(n,)`` int, the input triangle (of ``triangulate(cells)``) of
+            each vertex's last closest
             point (-1: not known), where the next projection starts
             (:func:`qcfem.geometry.projection.closest_points`); updated in place, so
             that passing the same array again continues the sweeps.
@@ -192,7 +198,8 @@ def tangential_smoothing(
             every rank gets the result of one process.
     """
     reference = points if reference is None else reference
-    tree = centroid_tree(reference, cells) if tree is None else tree
+    triangles = triangulate(cells)  # the cells themselves, or quads split along 0-2
+    tree = centroid_tree(reference, triangles) if tree is None else tree
     feet = np.full(points.shape[0], -1, dtype=np.int64) if feet is None else feet
     rows = np.flatnonzero(movable)
     mine = rows[block(comm, rows.size)]
@@ -206,7 +213,7 @@ def tangential_smoothing(
         nrm = operators.vertex_normals(x, normals)
         d -= np.einsum("ij,ij->i", d, nrm)[:, None] * nrm
         q, _, t = closest_points(
-            here + d, reference, cells, tree=tree, start=feet[mine], return_triangles=True
+            here + d, reference, triangles, tree=tree, start=feet[mine], return_triangles=True
         )
         x[rows] = gather_rows(comm, q, rows.size)
         feet[rows] = gather_rows(comm, t, rows.size)
@@ -229,7 +236,6 @@ def best_smoothing(
     tree: cKDTree | None = None,
     sweeps: tuple[int, ...] = SWEEPS,
     comm: MPI.Comm | None = None,
-    smoother: Callable[..., np.ndarray] = tangential_smoothing,
     sound: Callable[[np.ndarray], bool] | None = None,
 ) -> tuple[np.ndarray, int]:
     """:func:`tangential_smoothing` from ``image`` with the best admissible sweep count.
@@ -239,9 +245,8 @@ def best_smoothing(
     degrees than ``image``'s.  Best: the largest smallest angle, then the
     smallest share.  Zero sweeps (``image`` itself) compete too.  ``comm``:
     ranks that share the work, as in :func:`tangential_smoothing`.
-    ``smoother`` replaces :func:`tangential_smoothing` (same arguments), and
-    ``sound`` adds a test of admissibility (for quadrilaterals,
-    :func:`qcfem.remeshing.quads.best_quad_smoothing`).
+    ``sound`` adds a test of admissibility (for quadrilaterals: none made
+    non-convex or reversed, :func:`qcfem.remeshing.quads.best_quad_smoothing`).
 
     Returns:
         The positions and the sweep count taken.
@@ -256,7 +261,7 @@ def best_smoothing(
     for count in sweeps:
         if worse == PATIENCE:
             break
-        x = smoother(
+        x = tangential_smoothing(
             x, cells, movable, count - done, reference=source, tree=tree, feet=feet, comm=comm
         )
         done = count
@@ -402,6 +407,10 @@ class _Polish:
 
     #: Per cell of given corner positions: smallest angle, angles below 30, folded.
     figures = staticmethod(_cell_figures)
+    #: The same of cells given by their corners ``(m, k, 3)``.
+    corner_figures = staticmethod(_corner_figures)
+    #: The test of the input's positions of a moved star (:class:`_StarFidelity`).
+    fidelity = _StarFidelity
 
     def __init__(
         self,
@@ -480,49 +489,52 @@ class _Polish:
         out[my_v[chosen[my_u]]] = True
         return any_over_ranks(self.comm, out)
 
-    def moves(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Whether each vertex of ``idx`` (no two in one cell) found a better
-        position, the position and its input triangle."""
-        if idx.size == 0:
-            return np.zeros(0, dtype=bool), np.empty((0, 3)), np.empty(0, dtype=np.int64)
-        out, cells, normals = self.out, self.cells, self.normals
-        star, seg = self.stars.members(idx)
-        base_bad = np.add.reduceat(self.cell_bad[star], seg)
-        base_flip = np.add.reduceat(self.cell_flip[star], seg)
-        here = out[idx]
-        target = self.mean[idx] @ out  # the neighbours' mean (idx are vertices of cells)
-        # every step's proposal at once, each projected from the vertex's triangle
+    def _proposals(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each :data:`STEPS` step of ``idx`` towards the mean of its neighbours, each
+        projected onto the input from the vertex's triangle: ``(steps, len(idx), 3)``
+        positions and ``(steps, len(idx))`` input triangles."""
+        here = self.out[idx]
+        target = self.mean[idx] @ self.out  # the neighbours' mean (idx are cell vertices)
         steps = np.asarray(STEPS)[:, None, None]
-        proposals = (here + steps * (target - here)).reshape(-1, 3)
         projected, _, landed = closest_points(
-            proposals,
+            (here + steps * (target - here)).reshape(-1, 3),
             self.source,
-            cells,
+            self.cells,
             tree=self.tree,
             start=np.tile(self.feet[idx], len(STEPS)),
             return_triangles=True,
             within=None if self.limit is None else SLACK * self.limit,
         )
-        projected = projected.reshape(len(STEPS), idx.size, 3)
-        landed = landed.reshape(len(STEPS), idx.size)
+        return projected.reshape(len(STEPS), idx.size, 3), landed.reshape(len(STEPS), idx.size)
+
+    def _sound(self, new_flip: np.ndarray, star: np.ndarray, seg: np.ndarray) -> np.ndarray:
+        """Per star, whether a move folds no more of its cells than were folded."""
+        return np.add.reduceat(new_flip, seg) <= np.add.reduceat(self.cell_flip[star], seg)
+
+    def moves(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Whether each vertex of ``idx`` (no two in one cell) found a better
+        position, the position and its input triangle."""
+        if idx.size == 0:
+            return np.zeros(0, dtype=bool), np.empty((0, 3)), np.empty(0, dtype=np.int64)
+        star, seg = self.stars.members(idx)
+        base_bad = np.add.reduceat(self.cell_bad[star], seg)
         # each star's cells with its centre vertex at each proposal (stars share no cell)
         owner = np.repeat(np.arange(idx.size), np.diff(np.append(seg, star.size)))
-        star_cells = cells[star]
-        corners = np.take(out, star_cells, axis=0)
+        star_cells = self.cells[star]
+        corners = np.take(self.out, star_cells, axis=0)
         centre = (star_cells == idx[owner][:, None])[..., None]
-        star_normals = normals[star]
-        best_low, best = self.low[idx], here.copy()
-        best_feet = self.feet[idx]
+        star_normals = self.normals[star]
+        best_low, best, best_feet = self.low[idx], self.out[idx], self.feet[idx]
         improved = np.zeros(idx.size, dtype=bool)
-        fidelity = _StarFidelity(self, star_cells, owner, corners)
-        for q, t in zip(projected, landed, strict=True):
+        fidelity = self.fidelity(self, star_cells, owner, corners)
+        for q, t in zip(*self._proposals(idx), strict=True):
             trial = np.where(centre, q[owner][:, None, :], corners)
-            new_low, new_bad, new_flip = _corner_figures(trial, star_normals)
+            new_low, new_bad, new_flip = self.corner_figures(trial, star_normals)
             low_s = np.minimum.reduceat(new_low, seg)
             gain = (
                 (low_s > best_low + MIN_GAIN)
                 & (np.add.reduceat(new_bad, seg) <= base_bad)
-                & (np.add.reduceat(new_flip, seg) <= base_flip)
+                & self._sound(new_flip, star, seg)
             )
             gain = fidelity.keeps(trial, gain)  # measured only where the angles gain
             best_low = np.where(gain, low_s, best_low)

@@ -9,10 +9,11 @@ of corner angles below :data:`qcfem.geometry.metrics.BAD_ANGLE_DEG`, as the
 figures.  Every vertex stays on the input surface: projections go to the
 input's quads split along 0-2 (:func:`qcfem.geometry.metrics.triangulate`).
 
-* :func:`quad_smoothing` and :func:`best_quad_smoothing`: tangential
-  Laplacian sweeps (half-way to the mean of the edge neighbours, within the
-  tangent plane, then onto the input) with the best admissible sweep count,
-  as :func:`qcfem.remeshing.polish.best_smoothing` for triangles.
+* :func:`best_quad_smoothing`: tangential Laplacian sweeps
+  (:func:`qcfem.remeshing.polish.tangential_smoothing`: half-way to the mean
+  of the edge neighbours, within the tangent plane, then onto the input) with
+  the best admissible sweep count, as
+  :func:`qcfem.remeshing.polish.best_smoothing` for triangles.
 * :func:`polish_quad_angles`: accept-if-better moves of single vertices, as
   :func:`qcfem.remeshing.polish.polish_angles`.  A vertex tries positions
   towards two targets (:data:`qcfem.remeshing.polish.STEPS` of the way): the
@@ -55,9 +56,8 @@ from qcfem.geometry.metrics import (
     triangulate,
 )
 from qcfem.geometry.projection import centroid_tree, closest_point_on_triangles, closest_points
-from qcfem.parallel import block, gather_rows
+from qcfem.parallel import block
 from qcfem.remeshing.polish import (
-    MIN_GAIN,
     STEPS,
     SWEEPS,
     _Polish,
@@ -69,7 +69,7 @@ from qcfem.remeshing.polish import (
     rounds,
 )
 
-__all__ = ["best_quad_smoothing", "finish_quads", "polish_quad_angles", "quad_smoothing"]
+__all__ = ["best_quad_smoothing", "finish_quads", "polish_quad_angles"]
 
 
 class _CellStars(_Stars):
@@ -144,59 +144,6 @@ def _new_unsound(
     return int((_unsound(np.take(after, cells, axis=0), normals) & ~was).sum())
 
 
-def quad_smoothing(
-    points: np.ndarray,
-    cells: np.ndarray,
-    movable: np.ndarray,
-    sweeps: int,
-    reference: np.ndarray | None = None,
-    tree: cKDTree | None = None,
-    feet: np.ndarray | None = None,
-    comm: MPI.Comm | None = None,
-) -> np.ndarray:
-    """:func:`qcfem.remeshing.polish.tangential_smoothing` of a quad (or any) mesh.
-
-    The vertices move half-way to the mean of their edge neighbours (the
-    cells' sides, not their diagonals), within the plane of their
-    area-weighted normal, then onto the input surface split into triangles.
-
-    Args:
-        points: ``(n, 3)`` start positions.
-        cells: ``(m, 4)`` quads (or ``(m, 3)`` triangles).
-        movable: ``(n,)`` bool, the vertices that move.
-        sweeps: Number of sweeps.
-        reference: Positions of the input surface (default ``points``).
-        tree: The input's :func:`qcfem.geometry.projection.centroid_tree` of
-            ``triangulate(cells)``.
-        feet: ``(n,)`` int, the input triangle (of ``triangulate(cells)``) of
-            each vertex's last closest point (-1: not known); updated in
-            place, so that passing it again continues the sweeps.
-        comm: Ranks that all pass the same arguments and share the work
-            (:mod:`qcfem.parallel`); every rank gets the result of one process.
-    """
-    reference = points if reference is None else reference
-    triangles = triangulate(cells)
-    tree = centroid_tree(reference, triangles) if tree is None else tree
-    feet = np.full(points.shape[0], -1, dtype=np.int64) if feet is None else feet
-    rows = np.flatnonzero(movable)
-    mine = rows[block(comm, rows.size)]
-    operators = _VertexOperators(cells, points.shape[0], mine)
-    my_cells = cells[block(comm, cells.shape[0])]
-    x = points.copy()
-    for _ in range(sweeps):
-        here = x[mine]
-        d = 0.5 * (operators.neighbour_mean(x) - here)
-        normals = gather_rows(comm, cell_normals(x, my_cells), cells.shape[0])
-        nrm = operators.vertex_normals(x, normals)
-        d -= np.einsum("ij,ij->i", d, nrm)[:, None] * nrm
-        q, _, t = closest_points(
-            here + d, reference, triangles, tree=tree, start=feet[mine], return_triangles=True
-        )
-        x[rows] = gather_rows(comm, q, rows.size)
-        feet[rows] = gather_rows(comm, t, rows.size)
-    return x
-
-
 def best_quad_smoothing(
     image: np.ndarray,
     source: np.ndarray,
@@ -208,7 +155,8 @@ def best_quad_smoothing(
     sweeps: tuple[int, ...] = SWEEPS,
     comm: MPI.Comm | None = None,
 ) -> tuple[np.ndarray, int]:
-    """:func:`quad_smoothing` from ``image`` with the best admissible sweep count.
+    """:func:`qcfem.remeshing.polish.tangential_smoothing` of a quad mesh from ``image``
+    with the best admissible sweep count.
 
     Admissible: no folded quad (:func:`qcfem.geometry.metrics.folds`) and no
     quad unsound (non-convex or reversed) that is sound in ``image``, every
@@ -229,7 +177,6 @@ def best_quad_smoothing(
         tree=tree,
         sweeps=sweeps,
         comm=comm,
-        smoother=quad_smoothing,
         sound=lambda x: not _new_unsound(source, image, x, cells),
     )
 
@@ -255,6 +202,8 @@ class _QuadPolish(_Polish):
     quads, so that no two movers share a quad, with the quads' figures."""
 
     figures = staticmethod(_cell_figures)
+    corner_figures = staticmethod(_corner_figures)
+    fidelity = _QuadFidelity
 
     def __init__(
         self,
@@ -306,37 +255,10 @@ class _QuadPolish(_Polish):
         )
         return projected.reshape(count, idx.size, 3), landed.reshape(count, idx.size)
 
-    def moves(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Whether each vertex of ``idx`` (no two in one quad) found a better
-        position, the position and its input triangle."""
-        if idx.size == 0:
-            return np.zeros(0, dtype=bool), np.empty((0, 3)), np.empty(0, dtype=np.int64)
-        star, seg = self.stars.members(idx)
-        base_bad = np.add.reduceat(self.cell_bad[star], seg)
-        was_sound = ~self.cell_flip[star]
-        owner = np.repeat(np.arange(idx.size), np.diff(np.append(seg, star.size)))
-        star_cells = self.cells[star]
-        corners = np.take(self.out, star_cells, axis=0)
-        centre = (star_cells == idx[owner][:, None])[..., None]
-        star_normals = self.normals[star]
-        best_low, best, best_feet = self.low[idx], self.out[idx], self.feet[idx]
-        improved = np.zeros(idx.size, dtype=bool)
-        fidelity = _QuadFidelity(self, star_cells, owner, corners)
-        for q, t in zip(*self._proposals(idx), strict=True):
-            trial = np.where(centre, q[owner][:, None, :], corners)
-            new_low, new_bad, new_flip = _corner_figures(trial, star_normals)
-            low_s = np.minimum.reduceat(new_low, seg)
-            gain = (
-                (low_s > best_low + MIN_GAIN)
-                & (np.add.reduceat(new_bad, seg) <= base_bad)
-                & (np.add.reduceat((new_flip & was_sound).astype(np.int64), seg) == 0)
-            )
-            gain = fidelity.keeps(trial, gain)
-            best_low = np.where(gain, low_s, best_low)
-            best[gain] = q[gain]
-            best_feet[gain] = t[gain]
-            improved |= gain
-        return improved, best, best_feet
+    def _sound(self, new_flip: np.ndarray, star: np.ndarray, seg: np.ndarray) -> np.ndarray:
+        """Per star, whether a move makes none of its sound quads unsound."""
+        sound = ~self.cell_flip[star].astype(bool)
+        return np.add.reduceat((new_flip & sound).astype(np.int64), seg) == 0
 
 
 def polish_quad_angles(
