@@ -5,6 +5,14 @@ file name, or ``(points, cells)`` numpy arrays, and returns numpy arrays in
 the input's vertex and cell order.  Beltrami coefficients are complex numbers,
 one per cell, relative to the edge from the cell's first to its second vertex
 as listed in the input.  Under MPI, arrays are given and returned on rank 0.
+
+Gathering is asked for, never imposed: a surface given on rank 0 (arrays, or a
+single-file mesh) gets its results gathered there by default; a distributed one
+(an XDMF/HDF5 file read in parallel, :func:`qcfem.load`, or a dolfinx mesh) does
+not, and with ``gather=False`` neither does the first kind.  A result that was not
+gathered keeps its map on the ranks (:meth:`MapResult.local_image`,
+:attr:`MapResult.local_mu`), measures its report with MPI reductions, and writes
+``.xdmf`` or ``.bp`` from every rank (:meth:`MapResult.save`).
 """
 
 from __future__ import annotations
@@ -14,8 +22,10 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import dolfinx.fem
+import dolfinx.mesh
 import numpy as np
 import ufl
 from mpi4py import MPI
@@ -33,7 +43,7 @@ from qcfem.lsqc.beltrami import (
     mu_to_input,
     set_cell_values,
 )
-from qcfem.lsqc.boundary import PrescribedBoundary
+from qcfem.lsqc.boundary import BoundaryData, PrescribedBoundary
 from qcfem.lsqc.linear import Destroyable
 from qcfem.lsqc.problem import LSQCProblem
 from qcfem.lsqc.structure import (
@@ -45,6 +55,7 @@ from qcfem.lsqc.structure import (
 from qcfem.mesh.surface import SurfaceMesh, create_surface_mesh, load
 from qcfem.options import IterationOptions, SolverOptions, with_overrides
 from qcfem.parallel import run_on_root
+from qcfem.post.parallel_output import write_result
 from qcfem.post.report import map_report
 from qcfem.reports import MapReport
 
@@ -57,7 +68,7 @@ __all__ = [
     "teichmuller_map",
 ]
 
-Surface = SurfaceMesh | str | os.PathLike | np.ndarray
+Surface = SurfaceMesh | str | os.PathLike | np.ndarray | dolfinx.mesh.Mesh
 
 
 def as_surface(
@@ -66,13 +77,19 @@ def as_surface(
     """A :class:`SurfaceMesh` from a surface mesh, a file name, or arrays.
 
     Args:
-        surface: A SurfaceMesh (returned as is), a mesh file, or ``(n, 3)``
-            points (with ``cells``) on rank 0.
+        surface: A SurfaceMesh (returned as is), a dolfinx mesh (checked by
+            :func:`qcfem.fenicsx.surface_from_mesh`: ghosted across shared edges), a
+            mesh file (:func:`qcfem.load`), or ``(n, 3)`` points (with ``cells``) on
+            rank 0.
         cells: ``(m, 3)`` cells when ``surface`` is an array.
         comm: Communicator for a new mesh.
     """
     if isinstance(surface, SurfaceMesh):
         return surface
+    if isinstance(surface, dolfinx.mesh.Mesh):
+        from qcfem.fenicsx import surface_from_mesh
+
+        return surface_from_mesh(surface)
     if isinstance(surface, str | os.PathLike):
         return load(surface, comm)
     return create_surface_mesh(surface, cells, comm)
@@ -83,9 +100,10 @@ class MapResult(Destroyable):
     """A computed map.
 
     Attributes:
-        points: ``(n, 3)`` mapped positions in input vertex order (rank 0).
+        points: ``(n, 3)`` mapped positions in input vertex order (rank 0;
+            ``None`` everywhere when not gathered, see the module docstring).
         mu: ``(m,)`` complex Beltrami coefficient of the map, per input cell
-            (rank 0).
+            (rank 0; ``None`` everywhere when not gathered).
         report: Figures of the map (:class:`qcfem.reports.MapReport`), on
             every rank.
         history: Per-iteration records (Teichmüller maps).
@@ -93,6 +111,9 @@ class MapResult(Destroyable):
             PETSc objects until ``result.destroy()`` (or
             ``result.problem.destroy()``), or the end of a ``with`` block:
             ``with qcfem.lsqc_map(...) as result: ...``.
+        local_mu: ``(num_local_cells,)`` complex, the coefficient on this rank's
+            cells (owned and ghost), relative to each cell's first edge in
+            dolfinx's vertex order (every rank).
     """
 
     points: np.ndarray | None
@@ -100,39 +121,39 @@ class MapResult(Destroyable):
     report: MapReport
     problem: LSQCProblem
     history: list[IterationRecord] = field(default_factory=list)
+    local_mu: np.ndarray | None = None
+
+    def local_image(self) -> np.ndarray:
+        """``(num_local_nodes, 3)`` the map at this rank's geometry nodes (every rank)."""
+        return self.problem.local_image()
 
     @property
     def surface(self) -> SurfaceMesh:
         """The source surface."""
         return self.problem.surface
 
-    def save(self, path: str | os.PathLike[str]) -> None:
+    def save(self, path: str | os.PathLike[str]) -> list[Path]:
         """Write the mapped mesh with every field ``qcfem map`` writes (collective).
 
-        Cell data ``mu_re``, ``mu_im``, ``mu_abs``, ``K``, ``stretch`` and point
-        data ``source``, ``displacement`` (:func:`qcfem.post.output.write_map`),
-        in the input's vertex and cell order: in the file for ``.vtu``, ``.vtk``,
-        ``.xdmf``, ``.msh``, in a sidecar ``.npz`` for the other formats.
-        Rank 0 writes; its errors are raised on every rank.
+        Cell data ``mu_re``, ``mu_im``, ``mu_abs``, ``K``, ``stretch``,
+        ``min_angle``, ``max_angle``, ``quality`` and point data ``source``,
+        ``displacement`` (:func:`qcfem.post.output.write_map`).  ``.bp``, and
+        ``.xdmf`` of a distributed surface or of a result not gathered, from every rank
+        (:func:`qcfem.post.parallel_output.write_distributed`: HDF5 or ADIOS2, in
+        dolfinx's order); the other formats by rank 0 in the input's vertex and
+        cell order (in the file for ``.vtu``, ``.vtk``, ``.xdmf``, ``.msh``, in a
+        sidecar ``.npz`` for the others), gathering first if need be; rank 0's
+        errors are raised on every rank.
+
+        Returns:
+            The files written (every rank).
 
         Raises:
             MeshError: The file could not be written.
-            InputError: A surface made from a distributed dolfinx mesh (no input
-                copy on rank 0: write its Functions instead).
         """
-        from qcfem.post.output import input_cells, write_map
-
-        surface = self.surface
-        if not surface.has_input:
-            raise InputError("save needs a surface made from arrays or a file (qcfem.load)")
-
-        def write() -> None:
-            source = surface.source
-            assert source is not None and self.points is not None and self.mu is not None
-            cells = input_cells(source.cells, source.flipped)
-            write_map(path, source.points, self.points, cells, self.mu)
-
-        run_on_root(surface.comm, write)
+        return write_result(
+            path, self.surface, self.local_image(), self.local_mu, self.points, self.mu
+        )
 
     def destroy(self) -> None:
         """Free the PETSc objects of :attr:`problem` (collective; idempotent)."""
@@ -140,18 +161,30 @@ class MapResult(Destroyable):
 
 
 def map_result(
-    problem: LSQCProblem, method: str, t0: float, iteration: IterationResult | None = None
+    problem: LSQCProblem,
+    method: str,
+    t0: float,
+    iteration: IterationResult | None = None,
+    gather: bool | None = None,
 ) -> MapResult:
-    """The result of the solved ``problem``: map and ``mu`` in input order, the report."""
+    """The result of the solved ``problem``: map and ``mu``, gathered in input order
+    if ``gather`` (default: if the surface came from rank 0), and the report."""
     # the solves are done: the report's figures need the map, not the factor
     problem.system.release()
+    surface = problem.surface
     beltrami = BeltramiEvaluator(problem.f, problem.kinv, problem.W)
     mu_local = as_complex(cell_values(beltrami.compute()))
-    image = problem.image()
-    mu = mu_to_input(problem.surface, mu_local)
-    report = map_report(problem, image, mu, method, time.perf_counter() - t0, iteration)
+    image = mu = None
+    gathered = surface.has_input if gather is None else gather
+    if gathered:
+        image, mu = problem.image(), mu_to_input(surface, mu_local)
+    seconds = time.perf_counter() - t0
+    if gathered and surface.has_input:  # measured on rank 0, with the input
+        report = map_report(problem, image, mu, method, seconds, iteration)
+    else:  # by MPI reductions: no input on rank 0, or nothing gathered
+        report = map_report(problem, None, None, method, seconds, iteration, local_mu=mu_local)
     history = iteration.history if iteration is not None else []
-    return MapResult(image, mu, report, problem, history)
+    return MapResult(image, mu, report, problem, history, mu_local)
 
 
 def lsqc_map(
@@ -164,6 +197,7 @@ def lsqc_map(
     constraint: str = "none",
     structure: ReferenceStructure | None = None,
     solver: SolverOptions | None = None,
+    gather: bool | None = None,
     comm: MPI.Comm = MPI.COMM_WORLD,
 ) -> MapResult:
     """The least-squares quasiconformal map for a Beltrami coefficient (Algorithm 1).
@@ -181,6 +215,8 @@ def lsqc_map(
         solver: The linear solves (:class:`qcfem.options.SolverOptions`: the
             strategy, its reuse policy, PETSc options and the normal
             constraint's ``eps``); default ``SolverOptions()``.
+        gather: Gather ``points`` and ``mu`` on rank 0; default: if the surface
+            was given on rank 0 (module docstring).
         comm: Communicator, when a new mesh is made.
 
     Returns:
@@ -195,7 +231,7 @@ def lsqc_map(
         if mine is not None:
             problem.set_mu(mine)
         problem.solve()
-        return map_result(problem, "lsqc", t0)
+        return map_result(problem, "lsqc", t0, gather=gather)
 
 
 def map_problem(
@@ -206,8 +242,25 @@ def map_problem(
     target: np.ndarray | None,
     solver: SolverOptions | None,
 ) -> LSQCProblem:
-    """The LSQC problem of the numpy API: rank-0 ``fixed`` and ``target`` arrays."""
-    boundary = PrescribedBoundary(fixed, target)
+    """The LSQC problem of the numpy API: rank-0 ``fixed`` and ``target`` arrays.
+
+    A surface without input on rank 0 (read in parallel, a dolfinx mesh) keeps its
+    boundary vertices where they are (:class:`qcfem.fenicsx.FunctionBoundary`);
+    arrays for it are an InputError.
+    """
+    boundary: BoundaryData = PrescribedBoundary(fixed, target)
+    if not surface.has_input:
+        from qcfem.fenicsx import FunctionBoundary
+
+        given = [name for name, a in (("fixed", fixed), ("target", target)) if a is not None]
+        if surface.comm.allreduce(len(given), op=MPI.MAX):
+            raise InputError(
+                f"{' and '.join(given) or 'fixed or target'}: {surface.name} is distributed "
+                "(read in parallel, or a dolfinx mesh), with no rank holding its vertex order; "
+                "give the boundary data as a dolfinx Function or callable to "
+                "qcfem.fenicsx.lsqc_map_functions or teichmuller_map_functions"
+            )
+        boundary = FunctionBoundary()
     return LSQCProblem(surface, structure, constraint=constraint, boundary=boundary, solver=solver)
 
 
@@ -263,6 +316,7 @@ def teichmuller_map(
     solver: SolverOptions | None = None,
     callback: Callable[[IterationRecord], None] | None = None,
     history_file: str | os.PathLike | None = None,
+    gather: bool | None = None,
     comm: MPI.Comm = MPI.COMM_WORLD,
     **overrides: object,
 ) -> MapResult:
@@ -300,7 +354,7 @@ def teichmuller_map(
         outcome = run_iteration(
             problem, start, options, callback=callback, history_file=history_file
         )
-        return map_result(problem, "teichmuller", t0, outcome)
+        return map_result(problem, "teichmuller", t0, outcome, gather=gather)
 
 
 def _map_functions(
@@ -338,8 +392,8 @@ def _checked_image(surface: SurfaceMesh, image: np.ndarray | None) -> np.ndarray
             f"image must have shape ({n}, 3) (one position per vertex of {surface.name}), "
             f"got {array.shape}"
         )
-    assert surface.source is not None  # rank 0 holds the input
-    bad = np.flatnonzero(surface.source.used & ~np.all(np.isfinite(array), axis=1))
+    used = surface.source.used if surface.source is not None else True  # else all rows
+    bad = np.flatnonzero(used & ~np.all(np.isfinite(array), axis=1))
     if bad.size:
         raise InputError(f"image positions of vertices {format_indices(bad)} are not finite")
     return array
@@ -381,11 +435,19 @@ def beltrami_coefficient(
             (``|v+| = 0``, e.g. a cell collapsed to a point; naming the cells).
     """
     s = as_surface(surface, cells, comm)
-    f, kinv = _map_functions(s, structure, image)
-    mu = as_complex(cell_values(BeltramiEvaluator(f, kinv, s.dg0_space((2,))).compute()))
-    gathered = mu_to_input(s, mu)
+    gathered = mu_to_input(s, local_beltrami(s, image, structure))
     run_on_root(s.comm, _check_defined, gathered)
     return gathered
+
+
+def local_beltrami(
+    surface: SurfaceMesh, image: np.ndarray | None, structure: ReferenceStructure | None
+) -> np.ndarray:
+    """:func:`beltrami_coefficient` on this rank's cells, not gathered: ``(num_local_cells,)``
+    complex, relative to each cell's first edge in dolfinx's vertex order (collective;
+    ``image`` on rank 0, input order)."""
+    f, kinv = _map_functions(surface, structure, image)
+    return as_complex(cell_values(BeltramiEvaluator(f, kinv, surface.dg0_space((2,))).compute()))
 
 
 def qc_distortion(

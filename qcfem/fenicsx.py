@@ -49,7 +49,7 @@ import dolfinx.mesh
 import numpy as np
 from mpi4py import MPI
 
-from qcfem.errors import InputError
+from qcfem.errors import InputError, format_indices
 from qcfem.iteration.history import check_history_path
 from qcfem.iteration.qc import IterationRecord, IterationResult, run_iteration
 from qcfem.lsqc.beltrami import BeltramiEvaluator, as_complex, cell_values, set_cell_values
@@ -253,22 +253,22 @@ class _Transfer:
         return self._pull(self.nodes[_node_of_dof(V)], owned, self.node_ranges)
 
 
-def surface_from_mesh(mesh: dolfinx.mesh.Mesh, name: str = "mesh") -> SurfaceMesh:
-    """Check a distributed dolfinx mesh and wrap it as a :class:`SurfaceMesh` (collective).
+def _cells_of_edges(mesh: dolfinx.mesh.Mesh, edges: np.ndarray) -> np.ndarray:
+    """The local cells at the local ``edges``."""
+    e2c = mesh.topology.connectivity(1, 2)
+    offsets, links = np.asarray(e2c.offsets), np.asarray(e2c.array)
+    edges = np.asarray(edges, dtype=np.int64)
+    counts = offsets[edges + 1] - offsets[edges]
+    starts = np.repeat(offsets[edges], counts)
+    within = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
+    return np.unique(links[starts + within])
 
-    The surface has no rank-0 input copy: its "input" numbering is dolfinx's
-    global numbering of cells and geometry nodes (see :class:`SurfaceMesh`).
 
-    Args:
-        mesh: Triangle or quadrilateral mesh, gdim 3, geometry of degree 1,
-            consistently oriented, ghosted across shared edges (see the
-            module docstring).
-        name: A name for messages.
+def _check_surface(mesh: dolfinx.mesh.Mesh, name: str, file_numbering: bool = False) -> bool:
+    """The checks of :func:`surface_from_mesh` (collective); whether the surface is closed.
 
-    Raises:
-        InputError: On every rank, naming what is wrong (wrong cell type or
-            dimension, no ghost cells across shared edges, non-manifold or
-            inconsistently oriented edges, degenerate cells).
+    A failed check is an InputError on every rank naming the first cells at fault,
+    numbered as the file (``file_numbering``) or by dolfinx's global indices.
     """
     _check_cells(mesh, name)
     comm = mesh.comm
@@ -285,16 +285,27 @@ def surface_from_mesh(mesh: dolfinx.mesh.Mesh, name: str = "mesh") -> SurfaceMes
     global_count = _global_edge_counts(mesh, cell_edges)
     owned_edges = np.unique(cell_edges[:num_owned])
 
-    def fail_everywhere(local_bad: int | np.integer, message: str) -> None:
-        if comm.allreduce(int(local_bad), op=MPI.SUM):
-            raise InputError(f"{name}: {message}")
+    if file_numbering:
+        numbers = np.asarray(topology.original_cell_index, dtype=np.int64)
+    else:
+        numbers = np.asarray(
+            cells_imap.local_to_global(
+                np.arange(cells_imap.size_local + cells_imap.num_ghosts, dtype=np.int32)
+            )
+        )
+
+    def fail_everywhere(bad_cells: np.ndarray, message: str) -> None:
+        found = comm.allgather(np.sort(numbers[bad_cells])[:10].tolist())
+        every = sorted(set(i for part in found for i in part))
+        if every:
+            raise InputError(f"{name}: {message} (cells {format_indices(every)})")
 
     fail_everywhere(
-        np.count_nonzero(global_count[owned_edges] > 2),
+        _cells_of_edges(mesh, owned_edges[global_count[owned_edges] > 2]),
         "non-manifold edges (more than two cells at an edge)",
     )
     fail_everywhere(
-        np.count_nonzero(local_count[owned_edges] < global_count[owned_edges]),
+        _cells_of_edges(mesh, owned_edges[local_count[owned_edges] < global_count[owned_edges]]),
         f"the mesh is not ghosted across shared edges; {_GHOST_ADVICE} (the functions of "
         "this module make a ghosted copy themselves)",
     )
@@ -306,7 +317,7 @@ def surface_from_mesh(mesh: dolfinx.mesh.Mesh, name: str = "mesh") -> SurfaceMes
     total = np.bincount(cell_edges.ravel(), weights=sign.ravel(), minlength=num_edges)
     interior = owned_edges[global_count[owned_edges] == 2]
     fail_everywhere(
-        np.count_nonzero(total[interior] != 0),
+        _cells_of_edges(mesh, interior[total[interior] != 0]),
         "cells are not consistently oriented (two cells traverse a shared edge in the same "
         "direction); reorient them, e.g. with gmsh.model.mesh.reverse on the offending surfaces",
     )
@@ -315,17 +326,50 @@ def surface_from_mesh(mesh: dolfinx.mesh.Mesh, name: str = "mesh") -> SurfaceMes
         area2 = np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
     else:  # the diagonals a -> d and b -> c of the tensor order (a, b, d, c)
         area2 = np.linalg.norm(np.cross(x[:, 3] - x[:, 0], x[:, 2] - x[:, 1]), axis=1)
-    fail_everywhere(np.count_nonzero(area2[:num_owned] <= 0), "degenerate (zero-area) cells")
+    fail_everywhere(np.flatnonzero(area2[:num_owned] <= 0), "degenerate (zero-area) cells")
 
     closed = comm.allreduce(np.count_nonzero(global_count[owned_edges] == 1), op=MPI.SUM) == 0
+    return closed
+
+
+def surface_from_mesh(
+    mesh: dolfinx.mesh.Mesh, name: str = "mesh", numbering: tuple[int, int] | None = None
+) -> SurfaceMesh:
+    """Check a distributed dolfinx mesh and wrap it as a :class:`SurfaceMesh` (collective).
+
+    The surface has no rank-0 input copy: its "input" numbering is dolfinx's
+    global numbering of cells and geometry nodes (see :class:`SurfaceMesh`).
+
+    Args:
+        mesh: Triangle or quadrilateral mesh, gdim 3, geometry of degree 1,
+            consistently oriented, ghosted across shared edges (see the
+            module docstring).
+        name: A name for messages.
+        numbering: ``(vertices, cells)`` of the file the mesh was read from: number
+            them as the file (``mesh.geometry.input_global_indices`` and
+            ``mesh.topology.original_cell_index``) instead of by dolfinx's global
+            indices (:func:`qcfem.mesh.parallel_io.read_distributed`).
+
+    Raises:
+        InputError: On every rank, naming what is wrong (wrong cell type or
+            dimension, no ghost cells across shared edges, non-manifold or
+            inconsistently oriented edges, degenerate cells).
+    """
+    closed = _check_surface(mesh, name, file_numbering=numbering is not None)
+    cells_imap = mesh.topology.index_map(2)
+    cell_name = _CELLS[mesh.topology.cell_type][0]
+    vertices, cells = (mesh.geometry.index_map().size_global, cells_imap.size_global)
+    if numbering is not None:
+        vertices, cells = numbering
     return SurfaceMesh(
         mesh=mesh,
-        num_input_vertices=mesh.geometry.index_map().size_global,
-        num_input_cells=cells_imap.size_global,
+        num_input_vertices=int(vertices),
+        num_input_cells=int(cells),
         cell_type=cell_name,
         is_closed=closed,
         name=name,
         summary={"closed": closed},
+        file_numbering=numbering is not None,
     )
 
 

@@ -131,7 +131,7 @@ def test_meshes_qcfem_cannot_use():
             fenicsx.surface_from_mesh(_mesh(points, cells, "none"))
     flipped = cells.copy()
     flipped[0] = flipped[0, ::-1]
-    with pytest.raises(qcfem.InputError, match="not consistently oriented"):
+    with pytest.raises(qcfem.InputError, match=r"not consistently oriented.*\(cells \d"):
         fenicsx.surface_from_mesh(_mesh(points, flipped, "shared_facet"))
 
 

@@ -13,9 +13,10 @@ import argparse
 import json
 import logging
 import os
+import shutil
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -158,12 +159,17 @@ def output_paths(args: argparse.Namespace) -> list[tuple[str, str]]:
     from qcfem.mesh.io import holds_data
 
     outputs = [("-o", args.output)]
-    if not holds_data(args.output):
+    if not _is_vtx(args.output) and not holds_data(args.output):
         outputs.append(("-o (its sidecar)", str(sidecar_path(args.output))))
     outputs += [("--report", args.report), ("--picture", args.picture)]
     outputs += [("--histogram", args.histogram)]
     outputs += [("--history-file", getattr(args, "history_file", None))]
     return [(option, path) for option, path in outputs if path is not None]
+
+
+def _is_vtx(path: str) -> bool:
+    """Whether ``-o`` names an ADIOS2 VTX output (a folder, written from every rank)."""
+    return os.path.splitext(path)[1].lower() == ".bp"
 
 
 def _check_suffix(option: str, path: str, suffixes: tuple[str, ...]) -> None:
@@ -181,14 +187,15 @@ def check_outputs(args: argparse.Namespace) -> None:
     """
     from qcfem.mesh.io import SUPPORTED_SUFFIXES, holds_data
 
-    _check_suffix("-o", args.output, SUPPORTED_SUFFIXES)
+    _check_suffix("-o", args.output, (*SUPPORTED_SUFFIXES, ".bp"))
     if args.picture:
         _check_suffix("--picture", args.picture, PICTURE_SUFFIXES)
     if args.histogram:
         _check_suffix("--histogram", args.histogram, HISTOGRAM_SUFFIXES)
     seen: dict[str, str] = {}
     for option, path in output_paths(args):
-        if os.path.isdir(path) and not (option == "--history-file" and path.endswith(".bp")):
+        vtx = option in ("-o", "--history-file") and _is_vtx(path)  # a folder it replaces
+        if os.path.isdir(path) and not vtx:
             raise InputError(f"{option} {path} is a folder; give a file name")
         other = seen.setdefault(os.path.abspath(path), option)
         if other != option:
@@ -198,7 +205,7 @@ def check_outputs(args: argparse.Namespace) -> None:
             raise InputError(f"{option} {path}: the folder {folder} does not exist")
         if not os.access(folder, os.W_OK):
             raise InputError(f"{option} {path}: the folder {folder} is not writable")
-    if not holds_data(args.output):
+    if not _is_vtx(args.output) and not holds_data(args.output):
         log.warning(
             "-o %s: %s files hold no cell data; mu, |mu|, K and the other arrays go to %s "
             "(use .vtu, .vtk, .xdmf or .msh to have them in the mesh file)",
@@ -221,28 +228,91 @@ def write_json(path: str, data: dict[str, Any]) -> None:
         raise InputError(f"could not write the report {path}: {exc}") from None
 
 
+class Arrays(NamedTuple):
+    """A mesh's positions and cells in input order (rank 0)."""
+
+    points: np.ndarray
+    cells: np.ndarray
+
+
+class Mapped(NamedTuple):
+    """A result's positions and ``mu`` in input order (rank 0)."""
+
+    points: np.ndarray
+    mu: np.ndarray
+
+
 def write_outputs(
     args: argparse.Namespace,
-    data: SurfaceData,
+    mesh: SurfaceMesh,
+    data: SurfaceData | None,
     result: Any,
     report: dict[str, Any],
     source_mu: np.ndarray | None,
 ) -> None:
-    """The mapped mesh (with its sidecar), the report and the pictures (rank 0).
+    """The mapped mesh (with its sidecar), the report and the pictures (collective).
 
-    ``result`` has ``points`` and ``mu`` (a map's or a remesh's result).
+    The mesh is written by ``result.save`` (from every rank for ``.xdmf`` of a
+    distributed input and for ``.bp``; :func:`qcfem.post.parallel_output.write_result`),
+    the report and pictures on rank 0, which gathers a result that was not gathered
+    when a picture asks for it.  All or nothing: an error or Ctrl-C removes what was
+    already written.
+
+    Args:
+        mesh: The distributed source surface.
+        data: The input read on rank 0 (``None`` for a file read in parallel).
+        result: A map's or a remesh's result (``save``, ``points``, ``mu``,
+            ``local_image()``, ``local_mu``).
+        source_mu: ``|mu|`` of the source, for the pictures (rank 0).
     """
-    from qcfem.post.output import write_map
+    from qcfem.lsqc.beltrami import mu_to_input
+    from qcfem.parallel import run_on_root
 
+    comm = mesh.comm
+    pictures = [Path(p) for p in (args.picture, args.histogram) if p]
+    files = result.save(args.output)
+    source, image = None, None
+    if pictures:  # they need the arrays on rank 0
+        gathered = comm.bcast(result.points is not None if comm.rank == 0 else None, root=0)
+        points, mu = result.points, result.mu
+        if not gathered:
+            points = mesh.gather_node_values(result.local_image())
+            mu = mu_to_input(mesh, result.local_mu)
+        both = (data.points, data.cells) if data is not None else None
+        if not mesh.has_input:
+            both = mesh.gather_input()
+        if comm.rank == 0:
+            assert both is not None and points is not None and mu is not None
+            source, image = Arrays(*both), Mapped(points, np.asarray(mu))
+    try:
+        run_on_root(comm, _report_and_pictures, args, source, image, report, source_mu)
+    except BaseException:
+        if comm.rank == 0:
+            for path in files:
+                if path.is_dir():
+                    shutil.rmtree(path, ignore_errors=True)
+                else:
+                    path.unlink(missing_ok=True)
+        raise
+
+
+def _report_and_pictures(
+    args: argparse.Namespace,
+    source: Arrays | None,
+    image: Mapped | None,
+    report: dict[str, Any],
+    source_mu: np.ndarray | None,
+) -> None:
+    """The JSON report and the pictures (rank 0)."""
     pictures = [Path(p) for p in (args.picture, args.histogram) if p]
     written = [p for p in pictures if not p.exists()]  # pyvista does not write atomically
-    try:  # all or nothing: an error or Ctrl-C removes what was already written
-        written += write_map(args.output, data.points, result.points, data.cells, result.mu)
+    try:
         if args.report:
             write_json(args.report, report)
             written.append(Path(args.report))
         if pictures:
-            _pictures(args, data, result, source_mu)
+            assert source is not None and image is not None  # gathered for them
+            _pictures(args, source, image, source_mu)
     except BaseException:
         for path in written:
             path.unlink(missing_ok=True)
@@ -250,7 +320,7 @@ def write_outputs(
 
 
 def _pictures(
-    args: argparse.Namespace, data: SurfaceData, result: Any, source_mu: np.ndarray | None
+    args: argparse.Namespace, data: Arrays, result: Mapped, source_mu: np.ndarray | None
 ) -> None:
     """The --picture and --histogram PNGs (rank 0)."""
     from qcfem.post import plot

@@ -40,6 +40,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from mpi4py import MPI
 
     from qcfem.lsqc.structure import ReferenceStructure
+    from qcfem.mesh.parallel_io import XdmfGrid
 
 __all__ = ["MapSettings", "add_parser", "check", "check_options", "run"]
 
@@ -59,8 +60,18 @@ class MapSettings(NamedTuple):
 
 
 def _add_inputs(m: argparse.ArgumentParser) -> None:
-    m.add_argument("source", help="source mesh (.off .obj .ply .stl .vtu .vtk .msh .xdmf)")
-    m.add_argument("-o", "--output", required=True, help="mapped mesh (same vertices and cells)")
+    m.add_argument(
+        "source",
+        help="source mesh (.off .obj .ply .stl .vtu .vtk .msh .xdmf); an .xdmf with HDF5 "
+        "data is read on every rank (for a cluster)",
+    )
+    m.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        help="mapped mesh (same vertices and cells); .bp (ADIOS2 VTX), and .xdmf of an "
+        "HDF5 source, are written from every rank",
+    )
     m.add_argument(
         "--target",
         help="mesh with the same vertices and cells whose positions give the prescribed "
@@ -284,16 +295,31 @@ def _read_target(args: argparse.Namespace, data: Any) -> np.ndarray:
     return target.points
 
 
-def _read_inputs(args: argparse.Namespace) -> dict[str, Any]:
-    """SOURCE and the arrays of ``--target``, ``--mu``, ``--fixed``, ``--angles``, checked."""
+def _read_inputs(args: argparse.Namespace, grid: XdmfGrid | None = None) -> dict[str, Any]:
+    """SOURCE and the arrays of ``--target``, ``--mu``, ``--fixed``, ``--angles``, checked;
+    for an XDMF/HDF5 SOURCE (``grid``), read in parallel, only the arrays."""
     from qcfem.mesh.io import read_surface
 
+    out: dict[str, Any] = {"data": None, "target": None}
+    if grid is not None:
+        k = 3 if grid.cell_type == "triangle" else 4
+        out.update(_read_arrays(args, grid.num_nodes, grid.num_cells, k, grid.cell_type))
+        return out
     data = read_surface(args.source)
-    n, m = data.points.shape[0], data.cells.shape[0]
-    out: dict[str, Any] = {"data": data, "target": None, "mu": None, "fixed": None}
-    out["angles"] = None
+    out["data"] = data
     if args.target:
         out["target"] = _read_target(args, data)
+    n, m = data.points.shape[0], data.cells.shape[0]
+    out.update(_read_arrays(args, n, m, data.cells.shape[1], data.cell_type))
+    return out
+
+
+def _read_arrays(
+    args: argparse.Namespace, n: int, m: int, k: int, cell_type: str | None
+) -> dict[str, Any]:
+    """The arrays of ``--mu``, ``--fixed`` and ``--angles`` for ``n`` vertices and ``m``
+    cells of ``k`` corners, checked."""
+    out: dict[str, Any] = {"mu": None, "fixed": None, "angles": None}
     if args.mu:
         mu = load_npy(args.mu, "--mu")
         if mu.shape != (m,) or not np.issubdtype(mu.dtype, np.number):
@@ -311,11 +337,10 @@ def _read_inputs(args: argparse.Namespace) -> dict[str, Any]:
         out["fixed"] = fixed
     if args.angles:
         angles = load_npy(args.angles, "--angles")
-        k = data.cells.shape[1]
         if angles.shape != (m, k):
             raise InputError(
                 f"--angles {args.angles} must have shape ({m}, {k}) (one angle per corner of "
-                f"each {data.cell_type}), got {angles.shape}"
+                f"each {cell_type}), got {angles.shape}"
             )
         out["angles"] = angles.astype(np.float64)
     return out
@@ -349,8 +374,10 @@ def _compute(
     mesh: Any,
     structure: ReferenceStructure,
     comm: MPI.Comm,
+    gather: bool | None = None,
 ) -> Any:
-    """The LSQC or Teichmüller map of the distributed surface ``mesh``."""
+    """The LSQC or Teichmüller map of the distributed surface ``mesh`` (gathered on rank
+    0 if ``gather``; default: if ``mesh`` was read there)."""
     from qcfem import api
 
     common: dict[str, Any] = dict(
@@ -359,6 +386,7 @@ def _compute(
         constraint=args.constraint,
         structure=structure,
         solver=settings.solver,
+        gather=gather,
     )
     if settings.method == "lsqc":
         mu = inputs.get("mu") if comm.rank == 0 else None
@@ -391,30 +419,42 @@ def check(args: argparse.Namespace, comm: MPI.Comm) -> MapSettings:
 
 
 def run(args: argparse.Namespace, comm: MPI.Comm, settings: MapSettings) -> None:
-    """Run ``qcfem map`` with the :func:`check` ed ``settings``: read on rank 0, map,
-    write on rank 0.
+    """Run ``qcfem map`` with the :func:`check` ed ``settings``: read on rank 0 (an
+    XDMF/HDF5 file on every rank), map, write (``.xdmf`` of a distributed input and
+    ``.bp`` from every rank, the rest from rank 0).
 
     Raises:
         InputError: Inputs a user can correct.
     """
     from qcfem import api
+    from qcfem.mesh.parallel_io import is_parallel_file, read_distributed, xdmf_grid
     from qcfem.parallel import run_on_root
 
     t0 = time.perf_counter()
-    inputs = run_on_root(comm, _read_inputs, args) or {}
+    grid = xdmf_grid(args.source) if is_parallel_file(args.source) else None
+    if grid is not None and (args.target or args.fixed):  # XDMF/HDF5: read on every rank
+        raise InputError(
+            f"{'--target' if args.target else '--fixed'} needs {args.source} read on rank 0, "
+            "in its vertex order; an XDMF file with HDF5 data is read in parallel, without "
+            "one (give boundary data through qcfem.fenicsx, or convert SOURCE to .vtu)"
+        )
+    inputs = run_on_root(comm, _read_inputs, args, grid) or {}
     data = inputs.get("data")
-    mesh = surface(args, data, comm)
+    mesh = read_distributed(args.source, comm) if grid else surface(args, data, comm)
     for note in mesh.summary.get("notes", []):
         log.info(note)
     structure = _structure(args, settings.structure, inputs.get("angles"))
-    result = _compute(args, settings, inputs, mesh, structure, comm)
+    pictures = bool(args.picture or args.histogram)
+    result = _compute(args, settings, inputs, mesh, structure, comm, pictures or None)
     source_mu = None
-    if args.picture or args.histogram:  # |mu| of the source itself, for comparison
-        source_mu = api.beltrami_coefficient(
-            mesh, image=data.points if data else None, structure=structure
-        )
+    if pictures:  # |mu| of the source itself, for comparison
+        source = data.points if data else None
+        if grid is not None:
+            gathered = mesh.gather_input()
+            source = gathered[0] if gathered is not None else None
+        source_mu = api.beltrami_coefficient(mesh, image=source, structure=structure)
     seconds = time.perf_counter() - t0
     report = {**result.report.as_dict(), "seconds": seconds}
     report.update(source=args.source, output=args.output)
-    run_on_root(comm, write_outputs, args, data, result, report, source_mu)
+    write_outputs(args, mesh, data, result, report, source_mu)
     log.info(result.report.summary(args.source, args.output, seconds))

@@ -106,9 +106,16 @@ def add_parser(sub: Any) -> None:
     r.add_argument(
         "source",
         metavar="INPUT",
-        help="triangle or quadrilateral mesh (.off .obj .ply .stl .vtu .vtk .msh .xdmf)",
+        help="triangle or quadrilateral mesh (.off .obj .ply .stl .vtu .vtk .msh .xdmf); an "
+        ".xdmf with HDF5 data is read on every rank (for a cluster)",
     )
-    r.add_argument("-o", "--output", required=True, help="remeshed mesh (same vertices, cells)")
+    r.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        help="remeshed mesh (same vertices, cells); .bp (ADIOS2 VTX), and .xdmf of an HDF5 "
+        "input, are written from every rank",
+    )
     _add_remesh_options(r)
     add_krylov_rtol(r, REMESH_SOLVER.reuse, "remeshing, whose result is measured in degrees")
     add_petsc_option(r, "PETSc option for the linear solver (repeatable), as for map")
@@ -151,33 +158,39 @@ def check(args: argparse.Namespace, comm: MPI.Comm) -> RemeshOptions:
 
 
 def run(args: argparse.Namespace, comm: MPI.Comm, options: RemeshOptions) -> None:
-    """Run ``qcfem remesh`` with the :func:`check` ed ``options``: read on rank 0,
-    remesh, write on rank 0.
+    """Run ``qcfem remesh`` with the :func:`check` ed ``options``: read on rank 0 (an
+    XDMF/HDF5 file on every rank), remesh, write (``.xdmf`` of a distributed input and
+    ``.bp`` from every rank, the rest from rank 0).
 
     Raises:
         InputError: Inputs a user can correct.
     """
     from qcfem.lsqc.structure import AngleStructure
     from qcfem.mesh.io import read_surface
+    from qcfem.mesh.parallel_io import is_parallel_file, read_distributed
     from qcfem.parallel import run_on_root
     from qcfem.remeshing.driver import remesh
 
     def read() -> dict[str, Any]:
-        data = read_surface(args.source)
+        data = None if distributed else read_surface(args.source)
         angles = load_npy(args.angles, "--angles") if args.angles else None
         return {"data": data, "angles": angles}
 
+    distributed = is_parallel_file(args.source)  # XDMF/HDF5: read on every rank
     inputs = run_on_root(comm, read) or {}
     data = inputs.get("data")
-    mesh = surface(args, data, comm)
+    mesh = read_distributed(args.source, comm) if distributed else surface(args, data, comm)
     structure = AngleStructure(inputs.get("angles"), name="angles") if args.angles else None
     progress = Progress(options.iteration.max_iter, enabled=comm.rank == 0 and not args.quiet)
+    gather = True if args.picture or args.histogram else None  # the pictures ask for it
     try:
-        result = remesh(mesh, options=options, structure=structure, callback=progress)
+        result = remesh(
+            mesh, options=options, structure=structure, callback=progress, gather=gather
+        )
     finally:
         progress.close()
     report = dict(result.report.as_dict(), source=args.source, output=args.output)
-    run_on_root(comm, write_outputs, args, data, result, report, result.input_mu)
+    write_outputs(args, mesh, data, result, report, result.input_mu)
     log.info(result.report.summary(args.source, args.output))
     if result.report.worse_than_input:  # an explicit structure can do this; say so, even --quiet
         before = result.report.input_angles.min_angle_deg

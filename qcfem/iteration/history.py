@@ -31,8 +31,6 @@ half-written series.
 from __future__ import annotations
 
 import os
-import shutil
-import uuid
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING
@@ -44,6 +42,7 @@ import numpy as np
 from qcfem.errors import InputError
 from qcfem.lsqc.beltrami import as_complex, cell_values, set_cell_values
 from qcfem.post.output import dilatation
+from qcfem.post.parallel_output import companions, move_into_place, temporary_name
 
 if TYPE_CHECKING:
     from qcfem.iteration.qc import IterationRecord, QCIteration
@@ -66,13 +65,6 @@ def check_history_path(path: str | os.PathLike) -> Path:
             f"history file {path}: use a name ending in .xdmf (XDMF/HDF5) or .bp (ADIOS2 VTX)"
         )
     return path
-
-
-def _companions(path: Path) -> list[Path]:
-    """The files a series at ``path`` consists of."""
-    if path.suffix.lower() == ".xdmf":
-        return [path, path.with_suffix(".h5")]
-    return [path, path.with_name(path.stem + "-cells.bp")]
 
 
 class HistoryWriter:
@@ -114,9 +106,8 @@ class HistoryWriter:
         self.K = dolfinx.fem.Function(S, name="K")
         self.folded = dolfinx.fem.Function(S, name="folded")
         # one temporary name, agreed by all ranks, next to the final file
-        tag = comm.bcast(uuid.uuid4().hex[:8] if comm.rank == 0 else None, root=0)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._tmp = self.path.with_name(f".{self.path.stem}.{tag}{self.path.suffix}")
+        self._tmp = temporary_name(comm, self.path)
         cells = (self.mu_abs, self.K, self.folded)
         if self.path.suffix.lower() == ".xdmf":
             xdmf = dolfinx.io.XDMFFile(comm, str(self._tmp), "w")
@@ -124,7 +115,7 @@ class HistoryWriter:
             self._writers = [xdmf]
         else:
             policy = dolfinx.io.VTXMeshPolicy.reuse
-            second = _companions(self._tmp)[1]
+            second = companions(self._tmp)[1]
             self._writers = [
                 dolfinx.io.VTXWriter(comm, str(self._tmp), [self.displacement], mesh_policy=policy),
                 dolfinx.io.VTXWriter(comm, str(second), list(cells), mesh_policy=policy),
@@ -163,29 +154,7 @@ class HistoryWriter:
         if self._tmp is None:
             return
         assert self.iteration is not None  # attach() made the files
-        comm = self.iteration.problem.surface.comm
-        comm.barrier()
-        if comm.rank == 0:
-            for tmp, final in zip(_companions(self._tmp), _companions(self.path), strict=True):
-                if not tmp.exists():
-                    continue
-                if keep:
-                    if final.is_dir():
-                        shutil.rmtree(final)
-                    os.replace(tmp, final)
-                elif tmp.is_dir():
-                    shutil.rmtree(tmp)
-                else:
-                    tmp.unlink()
-            if keep and self.path.suffix.lower() == ".xdmf":
-                # the XDMF file names its HDF5 file: point it at the final name
-                text = self.path.read_text()
-                self.path.write_text(
-                    text.replace(
-                        self._tmp.with_suffix(".h5").name, self.path.with_suffix(".h5").name
-                    )
-                )
-        comm.barrier()
+        move_into_place(self.iteration.problem.surface.comm, self._tmp, self.path, keep)
         self._tmp = None
 
     def __enter__(self) -> HistoryWriter:

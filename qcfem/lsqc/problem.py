@@ -409,12 +409,17 @@ class LSQCProblem(Destroyable):
 
         Vertices no cell references keep their input positions.
         """
-        fill = None
-        if self.surface.comm.rank == 0:
-            source = self.surface.source
-            assert source is not None  # rank 0 holds the input
-            fill = source.points
+        source = self.surface.source  # rank 0, with input; else unreferenced ones are 0
+        fill = source.points if source is not None else None
         return self.surface.gather_vertex_values(self.V, self.f.x.array, fill=fill)
+
+    def local_image(self) -> np.ndarray:
+        """``(num_local_nodes, 3)`` the position of ``f`` at every local geometry node
+        (owned and ghost): the map on this rank's part of the mesh, nothing gathered."""
+        geometry = self.surface.mesh.geometry
+        out = np.zeros_like(geometry.x)
+        out[geometry.dofmaps[0]] = self.f.x.array.reshape(-1, 3)[self.V.dofmap.list]
+        return out
 
     def destroy(self) -> None:
         """Destroy the PETSc objects of the linear system (collective; idempotent).

@@ -403,7 +403,11 @@ class EquiangularStructure(ReferenceStructure):
 
 
 def valence_angles(
-    cells: np.ndarray, boundary_vertices: np.ndarray, *, paper_boundary: bool = False
+    cells: np.ndarray,
+    boundary_vertices: np.ndarray,
+    *,
+    paper_boundary: bool = False,
+    valence: np.ndarray | None = None,
 ) -> np.ndarray:
     """Target angles of paper Algorithm 5 from vertex valences.
 
@@ -443,7 +447,8 @@ def valence_angles(
         ``(m, k)`` angles summing to ``Theta`` per cell.
     """
     k = cells.shape[1]
-    valence = np.bincount(cells.ravel(), minlength=boundary_vertices.size)
+    if valence is None:  # the cells are the whole mesh
+        valence = np.bincount(cells.ravel(), minlength=boundary_vertices.size)
     full = np.where(boundary_vertices & (not paper_boundary), np.pi, 2 * np.pi)
     wish = (full / np.maximum(valence, 1))[cells]
     total = (k - 2) * np.pi
@@ -466,6 +471,27 @@ def valence_angles(
     return angles
 
 
+def distributed_valence(surface: SurfaceMesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The local cells (in P1 dof numbering, listed cyclically), and the valence (cells
+    at the vertex in the whole mesh) and boundary flag of each local P1 dof
+    (collective): each rank counts its owned cells, and the counts are summed at the
+    owners and sent to the ghosts."""
+    import dolfinx.la
+
+    from qcfem.fenicsx import boundary_edges
+
+    V = surface.p1_space()
+    dofs = V.dofmap.list
+    count = dolfinx.fem.Function(V)
+    np.add.at(count.x.array, dofs[: surface.num_owned_cells].ravel(), 1.0)
+    count.x.scatter_reverse(dolfinx.la.InsertMode.add)
+    count.x.scatter_forward()
+    boundary = np.zeros(count.x.array.size, dtype=bool)
+    boundary[dolfinx.fem.locate_dofs_topological(V, 1, boundary_edges(surface.mesh))] = True
+    cells = dofs[:, [0, 1, 3, 2]] if dofs.shape[1] == 4 else dofs
+    return cells, np.rint(count.x.array).astype(np.int64), boundary
+
+
 class ValenceStructure(ReferenceStructure):
     """Target angles from vertex valences (paper Algorithm 5).
 
@@ -482,7 +508,16 @@ class ValenceStructure(ReferenceStructure):
             self.name = "valence-paper"
 
     def local_angles(self, surface: SurfaceMesh) -> np.ndarray:
-        """Algorithm 5 on the whole (consistently oriented) mesh, for the local cells."""
+        """Algorithm 5 on the whole (consistently oriented) mesh, for the local cells.
+
+        A surface without input on rank 0 counts its valences on the ranks
+        (:func:`distributed_valence`): the same angles, nothing gathered.
+        """
+        if not surface.has_input:
+            cells, valence, boundary = distributed_valence(surface)
+            return valence_angles(
+                cells, boundary, paper_boundary=self.paper_boundary, valence=valence
+            )
 
         def compute() -> np.ndarray:
             source = surface.source

@@ -49,7 +49,10 @@ class SurfaceMesh:
       there is no input copy on rank 0 (:attr:`has_input` is false, and
       ``source``, ``flipped``, ``boundary_vertices`` and ``used_vertices`` are
       ``None``); the "input" numbering is dolfinx's global numbering of cells
-      and geometry nodes, and no cell is reoriented.
+      and geometry nodes, and no cell is reoriented;
+    * read in parallel from a file (:func:`qcfem.mesh.parallel_io.read_distributed`):
+      as from a dolfinx mesh, but numbered as the file (``file_numbering``:
+      ``mesh.geometry.input_global_indices``, ``mesh.topology.original_cell_index``).
 
     Attributes:
         mesh: The dolfinx mesh (gdim 3, tdim 2), consistently oriented.
@@ -67,6 +70,11 @@ class SurfaceMesh:
         source: The validated input (rank 0 only, ``None`` elsewhere).
         name: A name for messages (the file name, or ``"mesh"``).
         summary: Topology of the input (components, genus, notes, ...).
+        file_numbering: Without input on rank 0: number vertices and cells as
+            the file the mesh was read from, not by dolfinx's global indices.
+        reversed_cells: Without input on rank 0: which local cells were reversed
+            (as ``flipped``) when the mesh was read (a planar file's cells made
+            counterclockwise); ``None``: none.
     """
 
     mesh: dolfinx.mesh.Mesh
@@ -80,6 +88,8 @@ class SurfaceMesh:
     source: ValidSurface | None = None
     name: str = "mesh"
     summary: dict = field(default_factory=dict)
+    file_numbering: bool = False
+    reversed_cells: np.ndarray | None = None
 
     @property
     def comm(self) -> MPI.Comm:
@@ -100,7 +110,7 @@ class SurfaceMesh:
     @cached_property
     def cell_input_index(self) -> np.ndarray:
         """Input cell index of each local cell (owned and ghost)."""
-        if not self.has_input:
+        if not self.has_input and not self.file_numbering:
             return _global_indices(self.mesh.topology.index_map(2))
         return np.asarray(self.mesh.topology.original_cell_index, dtype=np.int64)
 
@@ -108,10 +118,10 @@ class SurfaceMesh:
     def node_input_index(self) -> np.ndarray:
         """Input vertex index of each local geometry node."""
         used = self.used_vertices
-        if used is None:  # not self.has_input
+        if used is None and not self.file_numbering:  # a dolfinx mesh
             return _global_indices(self.mesh.geometry.index_map())
         index = np.asarray(self.mesh.geometry.input_global_indices, dtype=np.int64)
-        return used[index]
+        return index if used is None else used[index]
 
     def dof_input_index(self, V: dolfinx.fem.FunctionSpace) -> np.ndarray:
         """Input vertex index of each local (block) dof of a P1 space ``V``.
@@ -197,6 +207,71 @@ class SurfaceMesh:
             out[idx] = v
         return out
 
+    def gather_node_values(
+        self, local: np.ndarray, fill: np.ndarray | None = None
+    ) -> np.ndarray | None:
+        """Gather per-node values of the owned geometry nodes into input vertex order
+        (collective).
+
+        Args:
+            local: ``(num_local_nodes, ...)`` values of the local geometry nodes
+                (ghost rows are ignored).
+            fill: Values for the vertices no cell references (rank 0); default 0.
+
+        Returns:
+            ``(num_input_vertices, ...)`` on rank 0, ``None`` elsewhere.
+        """
+        n = self.mesh.geometry.index_map().size_local
+        local = np.asarray(local)
+        parts = self.comm.gather((self.node_input_index[:n], local[:n]), root=0)
+        if parts is None:  # not the root
+            return None
+        out = np.zeros((self.num_input_vertices, *local.shape[1:]), dtype=local.dtype)
+        if fill is not None:
+            out[:] = fill
+        for index, values in parts:
+            out[index] = values
+        return out
+
+    def gather_input(self, everywhere: bool = False) -> tuple[np.ndarray, np.ndarray] | None:
+        """The mesh's positions and cells in input numbering, gathered (collective).
+
+        For a surface without input on rank 0 (read in parallel, or a dolfinx
+        mesh): what a single-file output or the rank-0 passes need.  Cells are
+        listed cyclically (quadrilaterals ``(a, b, c, d)``) in the input's
+        orientation (a reversal on reading undone).
+
+        Args:
+            everywhere: On every rank (``MPI_Allgather``), not only rank 0.
+
+        Returns:
+            ``(num_input_vertices, 3)`` positions (zero for vertices of no cell)
+            and ``(num_input_cells, k)`` cells, on rank 0 (every rank with
+            ``everywhere``); ``None`` elsewhere.
+        """
+        geometry, comm = self.mesh.geometry, self.comm
+        nodes = geometry.index_map().size_local
+        n = self.num_owned_cells
+        dofmap = geometry.dofmaps[0][:n]
+        cyclic = dofmap[:, [0, 1, 3, 2]] if dofmap.shape[1] == 4 else dofmap
+        swap = [1, 0, 3, 2] if cyclic.shape[1] == 4 else [1, 0, 2]  # undo a reversal
+        cyclic = np.where(self.local_flipped[:n, None], cyclic[:, swap], cyclic)
+        mine = (
+            self.node_input_index[:nodes],
+            np.asarray(geometry.x[:nodes], dtype=np.float64),
+            self.cell_input_index[:n],
+            self.node_input_index[cyclic],
+        )
+        parts = comm.allgather(mine) if everywhere else comm.gather(mine, root=0)
+        if parts is None:
+            return None
+        points = np.zeros((self.num_input_vertices, 3))
+        cells = np.zeros((self.num_input_cells, cyclic.shape[1]), dtype=np.int64)
+        for node_index, x, cell_index, cell_nodes in parts:
+            points[node_index] = x
+            cells[cell_index] = cell_nodes
+        return points, cells
+
     def local_cell_points(self) -> np.ndarray:
         """Vertex positions of every local cell, ``(num_local_cells, k, 3)``.
 
@@ -210,6 +285,8 @@ class SurfaceMesh:
     def local_flipped(self) -> np.ndarray:
         """Whether each local cell was reoriented (see :attr:`flipped`)."""
         if self.flipped is None:  # a dolfinx mesh must be consistently oriented
+            if self.reversed_cells is not None:  # as read (a planar file)
+                return self.reversed_cells
             return np.zeros(self.cell_input_index.size, dtype=bool)
         return self.flipped[self.cell_input_index]
 
@@ -392,16 +469,22 @@ def _dolfinx_input(surface: ValidSurface | None, cell_type: str) -> tuple[np.nda
 
 
 def load(path: str | os.PathLike, comm: MPI.Comm = MPI.COMM_WORLD) -> SurfaceMesh:
-    """Read a mesh file on rank 0, validate it and distribute it.
+    """Read a mesh file, validate it and distribute it.
 
-    Supported formats: see :data:`qcfem.mesh.io.SUPPORTED_SUFFIXES`.
+    Supported formats: see :data:`qcfem.mesh.io.SUPPORTED_SUFFIXES`.  An XDMF file
+    with HDF5 data is read on every rank at once
+    (:func:`qcfem.mesh.parallel_io.read_distributed`: no rank holds the whole
+    mesh); the others are read and validated on rank 0.
 
     Raises:
         MeshError: On every rank, when the file cannot be read or the surface
             is invalid.
     """
     from qcfem.mesh.io import read_surface
+    from qcfem.mesh.parallel_io import is_parallel_file, read_distributed
 
+    if is_parallel_file(path):
+        return read_distributed(path, comm)
     name = os.path.basename(os.fspath(path))
 
     def read_and_validate() -> ValidSurface:

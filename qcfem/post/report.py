@@ -48,7 +48,8 @@ def map_report(
     cell_ids: np.ndarray | None = None,
 ) -> MapReport:
     """Figures of a computed map, identical on every rank (collective): measured on rank
-    0 with the input, else by :func:`distributed_figures` (``local_mu``, ``cell_ids``).
+    0 with the input and the gathered ``image`` and ``mu``, or, given ``local_mu`` (on
+    every rank), by :func:`distributed_figures` (``local_mu``, ``cell_ids``).
 
     Args:
         problem: The problem that computed the map (its ``f`` and ``mu``).
@@ -57,7 +58,8 @@ def map_report(
         method: ``"lsqc"`` or ``"teichmuller"``.
         seconds: Wall time of the whole computation.
         iteration: The QC Iteration outcome, for Teichmüller maps.
-        local_mu, cell_ids: Without input: as :func:`distributed_figures`.
+        local_mu, cell_ids: Nothing gathered (a surface without input, or
+            ``gather=False``): as :func:`distributed_figures`.
 
     Returns:
         A :class:`qcfem.reports.MapReport` (the same on every rank):
@@ -86,12 +88,10 @@ def map_report(
     comm = surface.comm
     qc = problem.qc_distortion()
     normal_residual = problem.normal_residual()
-    figures = None
-    if not surface.has_input:  # the distributed path: given the local mu
-        figures = distributed_figures(problem, _given(local_mu), cell_ids)
+    figures = _figures(problem, image, mu, local_mu, cell_ids)
     report = None
     if comm.rank == 0:
-        figures = figures or _input_figures(problem, image, mu)
+        assert figures is not None  # measured on rank 0, or reduced on every rank
         report = MapReport(
             vertices=int(surface.num_input_vertices),
             cells=int(surface.num_input_cells),
@@ -118,10 +118,18 @@ def map_report(
     return comm.bcast(report, root=0)
 
 
-def _given(array: np.ndarray | None) -> np.ndarray:
-    """``array``, which the caller must have given."""
-    assert array is not None
-    return array
+def _figures(
+    problem: LSQCProblem,
+    image: np.ndarray | None,
+    mu: np.ndarray | None,
+    local_mu: np.ndarray | None,
+    cell_ids: np.ndarray | None,
+) -> dict[str, Any] | None:
+    """The map's figures: reduced over the ranks given ``local_mu`` (every rank), else
+    measured on rank 0 (``None`` elsewhere)."""
+    if local_mu is not None:  # the distributed path: nothing gathered
+        return distributed_figures(problem, local_mu, cell_ids)
+    return _input_figures(problem, image, mu) if problem.surface.comm.rank == 0 else None
 
 
 def _input_figures(
@@ -195,7 +203,7 @@ def distributed_figures(
     n = surface.num_owned_cells
     ids = surface.cell_input_index[:n] if cell_ids is None else np.asarray(cell_ids)
     source, image, nodes = _local_corners(problem)
-    figures: dict[str, Any] = dict(_mu_figures(surface.comm, np.abs(local_mu[:n])))
+    figures: dict[str, Any] = dict(distributed_mu_statistics(surface.comm, np.abs(local_mu[:n])))
     figures.update(_cell_figures(surface.comm, source[:n], image[:n], ids))
     figures["max_deviation"] = _deviation(problem, nodes)
     return figures
@@ -213,7 +221,7 @@ def _local_corners(problem: LSQCProblem) -> tuple[np.ndarray, np.ndarray, np.nda
     return geometry.x[cells], image_nodes[cells], image_nodes
 
 
-def _mu_figures(comm: MPI.Comm, a: np.ndarray) -> MuStatistics:
+def distributed_mu_statistics(comm: MPI.Comm, a: np.ndarray) -> MuStatistics:
     """:func:`mu_statistics` of the owned cells' ``|mu|`` ``a`` over every rank."""
     count = comm.allreduce(a.size, op=MPI.SUM)
     mean = comm.allreduce(float(a.sum()), op=MPI.SUM) / count

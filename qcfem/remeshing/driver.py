@@ -59,6 +59,7 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -68,13 +69,15 @@ from qcfem.api import (
     Surface,
     as_surface,
     beltrami_coefficient,
+    local_beltrami,
     local_mu,
     map_problem,
     map_result,
 )
 from qcfem.errors import InputError
-from qcfem.geometry.metrics import mu_statistics
+from qcfem.geometry.metrics import MuStatistics, mu_statistics
 from qcfem.iteration.qc import IterationRecord, run_iteration
+from qcfem.lsqc.beltrami import mu_to_input
 from qcfem.lsqc.problem import LSQCProblem
 from qcfem.lsqc.structure import (
     BlendedStructure,
@@ -86,6 +89,8 @@ from qcfem.lsqc.structure import (
 from qcfem.mesh.surface import SurfaceMesh
 from qcfem.options import RemeshOptions, with_overrides
 from qcfem.post.output import input_cells
+from qcfem.post.parallel_output import write_result
+from qcfem.post.report import distributed_mu_statistics
 from qcfem.remeshing import passes
 from qcfem.remeshing.passes import RemeshInput
 from qcfem.reports import (
@@ -129,6 +134,14 @@ class RemeshResult:
         history: Per-iteration records of the accepted run.
         source: ``(n, 3)`` the input's vertex positions (rank 0).
         cells: ``(m, 3)`` or ``(m, 4)`` the input's cells, as listed (rank 0).
+        local_points: ``(num_local_nodes, 3)`` the new positions of this rank's
+            geometry nodes (every rank).
+        local_mu: ``(num_local_cells,)`` the coefficient on this rank's cells
+            (every rank; dolfinx's vertex order).
+        surface: The distributed input.
+
+    ``points``, ``mu``, ``input_mu``, ``source`` and ``cells`` are ``None`` everywhere
+    when the result is not gathered (:func:`remesh`'s ``gather``).
     """
 
     points: np.ndarray | None
@@ -138,23 +151,33 @@ class RemeshResult:
     history: list[IterationRecord] = field(default_factory=list)
     source: np.ndarray | None = None
     cells: np.ndarray | None = None
+    local_points: np.ndarray | None = None
+    local_mu: np.ndarray | None = None
+    surface: SurfaceMesh | None = None
 
-    def save(self, path: str | os.PathLike[str]) -> None:
-        """Write the remeshed surface with every field ``qcfem remesh`` writes.
+    def local_image(self) -> np.ndarray:
+        """``(num_local_nodes, 3)`` the new positions of this rank's geometry nodes."""
+        assert self.local_points is not None  # set by remesh
+        return self.local_points
 
-        As :meth:`qcfem.MapResult.save` (:func:`qcfem.post.output.write_map`):
-        the map from the input, in the input's vertex and cell order.  Call it
-        on every rank; the rank that holds the points (rank 0) writes.
+    def save(self, path: str | os.PathLike[str]) -> list[Path]:
+        """Write the remeshed surface with every field ``qcfem remesh`` writes (collective).
+
+        As :meth:`qcfem.MapResult.save` (:func:`qcfem.post.parallel_output.write_result`):
+        ``.bp``, and ``.xdmf`` of a distributed surface or of a result not gathered,
+        from every rank; the other formats by rank 0, in the input's vertex and cell
+        order.
+
+        Returns:
+            The files written (every rank).
 
         Raises:
             MeshError: The file could not be written.
         """
-        from qcfem.post.output import write_map
-
-        if self.points is None or self.mu is None:
-            return  # not rank 0
-        assert self.source is not None and self.cells is not None  # set with the points
-        write_map(path, self.source, self.points, self.cells, self.mu)
+        assert self.surface is not None and self.local_points is not None  # set by remesh
+        return write_result(
+            path, self.surface, self.local_points, self.local_mu, self.points, self.mu
+        )
 
 
 @dataclass(frozen=True)
@@ -246,7 +269,7 @@ class MapPass:
                 )
             except _Rejected as rejected:
                 return rejected.candidate
-            result = map_result(problem, "teichmuller", t_map, outcome)
+            result = map_result(problem, "teichmuller", t_map, outcome, gather=True)
         report = result.report
         return self._candidate(
             result.points,
@@ -438,11 +461,11 @@ def _report(
     surface: SurfaceMesh,
     src: RemeshInput,
     blends: list[Blend],
-    mu: np.ndarray | None,
-    input_mu: np.ndarray | None,
+    mu: MuStatistics,
+    input_mu: MuStatistics,
 ) -> RemeshReport:
-    """The remesh report (rank 0) of the blends tried; the times are filled in later."""
-    assert mu is not None and input_mu is not None  # rank 0 holds them
+    """The remesh report (rank 0) of the blends tried, with the ``|mu|`` statistics of
+    the result and the input; the times are filled in later."""
     last, curves = blends[-1], src.curves
     return RemeshReport(
         vertices=int(surface.num_input_vertices),
@@ -457,8 +480,8 @@ def _report(
         weight=last.weight,
         input_angles=src.angles,
         accepted=last.chosen.run,
-        mu=MuFigures.from_dict(mu_statistics(mu)),
-        input_mu=MuFigures.from_dict(mu_statistics(input_mu)),
+        mu=MuFigures.from_dict(mu),
+        input_mu=MuFigures.from_dict(input_mu),
         tried=tuple(TriedRun(b.weight, c.run) for b in blends for c in b.candidates),
         processes=src.comm.size,
         max_deviation=src.options.max_deviation,
@@ -466,15 +489,29 @@ def _report(
     )
 
 
-def _result(surface: SurfaceMesh, src: RemeshInput, blends: list[Blend], t0: float) -> RemeshResult:
-    """The accepted run's points and coefficients (rank 0) and the report (every rank)."""
+def _result(
+    surface: SurfaceMesh, src: RemeshInput, blends: list[Blend], t0: float, gather: bool
+) -> RemeshResult:
+    """The accepted run's points and coefficients (rank 0, if ``gather``; on the ranks'
+    own cells and nodes always) and the report (every rank)."""
     comm, last = src.comm, blends[-1]
     image = last.chosen.image if comm.rank == 0 else None  # as the map's points: rank 0
-    mu = beltrami_coefficient(surface, image=image, structure=last.structure)
-    input_mu = beltrami_coefficient(
-        surface, image=src.points if comm.rank == 0 else None, structure=last.structure
-    )
-    report = _report(surface, src, blends, mu, input_mu) if comm.rank == 0 else None
+    source_points = src.points if comm.rank == 0 else None
+    local_mu = local_beltrami(surface, image, last.structure)
+    local_input_mu = local_beltrami(surface, source_points, last.structure)
+    mu = input_mu = None
+    if gather:
+        mu, input_mu = mu_to_input(surface, local_mu), mu_to_input(surface, local_input_mu)
+        figures = None
+        if mu is not None and input_mu is not None:  # rank 0
+            figures = (mu_statistics(mu), mu_statistics(input_mu))
+    else:
+        n = surface.num_owned_cells
+        figures = (
+            distributed_mu_statistics(comm, np.abs(local_mu[:n])),
+            distributed_mu_statistics(comm, np.abs(local_input_mu[:n])),
+        )
+    report = _report(surface, src, blends, *figures) if comm.rank == 0 and figures else None
     report = comm.bcast(report, root=0)
     seconds = sum((c.seconds for b in blends for c in b.candidates), Seconds())
     report = replace(
@@ -485,8 +522,18 @@ def _result(surface: SurfaceMesh, src: RemeshInput, blends: list[Blend], t0: flo
     )
     source = surface.source
     cells = input_cells(source.cells, source.flipped) if source is not None else None
-    points = src.points if comm.rank == 0 else None
-    return RemeshResult(image, mu, report, input_mu, last.chosen.history, points, cells)
+    return RemeshResult(
+        image if gather else None,
+        mu,
+        report,
+        input_mu,
+        last.chosen.history,
+        source_points if gather else None,
+        cells if gather else None,
+        local_points=last.chosen.image[surface.node_input_index],
+        local_mu=local_mu,
+        surface=surface,
+    )
 
 
 def remesh(
@@ -496,6 +543,7 @@ def remesh(
     options: RemeshOptions | None = None,
     structure: str | ReferenceStructure | None = None,
     callback: Callable[[IterationRecord], None] | None = None,
+    gather: bool | None = None,
     comm: MPI.Comm = MPI.COMM_WORLD,
     **overrides: Any,
 ) -> RemeshResult:
@@ -520,6 +568,10 @@ def remesh(
         callback: Called with each iteration's record; its ``begin(label)``, if it has
             one, before each QC Iteration with its blend and start (``"valence*0.5+native*0.5,
             from mu = 0"``).
+        gather: Gather ``points``, ``mu``, ``input_mu``, ``source`` and ``cells`` on
+            rank 0; default: if the surface was given on rank 0 (a distributed one,
+            read in parallel or a dolfinx mesh, is not gathered;
+            :meth:`RemeshResult.save` writes ``.xdmf`` and ``.bp`` from every rank).
         comm: Communicator for a new mesh.
         **overrides: :class:`qcfem.options.RemeshOptions` fields replacing
             those of ``options`` (``remesh(P, C, constraint="area")``); an
@@ -549,4 +601,4 @@ def remesh(
         blends.append(blend(ideal, weight, weights, mapper))
         if blends[-1].final:
             break
-    return _result(s, src, blends, t0)
+    return _result(s, src, blends, t0, s.has_input if gather is None else gather)

@@ -46,6 +46,7 @@ from qcfem.geometry.metrics import (
 )
 from qcfem.geometry.projection import centroid_tree, closest_points
 from qcfem.geometry.smooth import PhongSurface
+from qcfem.mesh.validate import validate_surface
 from qcfem.options import RemeshOptions
 from qcfem.remeshing.polish import best_smoothing, neighbour_mean, polish_angles
 from qcfem.remeshing.quads import best_quad_smoothing, polish_quad_angles
@@ -116,12 +117,23 @@ class RemeshInput:
 
     @classmethod
     def broadcast(cls, surface: SurfaceMesh, options: RemeshOptions) -> RemeshInput:
-        """Rank 0's validated input of ``surface``, on every rank of its communicator."""
+        """Rank 0's validated input of ``surface``, on every rank of its communicator.
+
+        A surface without input on rank 0 (read in parallel, or a dolfinx mesh) is
+        gathered onto every rank: the passes hold the whole input on each rank.
+        """
         src, comm = surface.source, surface.comm
+        if not surface.has_input:  # read in parallel, or a dolfinx mesh: gathered
+            gathered = surface.gather_input(everywhere=True)
+            assert gathered is not None  # on every rank
+            src = validate_surface(*gathered, name=surface.name)
         fields = None
         if src is not None:
             fields = (src.points, src.cells, src.used, src.boundary_vertices, src.boundary_edges)
-        points, cells, used, boundary_vertices, boundary_edges = comm.bcast(fields, root=0)
+        if surface.has_input:
+            fields = comm.bcast(fields, root=0)
+        assert fields is not None  # broadcast, or gathered here
+        points, cells, used, boundary_vertices, boundary_edges = fields
         curves = BoundaryCurves(points, boundary_edges) if options.slide_boundary else None
         finishes = options.finish and options.constraint == "normal" and options.project
         return cls(
