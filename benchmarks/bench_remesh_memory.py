@@ -104,11 +104,13 @@ def main() -> int:
     from qcfem.options import REMESH_ITERATION
 
     trace = Trace()
-    trace.wrap(qcfem.remeshing.driver, "teichmuller_map")
+    trace.wrap(qcfem.remeshing.driver, "run_iteration", "QC Iteration")
+    trace.wrap(qcfem.remeshing.driver.MapPass, "_candidate", "passes of a map")
+    trace.wrap(qcfem.remeshing.driver, "finished", "finishing passes")
     for name in ("project_to_surface", "restore_fidelity", "best_smoothing", "polish_angles"):
         trace.wrap(qcfem.remeshing.passes, name)
-    trace.wrap(qcfem.api, "_problem", "problem set-up")
-    trace.wrap(qcfem.api, "_result", "map report")
+    trace.wrap(qcfem.remeshing.driver, "map_problem", "problem set-up")
+    trace.wrap(qcfem.remeshing.driver, "map_result", "map report")
     trace.wrap(dolfinx.fem.petsc, "create_matrix")
     trace.wrap(qcfem.lsqc.linear.LinearSystem, "_assemble_matrix", "assemble matrix")
     trace.wrap(qcfem.lsqc.problem.LSQCProblem, "destroy", "problem destroy")
