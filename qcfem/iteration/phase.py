@@ -233,9 +233,9 @@ class CellSystem:
 
     Rows of the owned cells, columns through the cells' global indices
     (dolfinx's cell index map), assembled from COO triplets (repeated entries
-    are summed).  MUMPS LDL^T (the operators of both smoothers are symmetric
-    positive definite; LU's factor took 4 GB at 1.28M cells, ``docs/scaling.md``),
-    factorised once per operator.  The PETSc objects
+    are summed).  MUMPS LU, factorised once per operator (4 GB of factor at 1.28M
+    cells, ``docs/scaling.md``; MUMPS's LDL^T of these SPD operators saved 8% of a
+    320k remesh's peak but failed on 3 processes, reason -11).  The PETSc objects
     are private, under an options prefix of their own
     (:func:`qcfem.lsqc.linear._unique_prefix`, as :class:`~qcfem.lsqc.linear.LinearSystem`),
     so that a user's global PETSc options do not reach them; :meth:`destroy`
@@ -263,7 +263,7 @@ class CellSystem:
         self._ksp.setOptionsPrefix(self._prefix)
         self._ksp.setType(PETSc.KSP.Type.PREONLY)
         pc = self._ksp.getPC()
-        pc.setType(PETSc.PC.Type.CHOLESKY)  # the operators are symmetric: half LU's factor
+        pc.setType(PETSc.PC.Type.LU)
         pc.setFactorSolverType("mumps")
         self._ksp.setFromOptions()  # only options under the private prefix
         self._destroyed = False
@@ -298,7 +298,7 @@ class CellSystem:
         return v
 
     def factor(self, A: Any) -> None:
-        """Make ``A`` the operator of :meth:`solve` and factorise it (MUMPS LDL^T)."""
+        """Make ``A`` the operator of :meth:`solve` and factorise it (MUMPS LU)."""
         self._ksp.setOperators(A)
         self._ksp.setUp()
 
