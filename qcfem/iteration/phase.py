@@ -228,14 +228,19 @@ def _petsc() -> Any:
     return PETSc
 
 
+#: MUMPS's ICNTL(14) of :class:`CellSystem`: its workspace as a percentage above the
+#: analysis's estimate (MUMPS's default 20 was too little on 3 processes).
+WORKSPACE_PERCENT = 100
+
+
 class CellSystem:
     """Distributed sparse matrices on the cells (``bs`` unknowns each) and their solver.
 
     Rows of the owned cells, columns through the cells' global indices
     (dolfinx's cell index map), assembled from COO triplets (repeated entries
-    are summed).  MUMPS LU, factorised once per operator (4 GB of factor at 1.28M
-    cells, ``docs/scaling.md``; MUMPS's LDL^T of these SPD operators saved 8% of a
-    320k remesh's peak but failed on 3 processes, reason -11).  The PETSc objects
+    are summed).  MUMPS LDL^T, factorised once per operator: both smoothers' operators
+    are symmetric positive definite, and LU's factor took 4 GB at 1.28M cells
+    (``docs/scaling.md``; LDL^T: a 320k remesh's peak 3253 -> 3011 MiB).  The PETSc objects
     are private, under an options prefix of their own
     (:func:`qcfem.lsqc.linear._unique_prefix`, as :class:`~qcfem.lsqc.linear.LinearSystem`),
     so that a user's global PETSc options do not reach them; :meth:`destroy`
@@ -258,13 +263,17 @@ class CellSystem:
         )
         self._sizes = ((bs * imap.size_local, bs * imap.size_global),) * 2
         self._prefix = _unique_prefix("qcfem_phase_")
+        self._workspace_option = f"{self._prefix}mat_mumps_icntl_14"
         self._matrices: list[Any] = []
         self._ksp: Any = PETSc.KSP().create(self.comm)
         self._ksp.setOptionsPrefix(self._prefix)
         self._ksp.setType(PETSc.KSP.Type.PREONLY)
         pc = self._ksp.getPC()
-        pc.setType(PETSc.PC.Type.LU)
+        pc.setType(PETSc.PC.Type.CHOLESKY)  # LDL^T: the operators are SPD; half LU's factor
         pc.setFactorSolverType("mumps")
+        # LDL^T's pivoting outgrew MUMPS's estimated workspace on 3 processes (INFOG(1)
+        # = -9): room for twice the estimate, which pages in only what it uses
+        PETSc.Options()[self._workspace_option] = WORKSPACE_PERCENT
         self._ksp.setFromOptions()  # only options under the private prefix
         self._destroyed = False
 
@@ -298,7 +307,7 @@ class CellSystem:
         return v
 
     def factor(self, A: Any) -> None:
-        """Make ``A`` the operator of :meth:`solve` and factorise it (MUMPS LU)."""
+        """Make ``A`` the operator of :meth:`solve` and factorise it (MUMPS LDL^T)."""
         self._ksp.setOperators(A)
         self._ksp.setUp()
 
@@ -320,6 +329,7 @@ class CellSystem:
         if self._destroyed:
             return
         self._ksp.destroy()
+        _petsc().Options().delValue(self._workspace_option)
         for A in self._matrices:
             A.destroy()
         self._matrices = []
