@@ -56,7 +56,12 @@ from qcfem.lsqc.beltrami import BeltramiEvaluator, as_complex, cell_values, set_
 from qcfem.lsqc.boundary import BoundaryData
 from qcfem.lsqc.problem import LSQCProblem
 from qcfem.lsqc.structure import ReferenceStructure
-from qcfem.mesh.surface import SurfaceMesh, cell_partitioner, coordinate_element
+from qcfem.mesh.surface import (
+    SurfaceMesh,
+    cell_partitioner,
+    coordinate_element,
+    global_indices,
+)
 from qcfem.options import IterationOptions, SolverOptions, with_overrides
 from qcfem.post.output import dilatation, stretch_vectors
 from qcfem.post.report import map_report
@@ -288,11 +293,7 @@ def _check_surface(mesh: dolfinx.mesh.Mesh, name: str, file_numbering: bool = Fa
     if file_numbering:
         numbers = np.asarray(topology.original_cell_index, dtype=np.int64)
     else:
-        numbers = np.asarray(
-            cells_imap.local_to_global(
-                np.arange(cells_imap.size_local + cells_imap.num_ghosts, dtype=np.int32)
-            )
-        )
+        numbers = global_indices(cells_imap)
 
     def fail_everywhere(bad_cells: np.ndarray, message: str) -> None:
         found = comm.allgather(np.sort(numbers[bad_cells])[:10].tolist())

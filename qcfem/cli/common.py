@@ -37,6 +37,7 @@ __all__ = [
     "output_paths",
     "sidecar_path",
     "surface",
+    "input_arrays",
     "write_json",
     "write_outputs",
 ]
@@ -242,10 +243,19 @@ class Mapped(NamedTuple):
     mu: np.ndarray
 
 
+def input_arrays(mesh: SurfaceMesh, data: SurfaceData | None) -> Arrays | None:
+    """The source's positions and cells in input order on rank 0, for the pictures: the
+    input read there, or gathered from a surface read on every rank (collective)."""
+    if mesh.has_input:
+        return Arrays(data.points, data.cells) if data is not None else None
+    both = mesh.gather_input()
+    return Arrays(*both) if both is not None else None
+
+
 def write_outputs(
     args: argparse.Namespace,
     mesh: SurfaceMesh,
-    data: SurfaceData | None,
+    source: Arrays | None,
     result: Any,
     report: dict[str, Any],
     source_mu: np.ndarray | None,
@@ -254,36 +264,25 @@ def write_outputs(
 
     The mesh is written by ``result.save`` (from every rank for ``.xdmf`` of a
     distributed input and for ``.bp``; :func:`qcfem.post.parallel_output.write_result`),
-    the report and pictures on rank 0, which gathers a result that was not gathered
-    when a picture asks for it.  All or nothing: an error or Ctrl-C removes what was
-    already written.
+    the report and pictures on rank 0.  All or nothing: an error or Ctrl-C removes
+    what was already written.
 
     Args:
         mesh: The distributed source surface.
-        data: The input read on rank 0 (``None`` for a file read in parallel).
-        result: A map's or a remesh's result (``save``, ``points``, ``mu``,
-            ``local_image()``, ``local_mu``).
+        source: The source's arrays (:func:`input_arrays`, rank 0), when a picture
+            is asked for.
+        result: A map's or a remesh's result (``save``, and with pictures
+            ``points`` and ``mu`` gathered on rank 0: a picture asks for them).
         source_mu: ``|mu|`` of the source, for the pictures (rank 0).
     """
-    from qcfem.lsqc.beltrami import mu_to_input
     from qcfem.parallel import run_on_root
 
     comm = mesh.comm
-    pictures = [Path(p) for p in (args.picture, args.histogram) if p]
     files = result.save(args.output)
-    source, image = None, None
-    if pictures:  # they need the arrays on rank 0
-        gathered = comm.bcast(result.points is not None if comm.rank == 0 else None, root=0)
-        points, mu = result.points, result.mu
-        if not gathered:
-            points = mesh.gather_node_values(result.local_image())
-            mu = mu_to_input(mesh, result.local_mu)
-        both = (data.points, data.cells) if data is not None else None
-        if not mesh.has_input:
-            both = mesh.gather_input()
-        if comm.rank == 0:
-            assert both is not None and points is not None and mu is not None
-            source, image = Arrays(*both), Mapped(points, np.asarray(mu))
+    image = None
+    if comm.rank == 0 and (args.picture or args.histogram):
+        assert source is not None and result.points is not None and result.mu is not None
+        image = Mapped(result.points, np.asarray(result.mu))
     try:
         run_on_root(comm, _report_and_pictures, args, source, image, report, source_mu)
     except BaseException:

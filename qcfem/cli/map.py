@@ -25,7 +25,14 @@ from qcfem.cli.arguments import (
     given_flags,
     solver_options,
 )
-from qcfem.cli.common import Progress, check_outputs, load_npy, surface, write_outputs
+from qcfem.cli.common import (
+    Progress,
+    check_outputs,
+    input_arrays,
+    load_npy,
+    surface,
+    write_outputs,
+)
 from qcfem.errors import InputError, format_indices
 from qcfem.options import (
     CONSTRAINTS,
@@ -446,15 +453,13 @@ def run(args: argparse.Namespace, comm: MPI.Comm, settings: MapSettings) -> None
     structure = _structure(args, settings.structure, inputs.get("angles"))
     pictures = bool(args.picture or args.histogram)
     result = _compute(args, settings, inputs, mesh, structure, comm, pictures or None)
-    source_mu = None
+    source = source_mu = None
     if pictures:  # |mu| of the source itself, for comparison
-        source = data.points if data else None
-        if grid is not None:
-            gathered = mesh.gather_input()
-            source = gathered[0] if gathered is not None else None
-        source_mu = api.beltrami_coefficient(mesh, image=source, structure=structure)
+        source = input_arrays(mesh, data)
+        image = source.points if source is not None else None
+        source_mu = api.beltrami_coefficient(mesh, image=image, structure=structure)
     seconds = time.perf_counter() - t0
     report = {**result.report.as_dict(), "seconds": seconds}
     report.update(source=args.source, output=args.output)
-    write_outputs(args, mesh, data, result, report, source_mu)
+    write_outputs(args, mesh, source, result, report, source_mu)
     log.info(result.report.summary(args.source, args.output, seconds))

@@ -21,7 +21,14 @@ from qcfem.cli.arguments import (
     build_options,
     solver_options,
 )
-from qcfem.cli.common import Progress, check_outputs, load_npy, surface, write_outputs
+from qcfem.cli.common import (
+    Progress,
+    check_outputs,
+    input_arrays,
+    load_npy,
+    surface,
+    write_outputs,
+)
 from qcfem.options import (
     REMESH_CONSTRAINTS,
     REMESH_ITERATION,
@@ -182,7 +189,8 @@ def run(args: argparse.Namespace, comm: MPI.Comm, options: RemeshOptions) -> Non
     mesh = read_distributed(args.source, comm) if distributed else surface(args, data, comm)
     structure = AngleStructure(inputs.get("angles"), name="angles") if args.angles else None
     progress = Progress(options.iteration.max_iter, enabled=comm.rank == 0 and not args.quiet)
-    gather = True if args.picture or args.histogram else None  # the pictures ask for it
+    pictures = bool(args.picture or args.histogram)
+    gather = True if pictures else None  # the pictures ask for it
     try:
         result = remesh(
             mesh, options=options, structure=structure, callback=progress, gather=gather
@@ -190,7 +198,8 @@ def run(args: argparse.Namespace, comm: MPI.Comm, options: RemeshOptions) -> Non
     finally:
         progress.close()
     report = dict(result.report.as_dict(), source=args.source, output=args.output)
-    write_outputs(args, mesh, data, result, report, result.input_mu)
+    source = input_arrays(mesh, data) if pictures else None
+    write_outputs(args, mesh, source, result, report, result.input_mu)
     log.info(result.report.summary(args.source, args.output))
     if result.report.worse_than_input:  # an explicit structure can do this; say so, even --quiet
         before = result.report.input_angles.min_angle_deg

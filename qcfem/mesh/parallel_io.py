@@ -9,7 +9,7 @@ dolfinx partitions them with ghosts across shared edges, and no rank ever holds
 the whole mesh.  That is the format to use on a cluster.
 
 The mesh's "input" numbering is the file's (:class:`qcfem.mesh.surface.SurfaceMesh`
-with ``numbering="file"``): ``mesh.geometry.input_global_indices`` and
+with ``file_numbering``): ``mesh.geometry.input_global_indices`` and
 ``mesh.topology.original_cell_index``, so the per-vertex and per-cell arrays a
 user gathers are in the file's order, as for a mesh read on rank 0.  A planar
 file (``GeometryType="XY"``) gets ``z = 0``.

@@ -111,7 +111,7 @@ class SurfaceMesh:
     def cell_input_index(self) -> np.ndarray:
         """Input cell index of each local cell (owned and ghost)."""
         if not self.has_input and not self.file_numbering:
-            return _global_indices(self.mesh.topology.index_map(2))
+            return global_indices(self.mesh.topology.index_map(2))
         return np.asarray(self.mesh.topology.original_cell_index, dtype=np.int64)
 
     @cached_property
@@ -119,7 +119,7 @@ class SurfaceMesh:
         """Input vertex index of each local geometry node."""
         used = self.used_vertices
         if used is None and not self.file_numbering:  # a dolfinx mesh
-            return _global_indices(self.mesh.geometry.index_map())
+            return global_indices(self.mesh.geometry.index_map())
         index = np.asarray(self.mesh.geometry.input_global_indices, dtype=np.int64)
         return index if used is None else used[index]
 
@@ -161,6 +161,29 @@ class SurfaceMesh:
         values = self.comm.bcast(values if self.comm.rank == 0 else None, root=0)
         return np.asarray(values)[self.dof_input_index(V)]
 
+    def _gather(
+        self,
+        index: np.ndarray,
+        values: np.ndarray,
+        size: int,
+        fill: np.ndarray | None = None,
+        everywhere: bool = False,
+    ) -> np.ndarray | None:
+        """Rows ``values`` of every rank put at their input ``index`` in ``(size, ...)``
+        (``fill`` elsewhere, default 0), on rank 0 (every rank with ``everywhere``;
+        collective)."""
+        values = np.asarray(values)
+        mine = (index, values)
+        parts = self.comm.allgather(mine) if everywhere else self.comm.gather(mine, root=0)
+        if parts is None:  # not the root
+            return None
+        out = np.zeros((size, *values.shape[1:]), dtype=values.dtype)
+        if fill is not None:
+            out[:] = np.reshape(fill, out.shape)
+        for where, rows in parts:
+            out[where] = rows
+        return out
+
     def gather_cell_values(self, local: np.ndarray) -> np.ndarray | None:
         """Gather per-cell values of the owned cells into input cell order (collective).
 
@@ -172,14 +195,7 @@ class SurfaceMesh:
             ``(num_input_cells, ...)`` on rank 0, ``None`` elsewhere.
         """
         n = self.num_owned_cells
-        parts = self.comm.gather((self.cell_input_index[:n], np.asarray(local)[:n]), root=0)
-        if parts is None:  # not the root
-            return None
-        shape = (self.num_input_cells, *np.asarray(local).shape[1:])
-        out = np.zeros(shape, dtype=np.asarray(local).dtype)
-        for index, vals in parts:
-            out[index] = vals
-        return out
+        return self._gather(self.cell_input_index[:n], np.asarray(local)[:n], self.num_input_cells)
 
     def gather_vertex_values(
         self, V: dolfinx.fem.FunctionSpace, array: np.ndarray, fill: np.ndarray | None = None
@@ -196,16 +212,9 @@ class SurfaceMesh:
         """
         bs = V.dofmap.index_map_bs
         n = V.dofmap.index_map.size_local
+        values = np.asarray(array, dtype=np.float64).reshape(-1, bs)[:n]
         index = self.dof_input_index(V)[:n]
-        vals = np.asarray(array).reshape(-1, bs)[:n]
-        parts = self.comm.gather((index, vals), root=0)
-        if parts is None:  # not the root
-            return None
-        out = np.zeros((self.num_input_vertices, bs)) if fill is None else np.array(fill, float)
-        out = out.reshape(self.num_input_vertices, bs)
-        for idx, v in parts:
-            out[idx] = v
-        return out
+        return self._gather(index, values, self.num_input_vertices, fill)
 
     def gather_node_values(
         self, local: np.ndarray, fill: np.ndarray | None = None
@@ -222,16 +231,8 @@ class SurfaceMesh:
             ``(num_input_vertices, ...)`` on rank 0, ``None`` elsewhere.
         """
         n = self.mesh.geometry.index_map().size_local
-        local = np.asarray(local)
-        parts = self.comm.gather((self.node_input_index[:n], local[:n]), root=0)
-        if parts is None:  # not the root
-            return None
-        out = np.zeros((self.num_input_vertices, *local.shape[1:]), dtype=local.dtype)
-        if fill is not None:
-            out[:] = fill
-        for index, values in parts:
-            out[index] = values
-        return out
+        local = np.asarray(local)[:n]
+        return self._gather(self.node_input_index[:n], local, self.num_input_vertices, fill)
 
     def gather_input(self, everywhere: bool = False) -> tuple[np.ndarray, np.ndarray] | None:
         """The mesh's positions and cells in input numbering, gathered (collective).
@@ -249,27 +250,25 @@ class SurfaceMesh:
             and ``(num_input_cells, k)`` cells, on rank 0 (every rank with
             ``everywhere``); ``None`` elsewhere.
         """
-        geometry, comm = self.mesh.geometry, self.comm
+        geometry = self.mesh.geometry
         nodes = geometry.index_map().size_local
         n = self.num_owned_cells
         dofmap = geometry.dofmaps[0][:n]
         cyclic = dofmap[:, [0, 1, 3, 2]] if dofmap.shape[1] == 4 else dofmap
         swap = [1, 0, 3, 2] if cyclic.shape[1] == 4 else [1, 0, 2]  # undo a reversal
         cyclic = np.where(self.local_flipped[:n, None], cyclic[:, swap], cyclic)
-        mine = (
-            self.node_input_index[:nodes],
-            np.asarray(geometry.x[:nodes], dtype=np.float64),
+        x = np.asarray(geometry.x[:nodes], dtype=np.float64)
+        points = self._gather(
+            self.node_input_index[:nodes], x, self.num_input_vertices, everywhere=everywhere
+        )
+        cells = self._gather(
             self.cell_input_index[:n],
             self.node_input_index[cyclic],
+            self.num_input_cells,
+            everywhere=everywhere,
         )
-        parts = comm.allgather(mine) if everywhere else comm.gather(mine, root=0)
-        if parts is None:
+        if points is None or cells is None:
             return None
-        points = np.zeros((self.num_input_vertices, 3))
-        cells = np.zeros((self.num_input_cells, cyclic.shape[1]), dtype=np.int64)
-        for node_index, x, cell_index, cell_nodes in parts:
-            points[node_index] = x
-            cells[cell_index] = cell_nodes
         return points, cells
 
     def local_cell_points(self) -> np.ndarray:
@@ -299,7 +298,7 @@ class SurfaceMesh:
         return dolfinx.fem.functionspace(self.mesh, ("DG", 0, shape))
 
 
-def _global_indices(imap: dolfinx.common.IndexMap) -> np.ndarray:
+def global_indices(imap: dolfinx.common.IndexMap) -> np.ndarray:
     """Global index of each local (owned and ghost) entry of an index map."""
     local = np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32)
     return np.asarray(imap.local_to_global(local), dtype=np.int64)
