@@ -358,21 +358,32 @@ def teichmuller_map(
 
 
 def _map_functions(
-    surface: SurfaceMesh, structure: ReferenceStructure | None, image: np.ndarray | None
+    surface: SurfaceMesh,
+    structure: ReferenceStructure | None,
+    image: np.ndarray | None,
+    nodes: np.ndarray | None = None,
 ) -> tuple[dolfinx.fem.Function, ufl.core.expr.Expr]:
-    """The P1 (Q1) map to ``image`` (rank 0, input order) and the structure's ``K^-1``
-    (:func:`qcfem.lsqc.structure.kinv_expression`: DG0 on triangles, varying on quadrilaterals).
+    """The P1 (Q1) map to ``image`` (rank 0, input order), or to ``nodes`` (every rank: the
+    ``(num_local_nodes, 3)`` positions of its geometry nodes, owned and ghost), and the
+    structure's ``K^-1`` (:func:`qcfem.lsqc.structure.kinv_expression`: DG0 on triangles,
+    varying on quadrilaterals).
 
     Raises:
         InputError: When ``image`` does not have one position per vertex or a
             position of a vertex in a cell is not finite.
     """
-    image = run_on_root(surface.comm, _checked_image, surface, image)
+    if nodes is None:
+        image = run_on_root(surface.comm, _checked_image, surface, image)
     frames = (structure or NativeStructure()).frames(surface)
     kinv, _ = kinv_expression(surface, frames)
     V = surface.p1_space((3,))
     f = dolfinx.fem.Function(V, name="f")
-    f.x.array[:] = np.asarray(surface.local_vertex_values(V, image), dtype=np.float64).ravel()
+    if nodes is not None:
+        values = f.x.array.reshape(-1, 3)
+        geometry_dofs = surface.mesh.geometry.dofmaps[0]
+        values[V.dofmap.list] = np.asarray(nodes, dtype=np.float64)[geometry_dofs]
+    else:
+        f.x.array[:] = np.asarray(surface.local_vertex_values(V, image), dtype=np.float64).ravel()
     f.x.scatter_forward()
     return f, kinv
 
@@ -441,12 +452,17 @@ def beltrami_coefficient(
 
 
 def local_beltrami(
-    surface: SurfaceMesh, image: np.ndarray | None, structure: ReferenceStructure | None
+    surface: SurfaceMesh,
+    image: np.ndarray | None,
+    structure: ReferenceStructure | None,
+    *,
+    nodes: np.ndarray | None = None,
 ) -> np.ndarray:
     """:func:`beltrami_coefficient` on this rank's cells, not gathered: ``(num_local_cells,)``
     complex, relative to each cell's first edge in dolfinx's vertex order (collective;
-    ``image`` on rank 0, input order)."""
-    f, kinv = _map_functions(surface, structure, image)
+    ``image`` on rank 0, input order; or ``nodes``, the positions of this rank's geometry
+    nodes, owned and ghost)."""
+    f, kinv = _map_functions(surface, structure, image, nodes)
     return as_complex(cell_values(BeltramiEvaluator(f, kinv, surface.dg0_space((2,))).compute()))
 
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 from typing import TypedDict
 
 import numpy as np
-from mpi4py import MPI
 
 from qcfem.geometry.projection import closest_points, largest_distance, vertex_triangles
 
@@ -194,7 +193,6 @@ def distance_to_surface(
     *,
     near: np.ndarray | None = None,
     within: float | None = None,
-    comm: MPI.Comm | None = None,
 ) -> np.ndarray:
     """Distance from each point to a triangulated surface (:mod:`qcfem.geometry.projection`).
 
@@ -203,13 +201,10 @@ def distance_to_surface(
     triangle of it); the distances are the same, found faster.  ``within``
     (with ``near``): distances of at most ``within`` may be upper bounds
     (:func:`qcfem.geometry.projection.closest_points`); which points are farther is
-    exact, and so are their distances.  ``comm``: ranks that share the work
-    (:func:`qcfem.geometry.projection.closest_points`).
+    exact, and so are their distances.
     """
     triangles, start = _starts(surf_points, surf_cells, near)
-    found = closest_points(
-        points, surf_points, triangles, k=k, start=start, within=within, comm=comm
-    )
+    found = closest_points(points, surf_points, triangles, k=k, start=start, within=within)
     return found[1]
 
 
@@ -220,12 +215,11 @@ def largest_distance_to_surface(
     k: int = 24,
     *,
     near: np.ndarray | None = None,
-    comm: MPI.Comm | None = None,
 ) -> float:
     """``distance_to_surface(...).max()`` (0 for no points), with fewer searches
-    (:func:`qcfem.geometry.projection.largest_distance`; ``comm`` shares them)."""
+    (:func:`qcfem.geometry.projection.largest_distance`)."""
     triangles, start = _starts(surf_points, surf_cells, near)
-    return largest_distance(points, surf_points, triangles, k=k, start=start, comm=comm)
+    return largest_distance(points, surf_points, triangles, k=k, start=start)
 
 
 def _starts(

@@ -36,10 +36,7 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
-from mpi4py import MPI
 from scipy.spatial import cKDTree
-
-from qcfem.parallel import block, max_over_ranks, rowwise, shares_work
 
 #: Query points per chunk of :func:`closest_points`.
 CHUNK = 32768
@@ -223,7 +220,6 @@ def closest_points(
     start: np.ndarray | None = None,
     return_triangles: bool = False,
     within: float | None = None,
-    comm: MPI.Comm | None = None,
 ) -> tuple[np.ndarray, ...]:
     """Closest points on a triangle surface and their distances.
 
@@ -244,31 +240,35 @@ def closest_points(
             distance is then an upper bound (at most ``within``) and its point
             a surface point that near; the others are exact.  For tests of
             distances against a limit, which need no more.
-        comm: Ranks that all pass the same arguments and share the work, each
-            a block of the points (:mod:`qcfem.parallel`); every rank gets
-            every result, the same as in one process.
 
     Returns:
         ``(n, 3)`` closest points, ``(n,)`` distances and, with
         ``return_triangles``, ``(n,)`` their triangles.
     """
     tree = centroid_tree(surf_points, triangles) if tree is None else tree
-    if shares_work(comm):
+    closest, dist, feet, _ = searched_closest_points(
+        points, surf_points, triangles, k, tree, start=start, within=within
+    )
+    return (closest, dist, feet) if return_triangles else (closest, dist)
 
-        def share(part: np.ndarray, first: np.ndarray | None) -> tuple[np.ndarray, ...]:
-            return closest_points(
-                part,
-                surf_points,
-                triangles,
-                k,
-                tree,
-                start=first,
-                return_triangles=True,
-                within=within,
-            )
 
-        found = rowwise(comm, share, points, start)
-        return found if return_triangles else found[:2]
+def searched_closest_points(
+    points: np.ndarray,
+    surf_points: np.ndarray,
+    triangles: np.ndarray,
+    k: int,
+    tree: cKDTree,
+    *,
+    start: np.ndarray | None = None,
+    within: float | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`closest_points` (in one process, ``return_triangles``), and which points the
+    k-d tree search took: ``(closest, distances, triangles, searched)``, ``searched``
+    the indices of the points the walk from ``start`` did not settle (all without it).
+
+    Under MPI (:mod:`qcfem.geometry.parallel_search`) only those can have a nearer
+    point on another rank's part of the surface: a walk's answer is taken as it is.
+    """
     closest = np.empty((points.shape[0], 3))
     dist = np.empty(points.shape[0])
     feet = np.empty(points.shape[0], dtype=np.int64)
@@ -285,7 +285,7 @@ def closest_points(
     if search.size:
         q, d, t = _tree_search(np.take(points, search, axis=0), surf_points, triangles, k, tree)
         closest[search], dist[search], feet[search] = q, d, t
-    return (closest, dist, feet) if return_triangles else (closest, dist)
+    return closest, dist, feet, search
 
 
 def largest_distance(
@@ -296,21 +296,15 @@ def largest_distance(
     tree: cKDTree | None = None,
     *,
     start: np.ndarray | None = None,
-    comm: MPI.Comm | None = None,
 ) -> float:
     """The largest distance of ``points`` from the surface: ``closest_points(...)[1].max()``.
 
     With ``start`` (as for :func:`closest_points`) the walk gives each point its
     exact distance or an upper bound of it (the nearest surface point it found);
     only the points whose bound exceeds the largest exact distance could hold
-    the maximum, and only they go to the k-d tree search.  With ``comm`` (as for
-    :func:`closest_points`) each rank measures a block of the points.
+    the maximum, and only they go to the k-d tree search (under MPI:
+    :meth:`qcfem.geometry.parallel_search.DistributedSurface.largest_distance`).
     """
-    if shares_work(comm):
-        part = block(comm, points.shape[0])
-        first = None if start is None else start[part]
-        mine = largest_distance(points[part], surf_points, triangles, k, tree, start=first)
-        return max_over_ranks(comm, mine)
     if points.shape[0] == 0:
         return 0.0
     tree = centroid_tree(surf_points, triangles) if tree is None else tree

@@ -46,11 +46,10 @@ whose passes after the map live in :mod:`qcfem.remeshing.passes`:
 
 Boundary vertices keep their positions.
 
-Under MPI the maps run on the distributed mesh; the projections, repairs,
-finishing passes and figures run on every rank with the same copy of the
-input and the map's result, each rank computing a block of the rows
-(:mod:`qcfem.parallel`), so that they take as long as the number of
-processes allows and give the result of one process.
+Under MPI the maps run on the distributed mesh, and the passes after them on
+each rank's part of it (:mod:`qcfem.remeshing.halo`): no rank holds the whole
+input, and the result is that of one process from the same map (the exceptions,
+all round-off, are listed in :mod:`qcfem.remeshing.passes`).
 """
 
 from __future__ import annotations
@@ -62,6 +61,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import dolfinx.la
 import numpy as np
 from mpi4py import MPI
 
@@ -92,6 +92,7 @@ from qcfem.post.output import input_cells
 from qcfem.post.parallel_output import write_result
 from qcfem.post.report import distributed_mu_statistics
 from qcfem.remeshing import passes
+from qcfem.remeshing.halo import Halo
 from qcfem.remeshing.passes import RemeshInput
 from qcfem.reports import (
     FinishFigures,
@@ -180,6 +181,27 @@ class RemeshResult:
         )
 
 
+def _from_nodes(halo: Halo, surface: SurfaceMesh, nodes: np.ndarray) -> np.ndarray:
+    """Rows of the local vertices from ``(num_local_nodes, ...)`` values of ``surface``'s
+    geometry nodes, each owned node's row taken (collective)."""
+    n = surface.mesh.geometry.index_map().size_local
+    out = np.zeros((halo.vertices.size, *nodes.shape[1:]), dtype=nodes.dtype)
+    out[halo.local(surface.node_input_index[:n])] = nodes[:n]
+    return halo.update(out)
+
+
+def _to_nodes(halo: Halo, surface: SurfaceMesh, values: np.ndarray) -> np.ndarray:
+    """``(num_local_nodes, 3)`` rows of ``surface``'s geometry nodes, owned and ghost, from
+    the local vertices' ``(n_local, 3)`` ``values`` (collective)."""
+    geometry = surface.mesh.geometry
+    imap = geometry.index_map()
+    n = imap.size_local
+    vector = dolfinx.la.vector(imap, 3)
+    vector.array.reshape(-1, 3)[:n] = values[halo.local(surface.node_input_index[:n])]
+    vector.scatter_forward()
+    return np.array(vector.array.reshape(-1, 3))
+
+
 @dataclass(frozen=True)
 class Seconds:
     """Wall time of one run, in the maps and in the finishing passes."""
@@ -264,15 +286,13 @@ class MapPass:
         with problem:
             callback = self._probe(problem, start, t_map) if probe else self.callback
             try:
-                outcome = run_iteration(
-                    problem, local_mu(problem.surface, mu0), options.iteration, callback=callback
-                )
+                outcome = run_iteration(problem, mu0, options.iteration, callback=callback)
             except _Rejected as rejected:
                 return rejected.candidate
-            result = map_result(problem, "teichmuller", t_map, outcome, gather=True)
+            result = map_result(problem, "teichmuller", t_map, outcome, gather=src.halo is None)
         report = result.report
         return self._candidate(
-            result.points,
+            result.points if src.halo is None else result.local_image(),
             start,
             (report["iterations"], report["stop_reason"], report["best_iteration"]),
             report["solver"],
@@ -298,7 +318,8 @@ class MapPass:
             figures = (PROBE, "probe", PROBE - 1)
             seconds = time.perf_counter() - t_map
             stats = problem.timings.solver.as_dict()
-            candidate = self._candidate(problem.image(), start, figures, stats, history, seconds)
+            points = problem.image() if src.halo is None else problem.local_image()
+            candidate = self._candidate(points, start, figures, stats, history, seconds)
             if not passes.acceptable(candidate.run, src.angles, src.options.max_deviation):
                 raise _Rejected(candidate)
 
@@ -319,13 +340,18 @@ class MapPass:
         history: list[IterationRecord],
         seconds_map: float,
     ) -> Candidate:
-        """A map's positions (rank 0) projected, repaired and restored, measured;
-        ``figures``: its iterations, stop reason and best iteration."""
+        """A map's positions (rank 0; with a halo, of this rank's geometry nodes)
+        projected, repaired and restored, measured; ``figures``: its iterations, stop
+        reason and best iteration."""
         src, comm = self.src, self.src.comm
-        image = np.empty_like(src.points)
-        if comm.rank == 0:
-            image[:] = points
-        comm.Bcast(image, root=0)
+        if src.halo is not None:
+            assert points is not None  # every rank's nodes
+            image = _from_nodes(src.halo, self.surface, points)
+        else:
+            image = np.empty_like(src.points)
+            if comm.rank == 0:
+                image[:] = points
+            comm.Bcast(image, root=0)
         image = passes.project(src, image)
         image, reverted = passes.repair(src, image)
         image, kept = passes.restore(src, image)
@@ -345,13 +371,16 @@ class MapPass:
 
     def _input_mu(self, structure: ReferenceStructure) -> np.ndarray | None:
         """The input's own coefficient against ``structure``, within the iteration's
-        ``mu_bound`` (rank 0)."""
-        comm = self.src.comm
-        mu0 = beltrami_coefficient(
-            self.surface, image=self.src.points if comm.rank == 0 else None, structure=structure
-        )
-        if mu0 is not None:  # rank 0
-            bound = self.src.options.iteration.mu_bound
+        ``mu_bound``, on this rank's cells."""
+        src, surface = self.src, self.surface
+        mu0: np.ndarray | None
+        if src.halo is not None:
+            mu0 = local_beltrami(surface, None, structure, nodes=surface.mesh.geometry.x)
+        else:
+            image = src.points if src.comm.rank == 0 else None
+            mu0 = local_mu(surface, beltrami_coefficient(surface, image=image, structure=structure))
+        if mu0 is not None:
+            bound = src.options.iteration.mu_bound
             modulus = np.abs(mu0)
             mu0 = np.where(modulus > bound, mu0 * bound / modulus, mu0)
         return mu0
@@ -485,8 +514,14 @@ def _report(
         tried=tuple(TriedRun(b.weight, c.run) for b in blends for c in b.candidates),
         processes=src.comm.size,
         max_deviation=src.options.max_deviation,
-        unchanged=bool(np.array_equal(last.chosen.image, src.points)),
+        unchanged=False,  # set by _result (collective)
     )
+
+
+def unchanged(src: RemeshInput, image: np.ndarray) -> bool:
+    """Whether ``image`` is the input itself (on every rank's part; collective)."""
+    same = bool(np.array_equal(image, src.points))
+    return same if src.halo is None else not src.halo.any(not same)
 
 
 def _result(
@@ -494,11 +529,31 @@ def _result(
 ) -> RemeshResult:
     """The accepted run's points and coefficients (rank 0, if ``gather``; on the ranks'
     own cells and nodes always) and the report (every rank)."""
-    comm, last = src.comm, blends[-1]
-    image = last.chosen.image if comm.rank == 0 else None  # as the map's points: rank 0
-    source_points = src.points if comm.rank == 0 else None
-    local_mu = local_beltrami(surface, image, last.structure)
-    local_input_mu = local_beltrami(surface, source_points, last.structure)
+    comm, last, halo = src.comm, blends[-1], src.halo
+    same = unchanged(src, last.chosen.image)  # collective
+    if halo is not None:
+        local_points = _to_nodes(halo, surface, last.chosen.image)
+        local_mu = local_beltrami(surface, None, last.structure, nodes=local_points)
+        geometry_x = np.asarray(surface.mesh.geometry.x, dtype=np.float64)
+        local_input_mu = local_beltrami(surface, None, last.structure, nodes=geometry_x)
+        image = source_points = input_cells_ = None
+        if gather:
+            source = surface.source
+            fill = source.points if source is not None else None
+            image = surface.gather_node_values(local_points, fill=fill)
+            if not surface.has_input:  # read in parallel, or a dolfinx mesh: gathered
+                gathered = surface.gather_input()
+                if gathered is not None:  # rank 0
+                    source_points, input_cells_ = gathered
+            elif source is not None:  # rank 0
+                source_points = source.points
+    else:
+        image = last.chosen.image if comm.rank == 0 else None  # as the map's points: rank 0
+        source_points = src.points if comm.rank == 0 else None
+        input_cells_ = None
+        local_points = last.chosen.image[surface.node_input_index]
+        local_mu = local_beltrami(surface, image, last.structure)
+        local_input_mu = local_beltrami(surface, source_points, last.structure)
     mu = input_mu = None
     if gather:
         mu, input_mu = mu_to_input(surface, local_mu), mu_to_input(surface, local_input_mu)
@@ -511,7 +566,9 @@ def _result(
             distributed_mu_statistics(comm, np.abs(local_mu[:n])),
             distributed_mu_statistics(comm, np.abs(local_input_mu[:n])),
         )
-    report = _report(surface, src, blends, *figures) if comm.rank == 0 and figures else None
+    report = None
+    if comm.rank == 0 and figures:
+        report = replace(_report(surface, src, blends, *figures), unchanged=same)
     report = comm.bcast(report, root=0)
     seconds = sum((c.seconds for b in blends for c in b.candidates), Seconds())
     report = replace(
@@ -521,7 +578,7 @@ def _result(
         seconds_finish=comm.bcast(seconds.finish, root=0),
     )
     source = surface.source
-    cells = input_cells(source.cells, source.flipped) if source is not None else None
+    cells = input_cells(source.cells, source.flipped) if source is not None else input_cells_
     return RemeshResult(
         image if gather else None,
         mu,
@@ -530,7 +587,7 @@ def _result(
         last.chosen.history,
         source_points if gather else None,
         cells if gather else None,
-        local_points=last.chosen.image[surface.node_input_index],
+        local_points=local_points,
         local_mu=local_mu,
         surface=surface,
     )
@@ -593,8 +650,8 @@ def remesh(
     options, chosen = _options(options, structure, overrides)
     s = as_surface(surface, cells, comm)
     ideal, weights = _ideal(chosen)
-    # the passes after each map run on every rank, each computing a block of the rows
-    src = RemeshInput.broadcast(s, options)
+    # the passes after each map: on each rank's part under MPI (qcfem.remeshing.halo)
+    src = RemeshInput.prepare(s, options)
     mapper = MapPass(s, src, callback)
     blends: list[Blend] = []
     for weight in weights:

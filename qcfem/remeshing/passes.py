@@ -20,10 +20,21 @@ its result, each with one job:
 6. :func:`measure` and :func:`acceptable`: the result's figures, and whether
    a blend may be taken ("never worse").
 
-Every pass reads the input from a :class:`RemeshInput`, the same on every
-rank: under MPI each rank computes a block of the rows (:mod:`qcfem.parallel`),
-so the passes give the result of one process, bit for bit.  Nothing here
-needs dolfinx.
+Every pass reads the input from a :class:`RemeshInput`.  In one process it is
+the whole input.  Under MPI (:meth:`RemeshInput.prepare`) it is each rank's part
+(:mod:`qcfem.remeshing.halo`): the vertices the rank owns, every cell around them
+and their other vertices as ghosts.  Each rank computes its owned rows from their
+complete stars, ghosts follow their owners, closest points are searched over
+every rank's part (:mod:`qcfem.geometry.parallel_search`), and decisions use
+reductions; no rank holds an array of the input's length.  The owned rows are
+those one process computes from the same map, bit for bit, with three
+exceptions, all round-off: the input's size (:func:`qcfem.remeshing.halo.extent`,
+a centroid summed over the ranks), so the deviation limit and the reported
+deviations; the spread of the angles; and a closest point exactly as near on two
+triangles, taken on the lower-numbered one.  A sliding boundary and the smooth
+projection (``slide_boundary``, ``projection="smooth"``) still need the whole
+input: under MPI each rank then runs them on all of it, as one process.  Nothing
+here needs dolfinx.
 """
 
 from __future__ import annotations
@@ -37,17 +48,26 @@ from mpi4py import MPI
 from scipy.spatial import cKDTree
 
 from qcfem.geometry.metrics import (
-    angle_statistics,
-    distance_to_surface,
-    extent,
     folds,
     largest_distance_to_surface,
     triangulate,
 )
+from qcfem.geometry.parallel_search import DistributedSurface
 from qcfem.geometry.projection import centroid_tree, closest_points
 from qcfem.geometry.smooth import PhongSurface
 from qcfem.mesh.validate import validate_surface
 from qcfem.options import RemeshOptions
+from qcfem.remeshing.halo import (
+    Halo,
+    angle_statistics,
+    closest_on_input,
+    distances_to_image,
+    distribute,
+    extent,
+    fold_count,
+    largest_distance_to_image,
+    update,
+)
 from qcfem.remeshing.polish import best_smoothing, neighbour_mean, polish_angles
 from qcfem.remeshing.quads import best_quad_smoothing, polish_quad_angles
 from qcfem.remeshing.sliding import BoundaryCurves
@@ -97,8 +117,10 @@ class RemeshInput:
         options: The remesh's options.
         finishes: Whether :func:`finish` runs its passes (normal constraint,
             projection on, ``options.finish``; triangles and quadrilaterals).
-        comm: The ranks that share the work.
+        comm: The ranks of the remesh.
         angles: The input's own angle figures.
+        halo: This rank's part (:mod:`qcfem.remeshing.halo`): the arrays above are
+            then of the local vertices and cells; ``None``: of the whole input.
     """
 
     points: np.ndarray
@@ -114,13 +136,62 @@ class RemeshInput:
     finishes: bool
     comm: MPI.Comm
     angles: AngleFigures
+    halo: Halo | None = None
+
+    @classmethod
+    def prepare(cls, surface: SurfaceMesh, options: RemeshOptions) -> RemeshInput:
+        """The passes' input of ``surface`` on each rank (collective): its part
+        (:meth:`distribute`) under MPI, the whole input (:meth:`broadcast`) in one
+        process and for the passes that need the whole boundary or surface
+        (``slide_boundary``, ``projection="smooth"``)."""
+        replicated = options.slide_boundary or options.projection == "smooth"
+        if surface.comm.size > 1 and not replicated:
+            return cls.distribute(surface, options)
+        return cls.broadcast(surface, options)
+
+    @classmethod
+    def distribute(cls, surface: SurfaceMesh, options: RemeshOptions) -> RemeshInput:
+        """This rank's part of ``surface``'s input (:func:`qcfem.remeshing.halo.distribute`;
+        collective): nothing of the input's length is held."""
+        halo, points, cells = distribute(surface)
+        n = points.shape[0]
+        edges = np.sort(np.stack([cells, np.roll(cells, -1, axis=1)], axis=2).reshape(-1, 2))
+        key = edges[:, 0].astype(np.int64) * n + edges[:, 1]
+        unique, counts = np.unique(key, return_counts=True)
+        once = unique[counts == 1]  # an edge with an owned vertex has all its cells here
+        boundary_edges = np.stack([once // n, once % n], axis=1)
+        boundary = np.zeros(n, dtype=bool)
+        boundary[boundary_edges.ravel()] = True
+        boundary = halo.update(boundary)
+        triangles = triangulate(cells)
+        tree = centroid_tree(points, triangles)
+        assert halo.triangle_ids is not None
+        halo.surface = DistributedSurface(surface.comm, points, triangles, halo.triangle_ids, tree)
+        used = np.ones(n, dtype=bool)
+        return cls(
+            points=points,
+            cells=cells,
+            used=used,
+            boundary_vertices=boundary,
+            boundary_edges=boundary_edges,
+            movable=~boundary,
+            tree=tree,
+            limit=options.max_deviation * extent(halo, points),
+            curves=None,
+            options=options,
+            finishes=options.finish and options.constraint == "normal" and options.project,
+            comm=surface.comm,
+            angles=AngleFigures.from_dict(angle_statistics(halo, points, cells)),
+            halo=halo,
+        )
 
     @classmethod
     def broadcast(cls, surface: SurfaceMesh, options: RemeshOptions) -> RemeshInput:
-        """Rank 0's validated input of ``surface``, on every rank of its communicator.
+        """Rank 0's validated input of ``surface``, on every rank of its communicator
+        (each rank runs the passes on the whole of it, as one process).
 
         A surface without input on rank 0 (read in parallel, or a dolfinx mesh) is
-        gathered onto every rank: the passes hold the whole input on each rank.
+        gathered onto every rank.
         """
         src, comm = surface.source, surface.comm
         if not surface.has_input:  # read in parallel, or a dolfinx mesh: gathered
@@ -144,12 +215,12 @@ class RemeshInput:
             boundary_edges=boundary_edges,
             movable=used & ~boundary_vertices,
             tree=centroid_tree(points, triangulate(cells)),
-            limit=options.max_deviation * extent(points[used]),
+            limit=options.max_deviation * extent(None, points[used]),
             curves=curves,
             options=options,
             finishes=finishes,
             comm=comm,
-            angles=AngleFigures.from_dict(angle_statistics(points, cells)),
+            angles=AngleFigures.from_dict(angle_statistics(None, points, cells)),
         )
 
 
@@ -159,18 +230,19 @@ def project_to_surface(
     cells: np.ndarray,
     movable: np.ndarray,
     tree: cKDTree | None = None,
-    comm: MPI.Comm | None = None,
+    halo: Halo | None = None,
 ) -> np.ndarray:
     """``image`` with the ``movable`` vertices moved to their closest points on the source.
 
     ``tree`` is the source's :func:`qcfem.geometry.projection.centroid_tree`, when projecting
-    repeatedly onto the same surface; ``comm``: ranks that share the work
-    (:func:`qcfem.geometry.projection.closest_points`).
+    repeatedly onto the same surface; ``halo``: the arrays are this rank's part
+    (:mod:`qcfem.remeshing.halo`; collective).
     """
     out = image.copy()
     triangles = triangulate(cells)
-    out[movable] = closest_points(image[movable], source, triangles, tree=tree, comm=comm)[0]
-    return out
+    rows = movable if halo is None else movable & halo.owned
+    out[rows] = closest_on_input(halo, image[rows], source, triangles, tree)[0]
+    return update(halo, out)
 
 
 def repair_folds(
@@ -180,7 +252,7 @@ def repair_folds(
     movable: np.ndarray,
     relax: int = 3,
     tree: cKDTree | None = None,
-    comm: MPI.Comm | None = None,
+    halo: Halo | None = None,
 ) -> tuple[np.ndarray, int]:
     """Remove the folds of a remeshed image, locally.
 
@@ -192,35 +264,49 @@ def repair_folds(
     fold-free, so the loop ends.
 
     ``tree`` is the source's :func:`qcfem.geometry.projection.centroid_tree` (built here
-    when not given); ``comm``: ranks that share the projections
-    (:func:`qcfem.geometry.projection.closest_points`).
+    when not given); ``halo``: the arrays are this rank's part
+    (:mod:`qcfem.remeshing.halo`; collective).
 
     Returns:
-        The repaired image and the number of vertices moved by the repair.
+        The repaired image and the number of vertices moved by the repair (all ranks).
     """
     tree = centroid_tree(source, triangulate(cells)) if tree is None else tree
     out = image.copy()
     touched = np.zeros(source.shape[0], dtype=bool)
     region = np.zeros_like(touched)
-    for attempt in range(relax + source.shape[0]):
+    owned = np.ones_like(touched) if halo is None else halo.owned
+    total = source.shape[0] if halo is None else halo.num_vertices
+    for attempt in range(relax + total):
         bad = folds(source, out, cells)
-        if bad.size == 0:
-            return out, int(touched.sum())
+        if not _anywhere(halo, bad.size > 0):
+            return out, _count(halo, touched)
         grow = np.zeros_like(touched)
         grow[cells[bad].ravel()] = True
+        grow = update(halo, grow)
         grow[cells[np.any(grow[cells], axis=1)].ravel()] = True  # and their neighbours
-        region |= grow & movable
-        if not region.any():
+        region |= update(halo, grow) & movable
+        if not _anywhere(halo, region.any()):
             break
         if attempt < relax:
-            target = neighbour_mean(out, cells)[region]
-            found = closest_points(target, source, triangulate(cells), tree=tree, comm=comm)
-            out[region] = found[0]
+            rows = region & owned
+            target = neighbour_mean(out, cells)[rows]
+            out[rows] = closest_on_input(halo, target, source, triangulate(cells), tree)[0]
+            out = update(halo, out)
         else:
             out[region] = source[region]
         touched |= region
     out[movable] = source[movable]
-    return out, int(movable.sum())
+    return out, _count(halo, movable)
+
+
+def _anywhere(halo: Halo | None, flag: bool | np.bool_) -> bool:
+    """Whether ``flag`` holds on some rank (``flag`` without a halo)."""
+    return bool(flag) if halo is None else halo.any(flag)
+
+
+def _count(halo: Halo | None, mask: np.ndarray) -> int:
+    """The number of vertices of ``mask`` (owned ones, over every rank, with a halo)."""
+    return int(mask.sum()) if halo is None else halo.sum(int((mask & halo.owned).sum()))
 
 
 def restore_fidelity(
@@ -229,7 +315,7 @@ def restore_fidelity(
     cells: np.ndarray,
     movable: np.ndarray,
     limit: float,
-    comm: MPI.Comm | None = None,
+    halo: Halo | None = None,
 ) -> tuple[np.ndarray, int]:
     """Put input vertices back where the input is farther than ``limit`` from the output.
 
@@ -237,27 +323,25 @@ def restore_fidelity(
     a sharp or strongly curved region, leaving input vertices off it.  Those
     vertices (then their neighbours, ring by ring) get their input positions
     back until every input vertex is within ``limit`` (a distance) of the
-    output; the input itself satisfies that, so the loop ends.  ``comm``: ranks
-    that share the distances (:func:`qcfem.geometry.metrics.distance_to_surface`).
+    output; the input itself satisfies that, so the loop ends.  ``halo``: the
+    arrays are this rank's part (:mod:`qcfem.remeshing.halo`; collective).
 
     Returns:
-        The image and the number of vertices put back.
+        The image and the number of vertices put back (all ranks).
     """
     out = image.copy()
     back = np.zeros(source.shape[0], dtype=bool)
-    near = np.arange(source.shape[0])
     while True:
-        distances = distance_to_surface(source, out, cells, near=near, within=limit, comm=comm)
-        far = distances > limit
-        if not far.any():
-            return out, int(back.sum())
+        far = distances_to_image(halo, source, out, cells, limit) > limit
+        if not _anywhere(halo, far.any()):
+            return out, _count(halo, back)
         new = far & movable & ~back
-        if not new.any():  # grow by one ring around what is still far
+        if not _anywhere(halo, new.any()):  # grow by one ring around what is still far
             new[cells[np.any(far[cells], axis=1)].ravel()] = True
-            new &= movable & ~back
-            if not new.any():
+            new = update(halo, new) & movable & ~back
+            if not _anywhere(halo, new.any()):
                 out[movable] = source[movable]
-                return out, int(movable.sum())
+                return out, _count(halo, movable)
         out[new] = source[new]
         back |= new
 
@@ -269,9 +353,10 @@ def unslide_folds(
     curves: BoundaryCurves,
     movable: np.ndarray,
     tree: cKDTree,
-    comm: MPI.Comm | None = None,
 ) -> tuple[np.ndarray, int]:
-    """Give sliding boundary vertices of still-folded cells their input positions back.
+    """Give sliding boundary vertices of still-folded cells their input positions back
+    (of the whole input: :meth:`RemeshInput.prepare` does not distribute a sliding
+    boundary).
 
     :func:`repair_folds` moves interior vertices only; a fold that a sliding
     vertex causes is undone here, ring by ring, then repaired again.
@@ -294,7 +379,7 @@ def unslide_folds(
                 return out, int(back.sum())
         out[new] = source[new]
         back |= new
-        out, _ = repair_folds(out, source, cells, movable, tree=tree, comm=comm)
+        out, _ = repair_folds(out, source, cells, movable, tree=tree)
 
 
 def project(src: RemeshInput, image: np.ndarray) -> np.ndarray:
@@ -304,7 +389,7 @@ def project(src: RemeshInput, image: np.ndarray) -> np.ndarray:
         image = src.curves.project(image)
     if src.options.project and src.options.constraint == "normal":
         image = project_to_surface(
-            image, src.points, src.cells, src.movable, src.tree, comm=src.comm
+            image, src.points, src.cells, src.movable, src.tree, halo=src.halo
         )
     return image
 
@@ -316,9 +401,9 @@ def repair(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
         The image and the number of vertices put back.
     """
     pts, tri, movable = src.points, src.cells, src.movable
-    image, reverted = repair_folds(image, pts, tri, movable, tree=src.tree, comm=src.comm)
+    image, reverted = repair_folds(image, pts, tri, movable, tree=src.tree, halo=src.halo)
     if src.curves is not None:
-        image, back = unslide_folds(image, pts, tri, src.curves, movable, src.tree, src.comm)
+        image, back = unslide_folds(image, pts, tri, src.curves, movable, src.tree)
         reverted += back
     return image, reverted
 
@@ -336,10 +421,10 @@ def restore(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
     either = movable if src.curves is None else movable | src.curves.sliding
     total = 0
     for round in range(RESTORE_ROUNDS):  # the repair's relaxation may move the surface again
-        image, kept = restore_fidelity(image, pts, tri, either, src.limit, comm=src.comm)
+        image, kept = restore_fidelity(image, pts, tri, either, src.limit, halo=src.halo)
         relax = 3 if round < RESTORE_ROUNDS - 1 else 0  # the last only puts vertices back
         image, again = repair_folds(
-            image, pts, tri, movable, relax=relax, tree=src.tree, comm=src.comm
+            image, pts, tri, movable, relax=relax, tree=src.tree, halo=src.halo
         )
         total += kept + again
         if again == 0:
@@ -371,12 +456,13 @@ def finish(src: RemeshInput, image: np.ndarray) -> Finished:
     whose result is fold-free and makes neither the smallest angle nor the
     share below 30 degrees worse than the map's is kept.
     """
-    angles = angle_statistics(image, src.cells)
+    halo = src.halo
+    angles = angle_statistics(halo, image, src.cells)
     low, share = angles["min_angle_deg"], angles["share_below_30_deg"]
     if not src.finishes:
         return Finished(image, FinishFigures(low, share), 0.0)
     t0 = time.perf_counter()
-    pts, tri, movable, tree, comm = src.points, src.cells, src.movable, src.tree, src.comm
+    pts, tri, movable, tree = src.points, src.cells, src.movable, src.tree
     figures = FinishFigures(low, share)
     out = image
     quads = tri.shape[1] == 4  # corner angles of quadrilaterals (qcfem.remeshing.quads)
@@ -385,14 +471,14 @@ def finish(src: RemeshInput, image: np.ndarray) -> Finished:
     for smooth in (True, False):
         trial, sweeps = image, 0
         if smooth:
-            trial, sweeps = smoothing(trial, pts, tri, movable, src.limit, tree=tree, comm=comm)
-        trial, polished = polishing(trial, pts, tri, movable, tree=tree, limit=src.limit, comm=comm)
+            trial, sweeps = smoothing(trial, pts, tri, movable, src.limit, tree=tree, halo=halo)
+        trial, polished = polishing(trial, pts, tri, movable, tree=tree, limit=src.limit, halo=halo)
         trial, kept = restore(src, trial)
-        after = angle_statistics(trial, tri)
+        after = angle_statistics(halo, trial, tri)
         if (
             after["min_angle_deg"] >= low
             and after["share_below_30_deg"] <= share
-            and folds(pts, trial, tri).size == 0
+            and fold_count(halo, pts, trial, tri) == 0
         ):
             out = trial
             figures = FinishFigures(low, share, sweeps, polished, kept)
@@ -415,7 +501,7 @@ def lift(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
     moved = np.flatnonzero(src.movable & np.any(image != src.points, axis=1))
     triangles = triangulate(src.cells)
     feet = closest_points(
-        image[moved], src.points, triangles, tree=src.tree, return_triangles=True, comm=src.comm
+        image[moved], src.points, triangles, tree=src.tree, return_triangles=True
     )[2]
     lifted = PhongSurface(src.points, triangles).lift(image[moved], feet)
     out = image.copy()
@@ -431,18 +517,19 @@ def lift(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
 
 
 def measure(src: RemeshInput, image: np.ndarray) -> MeshFigures:
-    """Quality of ``image`` against the input: angles, folds and the two deviations."""
-    used, comm = src.used, src.comm
-    size = extent(src.points[used])
-    angles = AngleFigures.from_dict(angle_statistics(image, src.cells))
-    count = int(folds(src.points, image, src.cells).size)
-    near = np.flatnonzero(used)  # each vertex is near its own image
-    out_to_in = largest_distance_to_surface(
-        image[used], src.points, src.cells, near=near, comm=comm
-    )
-    in_to_out = largest_distance_to_surface(
-        src.points[used], image, src.cells, near=near, comm=comm
-    )
+    """Quality of ``image`` against the input: angles, folds and the two deviations
+    (collective)."""
+    used, halo = src.used, src.halo
+    size = extent(halo, src.points[used])
+    angles = AngleFigures.from_dict(angle_statistics(halo, image, src.cells))
+    count = fold_count(halo, src.points, image, src.cells)
+    if halo is None:
+        near = np.flatnonzero(used)  # each vertex is near its own image
+        out_to_in = largest_distance_to_surface(image[used], src.points, src.cells, near=near)
+        in_to_out = largest_distance_to_surface(src.points[used], image, src.cells, near=near)
+    else:
+        out_to_in = largest_distance_to_image(halo, image, src.points, src.cells)
+        in_to_out = largest_distance_to_image(halo, src.points, image, src.cells)
     return MeshFigures(angles, count, out_to_in / size, in_to_out / size)
 
 

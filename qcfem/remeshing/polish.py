@@ -27,9 +27,10 @@ care of them (:func:`qcfem.remeshing.driver.remesh` runs them after the map):
   30 degrees are left, the rounds stop when five in a row changed neither
   figure.
 
-Nothing here needs dolfinx.  Under MPI every rank runs the passes on the same
-arrays and each computes a block of the rows (``comm``, :mod:`qcfem.parallel`):
-the result is that of one process, on every rank.
+Nothing here needs dolfinx.  Under MPI each rank passes its part of the arrays
+(``halo``, :mod:`qcfem.remeshing.halo`) and moves its own vertices: a round's
+movers are chosen by the same local rule (the lower input index wins a tie),
+their ghosts follow, and each owned row is that of one process.
 """
 
 from __future__ import annotations
@@ -38,25 +39,24 @@ from collections.abc import Callable
 
 import numpy as np
 import scipy.sparse
-from mpi4py import MPI
 from scipy.spatial import cKDTree
 
 from qcfem.geometry.metrics import (
     BAD_ANGLE_DEG,
-    angle_statistics,
     cell_normals,
     corner_angles,
     corner_normals,
-    distance_to_surface,
-    folds,
     triangulate,
 )
-from qcfem.geometry.projection import (
-    centroid_tree,
-    closest_point_on_triangles,
-    closest_points,
+from qcfem.geometry.projection import centroid_tree, closest_point_on_triangles
+from qcfem.remeshing.halo import (
+    Halo,
+    angle_statistics,
+    closest_on_input,
+    distances_to_image,
+    fold_count,
+    update,
 )
-from qcfem.parallel import any_over_ranks, block, gather_rows
 
 __all__ = ["best_smoothing", "polish_angles", "tangential_smoothing", "vertex_normals"]
 
@@ -172,7 +172,7 @@ def tangential_smoothing(
     reference: np.ndarray | None = None,
     tree: cKDTree | None = None,
     feet: np.ndarray | None = None,
-    comm: MPI.Comm | None = None,
+    halo: Halo | None = None,
 ) -> np.ndarray:
     """``sweeps`` tangential Laplacian sweeps (half-way), projected onto the input.
 
@@ -193,36 +193,31 @@ def tangential_smoothing(
             point (-1: not known), where the next projection starts
             (:func:`qcfem.geometry.projection.closest_points`); updated in place, so
             that passing the same array again continues the sweeps.
-        comm: Ranks that all pass the same arguments and share the work, each
-            moving a block of the movable vertices (:mod:`qcfem.parallel`);
-            every rank gets the result of one process.
+        halo: The arrays are this rank's part (:mod:`qcfem.remeshing.halo`;
+            collective): each rank moves its own vertices.
     """
     reference = points if reference is None else reference
     triangles = triangulate(cells)  # the cells themselves, or quads split along 0-2
     tree = centroid_tree(reference, triangles) if tree is None else tree
     feet = np.full(points.shape[0], -1, dtype=np.int64) if feet is None else feet
-    rows = np.flatnonzero(movable)
-    mine = rows[block(comm, rows.size)]
-    operators = _VertexOperators(cells, points.shape[0], mine)
-    my_cells = cells[block(comm, cells.shape[0])]  # the cell normals are split too
+    rows = np.flatnonzero(movable if halo is None else movable & halo.owned)
+    operators = _VertexOperators(cells, points.shape[0], rows)
     x = points.copy()
     for _ in range(sweeps):
-        here = x[mine]
+        here = x[rows]
         d = 0.5 * (operators.neighbour_mean(x) - here)
-        normals = gather_rows(comm, cell_normals(x, my_cells), cells.shape[0])
-        nrm = operators.vertex_normals(x, normals)
+        nrm = operators.vertex_normals(x)
         d -= np.einsum("ij,ij->i", d, nrm)[:, None] * nrm
-        q, _, t = closest_points(
-            here + d, reference, triangles, tree=tree, start=feet[mine], return_triangles=True
-        )
-        x[rows] = gather_rows(comm, q, rows.size)
-        feet[rows] = gather_rows(comm, t, rows.size)
+        q, _, t = closest_on_input(halo, here + d, reference, triangles, tree, start=feet[rows])
+        x[rows] = q
+        feet[rows] = t
+        x = update(halo, x)
     return x
 
 
-def _key(image: np.ndarray, cells: np.ndarray) -> tuple[float, float]:
+def _key(image: np.ndarray, cells: np.ndarray, halo: Halo | None = None) -> tuple[float, float]:
     """Smallest angle (degrees) and share of angles below 30 degrees."""
-    figures = angle_statistics(image, cells)
+    figures = angle_statistics(halo, image, cells)
     return figures["min_angle_deg"], figures["share_below_30_deg"]
 
 
@@ -235,7 +230,7 @@ def best_smoothing(
     *,
     tree: cKDTree | None = None,
     sweeps: tuple[int, ...] = SWEEPS,
-    comm: MPI.Comm | None = None,
+    halo: Halo | None = None,
     sound: Callable[[np.ndarray], bool] | None = None,
 ) -> tuple[np.ndarray, int]:
     """:func:`tangential_smoothing` from ``image`` with the best admissible sweep count.
@@ -243,39 +238,45 @@ def best_smoothing(
     Admissible: no folded cell, every input vertex within ``limit`` (a
     distance) of the result, and no larger share of angles below 30
     degrees than ``image``'s.  Best: the largest smallest angle, then the
-    smallest share.  Zero sweeps (``image`` itself) compete too.  ``comm``:
-    ranks that share the work, as in :func:`tangential_smoothing`.
+    smallest share.  Zero sweeps (``image`` itself) compete too.  ``halo``:
+    the arrays are this rank's part, as in :func:`tangential_smoothing`.
     ``sound`` adds a test of admissibility (for quadrilaterals: none made
-    non-convex or reversed, :func:`qcfem.remeshing.quads.best_quad_smoothing`).
+    non-convex or reversed, :func:`qcfem.remeshing.quads.best_quad_smoothing`;
+    collective with a halo).
 
     Returns:
         The positions and the sweep count taken.
     """
     tree = centroid_tree(source, triangulate(cells)) if tree is None else tree
-    low0, share0 = _key(image, cells)
+    low0, share0 = _key(image, cells, halo)
     best, best_key, taken = image, (low0, -share0), 0
     x, done = image.copy(), 0
     feet = np.full(image.shape[0], -1, dtype=np.int64)
-    near = np.arange(source.shape[0])  # each input vertex is near its own image
     worse = 0  # consecutive counts that did not better the best
     for count in sweeps:
         if worse == PATIENCE:
             break
         x = tangential_smoothing(
-            x, cells, movable, count - done, reference=source, tree=tree, feet=feet, comm=comm
+            x, cells, movable, count - done, reference=source, tree=tree, feet=feet, halo=halo
         )
         done = count
-        low, share = _key(x, cells)
+        low, share = _key(x, cells, halo)
         worse += 1
         if share > share0 or (low, -share) <= best_key:
             continue
-        if folds(source, x, cells).size or (sound is not None and not sound(x)):
+        if fold_count(halo, source, x, cells) or (sound is not None and not sound(x)):
             continue
-        distances = distance_to_surface(source, x, cells, near=near, within=limit, comm=comm)
-        if distances.max() > limit:
+        distances = distances_to_image(halo, source, x, cells, limit)
+        if _largest(halo, distances) > limit:
             continue
         best, best_key, taken, worse = x.copy(), (low, -share), count, 0
     return best, taken
+
+
+def _largest(halo: Halo | None, values: np.ndarray) -> float:
+    """The largest of ``values`` (of every rank's, with a halo)."""
+    mine = float(values.max(initial=-np.inf))
+    return mine if halo is None else halo.max(mine)
 
 
 class _Stars:
@@ -301,6 +302,8 @@ class _Stars:
         vertices = np.arange(self.degree.size) if vertices is None else vertices
         out = np.full(vertices.size, np.inf)
         has = self.degree[vertices] > 0
+        if not has.any():  # (a rank's part may hold no cell)
+            return out
         members, offsets = self.members(vertices[has])
         out[has] = np.minimum.reduceat(values[members], offsets)
         return out
@@ -419,37 +422,51 @@ class _Polish:
         cells: np.ndarray,
         movable: np.ndarray,
         tree: cKDTree,
-        comm: MPI.Comm | None,
+        halo: Halo | None,
         limit: float | None = None,
     ) -> None:
         n = source.shape[0]
-        self.source, self.cells, self.tree, self.comm = source, cells, tree, comm
+        self.source, self.cells, self.tree, self.halo = source, cells, tree, halo
         self.limit = limit
         self.out = image.copy()
         self.normals = cell_normals(source, cells)
         self.stars = _Stars(cells, n)
-        edges = _unique_edges(cells)
-        self.my_u, self.my_v = (e[block(comm, e.size)] for e in edges)  # a block per rank
+        self.edge_u, self.edge_v = _unique_edges(cells)
         self.mean = _VertexOperators(cells, n).mean
         self.cell_low, self.cell_bad, self.cell_flip = self.figures(self.out, cells, self.normals)
-        self.low = self.stars.minimum(self.cell_low)  # per vertex, kept up to date
+        self.low = update(halo, self.stars.minimum(self.cell_low))  # per vertex, kept up to date
         # only a vertex with an angle below the threshold in its star can raise the
         # smallest angle or lower the share below 30 degrees (a move adds no bad angle)
         # and their neighbours, whose moves make room for theirs
-        threshold = max(BAD_ANGLE_DEG, float(self.low[movable].min(initial=np.inf)) + MARGIN)
+        lowest = float(self.low[self._mine(movable)].min(initial=np.inf))
+        threshold = max(BAD_ANGLE_DEG, self._lowest(lowest) + MARGIN)
         near = np.zeros(n, dtype=bool)
         near[cells[np.any((self.low < threshold)[cells], axis=1)].ravel()] = True
-        self.movable = movable & (self.stars.degree > 0) & near
+        self._start(movable & (self.stars.degree > 0) & near)
+
+    def _mine(self, mask: np.ndarray) -> np.ndarray:
+        """``mask`` and this rank's own vertices."""
+        return mask if self.halo is None else mask & self.halo.owned
+
+    def _lowest(self, value: float) -> float:
+        """The smallest of every rank's ``value``."""
+        return value if self.halo is None else self.halo.min(value)
+
+    def _start(self, movable: np.ndarray) -> None:
+        """The vertices that may try (their owner's word), and their input triangles."""
+        n = self.source.shape[0]
+        self.movable = update(self.halo, movable)
         self.waiting = ~self.movable
         self.moved = np.zeros(n, dtype=bool)
         self.feet = np.full(n, -1, dtype=np.int64)
-        mine = np.flatnonzero(self.movable)
-        self.feet[mine] = closest_points(
-            self.out[mine], source, cells, tree=tree, return_triangles=True, comm=comm
+        mine = np.flatnonzero(self._mine(self.movable))
+        self.feet[mine] = closest_on_input(
+            self.halo, self.out[mine], self.source, triangulate(self.cells), self.tree
         )[2]
 
     def movers(self) -> np.ndarray | None:
-        """The vertices that try to move this round (``None``: none is left).
+        """The vertices that try to move this round (``None``: none is left); with a
+        halo, this rank's own.
 
         A maximal set of candidates, no two in one cell, by priority: the local
         minima of (smallest star angle, index) among the candidates move (of two
@@ -458,36 +475,40 @@ class _Polish:
         candidates not next to a chosen one.
         """
         free = ~self.waiting
-        if not free.any():
+        if not self._anywhere(free):
             return None
         chosen = np.zeros_like(free)
         for _ in range(FILL):
             new = free & ~self._beaten(free)
             chosen |= new
             free &= ~new & ~self._touching(new)
-            if not free.any():
+            if not self._anywhere(free):
                 break
-        return np.flatnonzero(chosen)
+        return np.flatnonzero(self._mine(chosen))
+
+    def _anywhere(self, mask: np.ndarray) -> bool:
+        """Whether ``mask`` holds for some vertex (of some rank)."""
+        return bool(mask.any()) if self.halo is None else self.halo.any(mask.any())
 
     def _beaten(self, candidate: np.ndarray) -> np.ndarray:
         """The candidates with a neighbouring candidate of a worse star (or a tie and a
-        lower index), on every rank."""
-        low, my_u, my_v = self.low, self.my_u, self.my_v
-        both = candidate[my_u] & candidate[my_v]
-        eu, ev = my_u[both], my_v[both]
+        lower index)."""
+        low, u, v = self.low, self.edge_u, self.edge_v
+        both = candidate[u] & candidate[v]
+        eu, ev = u[both], v[both]
         u_beaten = low[ev] < low[eu] - TIE
         beaten = np.zeros(low.size, dtype=bool)
         beaten[eu[u_beaten]] = True
         beaten[ev[~u_beaten]] = True
-        return any_over_ranks(self.comm, beaten)
+        return update(self.halo, beaten)
 
     def _touching(self, chosen: np.ndarray) -> np.ndarray:
-        """The vertices that share an edge with a ``chosen`` one, on every rank."""
-        my_u, my_v = self.my_u, self.my_v
+        """The vertices that share an edge with a ``chosen`` one."""
+        u, v = self.edge_u, self.edge_v
         out = np.zeros(chosen.size, dtype=bool)
-        out[my_u[chosen[my_v]]] = True
-        out[my_v[chosen[my_u]]] = True
-        return any_over_ranks(self.comm, out)
+        out[u[chosen[v]]] = True
+        out[v[chosen[u]]] = True
+        return update(self.halo, out)
 
     def _proposals(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Each :data:`STEPS` step of ``idx`` towards the mean of its neighbours, each
@@ -496,13 +517,13 @@ class _Polish:
         here = self.out[idx]
         target = self.mean[idx] @ self.out  # the neighbours' mean (idx are cell vertices)
         steps = np.asarray(STEPS)[:, None, None]
-        projected, _, landed = closest_points(
+        projected, _, landed = closest_on_input(
+            self.halo,
             (here + steps * (target - here)).reshape(-1, 3),
             self.source,
             self.cells,
-            tree=self.tree,
+            self.tree,
             start=np.tile(self.feet[idx], len(STEPS)),
-            return_triangles=True,
             within=None if self.limit is None else SLACK * self.limit,
         )
         return projected.reshape(len(STEPS), idx.size, 3), landed.reshape(len(STEPS), idx.size)
@@ -515,6 +536,8 @@ class _Polish:
         """Whether each vertex of ``idx`` (no two in one cell) found a better
         position, the position and its input triangle."""
         if idx.size == 0:
+            if self.halo is not None:  # the projections are collective
+                self._proposals(idx)
             return np.zeros(0, dtype=bool), np.empty((0, 3)), np.empty(0, dtype=np.int64)
         star, seg = self.stars.members(idx)
         base_bad = np.add.reduceat(self.cell_bad[star], seg)
@@ -548,24 +571,46 @@ class _Polish:
     ) -> None:
         """Move the vertices of ``idx`` that found a better position (``improved``:
         to ``best`` on input triangles ``best_feet``); the others wait until a
-        neighbour moves."""
+        neighbour moves.  With a halo (collective), ``idx`` are this rank's own and
+        the ghosts follow their owners' moves."""
         self.waiting[idx[~improved]] = True
         go = idx[improved]
-        if go.size == 0:
-            return
         cells, n = self.cells, self.source.shape[0]
         self.out[go] = best[improved]
         self.feet[go] = best_feet[improved]
-        self.moved[go] = True
-        # the cells around a moved vertex have new figures, and their vertices new stars
-        touched = _marked(self.stars.members(go)[0], cells.shape[0])
-        figures = self.figures(self.out, cells[touched], self.normals[touched])
-        self.cell_low[touched], self.cell_bad[touched], self.cell_flip[touched] = figures
-        renew = _marked(cells[touched], n)
-        self.low[renew] = self.stars.minimum(self.cell_low, renew)
-        # the neighbours of a moved vertex (those of its cells) have a new star: they
-        # may try again
-        self.waiting[renew] &= ~self.movable[renew]
+        if self.halo is not None:
+            now = np.zeros(n, dtype=bool)
+            now[go] = True
+            self.out = self.halo.update(self.out)
+            go = np.flatnonzero(self.halo.update(now))  # and the ghosts that moved
+        if go.size:
+            self.moved[go] = True
+            # the cells around a moved vertex have new figures, and their vertices new stars
+            touched = _marked(self.stars.members(go)[0], cells.shape[0])
+            figures = self.figures(self.out, cells[touched], self.normals[touched])
+            self.cell_low[touched], self.cell_bad[touched], self.cell_flip[touched] = figures
+            renew = _marked(cells[touched], n)
+            self.low[renew] = self.stars.minimum(self.cell_low, renew)
+            # the neighbours of a moved vertex (those of its cells) have a new star: they
+            # may try again
+            self.waiting[renew] &= ~self.movable[renew]
+        if self.halo is not None:  # collective
+            self.low = self.halo.update(self.low)
+            self.waiting = self.halo.update(self.waiting)
+
+    def figures_now(self) -> tuple[float, int]:
+        """Smallest angle and number of angles below 30 degrees (of every rank's cells)."""
+        if self.halo is None:
+            return float(self.cell_low.min(initial=np.inf)), int(self.cell_bad.sum())
+        own = self.halo.owned_cells
+        low = self.halo.min(float(self.cell_low[own].min(initial=np.inf)))
+        return low, self.halo.sum(int(self.cell_bad[own].sum()))
+
+    def moved_count(self) -> int:
+        """The number of vertices moved (over every rank)."""
+        if self.halo is None:
+            return int(self.moved.sum())
+        return self.halo.sum(int((self.moved & self.halo.owned).sum()))
 
 
 def polish_angles(
@@ -577,7 +622,7 @@ def polish_angles(
     tree: cKDTree | None = None,
     max_rounds: int = 100,
     limit: float | None = None,
-    comm: MPI.Comm | None = None,
+    halo: Halo | None = None,
 ) -> tuple[np.ndarray, int]:
     """Raise the smallest angles of ``image`` by local, accept-if-better moves.
 
@@ -591,10 +636,8 @@ def polish_angles(
         limit: The deviation limit (a distance): a move is taken only if it keeps
             the vertex's input position within ``limit`` of its star, or no
             farther than before (:class:`_StarFidelity`); ``None``: no check.
-        comm: Ranks that all pass the same arguments and share the work, each
-            trying the moves of a block of each round's vertices
-            (:mod:`qcfem.parallel`); every rank gets the result of one
-            process.
+        halo: The arrays are this rank's part (:mod:`qcfem.remeshing.halo`;
+            collective): each rank tries the moves of its own vertices.
 
     Returns:
         The polished positions and the number of vertices moved.  No cell is
@@ -602,7 +645,7 @@ def polish_angles(
         smaller smallest angle or more angles below 30 degrees.
     """
     tree = centroid_tree(source, cells) if tree is None else tree
-    return rounds(_Polish(image, source, cells, movable, tree, comm, limit), max_rounds)
+    return rounds(_Polish(image, source, cells, movable, tree, halo, limit), max_rounds)
 
 
 def rounds(state: _Polish, max_rounds: int) -> tuple[np.ndarray, int]:
@@ -613,21 +656,14 @@ def rounds(state: _Polish, max_rounds: int) -> tuple[np.ndarray, int]:
     Returns:
         The polished positions and the number of vertices moved.
     """
-    comm = state.comm
     figures: list[tuple[float, int]] = []
     for _ in range(max_rounds):
         idx = state.movers()
         if idx is None or _settled(figures):
             break
-        improved, best, best_feet = state.moves(idx[block(comm, idx.size)])
-        state.move(  # every rank gets every block's moves, in order
-            idx,
-            gather_rows(comm, improved, idx.size),
-            gather_rows(comm, best, idx.size),
-            gather_rows(comm, best_feet, idx.size),
-        )
-        figures.append((float(state.cell_low.min(initial=np.inf)), int(state.cell_bad.sum())))
-    return state.out, int(state.moved.sum())
+        state.move(idx, *state.moves(idx))
+        figures.append(state.figures_now())
+    return state.out, state.moved_count()
 
 
 def _settled(figures: list[tuple[float, int]], rounds: int = 5) -> bool:

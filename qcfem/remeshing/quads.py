@@ -34,29 +34,25 @@ input's quads split along 0-2 (:func:`qcfem.geometry.metrics.triangulate`).
 * :func:`finish_quads`: smoothing then polishing, kept only if neither figure
   gets worse and nothing folds.
 
-Under MPI every rank passes the same arrays and computes a block of the rows
-(``comm``, :mod:`qcfem.parallel`): every rank gets the result of one process.
-Nothing here needs dolfinx.
+Under MPI each rank passes its part of the arrays (``halo``,
+:mod:`qcfem.remeshing.halo`) and moves its own vertices.  Nothing here needs dolfinx.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import scipy.sparse
-from mpi4py import MPI
 from scipy.spatial import cKDTree
 
 from qcfem.geometry.metrics import (
     BAD_ANGLE_DEG,
-    angle_statistics,
     cell_normals,
     corner_angles,
     corner_normals,
-    folds,
     triangulate,
 )
-from qcfem.geometry.projection import centroid_tree, closest_point_on_triangles, closest_points
-from qcfem.parallel import block
+from qcfem.geometry.projection import centroid_tree, closest_point_on_triangles
+from qcfem.remeshing.halo import Halo, angle_statistics, closest_on_input, fold_count, update
 from qcfem.remeshing.polish import (
     STEPS,
     SWEEPS,
@@ -129,19 +125,27 @@ def _parallelogram_mean(cells: np.ndarray, n: int) -> scipy.sparse.csr_matrix:
     )
 
 
-def _key(image: np.ndarray, cells: np.ndarray) -> tuple[float, float]:
+def _key(image: np.ndarray, cells: np.ndarray, halo: Halo | None = None) -> tuple[float, float]:
     """Smallest corner angle (degrees) and share of corner angles below 30 degrees."""
-    figures = angle_statistics(image, cells)
+    figures = angle_statistics(halo, image, cells)
     return figures["min_angle_deg"], figures["share_below_30_deg"]
 
 
 def _new_unsound(
-    source: np.ndarray, before: np.ndarray, after: np.ndarray, cells: np.ndarray
+    source: np.ndarray,
+    before: np.ndarray,
+    after: np.ndarray,
+    cells: np.ndarray,
+    halo: Halo | None = None,
 ) -> int:
-    """The number of cells :func:`_unsound` at ``after`` that are sound at ``before``."""
+    """The number of cells :func:`_unsound` at ``after`` that are sound at ``before``
+    (of every rank's own cells, with a halo)."""
+    if halo is not None:
+        cells = cells[halo.owned_cells]
     normals = cell_normals(source, cells)
     was = _unsound(np.take(before, cells, axis=0), normals)
-    return int((_unsound(np.take(after, cells, axis=0), normals) & ~was).sum())
+    count = int((_unsound(np.take(after, cells, axis=0), normals) & ~was).sum())
+    return count if halo is None else halo.sum(count)
 
 
 def best_quad_smoothing(
@@ -153,7 +157,7 @@ def best_quad_smoothing(
     *,
     tree: cKDTree | None = None,
     sweeps: tuple[int, ...] = SWEEPS,
-    comm: MPI.Comm | None = None,
+    halo: Halo | None = None,
 ) -> tuple[np.ndarray, int]:
     """:func:`qcfem.remeshing.polish.tangential_smoothing` of a quad mesh from ``image``
     with the best admissible sweep count.
@@ -176,8 +180,8 @@ def best_quad_smoothing(
         limit,
         tree=tree,
         sweeps=sweeps,
-        comm=comm,
-        sound=lambda x: not _new_unsound(source, image, x, cells),
+        halo=halo,
+        sound=lambda x: not _new_unsound(source, image, x, cells, halo),
     )
 
 
@@ -212,29 +216,24 @@ class _QuadPolish(_Polish):
         cells: np.ndarray,
         movable: np.ndarray,
         tree: cKDTree,
-        comm: MPI.Comm | None,
+        halo: Halo | None,
         limit: float | None = None,
     ) -> None:
         if cells.ndim != 2 or cells.shape[1] != 4:
             raise ValueError(f"polish_quad_angles needs (m, 4) quads, got {cells.shape}")
         n = source.shape[0]
-        self.source, self.cells, self.tree, self.comm = source, cells, tree, comm
+        self.source, self.cells, self.tree, self.halo = source, cells, tree, halo
         self.limit = limit
         self.triangles = triangulate(cells)
         self.out = image.copy()
         self.normals = cell_normals(source, cells)
         self.stars = _CellStars(cells, n)
         pairs = _unique_edges(np.concatenate([cells, cells[:, [0, 2, 1, 3]]]))  # and diagonals
-        self.my_u, self.my_v = (e[block(comm, e.size)] for e in pairs)
+        self.edge_u, self.edge_v = pairs
         self.targets = (_VertexOperators(cells, n).mean, _parallelogram_mean(cells, n))
-        self.movable = movable & (self.stars.degree > 0)
-        self.waiting = ~self.movable
-        self.moved = np.zeros(n, dtype=bool)
-        self.feet = closest_points(
-            self.out, source, self.triangles, tree=tree, return_triangles=True, comm=comm
-        )[2]
+        self._start(movable & (self.stars.degree > 0))
         self.cell_low, self.cell_bad, self.cell_flip = _cell_figures(self.out, cells, self.normals)
-        self.low = self.stars.minimum(self.cell_low)
+        self.low = update(halo, self.stars.minimum(self.cell_low))
 
     def _proposals(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Each :data:`qcfem.remeshing.polish.STEPS` step of ``idx`` towards each of its
@@ -245,13 +244,13 @@ class _QuadPolish(_Polish):
         steps = np.asarray(STEPS)[:, None, None]
         tries = np.concatenate([here + steps * (t[idx] @ self.out - here) for t in self.targets])
         count = tries.shape[0]
-        projected, _, landed = closest_points(
+        projected, _, landed = closest_on_input(
+            self.halo,
             tries.reshape(-1, 3),
             self.source,
             self.triangles,
-            tree=self.tree,
+            self.tree,
             start=np.tile(self.feet[idx], count),
-            return_triangles=True,
         )
         return projected.reshape(count, idx.size, 3), landed.reshape(count, idx.size)
 
@@ -270,7 +269,7 @@ def polish_quad_angles(
     tree: cKDTree | None = None,
     max_rounds: int = 100,
     limit: float | None = None,
-    comm: MPI.Comm | None = None,
+    halo: Halo | None = None,
 ) -> tuple[np.ndarray, int]:
     """Raise the smallest corner angles of a quad mesh by local, accept-if-better moves.
 
@@ -286,9 +285,8 @@ def polish_quad_angles(
             keeps the input position of every vertex of the star within
             ``limit`` of the star's quads around it, or no farther than before
             (:class:`qcfem.remeshing.polish._StarFidelity`); ``None``: no check.
-        comm: Ranks that all pass the same arguments and share the work, each
-            trying the moves of a block of each round's vertices
-            (:mod:`qcfem.parallel`); every rank gets the result of one process.
+        halo: The arrays are this rank's part (:mod:`qcfem.remeshing.halo`;
+            collective): each rank tries the moves of its own vertices.
 
     Returns:
         The polished positions and the number of vertices moved.  No quad
@@ -297,7 +295,7 @@ def polish_quad_angles(
         angles below 30 degrees.
     """
     tree = centroid_tree(source, triangulate(cells)) if tree is None else tree
-    return rounds(_QuadPolish(image, source, cells, movable, tree, comm, limit), max_rounds)
+    return rounds(_QuadPolish(image, source, cells, movable, tree, halo, limit), max_rounds)
 
 
 def finish_quads(
@@ -309,7 +307,7 @@ def finish_quads(
     *,
     tree: cKDTree | None = None,
     smooth: bool = True,
-    comm: MPI.Comm | None = None,
+    halo: Halo | None = None,
 ) -> tuple[np.ndarray, int, int]:
     """The finishing passes of a quad mesh: :func:`best_quad_smoothing` (if
     ``smooth``) then :func:`polish_quad_angles`, kept only if never worse.
@@ -327,7 +325,7 @@ def finish_quads(
         tree: The input's :func:`qcfem.geometry.projection.centroid_tree` of
             ``triangulate(cells)``.
         smooth: Whether to smooth before polishing.
-        comm: Ranks that share the work (:mod:`qcfem.parallel`).
+        halo: The arrays are this rank's part (:mod:`qcfem.remeshing.halo`; collective).
 
     Returns:
         The positions, the sweep count and the number of vertices polished:
@@ -336,18 +334,18 @@ def finish_quads(
         angle nor a larger share of corner angles below 30 degrees than ``image``.
     """
     tree = centroid_tree(source, triangulate(cells)) if tree is None else tree
-    low0, share0 = _key(image, cells)
+    low0, share0 = _key(image, cells, halo)
     out, sweeps = image, 0
     if smooth:
         out, sweeps = best_quad_smoothing(
-            image, source, cells, movable, limit, tree=tree, comm=comm
+            image, source, cells, movable, limit, tree=tree, halo=halo
         )
     out, polished = polish_quad_angles(
-        out, source, cells, movable, tree=tree, limit=limit, comm=comm
+        out, source, cells, movable, tree=tree, limit=limit, halo=halo
     )
-    low, share = _key(out, cells)
+    low, share = _key(out, cells, halo)
     if low < low0 or share > share0:
         return image, 0, 0
-    if folds(source, out, cells).size or _new_unsound(source, image, out, cells):
+    if fold_count(halo, source, out, cells) or _new_unsound(source, image, out, cells, halo):
         return image, 0, 0
     return out, sweeps, polished

@@ -1,8 +1,8 @@
-"""Remeshing's passes after the map under MPI (:mod:`qcfem.parallel`).
+"""Remeshing's passes on each rank's part of the input (:mod:`qcfem.remeshing.halo`).
 
-Every rank holds the same arrays and computes a block of the rows; every rank
-must get the result of one process, bit for bit (each row is computed by the
-serial code on one rank), also when there are fewer rows than ranks.
+Each rank holds its own vertices and the cells around them; every owned row must be
+the row one process computes on the whole input, bit for bit (the stars' sums run in
+the serial order), and no rank may hold an array of the input's length.
 """
 
 import sys
@@ -13,9 +13,13 @@ import pytest
 from mpi4py import MPI
 
 from qcfem.examples import shapes
-from qcfem.geometry.metrics import extent, folds, largest_distance_to_surface
-from qcfem.geometry.projection import centroid_tree, closest_points
-from qcfem.remeshing.passes import repair_folds, restore_fidelity
+from qcfem.geometry.metrics import angle_statistics, extent, folds, triangulate
+from qcfem.geometry.projection import closest_points, vertex_triangles
+from qcfem.mesh.surface import create_surface_mesh
+from qcfem.options import RemeshOptions
+from qcfem.remeshing import halo as halo_ops
+from qcfem.remeshing import passes
+from qcfem.remeshing.passes import RemeshInput, repair_folds, restore_fidelity
 from qcfem.remeshing.polish import best_smoothing, polish_angles, tangential_smoothing
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "remeshing"))
@@ -27,64 +31,83 @@ WORLD = MPI.COMM_WORLD
 
 @pytest.fixture(scope="module")
 def torus():
-    """A torus grid (the input) and the same grid jittered along the torus (an image)."""
+    """The torus grid (the input) on every rank whole, and as this rank's part; and the
+    same grid jittered along the torus (an image), whole."""
     image, cells = jittered_torus(seed=7)
     source, _ = shapes.torus(56, 22, major=1.0, minor=0.4)
-    return source, image, cells, np.ones(source.shape[0], dtype=bool)
+    surface = create_surface_mesh(source, cells, WORLD)
+    whole = RemeshInput.broadcast(surface, RemeshOptions())
+    part = RemeshInput.distribute(surface, RemeshOptions())
+    return whole, part, image
 
 
-def same_on_every_rank(array: np.ndarray) -> bool:
-    """Whether every rank holds the bits of rank 0's ``array``."""
-    return all(WORLD.allgather(np.array_equal(array, WORLD.bcast(array, root=0))))
+def test_the_part_is_the_input_near_this_rank(torus):
+    whole, part, _ = torus
+    halo = part.halo
+    assert halo is not None
+    assert np.array_equal(part.points, whole.points[halo.vertices])
+    assert np.array_equal(halo.vertices[part.cells], whole.cells[halo.cell_ids])
+    # every cell around an owned vertex is here, each cell owned by one rank
+    around = np.isin(whole.cells, halo.vertices[halo.owned]).any(axis=1)
+    assert np.isin(np.flatnonzero(around), halo.cell_ids).all()
+    assert WORLD.allreduce(int(halo.owned.sum())) == whole.points.shape[0]
+    assert WORLD.allreduce(int(halo.owned_cells.sum())) == whole.cells.shape[0]
+    if WORLD.size > 1:
+        assert part.points.shape[0] < whole.points.shape[0]
+    # a ghost row follows its owner
+    marks = np.where(halo.owned, halo.vertices, -1)
+    assert np.array_equal(halo.update(marks), halo.vertices)
+    assert part.limit == pytest.approx(whole.limit, rel=1e-12)
+    assert part.angles == whole.angles or part.angles.min_angle_deg == whole.angles.min_angle_deg
 
 
-def test_closest_points_split_over_ranks_equal_one_process(torus):
-    source, image, cells, _ = torus
-    rng = np.random.default_rng(WORLD.size)
+def test_closest_points_over_the_parts_equal_one_process(torus):
+    whole, part, image = torus
+    halo = part.halo
+    rng = np.random.default_rng(3)
     queries = image + 0.05 * rng.normal(size=image.shape)  # off the surface, some far
-    tree = centroid_tree(source, cells)
-    start = np.arange(queries.shape[0]) % cells.shape[0]  # walks from wrong triangles
-    for kwargs in ({}, {"start": start}, {"start": start, "within": 0.01}):
-        serial = closest_points(queries, source, cells, tree=tree, return_triangles=True, **kwargs)
-        split = closest_points(
-            queries, source, cells, tree=tree, return_triangles=True, comm=WORLD, **kwargs
+    triangles = triangulate(whole.cells)
+    own = halo.vertices[halo.owned]
+    start = vertex_triangles(triangles, whole.points.shape[0])  # each vertex's own triangle
+    local_start = vertex_triangles(triangulate(part.cells), part.points.shape[0])[halo.owned]
+    for kwargs, mine in (({}, {}), ({"start": start}, {"start": local_start})):
+        q, d, t = closest_points(
+            queries, whole.points, triangles, tree=whole.tree, return_triangles=True, **kwargs
         )
-        for a, b in zip(serial, split, strict=True):
-            assert np.array_equal(a, b)
-            assert same_on_every_rank(b)
-    largest = largest_distance_to_surface(queries, source, cells, near=np.arange(len(queries)))
-    split = largest_distance_to_surface(
-        queries, source, cells, near=np.arange(len(queries)), comm=WORLD
-    )
-    assert split == largest and largest > 0.1  # the far ones
+        q_p, d_p, t_p = halo.surface.closest_points(queries[own], **mine)
+        assert np.array_equal(q_p, q[own]) and np.array_equal(d_p, d[own])
+        here = t_p >= 0
+        assert np.array_equal(halo.triangle_ids[t_p[here]], t[own][here])
+    largest = float(closest_points(queries, whole.points, triangles, tree=whole.tree)[1].max())
+    assert halo.surface.largest_distance(queries[own]) == largest > 0.1  # the far ones
 
 
-def test_fewer_points_than_ranks(torus):
-    """Ranks whose block is empty still take part."""
-    source, image, cells, _ = torus
-    for n in range(WORLD.size + 1):
-        serial = closest_points(image[:n], source, cells, return_triangles=True)
-        split = closest_points(image[:n], source, cells, return_triangles=True, comm=WORLD)
-        for a, b in zip(serial, split, strict=True):
-            assert a.shape == b.shape and np.array_equal(a, b)
+def test_finishing_passes_over_the_parts_equal_one_process(torus):
+    whole, part, image = torus
+    halo = part.halo
+    cells, source, movable, tree = whole.cells, whole.points, whole.movable, whole.tree
+    local = image[halo.vertices]
 
+    def rows(split: np.ndarray, serial: np.ndarray) -> bool:
+        """Every local row (owned and ghost) is the serial one, on every rank."""
+        return all(WORLD.allgather(np.array_equal(split, serial[halo.vertices])))
 
-def test_finishing_passes_split_over_ranks_equal_one_process(torus):
-    source, image, cells, movable = torus
-    tree = centroid_tree(source, cells)
-    limit = 5e-3 * extent(source)
     swept = tangential_smoothing(image, cells, movable, 3, reference=source, tree=tree)
-    assert np.array_equal(
-        swept,
-        tangential_smoothing(image, cells, movable, 3, reference=source, tree=tree, comm=WORLD),
+    split = tangential_smoothing(
+        local, part.cells, part.movable, 3, reference=part.points, tree=part.tree, halo=halo
     )
+    assert rows(split, swept)
+    limit = whole.limit
     serial, sweeps = best_smoothing(image, source, cells, movable, limit, tree=tree)
-    split, sweeps_split = best_smoothing(image, source, cells, movable, limit, comm=WORLD)
-    assert sweeps_split == sweeps > 0 and np.array_equal(split, serial)
-    polished, moved = polish_angles(serial, source, cells, movable, tree=tree)
-    polished_split, moved_split = polish_angles(serial, source, cells, movable, comm=WORLD)
-    assert moved_split == moved > 0 and np.array_equal(polished_split, polished)
-    assert same_on_every_rank(polished_split)
+    split, sweeps_split = best_smoothing(
+        local, part.points, part.cells, part.movable, limit, tree=part.tree, halo=halo
+    )
+    assert sweeps_split == sweeps > 0 and rows(split, serial)
+    polished, moved = polish_angles(serial, source, cells, movable, tree=tree, limit=limit)
+    split, moved_split = polish_angles(
+        split, part.points, part.cells, part.movable, tree=part.tree, limit=limit, halo=halo
+    )
+    assert moved_split == moved > 0 and rows(split, polished)
     # the repairs: a folded image (a vertex pushed across its star) and a far one
     bent = polished.copy()
     neighbour = cells[cells[:, 0] == 100][0, 1]
@@ -92,11 +115,93 @@ def test_finishing_passes_split_over_ranks_equal_one_process(torus):
     assert folds(source, bent, cells).size > 0
     repaired = repair_folds(bent, source, cells, movable, tree=tree)
     assert repaired[1] > 0 and folds(source, repaired[0], cells).size == 0
-    split = repair_folds(bent, source, cells, movable, tree=tree, comm=WORLD)
-    assert split[1] == repaired[1] and np.array_equal(split[0], repaired[0])
+    split = repair_folds(
+        bent[halo.vertices], part.points, part.cells, part.movable, tree=part.tree, halo=halo
+    )
+    assert split[1] == repaired[1] and rows(split[0], repaired[0])
     far = polished.copy()
     far[200] *= 1.2  # off the surface: the input is far from the output there
     back = restore_fidelity(far, source, cells, movable, limit)
     assert back[1] > 0
-    split = restore_fidelity(far, source, cells, movable, limit, comm=WORLD)
-    assert split[1] == back[1] and np.array_equal(split[0], back[0])
+    split = restore_fidelity(far[halo.vertices], part.points, part.cells, part.movable, limit, halo)
+    assert split[1] == back[1] and rows(split[0], back[0])
+    # the figures, as one process measures them (the spread up to round-off)
+    figures = angle_statistics(far, cells)
+    split_figures = halo_ops.angle_statistics(halo, far[halo.vertices], part.cells)
+    assert split_figures.pop("angle_std_deg") == pytest.approx(figures.pop("angle_std_deg"))
+    assert split_figures == figures
+    measured, expected = passes.measure(part, far[halo.vertices]), passes.measure(whole, far)
+    assert measured.folds == expected.folds
+    for key in ("deviation_input_to_output", "deviation_output_to_input"):  # over the size,
+        assert getattr(measured, key) == pytest.approx(getattr(expected, key), rel=1e-12)  # summed
+    assert measured.angles.min_angle_deg == expected.angles.min_angle_deg
+    assert measured.angles.share_below_30_deg == expected.angles.share_below_30_deg
+    assert extent(source) == pytest.approx(halo_ops.extent(halo, part.points), rel=1e-12)
+
+
+#: numpy's functions that make arrays: patched to record any array of the input's length.
+MAKERS = (
+    "arange", "concatenate", "empty", "empty_like", "flatnonzero", "full", "full_like",
+    "ones", "ones_like", "repeat", "stack", "tile", "unique", "where", "zeros", "zeros_like",
+)  # fmt: skip
+
+
+def test_no_rank_makes_an_array_of_the_input_length(monkeypatch):
+    """The passes on each rank's part: building the part, projecting, repairing,
+    restoring, finishing and measuring make no numpy array with as many rows as the
+    input has vertices or cells (at one process the part is the input: they must).
+
+    A jittered strip of 41 x 11 vertices and 800 cells: no rank's part has as many
+    rows of anything.
+    """
+    points, cells = shapes.rectangle(40, 10, 4.0, 1.0, perturb=0.3, seed=2)
+    surface = create_surface_mesh(points, cells, WORLD)
+    n, m = points.shape[0], cells.shape[0]
+    found: list[tuple[str, tuple[int, ...]]] = []
+
+    def watch(name, make):
+        def made(*args, **kwargs):
+            out = make(*args, **kwargs)
+            for array in out if isinstance(out, tuple) else (out,):
+                if isinstance(array, np.ndarray) and array.ndim and array.shape[0] in (n, m):
+                    found.append((name, array.shape))
+            return out
+
+        return made
+
+    for name in MAKERS:
+        monkeypatch.setattr(np, name, watch(name, getattr(np, name)))
+    src = RemeshInput.distribute(surface, RemeshOptions())
+    assert src.halo is not None
+    local = src.points
+    local = passes.project(src, local)
+    local, _ = passes.repair(src, local)
+    local, _ = passes.restore(src, local)
+    done = passes.finish(src, local)
+    figures = passes.measure(src, done.image)
+    monkeypatch.undo()
+    assert figures.folds == 0 and done.figures.finish_sweeps > 0  # the passes did work
+    if WORLD.size == 1:
+        assert found  # the part is the whole input: the watch sees it
+    else:
+        assert found == [], found[:5]
+
+
+def test_ranks_without_cells_take_part():
+    """A mesh of fewer cells than ranks: a rank whose part is empty still takes part in
+    every exchange and search (no rank left waiting), and the passes give one process's
+    figures."""
+    points, cells = shapes.rectangle(1, 1, perturb=0.2, seed=1)  # 2 cells
+    surface = create_surface_mesh(points, cells, WORLD)
+    part = RemeshInput.distribute(surface, RemeshOptions())
+    owned = WORLD.allgather(int(part.halo.owned_cells.sum()))
+    assert sum(owned) == 2 and (WORLD.size < 3 or min(owned) == 0)
+    whole = RemeshInput.broadcast(surface, RemeshOptions())
+    local = part.points
+    measured, expected = passes.measure(part, local), passes.measure(whole, whole.points)
+    assert measured.angles.min_angle_deg == expected.angles.min_angle_deg
+    assert measured.angles.share_below_30_deg == expected.angles.share_below_30_deg
+    done = passes.finish(part, passes.restore(part, passes.repair(part, local)[0])[0])
+    serial = passes.finish(whole, whole.points)
+    assert done.figures == serial.figures
+    assert np.array_equal(done.image, serial.image[part.halo.vertices])

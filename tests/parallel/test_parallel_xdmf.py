@@ -44,9 +44,7 @@ def face(folder, data_meshes):
 def _matched(written: meshio.Mesh, reference: meshio.Mesh) -> tuple[np.ndarray, np.ndarray]:
     """The vertices and cells of ``written`` in the order of ``reference`` (by the
     ``source`` positions: every vertex of the input is distinct)."""
-    distance, vertex = cKDTree(written.point_data["source"]).query(
-        reference.point_data["source"]
-    )
+    distance, vertex = cKDTree(written.point_data["source"]).query(reference.point_data["source"])
     assert distance.max() < 1e-12 * np.abs(reference.points).max()
     inverse = np.empty_like(vertex)
     inverse[vertex] = np.arange(vertex.size)

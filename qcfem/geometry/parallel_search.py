@@ -1,0 +1,208 @@
+"""Closest points on a surface distributed over the ranks (issue 27).
+
+Each rank holds a part of the surface (its triangles, numbered globally by
+``ids``) and asks about its own points.  A point is first searched on the
+rank's own part, exactly (:func:`qcfem.geometry.projection.searched_closest_points`);
+a point the k-d tree search answered at distance ``d`` is then sent to every
+other rank with a box of its part within ``d``, which searches its own part
+exactly, and the nearest answer wins (the lower global triangle index on a
+tie).  So the answer is the closest point on the whole surface, as in one
+process: the same triangle, unless two are exactly as near, and the same bits.
+A point the walk from a ``start`` triangle settled is taken as the walk found
+it, as in one process.
+
+The boxes (:class:`Boxes`): each rank's triangles are split by the median of
+their centroids, along the longest side, into :data:`LEAVES` groups; every rank
+knows every group's bounding box (``MPI_Allgather``, ``6 * LEAVES`` numbers per
+rank), so that a point near its own part is seldom sent anywhere.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from mpi4py import MPI
+from scipy.spatial import cKDTree
+
+from qcfem.geometry.projection import (
+    _tree_search,
+    _walk,
+    centroid_tree,
+    searched_closest_points,
+)
+from qcfem.parallel import exchange
+
+__all__ = ["LEAVES", "Boxes", "DistributedSurface"]
+
+#: Bounding boxes per rank in :class:`Boxes`.
+LEAVES = 64
+
+#: Points per chunk when measuring their distances to the boxes.
+CHUNK = 4096
+
+
+def _leaves(lo: np.ndarray, hi: np.ndarray, leaves: int) -> np.ndarray:
+    """``(<= leaves, 6)`` bounding boxes of groups of the boxes ``lo``-``hi``, split at
+    the median of their centres along the longest side of each group."""
+    groups = [np.arange(lo.shape[0])]
+    while len(groups) < leaves:
+        widest = max(range(len(groups)), key=lambda i: groups[i].size)
+        members = groups[widest]
+        if members.size < 2:
+            break
+        centre = 0.5 * (lo[members] + hi[members])
+        axis = int(np.argmax(centre.max(axis=0) - centre.min(axis=0)))
+        half = members.size // 2
+        split = np.argpartition(centre[:, axis], half)
+        groups[widest : widest + 1] = [members[split[:half]], members[split[half:]]]
+    boxes = [np.concatenate([lo[g].min(axis=0), hi[g].max(axis=0)]) for g in groups if g.size]
+    return np.array(boxes).reshape(-1, 6)
+
+
+class Boxes:
+    """Every rank's :data:`LEAVES` bounding boxes of its part of a surface (collective).
+
+    Args:
+        comm: The ranks.
+        corners: ``(m, 3, 3)`` the corners of this rank's triangles.
+    """
+
+    def __init__(self, comm: MPI.Comm, corners: np.ndarray) -> None:
+        self.comm = comm
+        mine = _leaves(corners.min(axis=1), corners.max(axis=1), LEAVES) if corners.size else None
+        self.boxes = comm.allgather(mine)
+
+    def near(self, points: np.ndarray, bound: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The (point, rank) pairs of the other ranks with a box within ``bound`` of the
+        point: ``(rows, ranks)``."""
+        rows, ranks = [], []
+        for rank, boxes in enumerate(self.boxes):
+            if rank == self.comm.rank or boxes is None or points.shape[0] == 0:
+                continue
+            lo, hi = boxes[:, :3], boxes[:, 3:]
+            for start in range(0, points.shape[0], CHUNK):
+                p = points[start : start + CHUNK, None, :]
+                gap = np.maximum(np.maximum(lo - p, p - hi), 0.0)
+                d2 = np.einsum("ijk,ijk->ij", gap, gap).min(axis=1)
+                b = bound[start : start + CHUNK]
+                hit = np.flatnonzero(d2 <= b * b) + start
+                rows.append(hit)
+                ranks.append(np.full(hit.size, rank, dtype=np.int64))
+        if not rows:
+            empty = np.empty(0, dtype=np.int64)
+            return empty, empty
+        return np.concatenate(rows), np.concatenate(ranks)
+
+
+class DistributedSurface:
+    """A triangle surface split over the ranks, for exact closest points (collective).
+
+    Args:
+        comm: The ranks.
+        surf_points: ``(v, 3)`` this rank's surface vertices.
+        triangles: ``(m, 3)`` this rank's triangles (indices into ``surf_points``).
+        ids: ``(m,)`` their global indices (the same triangle on two ranks: the same
+            index).
+        tree: The :func:`qcfem.geometry.projection.centroid_tree` of the triangles
+            (built here if not given).
+    """
+
+    def __init__(
+        self,
+        comm: MPI.Comm,
+        surf_points: np.ndarray,
+        triangles: np.ndarray,
+        ids: np.ndarray,
+        tree: cKDTree | None = None,
+    ) -> None:
+        self.comm, self.points, self.triangles, self.ids = comm, surf_points, triangles, ids
+        self.tree = centroid_tree(surf_points, triangles) if tree is None else tree
+        self.boxes = Boxes(comm, np.take(surf_points, triangles, axis=0))
+
+    def _exact(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Exact closest points on this rank's part, distances and global triangles."""
+        if self.triangles.shape[0] == 0 or points.shape[0] == 0:
+            n = points.shape[0]
+            return np.full((n, 3), np.nan), np.full(n, np.inf), np.full(n, -1, dtype=np.int64)
+        q, d, t = _tree_search(points, self.points, self.triangles, 24, self.tree)
+        return q, d, self.ids[t]
+
+    def _nearer_elsewhere(
+        self,
+        points: np.ndarray,
+        rows: np.ndarray,
+        closest: np.ndarray,
+        dist: np.ndarray,
+        feet: np.ndarray,
+        gid: np.ndarray,
+    ) -> None:
+        """Send the points ``rows`` to the ranks with a part within their distance;
+        take a nearer answer (collective; updates ``closest``, ``dist``, ``feet``
+        (-1: another rank's triangle) and ``gid`` in place)."""
+        pick, dest = self.boxes.near(points[rows], dist[rows])
+        asked = rows[pick]
+        source, (queries,) = exchange(self.comm, dest, points[asked])
+        q, d, t = self._exact(queries)
+        _, (q_back, d_back, t_back) = exchange(self.comm, source, q, d, t)
+        order = np.argsort(dest, kind="stable")  # the answers come back in this order
+        where = asked[order]
+        if where.size == 0:
+            return
+        # of several answers for a point: the nearest, then the lowest triangle index
+        best = np.lexsort((t_back, d_back, where))
+        first = best[np.concatenate([[True], where[best][1:] != where[best][:-1]])]
+        w, d, t = where[first], d_back[first], t_back[first]
+        nearer = (d < dist[w]) | ((d == dist[w]) & (t >= 0) & (t < gid[w]))
+        w, first = w[nearer], first[nearer]
+        closest[w], dist[w], feet[w], gid[w] = q_back[first], d_back[first], -1, t_back[first]
+
+    def closest_points(
+        self,
+        points: np.ndarray,
+        *,
+        start: np.ndarray | None = None,
+        within: float | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """As :func:`qcfem.geometry.projection.closest_points` with ``return_triangles``,
+        on the whole surface (collective: every rank calls it, with its own points).
+
+        Returns:
+            Closest points, distances and this rank's triangle of each (-1 where the
+            closest point is on another rank's triangle).
+        """
+        n = points.shape[0]
+        if self.triangles.shape[0]:
+            closest, dist, feet, searched = searched_closest_points(
+                points, self.points, self.triangles, 24, self.tree, start=start, within=within
+            )
+            gid = np.where(feet >= 0, self.ids[np.maximum(feet, 0)], -1)
+        else:
+            closest, dist = np.full((n, 3), np.nan), np.full(n, np.inf)
+            feet, gid, searched = (np.full(n, -1, dtype=np.int64) for _ in range(3))
+            searched = np.arange(n)
+        if self.comm.size > 1:
+            self._nearer_elsewhere(points, np.asarray(searched), closest, dist, feet, gid)
+        return closest, dist, feet
+
+    def largest_distance(self, points: np.ndarray, start: np.ndarray | None = None) -> float:
+        """The largest distance of any rank's ``points`` from the surface (collective),
+        with :func:`qcfem.geometry.projection.largest_distance`'s shortcut: only the
+        points whose walk bound exceeds the largest exact distance are searched."""
+        n = points.shape[0]
+        bounds = np.full(n, np.inf)
+        largest = 0.0
+        if start is not None and self.triangles.size:
+            done, _, d, _ = _walk(
+                points,
+                np.asarray(start, dtype=np.int64),
+                self.points,
+                self.triangles,
+                self.tree,
+                bounds=bounds,
+            )
+            largest = float(d.max(initial=0.0))
+            bounds[done] = -np.inf
+        largest = float(self.comm.allreduce(largest, op=MPI.MAX))
+        rest = np.flatnonzero(bounds > largest)
+        exact = self.closest_points(points[rest])[1]
+        mine = float(exact.max(initial=0.0))
+        return max(largest, float(self.comm.allreduce(mine, op=MPI.MAX)))

@@ -1,0 +1,346 @@
+"""Each rank's part of a remesh under MPI: its vertices, the cells around them, ghosts.
+
+The passes after each map (:mod:`qcfem.remeshing.passes`, :mod:`qcfem.remeshing.polish`,
+:mod:`qcfem.remeshing.quads`) work on numpy arrays of one rank's part of the input,
+never on the whole of it (issue 27):
+
+* the rank *owns* the vertices dolfinx's geometry index map gives it, and holds
+  every input cell around them (their stars) and its own cells; the other
+  vertices of those cells are *ghosts*;
+* a pass computes the rows of the owned vertices from their stars, which are
+  complete, then :meth:`Halo.update` copies each ghost's row from its owner; the
+  decisions (stop, accept) use reductions over the owned rows and cells;
+* local vertices and cells are numbered in increasing input index, so the sums
+  over a star run in the order one process uses: each owned row is that of one
+  process, bit for bit (the exceptions are listed in :mod:`qcfem.remeshing.passes`).
+
+The layout is built from the distributed dolfinx mesh alone, through a directory
+of the input vertices in contiguous blocks, one per rank (a rendezvous): no rank
+holds an array of the input's length.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from mpi4py import MPI
+from scipy.spatial import cKDTree
+
+from qcfem.geometry import metrics
+from qcfem.geometry.metrics import distance_to_surface, folds, interior_angles, triangulate
+from qcfem.geometry.parallel_search import DistributedSurface
+from qcfem.geometry.projection import closest_points, vertex_triangles
+from qcfem.parallel import exchange
+
+if TYPE_CHECKING:  # pragma: no cover
+    from qcfem.mesh.surface import SurfaceMesh
+
+__all__ = [
+    "Halo",
+    "angle_statistics",
+    "closest_on_input",
+    "distances_to_image",
+    "distribute",
+    "extent",
+    "fold_count",
+    "largest_distance_to_image",
+    "update",
+]
+
+
+@dataclass(eq=False)
+class Halo:
+    """One rank's vertices and cells, and how ghost rows follow their owners.
+
+    Attributes:
+        comm: The ranks of the remesh.
+        vertices: ``(n_local,)`` input indices of the local vertices, increasing.
+        owned: ``(n_local,)`` bool, the vertices this rank owns.
+        cell_ids: ``(m_local,)`` input indices of the local cells, increasing.
+        owned_cells: ``(m_local,)`` bool, the cells this rank owns (counted here).
+        num_vertices: Number of the input's vertices (all ranks).
+        num_cells: Number of the input's cells.
+        triangle_ids: Global indices of the local cells' triangles
+            (:func:`qcfem.geometry.metrics.triangulate`; a quadrilateral's second
+            triangle: its cell index plus ``num_cells``).
+        surface: The input surface, searched over every rank's part (set by
+            :meth:`qcfem.remeshing.passes.RemeshInput.distribute`).
+    """
+
+    comm: MPI.Comm
+    vertices: np.ndarray
+    owned: np.ndarray
+    cell_ids: np.ndarray
+    owned_cells: np.ndarray
+    num_vertices: int
+    num_cells: int
+    _send: np.ndarray
+    _send_counts: np.ndarray
+    _recv: np.ndarray
+    _recv_counts: np.ndarray
+    triangle_ids: np.ndarray | None = None
+    surface: DistributedSurface | None = None
+
+    def update(self, values: np.ndarray) -> np.ndarray:
+        """``values`` (one row per local vertex) with every ghost row set to its owner's,
+        in place (collective)."""
+        data = np.ascontiguousarray(values[self._send])
+        out = np.empty((self._recv.size, *values.shape[1:]), dtype=values.dtype)
+        width = int(np.prod(values.shape[1:], dtype=np.int64))
+        send, recv = (
+            (data.view(np.uint8), out.view(np.uint8)) if data.dtype == bool else (data, out)
+        )
+        self.comm.Alltoallv(
+            [send, (self._send_counts * width).tolist()],
+            [recv, (self._recv_counts * width).tolist()],
+        )
+        values[self._recv] = out
+        return values
+
+    def local(self, index: np.ndarray) -> np.ndarray:
+        """Local indices of the input vertices ``index`` (which must be local)."""
+        return np.searchsorted(self.vertices, index)
+
+    def any(self, flag: bool | np.bool_) -> bool:
+        """Whether ``flag`` holds on some rank (collective)."""
+        return bool(self.comm.allreduce(bool(flag), op=MPI.LOR))
+
+    def sum(self, value: int) -> int:
+        """``value`` summed over the ranks (collective)."""
+        return int(self.comm.allreduce(int(value), op=MPI.SUM))
+
+    def min(self, value: float) -> float:
+        """The smallest of the ranks' ``value`` (collective)."""
+        return float(self.comm.allreduce(float(value), op=MPI.MIN))
+
+    def max(self, value: float) -> float:
+        """The largest of the ranks' ``value`` (collective)."""
+        return float(self.comm.allreduce(float(value), op=MPI.MAX))
+
+
+def _cyclic_owned_cells(surface: SurfaceMesh) -> tuple[np.ndarray, np.ndarray]:
+    """The owned cells in input numbering, listed cyclically in the mesh's (consistent)
+    orientation, and their input indices."""
+    geometry = surface.mesh.geometry
+    n = surface.num_owned_cells
+    dofmap = geometry.dofmaps[0][:n]
+    cyclic = dofmap[:, [0, 1, 3, 2]] if dofmap.shape[1] == 4 else dofmap
+    return surface.node_input_index[cyclic], surface.cell_input_index[:n]
+
+
+class _Directory:
+    """The input's vertices in contiguous blocks, one per rank, each with its owner and
+    position (a rendezvous: whoever knows an input index knows where to ask).
+
+    Args:
+        comm: The ranks.
+        n: Number of input vertices.
+        vertices: This rank's owned vertices (input indices) and ``points`` their
+            positions.
+    """
+
+    def __init__(self, comm: MPI.Comm, n: int, vertices: np.ndarray, points: np.ndarray) -> None:
+        self.comm = comm
+        self.starts = np.array([n * r // comm.size for r in range(comm.size + 1)], dtype=np.int64)
+        self.first = self.starts[comm.rank]
+        block = self.starts[comm.rank + 1] - self.first
+        owner, (v, x) = exchange(comm, self.keeper(vertices), vertices, points)
+        self.owner = np.full(block, -1, dtype=np.int64)
+        self.position = np.zeros((block, 3))
+        self.owner[v - self.first], self.position[v - self.first] = owner, x
+
+    def keeper(self, vertices: np.ndarray) -> np.ndarray:
+        """The rank whose block holds each input vertex."""
+        return np.searchsorted(self.starts, vertices, side="right") - 1
+
+    def stars(self, ids: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The cells (input indices ``ids``, vertices ``cells``) of every rank, sent to the
+        owner of each of their vertices: this rank's received ids and cells (collective)."""
+        k = cells.shape[1]
+        records = np.concatenate([np.repeat(ids, k)[:, None], np.repeat(cells, k, axis=0)], 1)
+        corner = cells.ravel()
+        _, (v, kept) = exchange(self.comm, self.keeper(corner), corner, records)
+        _, (star,) = exchange(self.comm, self.owner[v - self.first], kept)
+        return star[:, 0], star[:, 1:]
+
+    def lookup(self, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The owner and position of each of ``vertices`` (collective)."""
+        where = self.keeper(vertices)
+        source, (asked,) = exchange(self.comm, where, vertices)
+        row = asked - self.first
+        _, (owner, points) = exchange(self.comm, source, self.owner[row], self.position[row])
+        order = np.argsort(where, kind="stable")  # the answers come back in this order
+        out_owner, out_points = np.empty_like(vertices), np.empty((vertices.size, 3))
+        out_owner[order], out_points[order] = owner, points
+        return out_owner, out_points
+
+
+def distribute(surface: SurfaceMesh) -> tuple[Halo, np.ndarray, np.ndarray]:
+    """This rank's part of ``surface``'s input, for the passes (collective).
+
+    Returns:
+        The :class:`Halo`, the ``(n_local, 3)`` input positions of the local vertices
+        and the ``(m_local, k)`` local cells (local vertex indices, consistently
+        oriented, quadrilaterals cyclic).
+    """
+    comm = surface.comm
+    geometry = surface.mesh.geometry
+    nodes = geometry.index_map().size_local
+    own_vertices = surface.node_input_index[:nodes]
+    own_points = np.asarray(geometry.x[:nodes], dtype=np.float64)
+    own_cells, own_ids = _cyclic_owned_cells(surface)
+    directory = _Directory(comm, surface.num_input_vertices, own_vertices, own_points)
+    star_ids, star_cells = directory.stars(own_ids, own_cells)
+    cell_ids, pick = np.unique(np.concatenate([own_ids, star_ids]), return_index=True)
+    cells = np.concatenate([own_cells, star_cells])[pick]  # increasing input index
+    vertices = np.unique(np.concatenate([cells.ravel(), own_vertices]))
+    owned = np.isin(vertices, own_vertices, assume_unique=True)
+    ghosts = vertices[~owned]
+    ghost_owner, ghost_points = directory.lookup(ghosts)
+    points = np.empty((vertices.size, 3))
+    points[np.searchsorted(vertices, own_vertices)] = own_points
+    points[~owned] = ghost_points
+    # the update plan: each ghost asks its owner, which sends its row from then on
+    requester, (wanted,) = exchange(comm, ghost_owner, ghosts)
+    num_cells = surface.num_input_cells
+    halo = Halo(
+        comm=comm,
+        vertices=vertices,
+        owned=owned,
+        cell_ids=cell_ids,
+        owned_cells=np.isin(cell_ids, own_ids, assume_unique=True),
+        num_vertices=surface.num_input_vertices,
+        num_cells=num_cells,
+        _send=np.searchsorted(vertices, wanted),
+        _send_counts=np.bincount(requester, minlength=comm.size).astype(np.int64),
+        _recv=np.flatnonzero(~owned)[np.argsort(ghost_owner, kind="stable")],
+        _recv_counts=np.bincount(ghost_owner, minlength=comm.size).astype(np.int64),
+        triangle_ids=cell_ids if cells.shape[1] == 3 else np.r_[cell_ids, cell_ids + num_cells],
+    )
+    return halo, points, np.searchsorted(vertices, cells)
+
+
+# -- the passes' operations, in one process (``halo`` None) or on the ranks' parts ------
+def update(halo: Halo | None, values: np.ndarray) -> np.ndarray:
+    """:meth:`Halo.update` (``values`` itself without a halo)."""
+    return values if halo is None else halo.update(values)
+
+
+def closest_on_input(
+    halo: Halo | None,
+    points: np.ndarray,
+    source: np.ndarray,
+    triangles: np.ndarray,
+    tree: cKDTree | None,
+    *,
+    start: np.ndarray | None = None,
+    within: float | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closest points on the input surface, distances and local triangles (-1: another
+    rank's) of this rank's ``points`` (:func:`qcfem.geometry.projection.closest_points`;
+    with a halo, on the whole surface, collective)."""
+    if halo is None:
+        found = closest_points(
+            points,
+            source,
+            triangles,
+            tree=tree,
+            start=start,
+            within=within,
+            return_triangles=True,
+        )
+        return found[0], found[1], found[2]
+    assert halo.surface is not None  # set with the passes' input
+    return halo.surface.closest_points(points, start=start, within=within)
+
+
+def _image_surface(halo: Halo, image: np.ndarray, cells: np.ndarray) -> DistributedSurface:
+    """The surface of ``image`` over every rank's part (collective)."""
+    assert halo.triangle_ids is not None
+    return DistributedSurface(halo.comm, image, triangulate(cells), halo.triangle_ids)
+
+
+def distances_to_image(
+    halo: Halo | None,
+    source: np.ndarray,
+    image: np.ndarray,
+    cells: np.ndarray,
+    within: float,
+) -> np.ndarray:
+    """Distance of each input vertex to the surface of ``image``, exact above ``within``
+    (:func:`qcfem.geometry.metrics.distance_to_surface` with ``near`` each vertex itself;
+    with a halo: collective, every local row)."""
+    n = source.shape[0]
+    if halo is None:
+        return distance_to_surface(source, image, cells, near=np.arange(n), within=within)
+    surface = _image_surface(halo, image, cells)
+    owned = np.flatnonzero(halo.owned)
+    start = vertex_triangles(surface.triangles, n)[owned]
+    out = np.zeros(n)
+    out[owned] = surface.closest_points(source[owned], start=start, within=within)[1]
+    return halo.update(out)
+
+
+def largest_distance_to_image(
+    halo: Halo, points: np.ndarray, surf_points: np.ndarray, cells: np.ndarray
+) -> float:
+    """The largest distance of the owned ``points`` (one per local vertex) to the surface
+    of ``surf_points`` (collective; each point starts from its own vertex's triangle)."""
+    surface = _image_surface(halo, surf_points, cells)
+    owned = np.flatnonzero(halo.owned)
+    start = vertex_triangles(surface.triangles, surf_points.shape[0])[owned]
+    return surface.largest_distance(points[owned], start=start)
+
+
+def angle_statistics(halo: Halo | None, points: np.ndarray, cells: np.ndarray) -> dict[str, float]:
+    """:func:`qcfem.geometry.metrics.angle_statistics` (with a halo: of every rank's
+    owned cells, collective; the spread up to round-off, the rest exact)."""
+    if halo is None:
+        return metrics.angle_statistics(points, cells)
+    comm = halo.comm
+    angles = np.degrees(interior_angles(points, cells[halo.owned_cells]))
+    smallest = angles.min(axis=1, initial=np.inf)
+    count = comm.allreduce(angles.size, op=MPI.SUM)
+    total = comm.allreduce(float(angles.sum()), op=MPI.SUM)
+    mean = total / count
+    square = comm.allreduce(float(((angles - mean) ** 2).sum()), op=MPI.SUM)
+    sums = np.array(
+        [
+            np.count_nonzero(angles < metrics.BAD_ANGLE_DEG),
+            np.count_nonzero(smallest < metrics.SLIVER_ANGLE_DEG),
+            np.count_nonzero(smallest < metrics.BAD_ANGLE_DEG),
+        ],
+        dtype=np.int64,
+    )
+    comm.Allreduce(MPI.IN_PLACE, sums, op=MPI.SUM)
+    return {
+        "min_angle_deg": halo.min(float(smallest.min(initial=np.inf))),
+        "max_angle_deg": halo.max(float(angles.max(initial=-np.inf))),
+        "angle_std_deg": float(np.sqrt(square / count)),
+        "share_below_30_deg": float(np.float64(sums[0]) / np.float64(count)),
+        "cells_below_10_deg": int(sums[1]),
+        "cells_below_30_deg": int(sums[2]),
+    }
+
+
+def fold_count(halo: Halo | None, source: np.ndarray, image: np.ndarray, cells: np.ndarray) -> int:
+    """The number of folded cells (:func:`qcfem.geometry.metrics.folds`; with a halo, of
+    every rank's owned cells, collective)."""
+    if halo is None:
+        return int(folds(source, image, cells).size)
+    return halo.sum(int(folds(source, image, cells[halo.owned_cells]).size))
+
+
+def extent(halo: Halo | None, points: np.ndarray) -> float:
+    """:func:`qcfem.geometry.metrics.extent` of the used ``points`` (with a halo: of every
+    rank's owned rows, collective; the centroid up to round-off)."""
+    if halo is None:
+        return metrics.extent(points)
+    comm = halo.comm
+    mine = points[halo.owned]
+    count = comm.allreduce(mine.shape[0], op=MPI.SUM)
+    centroid = np.array(comm.allreduce(mine.sum(axis=0), op=MPI.SUM)) / count
+    far = np.linalg.norm(mine - centroid, axis=1).max(initial=0.0)
+    return 2.0 * halo.max(float(far))
