@@ -85,7 +85,8 @@ def worker(args: argparse.Namespace) -> None:
 
         petsc = {**DEFAULT_PETSC_OPTIONS, **OUT_OF_CORE_OPTIONS}
         solver = dataclasses.replace(solver, petsc_options=petsc)
-    result = remesh(surface, options=RemeshOptions(iteration=iteration, solver=solver))
+    options = RemeshOptions(iteration=iteration, solver=solver, structure=args.structure)
+    result = remesh(surface, options=options)
     r = result.report
     keys = (
         "cells",
@@ -138,6 +139,7 @@ def driver(args: argparse.Namespace) -> None:
             cmd += [] if ra is None else ["--refactor-after", str(ra)]
             cmd += ["--out-of-core"] if args.out_of_core else []
             cmd += ["--smoother"] if args.smoother else []
+            cmd += ["--structure", args.structure]
             subprocess.run(cmd, env=dict(os.environ), check=True)
             row = json.loads(part.read_text())["row"]
             rows.append(row)
@@ -176,6 +178,12 @@ def main() -> int:
     )
     p.add_argument("--out-of-core", action="store_true", help="MUMPS factor on disk")
     p.add_argument("--smoother", action="store_true", help="also run the tangential smoother")
+    p.add_argument(
+        "--structure",
+        default="auto",
+        help="the remesh's structure (auto: its default; valence: one map, no blends, so "
+        "that runs on different process counts do the same work)",
+    )
     p.add_argument("--out", default=None)
     args = p.parse_args()
     if args.driver:

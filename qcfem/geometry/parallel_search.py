@@ -19,6 +19,8 @@ rank), so that a point near its own part is seldom sent anywhere.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from mpi4py import MPI
 from scipy.spatial import cKDTree
@@ -73,24 +75,31 @@ class Boxes:
 
     def near(self, points: np.ndarray, bound: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The (point, rank) pairs of the other ranks with a box within ``bound`` of the
-        point: ``(rows, ranks)``."""
+        point: ``(rows, ranks)``.  Each rank's bounding box sorts out most pairs first."""
         rows, ranks = [], []
         for rank, boxes in enumerate(self.boxes):
             if rank == self.comm.rank or boxes is None or points.shape[0] == 0:
                 continue
-            lo, hi = boxes[:, :3], boxes[:, 3:]
-            for start in range(0, points.shape[0], CHUNK):
-                p = points[start : start + CHUNK, None, :]
-                gap = np.maximum(np.maximum(lo - p, p - hi), 0.0)
-                d2 = np.einsum("ijk,ijk->ij", gap, gap).min(axis=1)
-                b = bound[start : start + CHUNK]
-                hit = np.flatnonzero(d2 <= b * b) + start
+            whole = np.concatenate([boxes[:, :3].min(axis=0), boxes[:, 3:].max(axis=0)])
+            maybe = np.flatnonzero(_box_distance2(points, whole[None]) <= bound * bound)
+            for start in range(0, maybe.size, CHUNK):
+                part = maybe[start : start + CHUNK]
+                d2 = _box_distance2(points[part], boxes)
+                hit = part[d2 <= bound[part] * bound[part]]
                 rows.append(hit)
                 ranks.append(np.full(hit.size, rank, dtype=np.int64))
         if not rows:
             empty = np.empty(0, dtype=np.int64)
             return empty, empty
         return np.concatenate(rows), np.concatenate(ranks)
+
+
+def _box_distance2(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """The squared distance of each point to the nearest of the ``(b, 6)`` boxes."""
+    lo, hi = boxes[None, :, :3], boxes[None, :, 3:]
+    p = points[:, None, :]
+    gap = np.maximum(np.maximum(lo - p, p - hi), 0.0)
+    return np.einsum("ijk,ijk->ij", gap, gap).min(axis=1)
 
 
 class DistributedSurface:
@@ -134,10 +143,12 @@ class DistributedSurface:
         dist: np.ndarray,
         feet: np.ndarray,
         gid: np.ndarray,
+        rank: np.ndarray,
     ) -> None:
         """Send the points ``rows`` to the ranks with a part within their distance;
         take a nearer answer (collective; updates ``closest``, ``dist``, ``feet``
-        (-1: another rank's triangle) and ``gid`` in place)."""
+        (-1: another rank's triangle), ``gid`` and ``rank`` (the answering one) in
+        place)."""
         pick, dest = self.boxes.near(points[rows], dist[rows])
         asked = rows[pick]
         source, (queries,) = exchange(self.comm, dest, points[asked])
@@ -154,6 +165,7 @@ class DistributedSurface:
         nearer = (d < dist[w]) | ((d == dist[w]) & (t >= 0) & (t < gid[w]))
         w, first = w[nearer], first[nearer]
         closest[w], dist[w], feet[w], gid[w] = q_back[first], d_back[first], -1, t_back[first]
+        rank[w] = dest[order][first]
 
     def closest_points(
         self,
@@ -161,13 +173,15 @@ class DistributedSurface:
         *,
         start: np.ndarray | None = None,
         within: float | None = None,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return_ranks: bool = False,
+    ) -> tuple[np.ndarray, ...]:
         """As :func:`qcfem.geometry.projection.closest_points` with ``return_triangles``,
         on the whole surface (collective: every rank calls it, with its own points).
 
         Returns:
             Closest points, distances and this rank's triangle of each (-1 where the
-            closest point is on another rank's triangle).
+            closest point is on another rank's triangle); with ``return_ranks``, also
+            the rank whose triangle it is.
         """
         n = points.shape[0]
         if self.triangles.shape[0]:
@@ -179,9 +193,32 @@ class DistributedSurface:
             closest, dist = np.full((n, 3), np.nan), np.full(n, np.inf)
             feet, gid, searched = (np.full(n, -1, dtype=np.int64) for _ in range(3))
             searched = np.arange(n)
+        rank = np.full(n, self.comm.rank, dtype=np.int64)
         if self.comm.size > 1:
-            self._nearer_elsewhere(points, np.asarray(searched), closest, dist, feet, gid)
-        return closest, dist, feet
+            self._nearer_elsewhere(points, np.asarray(searched), closest, dist, feet, gid, rank)
+        return (closest, dist, feet, rank) if return_ranks else (closest, dist, feet)
+
+    def evaluate(
+        self,
+        points: np.ndarray,
+        ranks: np.ndarray,
+        func: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    ) -> np.ndarray:
+        """``func(points, triangles)`` of each point on the rank ``ranks`` names, with that
+        rank's own triangle closest to it (collective: a point's closest point is on
+        another rank's triangle, and that rank evaluates what needs it)."""
+        source, (asked,) = exchange(self.comm, ranks, points)
+        answer = func(asked, self._exact_triangles(asked))
+        _, (back,) = exchange(self.comm, source, answer)
+        out = np.empty((points.shape[0], *back.shape[1:]), dtype=back.dtype)
+        out[np.argsort(ranks, kind="stable")] = back
+        return out
+
+    def _exact_triangles(self, points: np.ndarray) -> np.ndarray:
+        """This rank's triangle closest to each point (-1 without triangles)."""
+        if self.triangles.shape[0] == 0 or points.shape[0] == 0:
+            return np.full(points.shape[0], -1, dtype=np.int64)
+        return _tree_search(points, self.points, self.triangles, 24, self.tree)[2]
 
     def largest_distance(self, points: np.ndarray, start: np.ndarray | None = None) -> float:
         """The largest distance of any rank's ``points`` from the surface (collective),

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["PhongSurface"]
+__all__ = ["PhongSurface", "vertex_normals"]
 
 #: Boubekeur and Alexa's shape factor.
 ALPHA = 0.75
@@ -44,6 +44,9 @@ class PhongSurface:
         alpha: Shape factor (0: the flat triangles).
         feature_deg: Triangles with a vertex normal farther than this from their
             own normal stay flat.
+        normals: ``(n, 3)`` the unit vertex normals, when they are not those of
+            ``triangles`` (a rank's part of a mesh: its ghosts' normals come from
+            their owners, :func:`vertex_normals`).
     """
 
     def __init__(
@@ -52,14 +55,12 @@ class PhongSurface:
         triangles: np.ndarray,
         alpha: float = ALPHA,
         feature_deg: float = FEATURE_DEG,
+        normals: np.ndarray | None = None,
     ) -> None:
         self.points, self.triangles = points, triangles
         corners = points[triangles]
         areas = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-        normals = np.zeros_like(points)
-        for i in range(3):
-            np.add.at(normals, triangles[:, i], areas)
-        self.normals = _unit(normals)
+        self.normals = vertex_normals(points, triangles) if normals is None else normals
         own = _unit(areas)[:, None, :]
         cosines = (self.normals[triangles] * own).sum(axis=2)
         smooth = cosines.min(axis=1) >= np.cos(np.radians(feature_deg))
@@ -86,6 +87,16 @@ class PhongSurface:
             phong += bary[:, i, None] * (points - height[:, None] * normal)
         alpha = self.alpha[triangles][:, None]
         return (1.0 - alpha) * points + alpha * phong
+
+
+def vertex_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Unit area-weighted vertex normals, the triangles summed in their order."""
+    corners = points[triangles]
+    areas = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    normals = np.zeros_like(points)
+    for i in range(3):
+        np.add.at(normals, triangles[:, i], areas)
+    return _unit(normals)
 
 
 def _unit(vectors: np.ndarray) -> np.ndarray:

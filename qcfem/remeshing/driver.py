@@ -94,6 +94,7 @@ from qcfem.post.report import distributed_mu_statistics
 from qcfem.remeshing import passes
 from qcfem.remeshing.halo import Halo
 from qcfem.remeshing.passes import RemeshInput
+from qcfem.remeshing.sliding import BoundaryCurves, PartCurves
 from qcfem.reports import (
     FinishFigures,
     MuFigures,
@@ -272,12 +273,11 @@ class MapPass:
         (:mod:`qcfem.remeshing.passes`).  With ``probe``, the run stops after
         :data:`PROBE` iterations if its map then is not acceptable (stop reason
         ``"probe"``); an acceptable one goes on undisturbed."""
-        src, options, comm = self.src, self.src.options, self.src.comm
+        src, options = self.src, self.src.options
         mu0 = self._input_mu(structure) if start == "input" else None
         self._begin(f"{structure.name}, from {'mu = 0' if start == 'zero' else 'the input'}")
         t_map = time.perf_counter()
-        curves = src.curves
-        fixed = None if curves is None or comm.rank != 0 else curves.fixed
+        fixed = self._fixed()
         problem = map_problem(
             self.surface, structure, options.constraint, fixed, None, options.solver
         )
@@ -299,6 +299,24 @@ class MapPass:
             result.history,
             time.perf_counter() - t_map,
         )
+
+    def _fixed(self) -> np.ndarray | None:
+        """The boundary vertices a sliding boundary keeps fixed in the map (rank 0, input
+        numbering; ``None`` without sliding and on the other ranks)."""
+        curves, surface = self.src.curves, self.surface
+        if curves is None:
+            return None
+        if not surface.has_input:
+            raise InputError(
+                f"slide_boundary: {surface.name} is distributed (read in parallel, or a dolfinx "
+                "mesh), and the map takes its fixed boundary vertices on rank 0; read it from a "
+                "single-file format (OFF, OBJ, VTU, ...) or remesh without sliding"
+            )
+        if self.src.comm.rank != 0:
+            return None
+        if isinstance(curves, PartCurves):
+            return curves.fixed_input(surface.num_input_vertices)
+        return curves.fixed
 
     def _probe(
         self, problem: LSQCProblem, start: str, t_map: float
@@ -502,8 +520,8 @@ def _report(
         constraint=src.options.constraint,
         components=surface.summary.get("components"),
         slide_boundary=bool(src.options.slide_boundary),
-        boundary_vertices_fixed=None if curves is None else int(curves.fixed.sum()),
-        boundary_vertices_sliding=None if curves is None else int(curves.sliding.sum()),
+        boundary_vertices_fixed=None if curves is None else _count(curves, "fixed"),
+        boundary_vertices_sliding=None if curves is None else _count(curves, "sliding"),
         boundary_loops=surface.summary.get("boundary_loops"),
         structure=last.structure.name,
         weight=last.weight,
@@ -516,6 +534,13 @@ def _report(
         max_deviation=src.options.max_deviation,
         unchanged=False,  # set by _result (collective)
     )
+
+
+def _count(curves: BoundaryCurves | PartCurves, which: str) -> int:
+    """The number of fixed or sliding boundary vertices (of the whole boundary)."""
+    if isinstance(curves, PartCurves):
+        return curves.num_fixed if which == "fixed" else curves.num_sliding
+    return int(getattr(curves, which).sum())
 
 
 def unchanged(src: RemeshInput, image: np.ndarray) -> bool:

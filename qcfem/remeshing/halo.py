@@ -253,7 +253,8 @@ def closest_on_input(
         )
         return found[0], found[1], found[2]
     assert halo.surface is not None  # set with the passes' input
-    return halo.surface.closest_points(points, start=start, within=within)
+    q, d, t = halo.surface.closest_points(points, start=start, within=within)
+    return q, d, t
 
 
 def _image_surface(halo: Halo, image: np.ndarray, cells: np.ndarray) -> DistributedSurface:
@@ -284,11 +285,16 @@ def distances_to_image(
 
 
 def largest_distance_to_image(
-    halo: Halo, points: np.ndarray, surf_points: np.ndarray, cells: np.ndarray
+    halo: Halo,
+    points: np.ndarray,
+    surf_points: np.ndarray,
+    cells: np.ndarray,
+    surface: DistributedSurface | None = None,
 ) -> float:
     """The largest distance of the owned ``points`` (one per local vertex) to the surface
-    of ``surf_points`` (collective; each point starts from its own vertex's triangle)."""
-    surface = _image_surface(halo, surf_points, cells)
+    of ``surf_points`` (collective; each point starts from its own vertex's triangle);
+    ``surface``: that surface's search, if there is one already."""
+    surface = _image_surface(halo, surf_points, cells) if surface is None else surface
     owned = np.flatnonzero(halo.owned)
     start = vertex_triangles(surface.triangles, surf_points.shape[0])[owned]
     return surface.largest_distance(points[owned], start=start)

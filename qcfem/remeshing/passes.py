@@ -31,9 +31,8 @@ those one process computes from the same map, bit for bit, with three
 exceptions, all round-off: the input's size (:func:`qcfem.remeshing.halo.extent`,
 a centroid summed over the ranks), so the deviation limit and the reported
 deviations; the spread of the angles; and a closest point exactly as near on two
-triangles, taken on the lower-numbered one.  A sliding boundary and the smooth
-projection (``slide_boundary``, ``projection="smooth"``) still need the whole
-input: under MPI each rank then runs them on all of it, as one process.  Nothing
+triangles, taken on the lower-numbered one.  A sliding boundary's loops are held whole on every rank
+(:class:`qcfem.remeshing.sliding.PartCurves`): the boundary, not the input.  Nothing
 here needs dolfinx.
 """
 
@@ -54,7 +53,7 @@ from qcfem.geometry.metrics import (
 )
 from qcfem.geometry.parallel_search import DistributedSurface
 from qcfem.geometry.projection import centroid_tree, closest_points
-from qcfem.geometry.smooth import PhongSurface
+from qcfem.geometry.smooth import PhongSurface, vertex_normals
 from qcfem.mesh.validate import validate_surface
 from qcfem.options import RemeshOptions
 from qcfem.remeshing.halo import (
@@ -70,7 +69,7 @@ from qcfem.remeshing.halo import (
 )
 from qcfem.remeshing.polish import best_smoothing, neighbour_mean, polish_angles
 from qcfem.remeshing.quads import best_quad_smoothing, polish_quad_angles
-from qcfem.remeshing.sliding import BoundaryCurves
+from qcfem.remeshing.sliding import BoundaryCurves, PartCurves
 from qcfem.reports import AngleFigures, FinishFigures, MeshFigures, RemeshRun
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -131,7 +130,7 @@ class RemeshInput:
     movable: np.ndarray
     tree: cKDTree
     limit: float
-    curves: BoundaryCurves | None
+    curves: BoundaryCurves | PartCurves | None
     options: RemeshOptions
     finishes: bool
     comm: MPI.Comm
@@ -142,10 +141,8 @@ class RemeshInput:
     def prepare(cls, surface: SurfaceMesh, options: RemeshOptions) -> RemeshInput:
         """The passes' input of ``surface`` on each rank (collective): its part
         (:meth:`distribute`) under MPI, the whole input (:meth:`broadcast`) in one
-        process and for the passes that need the whole boundary or surface
-        (``slide_boundary``, ``projection="smooth"``)."""
-        replicated = options.slide_boundary or options.projection == "smooth"
-        if surface.comm.size > 1 and not replicated:
+        process."""
+        if surface.comm.size > 1:
             return cls.distribute(surface, options)
         return cls.broadcast(surface, options)
 
@@ -155,11 +152,13 @@ class RemeshInput:
         collective): nothing of the input's length is held."""
         halo, points, cells = distribute(surface)
         n = points.shape[0]
-        edges = np.sort(np.stack([cells, np.roll(cells, -1, axis=1)], axis=2).reshape(-1, 2))
-        key = edges[:, 0].astype(np.int64) * n + edges[:, 1]
-        unique, counts = np.unique(key, return_counts=True)
-        once = unique[counts == 1]  # an edge with an owned vertex has all its cells here
-        boundary_edges = np.stack([once // n, once % n], axis=1)
+        edges = np.stack([cells, np.roll(cells, -1, axis=1)], axis=2).reshape(-1, 2)
+        key = edges.min(axis=1).astype(np.int64) * n + edges.max(axis=1)
+        _, first, counts = np.unique(key, return_index=True, return_counts=True)
+        # an edge with an owned vertex has all its cells here; a boundary edge keeps
+        # the direction of its cell
+        boundary_edges = edges[first[counts == 1]]
+        boundary_edges = boundary_edges[halo.owned[boundary_edges].any(axis=1)]  # not the rim
         boundary = np.zeros(n, dtype=bool)
         boundary[boundary_edges.ravel()] = True
         boundary = halo.update(boundary)
@@ -177,7 +176,7 @@ class RemeshInput:
             movable=~boundary,
             tree=tree,
             limit=options.max_deviation * extent(halo, points),
-            curves=None,
+            curves=PartCurves(halo, points, boundary_edges) if options.slide_boundary else None,
             options=options,
             finishes=options.finish and options.constraint == "normal" and options.project,
             comm=surface.comm,
@@ -350,36 +349,37 @@ def unslide_folds(
     image: np.ndarray,
     source: np.ndarray,
     cells: np.ndarray,
-    curves: BoundaryCurves,
+    curves: BoundaryCurves | PartCurves,
     movable: np.ndarray,
     tree: cKDTree,
+    halo: Halo | None = None,
 ) -> tuple[np.ndarray, int]:
-    """Give sliding boundary vertices of still-folded cells their input positions back
-    (of the whole input: :meth:`RemeshInput.prepare` does not distribute a sliding
-    boundary).
+    """Give sliding boundary vertices of still-folded cells their input positions back.
 
     :func:`repair_folds` moves interior vertices only; a fold that a sliding
-    vertex causes is undone here, ring by ring, then repaired again.
+    vertex causes is undone here, ring by ring, then repaired again.  ``halo``:
+    the arrays are this rank's part (collective).
 
     Returns:
-        The image and the number of sliding vertices put back.
+        The image and the number of sliding vertices put back (all ranks).
     """
     out, back = image.copy(), np.zeros(source.shape[0], dtype=bool)
     while True:
         bad = folds(source, out, cells)
-        if bad.size == 0:
-            return out, int(back.sum())
+        if not _anywhere(halo, bad.size > 0):
+            return out, _count(halo, back)
         near = np.zeros_like(back)
         near[cells[bad].ravel()] = True
+        near = update(halo, near)
         near[cells[np.any(near[cells], axis=1)].ravel()] = True
-        new = near & curves.sliding & ~back
-        if not new.any():
+        new = update(halo, near) & curves.sliding & ~back
+        if not _anywhere(halo, new.any()):
             new = curves.sliding & ~back  # the last resort: every sliding vertex
-            if not new.any():
-                return out, int(back.sum())
+            if not _anywhere(halo, new.any()):
+                return out, _count(halo, back)
         out[new] = source[new]
         back |= new
-        out, _ = repair_folds(out, source, cells, movable, tree=tree)
+        out, _ = repair_folds(out, source, cells, movable, tree=tree, halo=halo)
 
 
 def project(src: RemeshInput, image: np.ndarray) -> np.ndarray:
@@ -403,7 +403,7 @@ def repair(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
     pts, tri, movable = src.points, src.cells, src.movable
     image, reverted = repair_folds(image, pts, tri, movable, tree=src.tree, halo=src.halo)
     if src.curves is not None:
-        image, back = unslide_folds(image, pts, tri, src.curves, movable, src.tree)
+        image, back = unslide_folds(image, pts, tri, src.curves, movable, src.tree, src.halo)
         reverted += back
     return image, reverted
 
@@ -490,7 +490,8 @@ def lift(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
     """With ``options.projection == "smooth"`` (normal constraint, ``project``): the
     vertices that moved, from the input's triangles onto its smooth surface
     (:class:`qcfem.geometry.smooth.PhongSurface`).  The vertices of cells the lift
-    would fold stay on the triangles, ring by ring.
+    would fold stay on the triangles, ring by ring (a fold of ``image`` itself is
+    left as it is).
 
     Returns:
         The image and the number of vertices lifted.
@@ -498,22 +499,49 @@ def lift(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
     o = src.options
     if o.projection != "smooth" or o.constraint != "normal" or not o.project:
         return image, 0
-    moved = np.flatnonzero(src.movable & np.any(image != src.points, axis=1))
+    halo = src.halo
+    mine = src.movable if halo is None else src.movable & halo.owned
+    moved = np.flatnonzero(mine & np.any(image != src.points, axis=1))
     triangles = triangulate(src.cells)
-    feet = closest_points(
-        image[moved], src.points, triangles, tree=src.tree, return_triangles=True
-    )[2]
-    lifted = PhongSurface(src.points, triangles).lift(image[moved], feet)
+    if halo is None:
+        feet = closest_points(
+            image[moved], src.points, triangles, tree=src.tree, return_triangles=True
+        )[2]
+        lifted = PhongSurface(src.points, triangles).lift(image[moved], feet)
+    else:
+        lifted = _lift_parts(halo, src.points, triangles, image[moved])
     out = image.copy()
     keep = np.ones(moved.size, dtype=bool)
     while True:
         out[moved] = np.where(keep[:, None], lifted, image[moved])
+        out = update(halo, out)
         bad = folds(src.points, out, src.cells)
-        if bad.size == 0 or not keep.any():
-            return out, int(keep.sum())
+        if not _anywhere(halo, bad.size > 0) or not _anywhere(halo, keep.any()):
+            return out, int(keep.sum()) if halo is None else halo.sum(int(keep.sum()))
         near = np.zeros(src.points.shape[0], dtype=bool)
         near[src.cells[bad].ravel()] = True
-        keep &= ~near[moved]
+        kept = keep & ~update(halo, near)[moved]
+        if not _anywhere(halo, (kept != keep).any()):  # folded before the lift
+            return out, int(keep.sum()) if halo is None else halo.sum(int(keep.sum()))
+        keep = kept
+
+
+def _lift_parts(
+    halo: Halo, points: np.ndarray, triangles: np.ndarray, queries: np.ndarray
+) -> np.ndarray:
+    """The Phong lift of this rank's ``queries`` (collective): the vertex normals of
+    the owned vertices from their stars, the ghosts' from their owners; a point whose
+    closest triangle is another rank's is lifted there."""
+    assert halo.surface is not None
+    normals = halo.update(vertex_normals(points, triangles))
+    phong = PhongSurface(points, triangles, normals=normals)
+    _, _, feet, ranks = halo.surface.closest_points(queries, return_ranks=True)
+    out = np.empty_like(queries)
+    here = feet >= 0
+    out[here] = phong.lift(queries[here], feet[here])
+    elsewhere = np.flatnonzero(~here)
+    out[elsewhere] = halo.surface.evaluate(queries[elsewhere], ranks[elsewhere], phong.lift)
+    return out
 
 
 def measure(src: RemeshInput, image: np.ndarray) -> MeshFigures:
@@ -527,8 +555,8 @@ def measure(src: RemeshInput, image: np.ndarray) -> MeshFigures:
         near = np.flatnonzero(used)  # each vertex is near its own image
         out_to_in = largest_distance_to_surface(image[used], src.points, src.cells, near=near)
         in_to_out = largest_distance_to_surface(src.points[used], image, src.cells, near=near)
-    else:
-        out_to_in = largest_distance_to_image(halo, image, src.points, src.cells)
+    else:  # the input's own search for the first
+        out_to_in = largest_distance_to_image(halo, image, src.points, src.cells, halo.surface)
         in_to_out = largest_distance_to_image(halo, src.points, image, src.cells)
     return MeshFigures(angles, count, out_to_in / size, in_to_out / size)
 

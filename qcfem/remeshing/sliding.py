@@ -10,18 +10,24 @@ its shape; a loop with fewer than two corners keeps two of its vertices
 fixed (its first and the one half-way round), which takes away the
 rotation a smooth loop would otherwise be free to make.
 
-Nothing here needs dolfinx or MPI (every rank runs it on its copy of the input
-arrays, :func:`qcfem.remeshing.driver.remesh`).
+Nothing here needs dolfinx.  Under MPI every rank holds the whole boundary (not
+the whole input): :class:`PartCurves` gathers the loops and answers for the rank's
+part of the mesh (:mod:`qcfem.remeshing.halo`).
 """
 
 from __future__ import annotations
+
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-__all__ = ["CORNER_ANGLE", "BoundaryCurves"]
+if TYPE_CHECKING:  # pragma: no cover
+    from qcfem.remeshing.halo import Halo
+
+__all__ = ["CORNER_ANGLE", "BoundaryCurves", "PartCurves"]
 
 #: A boundary vertex where the boundary turns by more than this (degrees) is a corner.
 CORNER_ANGLE = 30.0
@@ -90,4 +96,70 @@ class BoundaryCurves:
         found = np.isfinite(d[np.arange(v.size), best])
         out[v[found]] = c[np.arange(v.size), best][found]
         out[v[~found]] = self.points[v[~found]]
+        return out
+
+
+class PartCurves:
+    """The :class:`BoundaryCurves` of the whole boundary, on every rank, seen from its
+    part of the mesh (collective).
+
+    Every rank gathers the boundary edges (input indices) and the positions of the
+    boundary vertices: the boundary's length, not the input's.  The loops are then
+    those of one process (the vertices of a loop in the same order, so the same
+    corners and fixed vertices).
+
+    Args:
+        halo: The rank's part (:class:`qcfem.remeshing.halo.Halo`).
+        points: ``(n_local, 3)`` the local vertices' input positions.
+        boundary_edges: ``(b_local, 2)`` the local boundary edges (local indices),
+            each in its cell's direction; together, the ranks' hold every one.
+
+    Attributes:
+        fixed, sliding: ``(n_local,)`` bool, as :class:`BoundaryCurves`'.
+        num_fixed, num_sliding: Their counts over the whole boundary.
+        vertices: The boundary vertices' input indices, increasing (every rank).
+    """
+
+    def __init__(self, halo: Halo, points: np.ndarray, boundary_edges: np.ndarray) -> None:
+        comm = halo.comm
+        mine = halo.vertices[boundary_edges]  # input indices
+        edges = np.unique(np.concatenate(comm.allgather(mine)).reshape(-1, 2), axis=0)
+        own = np.flatnonzero(halo.owned)
+        on = own[np.isin(halo.vertices[own], edges)]
+        pairs = comm.allgather((halo.vertices[on], points[on]))
+        ids = np.concatenate([i for i, _ in pairs])
+        order = np.argsort(ids)
+        self.vertices = ids[order]
+        compact = np.concatenate([p for _, p in pairs])[order]
+        self.curves = BoundaryCurves(compact, np.searchsorted(self.vertices, edges))
+        self.halo = halo
+        self.num_fixed = int(self.curves.fixed.sum())
+        self.num_sliding = int(self.curves.sliding.sum())
+        where = np.searchsorted(self.vertices, halo.vertices)
+        on_boundary = np.zeros(halo.vertices.size, dtype=bool)
+        if self.vertices.size:
+            near = np.minimum(where, self.vertices.size - 1)
+            on_boundary = self.vertices[near] == halo.vertices
+        self._local = np.flatnonzero(on_boundary)  # local boundary vertices
+        self._compact = where[on_boundary]
+        self.fixed = np.zeros(halo.vertices.size, dtype=bool)
+        self.sliding = np.zeros_like(self.fixed)
+        self.fixed[self._local] = self.curves.fixed[self._compact]
+        self.sliding[self._local] = self.curves.sliding[self._compact]
+
+    def project(self, image: np.ndarray) -> np.ndarray:
+        """``image`` with every sliding vertex at its closest point on its input loop
+        (:meth:`BoundaryCurves.project`; collective)."""
+        trial = self.curves.points.copy()
+        trial[self._compact] = image[self._local]
+        projected = self.curves.project(trial)
+        out = image.copy()
+        out[self._local] = projected[self._compact]
+        return self.halo.update(out)
+
+    def fixed_input(self, n: int) -> np.ndarray:
+        """``(n,)`` bool: the fixed boundary vertices in input numbering (for the map's
+        boundary condition on rank 0)."""
+        out = np.zeros(n, dtype=bool)
+        out[self.vertices[self.curves.fixed]] = True
         return out

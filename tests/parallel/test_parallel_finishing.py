@@ -205,3 +205,46 @@ def test_ranks_without_cells_take_part():
     serial = passes.finish(whole, whole.points)
     assert done.figures == serial.figures
     assert np.array_equal(done.image, serial.image[part.halo.vertices])
+
+
+def test_smooth_lift_over_the_parts_equals_one_process(torus):
+    """``projection="smooth"``: the vertex normals of the Phong surface from complete
+    stars, a point whose closest triangle is another rank's lifted there."""
+    _, _, image = torus
+    source, cells = shapes.torus(56, 22, major=1.0, minor=0.4)
+    surface = create_surface_mesh(source, cells, WORLD)
+    options = RemeshOptions(projection="smooth")
+    whole = RemeshInput.broadcast(surface, options)
+    part = RemeshInput.distribute(surface, options)
+    flat = passes.repair(whole, passes.project(whole, image))[0]  # as a remesh leaves it
+    lifted, count = passes.lift(whole, flat)
+    split, split_count = passes.lift(part, flat[part.halo.vertices])
+    assert split_count == count > 1000
+    # round-off only: a point on an edge is as near two triangles, and the lift
+    # through either differs in the last bit (measured: one vertex, 1.1e-16)
+    gap = np.abs(split - lifted[part.halo.vertices]).max(initial=0.0)
+    assert WORLD.allreduce(gap, op=MPI.MAX) <= 1e-14 * extent(source)
+    assert np.abs(lifted - flat).max() > 1e-4  # the lift moved them off the triangles
+
+
+def test_sliding_boundary_over_the_parts_equals_one_process():
+    """``slide_boundary``: every rank holds the boundary loops whole (not the input);
+    the same corners and fixed vertices, the same projections onto the loops."""
+    points, cells = shapes.rectangle(12, 12, perturb=0.2, seed=3)
+    points[:, 0] **= 2.0
+    surface = create_surface_mesh(points, cells, WORLD)
+    options = RemeshOptions(slide_boundary=True)
+    whole = RemeshInput.broadcast(surface, options)
+    part = RemeshInput.distribute(surface, options)
+    halo = part.halo
+    assert part.curves.num_sliding == int(whole.curves.sliding.sum()) == 44
+    assert part.curves.num_fixed == int(whole.curves.fixed.sum())
+    assert np.array_equal(part.curves.sliding, whole.curves.sliding[halo.vertices])
+    assert np.array_equal(part.curves.fixed, whole.curves.fixed[halo.vertices])
+    assert part.curves.vertices.size < points.shape[0] or WORLD.size == 1
+    rng = np.random.default_rng(5)
+    moved = points + 0.05 * rng.normal(size=points.shape)
+    gap = np.abs(
+        part.curves.project(moved[halo.vertices]) - whole.curves.project(moved)[halo.vertices]
+    )
+    assert WORLD.allreduce(gap.max(initial=0.0), op=MPI.MAX) <= 1e-14 * extent(points)
