@@ -30,6 +30,7 @@ from qcfem.geometry.projection import (
     _walk,
     centroid_tree,
     searched_closest_points,
+    walk_from_nearest,
 )
 from qcfem.parallel import exchange
 
@@ -240,6 +241,12 @@ class DistributedSurface:
             bounds[done] = -np.inf
         largest = float(self.comm.allreduce(largest, op=MPI.MAX))
         rest = np.flatnonzero(bounds > largest)
+        if start is not None and self.triangles.size:
+            largest = walk_from_nearest(
+                points, rest, self.points, self.triangles, self.tree, bounds, largest
+            )
+        largest = float(self.comm.allreduce(largest, op=MPI.MAX))
+        rest = rest[bounds[rest] > largest]
         exact = self.closest_points(points[rest])[1]
         mine = float(exact.max(initial=0.0))
         return max(largest, float(self.comm.allreduce(mine, op=MPI.MAX)))

@@ -316,10 +316,42 @@ def largest_distance(
     largest = float(d.max(initial=0.0))
     bounds[done] = -np.inf
     rest = np.flatnonzero(bounds > largest)
+    largest = walk_from_nearest(points, rest, surf_points, triangles, tree, bounds, largest)
+    rest = rest[bounds[rest] > largest]
     if rest.size:
         exact = _tree_search(np.take(points, rest, axis=0), surf_points, triangles, k, tree)[1]
         largest = max(largest, float(exact.max()))
     return largest
+
+
+def walk_from_nearest(
+    points: np.ndarray,
+    rest: np.ndarray,
+    surf_points: np.ndarray,
+    triangles: np.ndarray,
+    tree: CentroidTree,
+    bounds: np.ndarray,
+    largest: float,
+) -> float:
+    """A second walk of the points ``rest`` (of :func:`largest_distance`), from the
+    triangle of each one's nearest centroid: a point it settles gets its exact
+    distance, the others a lower ``bounds`` entry (updated in place; a settled one
+    ``-inf``).  Returns the largest of ``largest`` and the settled distances.
+
+    A point of a remeshed surface has moved along the surface, often beyond the
+    three steps of the walk from its own vertex's triangle; from the nearest
+    centroid it is settled at once, instead of going to the k-d tree search (which
+    took most of a remesh's measurements under MPI).
+    """
+    if rest.size == 0:
+        return largest
+    p = np.take(points, rest, axis=0)
+    near = np.asarray(tree.query(p, k=1)[1], dtype=np.int64)
+    second = np.full(rest.size, np.inf)
+    done, _, d, _ = _walk(p, near, surf_points, triangles, tree, bounds=second)
+    second[done] = -np.inf
+    bounds[rest] = np.minimum(bounds[rest], second)
+    return max(largest, float(d.max(initial=-np.inf)))
 
 
 def _walk(
