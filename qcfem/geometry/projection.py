@@ -25,8 +25,10 @@ taken from the walk when the closest point it found is interior to its
 triangle and farther from the triangle's edges (within its plane) than twice
 the point's distance ``d``: then any nearer surface point would lie within
 ``2 d`` of that closest point yet off the triangle, which takes another sheet
-of the surface (or a fold) within ``2 d``.  The other points go to the k-d
-tree search.  On the 128 smoothing sweeps of the 80k-cell kitten scan's map
+of the surface (or a fold) within ``2 d``.  The points it does not settle walk
+again from the triangle of their nearest centroid (a remeshed vertex has often
+moved beyond three steps from its own triangle); the rest go to the k-d tree
+search.  On the 128 smoothing sweeps of the 80k-cell kitten scan's map
 the walk takes all but 0.3% of the points and the positions are exactly the
 tree's; the sweeps take 7.3 s, against 32.7 s projecting by the tree alone.
 """
@@ -282,6 +284,14 @@ def searched_closest_points(
         left = np.ones(points.shape[0], dtype=bool)
         left[done] = False
         search = np.flatnonzero(left)
+        if search.size:  # again from the nearest centroid's triangle (walk_from_nearest)
+            p = np.take(points, search, axis=0)
+            near = np.asarray(tree.query(p, k=1)[1], dtype=np.int64)
+            done, q, d, t = _walk(p, near, surf_points, triangles, tree, bound)
+            rows = search[done]
+            closest[rows], dist[rows], feet[rows] = q, d, t
+            left[rows] = False
+            search = np.flatnonzero(left)
     if search.size:
         q, d, t = _tree_search(np.take(points, search, axis=0), surf_points, triangles, k, tree)
         closest[search], dist[search], feet[search] = q, d, t
