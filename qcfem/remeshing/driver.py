@@ -75,6 +75,7 @@ from qcfem.api import (
     map_result,
 )
 from qcfem.errors import InputError
+from qcfem.fenicsx import FunctionBoundary
 from qcfem.geometry.metrics import MuStatistics, mu_statistics
 from qcfem.iteration.qc import IterationRecord, run_iteration
 from qcfem.lsqc.beltrami import mu_to_input
@@ -277,10 +278,7 @@ class MapPass:
         mu0 = self._input_mu(structure) if start == "input" else None
         self._begin(f"{structure.name}, from {'mu = 0' if start == 'zero' else 'the input'}")
         t_map = time.perf_counter()
-        fixed = self._fixed()
-        problem = map_problem(
-            self.surface, structure, options.constraint, fixed, None, options.solver
-        )
+        problem = self._problem(structure)
         # the factor and matrices are freed before the finishing passes (collective; out
         # of core, this removes the factor's files)
         with problem:
@@ -300,23 +298,26 @@ class MapPass:
             time.perf_counter() - t_map,
         )
 
-    def _fixed(self) -> np.ndarray | None:
-        """The boundary vertices a sliding boundary keeps fixed in the map (rank 0, input
-        numbering; ``None`` without sliding and on the other ranks)."""
-        curves, surface = self.src.curves, self.surface
-        if curves is None:
-            return None
-        if not surface.has_input:
-            raise InputError(
-                f"slide_boundary: {surface.name} is distributed (read in parallel, or a dolfinx "
-                "mesh), and the map takes its fixed boundary vertices on rank 0; read it from a "
-                "single-file format (OFF, OBJ, VTU, ...) or remesh without sliding"
+    def _problem(self, structure: ReferenceStructure) -> LSQCProblem:
+        """The map's problem: with a sliding boundary, only its fixed vertices are
+        prescribed (rank 0's array; for a distributed input, marked by position)."""
+        curves, surface, options = self.src.curves, self.surface, self.src.options
+        if curves is not None and not surface.has_input:
+            boundary = FunctionBoundary(fixed=curves.marker())
+            return LSQCProblem(
+                surface,
+                structure,
+                constraint=options.constraint,
+                boundary=boundary,
+                solver=options.solver,
             )
-        if self.src.comm.rank != 0:
-            return None
-        if isinstance(curves, PartCurves):
-            return curves.fixed_input(surface.num_input_vertices)
-        return curves.fixed
+        fixed = None
+        if curves is not None and self.src.comm.rank == 0:
+            if isinstance(curves, PartCurves):
+                fixed = curves.fixed_input(surface.num_input_vertices)
+            else:
+                fixed = curves.fixed
+        return map_problem(surface, structure, options.constraint, fixed, None, options.solver)
 
     def _probe(
         self, problem: LSQCProblem, start: str, t_map: float

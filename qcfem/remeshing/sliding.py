@@ -17,6 +17,7 @@ part of the mesh (:mod:`qcfem.remeshing.halo`).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -74,6 +75,25 @@ class BoundaryCurves:
         self.fixed = fixed
         self.sliding = on & ~fixed
         self._mid = cKDTree(0.5 * (points[e[:, 0]] + points[e[:, 1]]))
+
+    def marker(self) -> Callable[[np.ndarray], np.ndarray]:
+        """``x -> (N,)`` bool: the points ``x`` (``(3, N)``, dof coordinates) at a fixed
+        boundary vertex's input position, to a millionth of the shortest boundary edge
+        (for a map of a distributed mesh, :class:`qcfem.fenicsx.FunctionBoundary`)."""
+        fixed = cKDTree(self.points[self.fixed])
+        lengths = np.linalg.norm(
+            self.points[self.edges[:, 1]] - self.points[self.edges[:, 0]], axis=1
+        )
+        # dof coordinates come through the geometry map (round-off); vertices are an
+        # edge apart
+        tol = 1e-6 * float(lengths.min(initial=np.inf))
+
+        def marked(x: np.ndarray) -> np.ndarray:
+            if fixed.n == 0:
+                return np.zeros(x.shape[1], dtype=bool)
+            return np.asarray(fixed.query(np.asarray(x).T, k=1)[0] <= tol)
+
+        return marked
 
     def project(self, image: np.ndarray, k: int = 8) -> np.ndarray:
         """``image`` with every sliding vertex at its closest point on its input loop."""
@@ -156,6 +176,10 @@ class PartCurves:
         out = image.copy()
         out[self._local] = projected[self._compact]
         return self.halo.update(out)
+
+    def marker(self) -> Callable[[np.ndarray], np.ndarray]:
+        """:meth:`BoundaryCurves.marker` of the whole boundary."""
+        return self.curves.marker()
 
     def fixed_input(self, n: int) -> np.ndarray:
         """``(n,)`` bool: the fixed boundary vertices in input numbering (for the map's

@@ -51,3 +51,25 @@ def test_sliding_remesh_equals_serial():
         assert np.abs(par.points - ser.points).max() < 1e-8
     else:
         assert par.points is None and par.mu is None
+
+
+def test_sliding_remesh_of_a_distributed_mesh():
+    """A dolfinx mesh (no rank holds its vertex order): the fixed boundary vertices go
+    to the map by position (FunctionBoundary), and the remesh is the numpy one's."""
+    from qcfem.examples import shapes
+    from qcfem.mesh.surface import create_surface_mesh
+
+    points, cells = shapes.rectangle(12, 12)
+    points[:, 0] **= 2.0
+    points[:, 1] **= 1.6
+    options = RemeshOptions(iteration=REMESH_ITERATION.replace(max_iter=60), slide_boundary=True)
+    ser = remesh(points, cells, options=options, comm=MPI.COMM_SELF)
+    mesh = create_surface_mesh(points, cells, WORLD).mesh
+    par = remesh(mesh, options=options)
+    assert par.points is None  # a distributed input is not gathered unless asked
+    for key in ("weight", "iterations", "folds", "boundary_vertices_fixed"):
+        assert par.report[key] == ser.report[key], key
+    assert par.report["boundary_vertices_sliding"] == 44
+    assert par.report["output_min_angle_deg"] == pytest.approx(
+        ser.report["output_min_angle_deg"], rel=1e-8
+    )  # measured: 32.84 (3.3 with the boundary fixed)
