@@ -95,7 +95,6 @@ from qcfem.post.report import distributed_mu_statistics
 from qcfem.remeshing import passes
 from qcfem.remeshing.halo import Halo
 from qcfem.remeshing.passes import RemeshInput
-from qcfem.remeshing.sliding import BoundaryCurves, PartCurves
 from qcfem.reports import (
     FinishFigures,
     MuFigures,
@@ -313,10 +312,7 @@ class MapPass:
             )
         fixed = None
         if curves is not None and self.src.comm.rank == 0:
-            if isinstance(curves, PartCurves):
-                fixed = curves.fixed_input(surface.num_input_vertices)
-            else:
-                fixed = curves.fixed
+            fixed = curves.fixed_input(surface.num_input_vertices)
         return map_problem(surface, structure, options.constraint, fixed, None, options.solver)
 
     def _probe(
@@ -521,8 +517,8 @@ def _report(
         constraint=src.options.constraint,
         components=surface.summary.get("components"),
         slide_boundary=bool(src.options.slide_boundary),
-        boundary_vertices_fixed=None if curves is None else _count(curves, "fixed"),
-        boundary_vertices_sliding=None if curves is None else _count(curves, "sliding"),
+        boundary_vertices_fixed=None if curves is None else curves.num_fixed,
+        boundary_vertices_sliding=None if curves is None else curves.num_sliding,
         boundary_loops=surface.summary.get("boundary_loops"),
         structure=last.structure.name,
         weight=last.weight,
@@ -535,13 +531,6 @@ def _report(
         max_deviation=src.options.max_deviation,
         unchanged=False,  # set by _result (collective)
     )
-
-
-def _count(curves: BoundaryCurves | PartCurves, which: str) -> int:
-    """The number of fixed or sliding boundary vertices (of the whole boundary)."""
-    if isinstance(curves, PartCurves):
-        return curves.num_fixed if which == "fixed" else curves.num_sliding
-    return int(getattr(curves, which).sum())
 
 
 def unchanged(src: RemeshInput, image: np.ndarray) -> bool:

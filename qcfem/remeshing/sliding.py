@@ -76,6 +76,22 @@ class BoundaryCurves:
         self.sliding = on & ~fixed
         self._mid = cKDTree(0.5 * (points[e[:, 0]] + points[e[:, 1]]))
 
+    @property
+    def num_fixed(self) -> int:
+        """The number of fixed boundary vertices."""
+        return int(self.fixed.sum())
+
+    @property
+    def num_sliding(self) -> int:
+        """The number of sliding boundary vertices."""
+        return int(self.sliding.sum())
+
+    def fixed_input(self, n: int) -> np.ndarray:
+        """``(n,)`` bool: the fixed boundary vertices (``fixed``: already in input
+        numbering, ``n`` of them), as :meth:`PartCurves.fixed_input`."""
+        assert self.fixed.size == n
+        return self.fixed
+
     def marker(self) -> Callable[[np.ndarray], np.ndarray]:
         """``x -> (N,)`` bool: the points ``x`` (``(3, N)``, dof coordinates) at a fixed
         boundary vertex's input position, to a millionth of the shortest boundary edge
