@@ -40,7 +40,9 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = [
     "Halo",
     "angle_statistics",
+    "anywhere",
     "closest_on_input",
+    "count_owned",
     "distances_to_image",
     "distribute",
     "extent",
@@ -226,6 +228,16 @@ def distribute(surface: SurfaceMesh) -> tuple[Halo, np.ndarray, np.ndarray]:
 def update(halo: Halo | None, values: np.ndarray) -> np.ndarray:
     """:meth:`Halo.update` (``values`` itself without a halo)."""
     return values if halo is None else halo.update(values)
+
+
+def anywhere(halo: Halo | None, flag: bool | np.bool_) -> bool:
+    """Whether ``flag`` holds on some rank (``flag`` without a halo; collective)."""
+    return bool(flag) if halo is None else halo.any(flag)
+
+
+def count_owned(halo: Halo | None, mask: np.ndarray) -> int:
+    """The number of vertices of ``mask`` (owned ones, over every rank, with a halo)."""
+    return int(mask.sum()) if halo is None else halo.sum(int((mask & halo.owned).sum()))
 
 
 def closest_on_input(

@@ -59,7 +59,9 @@ from qcfem.options import RemeshOptions
 from qcfem.remeshing.halo import (
     Halo,
     angle_statistics,
+    anywhere,
     closest_on_input,
+    count_owned,
     distances_to_image,
     distribute,
     extent,
@@ -277,14 +279,14 @@ def repair_folds(
     total = source.shape[0] if halo is None else halo.num_vertices
     for attempt in range(relax + total):
         bad = folds(source, out, cells)
-        if not _anywhere(halo, bad.size > 0):
-            return out, _count(halo, touched)
+        if not anywhere(halo, bad.size > 0):
+            return out, count_owned(halo, touched)
         grow = np.zeros_like(touched)
         grow[cells[bad].ravel()] = True
         grow = update(halo, grow)
         grow[cells[np.any(grow[cells], axis=1)].ravel()] = True  # and their neighbours
         region |= update(halo, grow) & movable
-        if not _anywhere(halo, region.any()):
+        if not anywhere(halo, region.any()):
             break
         if attempt < relax:
             rows = region & owned
@@ -295,17 +297,7 @@ def repair_folds(
             out[region] = source[region]
         touched |= region
     out[movable] = source[movable]
-    return out, _count(halo, movable)
-
-
-def _anywhere(halo: Halo | None, flag: bool | np.bool_) -> bool:
-    """Whether ``flag`` holds on some rank (``flag`` without a halo)."""
-    return bool(flag) if halo is None else halo.any(flag)
-
-
-def _count(halo: Halo | None, mask: np.ndarray) -> int:
-    """The number of vertices of ``mask`` (owned ones, over every rank, with a halo)."""
-    return int(mask.sum()) if halo is None else halo.sum(int((mask & halo.owned).sum()))
+    return out, count_owned(halo, movable)
 
 
 def restore_fidelity(
@@ -332,15 +324,15 @@ def restore_fidelity(
     back = np.zeros(source.shape[0], dtype=bool)
     while True:
         far = distances_to_image(halo, source, out, cells, limit) > limit
-        if not _anywhere(halo, far.any()):
-            return out, _count(halo, back)
+        if not anywhere(halo, far.any()):
+            return out, count_owned(halo, back)
         new = far & movable & ~back
-        if not _anywhere(halo, new.any()):  # grow by one ring around what is still far
+        if not anywhere(halo, new.any()):  # grow by one ring around what is still far
             new[cells[np.any(far[cells], axis=1)].ravel()] = True
             new = update(halo, new) & movable & ~back
-            if not _anywhere(halo, new.any()):
+            if not anywhere(halo, new.any()):
                 out[movable] = source[movable]
-                return out, _count(halo, movable)
+                return out, count_owned(halo, movable)
         out[new] = source[new]
         back |= new
 
@@ -366,17 +358,17 @@ def unslide_folds(
     out, back = image.copy(), np.zeros(source.shape[0], dtype=bool)
     while True:
         bad = folds(source, out, cells)
-        if not _anywhere(halo, bad.size > 0):
-            return out, _count(halo, back)
+        if not anywhere(halo, bad.size > 0):
+            return out, count_owned(halo, back)
         near = np.zeros_like(back)
         near[cells[bad].ravel()] = True
         near = update(halo, near)
         near[cells[np.any(near[cells], axis=1)].ravel()] = True
         new = update(halo, near) & curves.sliding & ~back
-        if not _anywhere(halo, new.any()):
+        if not anywhere(halo, new.any()):
             new = curves.sliding & ~back  # the last resort: every sliding vertex
-            if not _anywhere(halo, new.any()):
-                return out, _count(halo, back)
+            if not anywhere(halo, new.any()):
+                return out, count_owned(halo, back)
         out[new] = source[new]
         back |= new
         out, _ = repair_folds(out, source, cells, movable, tree=tree, halo=halo)
@@ -516,12 +508,12 @@ def lift(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
         out[moved] = np.where(keep[:, None], lifted, image[moved])
         out = update(halo, out)
         bad = folds(src.points, out, src.cells)
-        if not _anywhere(halo, bad.size > 0) or not _anywhere(halo, keep.any()):
+        if not anywhere(halo, bad.size > 0) or not anywhere(halo, keep.any()):
             return out, int(keep.sum()) if halo is None else halo.sum(int(keep.sum()))
         near = np.zeros(src.points.shape[0], dtype=bool)
         near[src.cells[bad].ravel()] = True
         kept = keep & ~update(halo, near)[moved]
-        if not _anywhere(halo, (kept != keep).any()):  # folded before the lift
+        if not anywhere(halo, (kept != keep).any()):  # folded before the lift
             return out, int(keep.sum()) if halo is None else halo.sum(int(keep.sum()))
         keep = kept
 

@@ -52,7 +52,9 @@ from qcfem.geometry.projection import centroid_tree, closest_point_on_triangles
 from qcfem.remeshing.halo import (
     Halo,
     angle_statistics,
+    anywhere,
     closest_on_input,
+    count_owned,
     distances_to_image,
     fold_count,
     update,
@@ -488,7 +490,7 @@ class _Polish:
 
     def _anywhere(self, mask: np.ndarray) -> bool:
         """Whether ``mask`` holds for some vertex (of some rank)."""
-        return bool(mask.any()) if self.halo is None else self.halo.any(mask.any())
+        return anywhere(self.halo, mask.any())
 
     def _beaten(self, candidate: np.ndarray) -> np.ndarray:
         """The candidates with a neighbouring candidate of a worse star (or a tie and a
@@ -608,9 +610,7 @@ class _Polish:
 
     def moved_count(self) -> int:
         """The number of vertices moved (over every rank)."""
-        if self.halo is None:
-            return int(self.moved.sum())
-        return self.halo.sum(int((self.moved & self.halo.owned).sum()))
+        return count_owned(self.halo, self.moved)
 
 
 def polish_angles(
