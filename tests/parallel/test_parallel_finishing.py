@@ -92,6 +92,13 @@ def test_finishing_passes_over_the_parts_equal_one_process(torus):
         """Every local row (owned and ghost) is the serial one, on every rank."""
         return all(WORLD.allgather(np.array_equal(split, serial[halo.vertices])))
 
+    def rows_to_round_off(split: np.ndarray, serial: np.ndarray) -> bool:
+        """:func:`rows`, but for the documented exception (qcfem.remeshing.passes): a
+        point exactly as near two triangles (on an edge) may be projected through the
+        other one, a difference of an ulp (seen on 3 ranks: one vertex, 1.1e-16)."""
+        gap = np.abs(split - serial[halo.vertices]).max(initial=0.0)
+        return WORLD.allreduce(float(gap), op=MPI.MAX) <= 1e-15 * extent(whole.points)
+
     swept = tangential_smoothing(image, cells, movable, 3, reference=source, tree=tree)
     split = tangential_smoothing(
         local, part.cells, part.movable, 3, reference=part.points, tree=part.tree, halo=halo
@@ -107,7 +114,7 @@ def test_finishing_passes_over_the_parts_equal_one_process(torus):
     split, moved_split = polish_angles(
         split, part.points, part.cells, part.movable, tree=part.tree, limit=limit, halo=halo
     )
-    assert moved_split == moved > 0 and rows(split, polished)
+    assert moved_split == moved > 0 and rows_to_round_off(split, polished)
     # the repairs: a folded image (a vertex pushed across its star) and a far one
     bent = polished.copy()
     neighbour = cells[cells[:, 0] == 100][0, 1]
