@@ -240,11 +240,13 @@ class CellSystem:
     (dolfinx's cell index map), assembled from COO triplets (repeated entries
     are summed).  MUMPS LDL^T, factorised once per operator: both smoothers' operators
     are symmetric positive definite, and LU's factor took 4 GB at 1.28M cells
-    (``docs/scaling.md``; LDL^T: a 320k remesh's peak 3253 -> 3011 MiB).  The PETSc objects
-    are private, under an options prefix of their own
-    (:func:`qcfem.lsqc.linear._unique_prefix`, as :class:`~qcfem.lsqc.linear.LinearSystem`),
-    so that a user's global PETSc options do not reach them; :meth:`destroy`
-    frees them (collective; idempotent).
+    (``docs/scaling.md``; LDL^T: a 320k remesh's peak 3253 -> 3011 MiB).  With ``bs > 1``
+    MUMPS orders the graph of the cells, not of their unknowns (ICNTL(15) = -bs, the
+    matrix's block size): at 320k cells the diffusion smoother's factorisation took
+    5.8 s, now 3.7 s.  The PETSc objects are private, under an options prefix of their
+    own (:func:`qcfem.lsqc.linear._unique_prefix`, as
+    :class:`~qcfem.lsqc.linear.LinearSystem`), so that a user's global PETSc options do
+    not reach them; :meth:`destroy` frees them (collective; idempotent).
 
     Args:
         surface: The surface whose cells are the unknowns.
@@ -264,6 +266,7 @@ class CellSystem:
         self._sizes = ((bs * imap.size_local, bs * imap.size_global),) * 2
         self._prefix = _unique_prefix("qcfem_phase_")
         self._workspace_option = f"{self._prefix}mat_mumps_icntl_14"
+        self._compression_option = f"{self._prefix}mat_mumps_icntl_15"
         self._matrices: list[Any] = []
         self._ksp: Any = PETSc.KSP().create(self.comm)
         self._ksp.setOptionsPrefix(self._prefix)
@@ -274,6 +277,8 @@ class CellSystem:
         # LDL^T's pivoting outgrew MUMPS's estimated workspace on 3 processes (INFOG(1)
         # = -9): room for twice the estimate, which pages in only what it uses
         PETSc.Options()[self._workspace_option] = WORKSPACE_PERCENT
+        if bs > 1:  # order the graph of the cells, not of their unknowns (MUMPS ICNTL(15))
+            PETSc.Options()[self._compression_option] = -bs
         self._ksp.setFromOptions()  # only options under the private prefix
         self._destroyed = False
 
@@ -287,7 +292,7 @@ class CellSystem:
 
         A = PETSc.Mat().create(comm=self.comm)
         A.setOptionsPrefix(f"{self._prefix}A{len(self._matrices)}_")
-        A.setSizes(self._sizes)
+        A.setSizes(self._sizes, bsize=bs)
         A.setType(PETSc.Mat.Type.AIJ)
         A.setPreallocationCOO(glob(rows), glob(cols))
         A.setValuesCOO(values.astype(PETSc.ScalarType), addv=PETSc.InsertMode.ADD_VALUES)
@@ -329,7 +334,10 @@ class CellSystem:
         if self._destroyed:
             return
         self._ksp.destroy()
-        _petsc().Options().delValue(self._workspace_option)
+        options = _petsc().Options()
+        for name in (self._workspace_option, self._compression_option):
+            if options.hasName(name):
+                options.delValue(name)
         for A in self._matrices:
             A.destroy()
         self._matrices = []

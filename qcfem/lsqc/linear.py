@@ -45,6 +45,15 @@ freed after each factorisation; a symmetric nest operator keeps one copy of its
 constant off-diagonal block.  Measured on the 1.28M-cell kitten remesh (one
 process): peak 9281 -> 7931 MB.
 
+MUMPS's analysis (the fill-reducing ordering, serial on the host) works on the
+graph of the mesh nodes, not of the unknowns: the normal constraint's four unknowns
+per vertex (three coordinates in block 0, the multiplier in block 1) are given as one
+block (ICNTL(15) = 1, through PETSc's ``MatMumpsSetBlk``, which petsc4py does not
+wrap: :func:`_mumps_set_blk`).  Measured on the 320k-cell kitten (640k unknowns, one
+process): analysis 2.8 -> 1.5 s, the factor's size unchanged (1.12e8 entries), the
+map the same to round-off.  The prescribed coordinates are set exactly after each
+solve, whatever the factor's round-off.
+
 Both strategies are guarded by the same checks: MUMPS null pivots
 (ICNTL(24)) and the relative residual ``|A x - b| / |b|`` against
 ``residual_tolerance``, computed afresh after every solve.
@@ -60,7 +69,8 @@ method of :func:`krylov_type` under ``"reuse"``.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import functools
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from types import TracebackType
 from typing import Self, cast
@@ -69,6 +79,7 @@ import dolfinx.fem
 import dolfinx.fem.petsc
 import numpy as np
 import ufl
+from mpi4py import MPI
 from petsc4py import PETSc
 
 from qcfem.errors import SolverError
@@ -323,6 +334,12 @@ class LinearSystem(Destroyable):
         self._symmetric = symmetric
         self._varying: list[tuple[int, int]] = []
         spaces = self._create_objects(kind, reference, constant_rhs)
+        # (every rank: whether the nodes are blocks; rank 0: the blocks)
+        self._node_blocks: tuple[np.ndarray, np.ndarray] | None = None
+        self._compresses = self.blocked and kind == "mpi"
+        if self._compresses:
+            self._compresses, self._node_blocks = _node_blocks(spaces)
+        self._blocks_given = False  # to the current factor (MUMPS ICNTL(15))
         prefix = petsc_options_prefix or _unique_prefix("qcfem_")
         try:
             self._set_up_ksp(prefix, self._petsc_options(settings))
@@ -575,6 +592,7 @@ class LinearSystem(Destroyable):
         from which they were removed after the first solve, for the new factor.
         """
         self._ksp.reset()
+        self._blocks_given = False
         self._ksp.setOperators(self._A, self._A if self._P is None else self._P)
         for key, value in self._option_values.items():
             if not self._options.hasName(key):
@@ -638,6 +656,9 @@ class LinearSystem(Destroyable):
         if self.reusing:
             self._refactor = self._ksp.getIterationNumber() > self.policy.refactor_after
         self.stats.solves += 1
+        # the prescribed values exactly, not to the factor's round-off (which depends on
+        # its ordering: a prescribed vertex keeps its position bit for bit)
+        dolfinx.fem.petsc.set_bc(self._x, self._bcs0 if self.blocked else self.bcs)
         _ghost_update(self._x, PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
         dolfinx.fem.petsc.assign(self._x, self.u)  # type: ignore[arg-type]  # singledispatch
         if isinstance(self.u, Sequence):
@@ -667,6 +688,8 @@ class LinearSystem(Destroyable):
         state = None if self._P is None else self._P.stateGet()
         factorises = refactor and state != self._factored_state
         try:
+            if refactor and not self._blocks_given:
+                self._give_blocks()
             self._ksp.solve(self._b, self._x)
         except PETSc.Error as exc:
             self._factored_state = None
@@ -702,6 +725,36 @@ class LinearSystem(Destroyable):
                 "(too few prescribed coordinates, or a constraint is needed)"
             )
         return None
+
+    def _give_blocks(self) -> None:
+        """Before a new MUMPS factor's analysis: the unknowns of each mesh node as one
+        block (:func:`_node_blocks`), so that the ordering is computed on the graph of
+        the nodes (MUMPS ICNTL(15) = 1): for the normal constraint's four unknowns per
+        vertex, a quarter of the graph."""
+        self._blocks_given = True
+        pc = self._ksp.getPC()
+        if not self._compresses or pc.getType() not in _FACTOR_PCS:
+            return
+        pc.setFactorSetUpSolverType()
+        if pc.getFactorSolverType() != "mumps":
+            return
+        F = pc.getFactorMatrix()
+        # as PCSetUp does (MatSetOptionsPrefixFactor, which petsc4py lacks): the factor
+        # reads this system's mat_mumps_* options at its analysis
+        F.setOptionsPrefix(pc.getOptionsPrefix())
+        rank0 = F.comm.getRank() == 0
+        set_blocks = _mumps_set_blk()
+        if not F.comm.tompi4py().allreduce(set_blocks is not None):
+            return
+        assert set_blocks is not None  # on every rank
+        # on the host only, where the analysis runs: PETSc then sets ICNTL(15) = 1 there
+        # (and 0 on the other ranks), as for its own variable block sizes
+        if rank0:
+            assert self._node_blocks is not None  # rank 0 has them
+            variables, pointers = self._node_blocks
+            error = set_blocks(F.handle, pointers.size - 1, variables, pointers)
+            if error:
+                raise SolverError(f"MatMumpsSetBlk failed (PETSc error {error})")
 
     def _check_options_used(self) -> None:
         """After the first solve (setup and factorisation have read their options): an
@@ -841,3 +894,86 @@ class LinearSystem(Destroyable):
     def destroyed(self) -> bool:
         """Whether :meth:`destroy` has been called."""
         return self._destroyed
+
+
+def _node_blocks(
+    spaces: Sequence[dolfinx.fem.FunctionSpace],
+) -> tuple[bool, tuple[np.ndarray, np.ndarray] | None]:
+    """The unknowns of a blocked (``kind="mpi"``) system grouped by mesh node: whether
+    they can be (every rank), and on rank 0 ``(variables, pointers)`` in MUMPS's
+    1-based ``BLKVAR``/``BLKPTR`` form.
+
+    The spaces must number the same nodes the same way (the normal constraint's P1
+    vector space and P1 multiplier space: one dofmap); then node ``k`` of a rank holds
+    the rows ``offset + sum(sizes before) + bs_i k + c`` of every space ``i``, in the
+    monolithic layout (each rank's owned rows of block 0, then of block 1, ...).
+    ``(False, None)`` when the spaces differ (e.g. the area constraint's one global
+    unknown).  Collective.
+    """
+    first = spaces[0].dofmap
+    comm = spaces[0].mesh.comm
+    cells = _cell_dofs(first)
+    same = all(
+        V.dofmap.index_map.size_local == first.index_map.size_local
+        and np.array_equal(_cell_dofs(V.dofmap), cells)
+        for V in spaces[1:]
+    )
+    if not comm.allreduce(same, op=MPI.LAND):
+        return False, None
+    n = first.index_map.size_local
+    sizes = [V.dofmap.index_map_bs for V in spaces]
+    offset = comm.exscan(n * sum(sizes)) or 0
+    columns, start = [], offset
+    for bs in sizes:
+        columns.append(start + bs * np.arange(n)[:, None] + np.arange(bs)[None, :])
+        start += bs * n
+    local = (np.concatenate(columns, axis=1) + 1).astype(PETSc.IntType).ravel()  # 1-based
+    gathered = comm.gather(local, root=0)
+    if comm.rank != 0:
+        return True, None
+    assert gathered is not None  # rank 0
+    variables = np.ascontiguousarray(np.concatenate(gathered), dtype=PETSc.IntType)
+    width = sum(sizes)
+    pointers = (1 + width * np.arange(variables.size // width + 1)).astype(PETSc.IntType)
+    return True, (variables, pointers)
+
+
+def _cell_dofs(dofmap: object) -> np.ndarray:
+    """The ``(cells, dofs)`` array of a dofmap: dolfinx's ``list``, or the ``map()`` of
+    the C++ one (which ``extract_function_spaces`` gives)."""
+    cell_dofs = getattr(dofmap, "list", None)
+    return np.asarray(cell_dofs if cell_dofs is not None else dofmap.map())  # type: ignore[attr-defined]
+
+
+@functools.cache
+def _mumps_set_blk() -> Callable[[int, int, np.ndarray, np.ndarray], int] | None:
+    """PETSc's ``MatMumpsSetBlk`` (petsc4py does not wrap it) from the PETSc library this
+    process loaded, as ``f(factor.handle, nblk, blkvar, blkptr) -> error code``; ``None``
+    where it cannot be found (no ``/proc/self/maps``, or a PETSc before 3.24)."""
+    import ctypes
+
+    try:
+        with open("/proc/self/maps") as maps:
+            paths = sorted({line.split()[-1] for line in maps if "libpetsc" in line})
+    except OSError:
+        return None
+    integer = ctypes.c_int32 if np.dtype(PETSc.IntType).itemsize == 4 else ctypes.c_int64
+    for path in paths:
+        try:
+            function = ctypes.CDLL(path).MatMumpsSetBlk
+        except (OSError, AttributeError):
+            continue
+        function.argtypes = [ctypes.c_void_p, integer, ctypes.c_void_p, ctypes.c_void_p]
+        function.restype = ctypes.c_int
+
+        def call(
+            handle: int,
+            count: int,
+            variables: np.ndarray,
+            pointers: np.ndarray,
+            function: Callable[..., int] = function,
+        ) -> int:
+            return int(function(handle, count, variables.ctypes.data, pointers.ctypes.data))
+
+        return call
+    return None
