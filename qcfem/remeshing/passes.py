@@ -52,7 +52,7 @@ from qcfem.geometry.metrics import (
     triangulate,
 )
 from qcfem.geometry.parallel_search import DistributedSurface
-from qcfem.geometry.projection import centroid_tree, closest_points
+from qcfem.geometry.projection import centroid_tree, closest_points, vertex_triangles
 from qcfem.geometry.smooth import PhongSurface, vertex_normals
 from qcfem.mesh.validate import validate_surface
 from qcfem.options import RemeshOptions
@@ -237,12 +237,15 @@ def project_to_surface(
 
     ``tree`` is the source's :func:`qcfem.geometry.projection.centroid_tree`, when projecting
     repeatedly onto the same surface; ``halo``: the arrays are this rank's part
-    (:mod:`qcfem.remeshing.halo`; collective).
+    (:mod:`qcfem.remeshing.halo`; collective).  Each vertex's search walks from a
+    triangle of its own input star first, then from its nearest centroid's
+    (:func:`qcfem.geometry.projection.closest_points`), before the k-d tree search.
     """
     out = image.copy()
     triangles = triangulate(cells)
     rows = movable if halo is None else movable & halo.owned
-    out[rows] = closest_on_input(halo, image[rows], source, triangles, tree)[0]
+    start = vertex_triangles(triangles, source.shape[0])[rows]
+    out[rows] = closest_on_input(halo, image[rows], source, triangles, tree, start=start)[0]
     return update(halo, out)
 
 
