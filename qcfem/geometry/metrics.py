@@ -36,14 +36,24 @@ def corner_normals(p: np.ndarray) -> np.ndarray:
     return np.stack(_cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 1]), axis=-1)
 
 
+#: A cell whose image, projected onto the source cell's normal, keeps less than this
+#: share of the source cell's area counts as folded (:func:`folds`): collapsed, its
+#: orientation decided by round-off.  (A 1.28M-cell remesh map left one cell with a
+#: smallest angle of 1e-12 degrees, folded or not by the solver's round-off, and so
+#: finished differently on 1 and on 2 processes.)
+COLLAPSED_AREA = 1e-10
+
+
 def folds(source: np.ndarray, image: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Indices of cells whose image orientation disagrees with the source normal.
 
-    A cell folds when ``n_image . n_source <= 0``: it is flipped over, or
-    collapsed to zero area.
+    A cell folds when ``n_image . n_source <= c |n_source|^2``, ``c`` =
+    :data:`COLLAPSED_AREA`: it is flipped over, or collapsed to (nearly) zero area,
+    relative to its own source area (so in any units).
     """
-    dots = np.einsum("ij,ij->i", cell_normals(image, cells), cell_normals(source, cells))
-    return np.flatnonzero(dots <= 0.0)
+    normals = cell_normals(source, cells)
+    dots = np.einsum("ij,ij->i", cell_normals(image, cells), normals)
+    return np.flatnonzero(dots <= COLLAPSED_AREA * np.einsum("ij,ij->i", normals, normals))
 
 
 def interior_angles(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
