@@ -47,12 +47,13 @@ def _leaves(lo: np.ndarray, hi: np.ndarray, leaves: int) -> np.ndarray:
     """``(<= leaves, 6)`` bounding boxes of groups of the boxes ``lo``-``hi``, split at
     the median of their centres along the longest side of each group."""
     groups = [np.arange(lo.shape[0])]
+    centres = 0.5 * (lo + hi)
     while len(groups) < leaves:
         widest = max(range(len(groups)), key=lambda i: groups[i].size)
         members = groups[widest]
         if members.size < 2:
             break
-        centre = 0.5 * (lo[members] + hi[members])
+        centre = np.take(centres, members, axis=0)
         axis = int(np.argmax(centre.max(axis=0) - centre.min(axis=0)))
         half = members.size // 2
         split = np.argpartition(centre[:, axis], half)
