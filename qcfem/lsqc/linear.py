@@ -735,9 +735,9 @@ class LinearSystem(Destroyable):
         pc = self._ksp.getPC()
         if not self._compresses or pc.getType() not in _FACTOR_PCS:
             return
-        pc.setFactorSetUpSolverType()
-        if pc.getFactorSolverType() != "mumps":
+        if pc.getFactorSolverType() != "mumps":  # (another solver's factor is left alone)
             return
+        pc.setFactorSetUpSolverType()
         F = pc.getFactorMatrix()
         # as PCSetUp does (MatSetOptionsPrefixFactor, which petsc4py lacks): the factor
         # reads this system's mat_mumps_* options at its analysis
