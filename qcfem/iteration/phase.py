@@ -266,7 +266,6 @@ class CellSystem:
         self._sizes = ((bs * imap.size_local, bs * imap.size_global),) * 2
         self._prefix = _unique_prefix("qcfem_phase_")
         self._workspace_option = f"{self._prefix}mat_mumps_icntl_14"
-        self._compression_option = f"{self._prefix}mat_mumps_icntl_15"
         self._matrices: list[Any] = []
         self._ksp: Any = PETSc.KSP().create(self.comm)
         self._ksp.setOptionsPrefix(self._prefix)
@@ -277,8 +276,6 @@ class CellSystem:
         # LDL^T's pivoting outgrew MUMPS's estimated workspace on 3 processes (INFOG(1)
         # = -9): room for twice the estimate, which pages in only what it uses
         PETSc.Options()[self._workspace_option] = WORKSPACE_PERCENT
-        if bs > 1:  # order the graph of the cells, not of their unknowns (MUMPS ICNTL(15))
-            PETSc.Options()[self._compression_option] = -bs
         self._ksp.setFromOptions()  # only options under the private prefix
         self._destroyed = False
 
@@ -292,7 +289,7 @@ class CellSystem:
 
         A = PETSc.Mat().create(comm=self.comm)
         A.setOptionsPrefix(f"{self._prefix}A{len(self._matrices)}_")
-        A.setSizes(self._sizes, bsize=bs)
+        A.setSizes(self._sizes, bsize=bs)  # PETSc then gives MUMPS ICNTL(15) = -bs
         A.setType(PETSc.Mat.Type.AIJ)
         A.setPreallocationCOO(glob(rows), glob(cols))
         A.setValuesCOO(values.astype(PETSc.ScalarType), addv=PETSc.InsertMode.ADD_VALUES)
@@ -334,10 +331,7 @@ class CellSystem:
         if self._destroyed:
             return
         self._ksp.destroy()
-        options = _petsc().Options()
-        for name in (self._workspace_option, self._compression_option):
-            if options.hasName(name):
-                options.delValue(name)
+        _petsc().Options().delValue(self._workspace_option)
         for A in self._matrices:
             A.destroy()
         self._matrices = []

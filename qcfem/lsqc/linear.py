@@ -742,15 +742,11 @@ class LinearSystem(Destroyable):
         # as PCSetUp does (MatSetOptionsPrefixFactor, which petsc4py lacks): the factor
         # reads this system's mat_mumps_* options at its analysis
         F.setOptionsPrefix(pc.getOptionsPrefix())
-        rank0 = F.comm.getRank() == 0
-        set_blocks = _mumps_set_blk()
-        if not F.comm.tompi4py().allreduce(set_blocks is not None):
-            return
-        assert set_blocks is not None  # on every rank
         # on the host only, where the analysis runs: PETSc then sets ICNTL(15) = 1 there
         # (and 0 on the other ranks), as for its own variable block sizes
-        if rank0:
-            assert self._node_blocks is not None  # rank 0 has them
+        if F.comm.getRank() == 0:
+            set_blocks = _mumps_set_blk()
+            assert set_blocks is not None and self._node_blocks is not None  # _node_blocks
             variables, pointers = self._node_blocks
             error = set_blocks(F.handle, pointers.size - 1, variables, pointers)
             if error:
@@ -908,7 +904,8 @@ def _node_blocks(
     the rows ``offset + sum(sizes before) + bs_i k + c`` of every space ``i``, in the
     monolithic layout (each rank's owned rows of block 0, then of block 1, ...).
     ``(False, None)`` when the spaces differ (e.g. the area constraint's one global
-    unknown).  Collective.
+    unknown), or when some rank cannot call ``MatMumpsSetBlk`` (:func:`_mumps_set_blk`).
+    Collective.
     """
     first = spaces[0].dofmap
     comm = spaces[0].mesh.comm
@@ -918,7 +915,7 @@ def _node_blocks(
         and np.array_equal(_cell_dofs(V.dofmap), cells)
         for V in spaces[1:]
     )
-    if not comm.allreduce(same, op=MPI.LAND):
+    if not comm.allreduce(same and _mumps_set_blk() is not None, op=MPI.LAND):
         return False, None
     n = first.index_map.size_local
     sizes = [V.dofmap.index_map_bs for V in spaces]
