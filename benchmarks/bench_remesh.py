@@ -96,6 +96,9 @@ def main() -> None:
         "--patience", type=int, default=None, help="remesh's QC Iteration patience (its default)"
     )
     p.add_argument(
+        "--projection", default=None, help="remesh's projection, flat or smooth (its default)"
+    )
+    p.add_argument(
         "--smoother-from",
         type=Path,
         default=None,
@@ -124,6 +127,8 @@ def main() -> None:
         row["input"] = figures(src.points, src.points, src.cells)
         t0 = time.perf_counter()
         options = RemeshOptions()
+        if args.projection is not None:
+            options = dataclasses.replace(options, projection=args.projection)
         changes = {"max_iter": args.max_iter, "patience": args.patience}
         changes = {k: v for k, v in changes.items() if v is not None}
         if changes:

@@ -47,18 +47,24 @@ def _leaves(lo: np.ndarray, hi: np.ndarray, leaves: int) -> np.ndarray:
     """``(<= leaves, 6)`` bounding boxes of groups of the boxes ``lo``-``hi``, split at
     the median of their centres along the longest side of each group."""
     groups = [np.arange(lo.shape[0])]
-    centres = 0.5 * (lo + hi)
+    # coordinates as rows: reductions along a row are contiguous (10x faster)
+    centres = np.ascontiguousarray((0.5 * (lo + hi)).T)
     while len(groups) < leaves:
         widest = max(range(len(groups)), key=lambda i: groups[i].size)
         members = groups[widest]
         if members.size < 2:
             break
-        centre = np.take(centres, members, axis=0)
-        axis = int(np.argmax(centre.max(axis=0) - centre.min(axis=0)))
+        centre = np.take(centres, members, axis=1)
+        axis = int(np.argmax(centre.max(axis=1) - centre.min(axis=1)))
         half = members.size // 2
-        split = np.argpartition(centre[:, axis], half)
+        split = np.argpartition(centre[axis], half)
         groups[widest : widest + 1] = [members[split[:half]], members[split[half:]]]
-    boxes = [np.concatenate([lo[g].min(axis=0), hi[g].max(axis=0)]) for g in groups if g.size]
+    low, high = np.ascontiguousarray(lo.T), np.ascontiguousarray(hi.T)
+    boxes = [
+        np.concatenate([np.take(low, g, axis=1).min(axis=1), np.take(high, g, axis=1).max(axis=1)])
+        for g in groups
+        if g.size
+    ]
     return np.array(boxes).reshape(-1, 6)
 
 
@@ -72,7 +78,11 @@ class Boxes:
 
     def __init__(self, comm: MPI.Comm, corners: np.ndarray) -> None:
         self.comm = comm
-        mine = _leaves(corners.min(axis=1), corners.max(axis=1), LEAVES) if corners.size else None
+        mine = None
+        if corners.size:
+            a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
+            lo, hi = np.minimum(np.minimum(a, b), c), np.maximum(np.maximum(a, b), c)
+            mine = _leaves(lo, hi, LEAVES)
         self.boxes = comm.allgather(mine)
 
     def near(self, points: np.ndarray, bound: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -17,10 +17,16 @@ from qcfem.geometry.metrics import (
     MuStatistics,
     corner_angles,
     corner_normals,
-    distance_to_surface,
     map_quality,
     mu_statistics,
     triangulate,
+)
+from qcfem.geometry.projection import (
+    CentroidTree,
+    centroid_tree,
+    closest_points,
+    distance_bounds,
+    vertex_triangles,
 )
 from qcfem.iteration.stopping import REASONS
 from qcfem.reports import MapReport
@@ -276,9 +282,13 @@ def _deviation(problem: LSQCProblem, image_nodes: np.ndarray) -> float:
     triangles = triangulate(np.asarray(cells, dtype=np.int64))
     mine = image_nodes[:owned]
     upper = np.zeros(0)
-    if owned:  # each owned node starts from a triangle of its own
-        upper = distance_to_surface(mine, geometry.x, triangles, near=np.arange(owned))
-    far = _largest_distance(comm, mine, upper, geometry.x, triangles)
+    tree = centroid_tree(geometry.x, triangles) if triangles.shape[0] else None
+    if owned and tree is not None:  # each owned node starts from a triangle of its own
+        start = vertex_triangles(triangles, geometry.x.shape[0])[:owned]
+        upper = distance_bounds(mine, geometry.x, triangles, tree, start)
+    elif owned:
+        upper = np.full(owned, np.inf)
+    far = _largest_distance(comm, mine, upper, geometry.x, triangles, tree)
     return far / size if size > 0 else 0.0
 
 
@@ -288,11 +298,14 @@ def _largest_distance(
     upper: np.ndarray,
     surf_points: np.ndarray,
     triangles: np.ndarray,
+    tree: CentroidTree | None,
 ) -> float:
     """The largest distance of the ranks' ``points`` to the union of their triangles.
 
-    ``upper``: each point's distance to its own rank's triangles, an upper
-    bound of the true distance.  Rounds: every rank sends the next
+    ``upper``: an upper bound of each point's distance to its own rank's
+    triangles (:func:`qcfem.geometry.projection.distance_bounds`), so of the true
+    distance; ``tree``: the rank's :func:`qcfem.geometry.projection.centroid_tree`
+    (``None`` for a rank without triangles).  Rounds: every rank sends the next
     :data:`DEVIATION_BATCH` of its points by decreasing ``upper`` that could
     exceed the largest true distance found so far; every rank measures them
     all against its triangles and the minimum over the ranks is their true
@@ -308,8 +321,8 @@ def _largest_distance(
             return best
         done += DEVIATION_BATCH
         near = np.full(sent.shape[0], np.inf)
-        if triangles.shape[0]:
-            near = distance_to_surface(sent, surf_points, triangles)
+        if tree is not None:
+            near = closest_points(sent, surf_points, triangles, tree=tree)[1]
         exact = np.empty_like(near)
         comm.Allreduce(near, exact, op=MPI.MIN)
         best = max(best, float(exact.max()))
