@@ -334,8 +334,8 @@ def distance_bounds(
     """Upper bounds of the distances of ``points`` from the surface, exact where they
     could be the largest: their maximum is :func:`largest_distance`.
 
-    The walk from ``start`` and again from the nearest centroid's triangle
-    (:func:`walk_from_nearest`) gives each point its exact distance or the
+    The walk from ``start`` and again from the nearest centroid's triangle (as in
+    :func:`walk_from_nearest`) gives each point its exact distance or the
     distance of the nearest surface point it found; the k-d tree search settles
     the points whose bound still exceeds the largest exact distance.  For the
     largest distance over the parts of a distributed surface, whose rounds only
@@ -360,9 +360,8 @@ def distance_bounds(
         largest = max(largest, float(d.max(initial=-np.inf)))
         rest = rest[~exact[rest] & (bounds[rest] > largest)]
     if rest.size:
-        bounds[rest] = _tree_search(np.take(points, rest, axis=0), surf_points, triangles, k, tree)[
-            1
-        ]
+        found = _tree_search(np.take(points, rest, axis=0), surf_points, triangles, k, tree)
+        bounds[rest] = found[1]
     return bounds
 
 
