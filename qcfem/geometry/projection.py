@@ -312,57 +312,26 @@ def largest_distance(
     With ``start`` (as for :func:`closest_points`) the walk gives each point its
     exact distance or an upper bound of it (the nearest surface point it found);
     only the points whose bound exceeds the largest exact distance could hold
-    the maximum, and only they go to the k-d tree search (:func:`distance_bounds`;
-    under MPI: :meth:`qcfem.geometry.parallel_search.DistributedSurface.largest_distance`).
+    the maximum, and only they go to the k-d tree search (under MPI:
+    :meth:`qcfem.geometry.parallel_search.DistributedSurface.largest_distance`).
     """
     if points.shape[0] == 0:
         return 0.0
     tree = centroid_tree(surf_points, triangles) if tree is None else tree
     if start is None or not isinstance(tree, CentroidTree):
         return float(closest_points(points, surf_points, triangles, k=k, tree=tree)[1].max())
-    return float(distance_bounds(points, surf_points, triangles, tree, start, k=k).max())
-
-
-def distance_bounds(
-    points: np.ndarray,
-    surf_points: np.ndarray,
-    triangles: np.ndarray,
-    tree: CentroidTree,
-    start: np.ndarray,
-    k: int = 24,
-) -> np.ndarray:
-    """Upper bounds of the distances of ``points`` from the surface, exact where they
-    could be the largest: their maximum is :func:`largest_distance`.
-
-    The walk from ``start`` and again from the nearest centroid's triangle (as in
-    :func:`walk_from_nearest`) gives each point its exact distance or the
-    distance of the nearest surface point it found; the k-d tree search settles
-    the points whose bound still exceeds the largest exact distance.  For the
-    largest distance over the parts of a distributed surface, whose rounds only
-    need each part's bounds (:func:`qcfem.post.report.distributed_figures`).
-    """
-    n = points.shape[0]
-    bounds = np.full(n, np.inf)
-    exact = np.zeros(n, dtype=bool)
-    done, _, d, _ = _walk(
-        points, np.asarray(start, dtype=np.int64), surf_points, triangles, tree, bounds=bounds
-    )
-    bounds[done], exact[done] = d, True
+    bounds = np.full(points.shape[0], np.inf)
+    start = np.asarray(start, dtype=np.int64)
+    done, _, d, _ = _walk(points, start, surf_points, triangles, tree, bounds=bounds)
     largest = float(d.max(initial=0.0))
-    rest = np.flatnonzero(~exact & (bounds > largest))
+    bounds[done] = -np.inf
+    rest = np.flatnonzero(bounds > largest)
+    largest = walk_from_nearest(points, rest, surf_points, triangles, tree, bounds, largest)
+    rest = rest[bounds[rest] > largest]
     if rest.size:
-        p = np.take(points, rest, axis=0)
-        near = np.asarray(tree.query(p, k=1)[1], dtype=np.int64)
-        second = np.full(rest.size, np.inf)
-        done, _, d, _ = _walk(p, near, surf_points, triangles, tree, bounds=second)
-        bounds[rest] = np.minimum(bounds[rest], second)
-        bounds[rest[done]], exact[rest[done]] = d, True
-        largest = max(largest, float(d.max(initial=-np.inf)))
-        rest = rest[~exact[rest] & (bounds[rest] > largest)]
-    if rest.size:
-        found = _tree_search(np.take(points, rest, axis=0), surf_points, triangles, k, tree)
-        bounds[rest] = found[1]
-    return bounds
+        exact = _tree_search(np.take(points, rest, axis=0), surf_points, triangles, k, tree)[1]
+        largest = max(largest, float(exact.max()))
+    return largest
 
 
 def walk_from_nearest(

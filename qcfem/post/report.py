@@ -21,13 +21,8 @@ from qcfem.geometry.metrics import (
     mu_statistics,
     triangulate,
 )
-from qcfem.geometry.projection import (
-    CentroidTree,
-    centroid_tree,
-    closest_points,
-    distance_bounds,
-    vertex_triangles,
-)
+from qcfem.geometry.parallel_search import DistributedSurface
+from qcfem.geometry.projection import vertex_triangles
 from qcfem.iteration.stopping import REASONS
 from qcfem.reports import MapReport
 
@@ -172,10 +167,6 @@ def _iteration_figures(
     }
 
 
-#: Points per rank and round of :func:`_largest_distance`.
-DEVIATION_BATCH = 1024
-
-
 def distributed_figures(
     problem: LSQCProblem, local_mu: np.ndarray, cell_ids: np.ndarray | None = None
 ) -> dict[str, Any]:
@@ -184,13 +175,13 @@ def distributed_figures(
     For a surface without input on rank 0 (a distributed dolfinx mesh):
     each rank measures its owned cells and nodes and MPI reductions combine
     them (sums, minima, maxima; ``|mu|`` std in two passes, as numpy's), so
-    nothing is gathered except for ``max_deviation``: the distance of an
-    image vertex to the source surface needs the source cells of every rank,
-    so :func:`_largest_distance` sends every rank the few image vertices that
-    could be the farthest (those whose distance to the rank's own cells is
-    not below the largest exact distance found so far), in rounds of
-    :data:`DEVIATION_BATCH` per rank, and takes the minimum over the ranks of
-    their distances.  The same figures as on rank 0, up to round-off.
+    nothing is gathered.  ``max_deviation``, the distance of an image vertex to
+    the source surface, needs the source cells of every rank: it is the
+    largest distance over the ranks' parts of the source surface
+    (:meth:`qcfem.geometry.parallel_search.DistributedSurface.largest_distance`,
+    as the remesh's passes measure theirs), where only the vertices whose walked
+    bound exceeds the largest exact distance are searched on the other ranks.
+    The same figures as on rank 0, up to round-off.
 
     Args:
         problem: The solved problem (its surface and map ``f``).
@@ -268,7 +259,8 @@ def _cell_figures(
 
 def _deviation(problem: LSQCProblem, image_nodes: np.ndarray) -> float:
     """``max_deviation``: the largest distance of an image vertex to the source surface
-    over the source's :func:`qcfem.geometry.metrics.extent`, over every rank."""
+    over the source's :func:`qcfem.geometry.metrics.extent`, over every rank (each
+    owned node's search starts from a triangle of its own)."""
     surface = problem.surface
     comm = surface.comm
     geometry = surface.mesh.geometry
@@ -278,51 +270,15 @@ def _deviation(problem: LSQCProblem, image_nodes: np.ndarray) -> float:
     radius = float(np.linalg.norm(x - centre, axis=1).max(initial=0.0))
     size = 2.0 * comm.allreduce(radius, op=MPI.MAX)
     dofmap = geometry.dofmaps[0]
-    cells = dofmap[:, [0, 1, 3, 2]] if dofmap.shape[1] == 4 else dofmap  # cyclic
+    quads = dofmap.shape[1] == 4
+    cells = dofmap[:, [0, 1, 3, 2]] if quads else dofmap  # cyclic
     triangles = triangulate(np.asarray(cells, dtype=np.int64))
-    mine = image_nodes[:owned]
-    upper = np.zeros(0)
-    tree = centroid_tree(geometry.x, triangles) if triangles.shape[0] else None
-    if owned and tree is not None:  # each owned node starts from a triangle of its own
-        start = vertex_triangles(triangles, geometry.x.shape[0])[:owned]
-        upper = distance_bounds(mine, geometry.x, triangles, tree, start)
-    elif owned:
-        upper = np.full(owned, np.inf)
-    far = _largest_distance(comm, mine, upper, geometry.x, triangles, tree)
+    cell_map = surface.mesh.topology.index_map(2)
+    local = np.arange(cells.shape[0], dtype=np.int32)
+    ids = np.asarray(cell_map.local_to_global(local), dtype=np.int64)
+    if quads:  # the two triangles of a quadrilateral, in triangulate's order
+        ids = np.concatenate([ids, ids + cell_map.size_global])
+    source = DistributedSurface(comm, geometry.x, triangles, ids)
+    start = vertex_triangles(triangles, geometry.x.shape[0])[:owned]
+    far = source.largest_distance(image_nodes[:owned], start=start)
     return far / size if size > 0 else 0.0
-
-
-def _largest_distance(
-    comm: MPI.Comm,
-    points: np.ndarray,
-    upper: np.ndarray,
-    surf_points: np.ndarray,
-    triangles: np.ndarray,
-    tree: CentroidTree | None,
-) -> float:
-    """The largest distance of the ranks' ``points`` to the union of their triangles.
-
-    ``upper``: an upper bound of each point's distance to its own rank's
-    triangles (:func:`qcfem.geometry.projection.distance_bounds`), so of the true
-    distance; ``tree``: the rank's :func:`qcfem.geometry.projection.centroid_tree`
-    (``None`` for a rank without triangles).  Rounds: every rank sends the next
-    :data:`DEVIATION_BATCH` of its points by decreasing ``upper`` that could
-    exceed the largest true distance found so far; every rank measures them
-    all against its triangles and the minimum over the ranks is their true
-    distance.  The rounds end when no point could exceed it.
-    """
-    order = np.argsort(-upper, kind="stable")
-    best, done = 0.0, 0
-    while True:
-        batch = order[done : done + DEVIATION_BATCH]
-        batch = batch[upper[batch] > best]
-        sent = np.concatenate([np.zeros((0, 3)), *comm.allgather(points[batch])])
-        if sent.shape[0] == 0:
-            return best
-        done += DEVIATION_BATCH
-        near = np.full(sent.shape[0], np.inf)
-        if tree is not None:
-            near = closest_points(sent, surf_points, triangles, tree=tree)[1]
-        exact = np.empty_like(near)
-        comm.Allreduce(near, exact, op=MPI.MIN)
-        best = max(best, float(exact.max()))

@@ -172,26 +172,6 @@ def test_largest_distance_is_the_largest_of_the_distances(kitten, scale):
     assert largest_distance_to_surface(moved[:0], points, triangles, near=near[:0]) == 0.0
 
 
-@pytest.mark.parametrize("scale", [1e-4, 3e-3])
-def test_distance_bounds_hold_and_are_exact_where_they_could_be_largest(kitten, scale):
-    """``distance_bounds``: every bound is at least the exact distance, and every bound
-    at least the largest distance is exact (so their maximum is the largest)."""
-    from qcfem.geometry.metrics import distance_to_surface
-    from qcfem.geometry.projection import distance_bounds, vertex_triangles
-
-    points, triangles = kitten
-    rng = np.random.default_rng(11)
-    moved = points + scale * np.ptp(points) * rng.normal(size=points.shape)
-    moved[123] += 0.02 * np.ptp(points)  # one point well off the surface
-    exact = distance_to_surface(moved, points, triangles)
-    start = vertex_triangles(triangles, len(points))
-    bounds = distance_bounds(moved, points, triangles, centroid_tree(points, triangles), start)
-    assert np.all(bounds >= exact * (1.0 - 1e-12))
-    top = bounds >= exact.max()
-    assert top.any() and np.array_equal(bounds[top], exact[top])
-    assert bounds.max() == exact.max()
-
-
 def test_a_long_triangle_beyond_the_nearest_centroids_is_found():
     """A point on a long sliver whose centroid is farther than those of 40 small
     triangles: the k nearest centroids miss it, the search beyond them (the largest
