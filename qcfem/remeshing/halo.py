@@ -14,9 +14,9 @@ never on the whole of it (issue 27):
   over a star run in the order one process uses: each owned row is that of one
   process, bit for bit (the exceptions are listed in :mod:`qcfem.remeshing.passes`).
 
-The layout is built from the distributed dolfinx mesh alone, through a directory
-of the input vertices in contiguous blocks, one per rank (a rendezvous): no rank
-holds an array of the input's length.
+The layout is built from the distributed dolfinx mesh alone: the owner of each
+ghost node is in dolfinx's geometry index map, so only the cells along the parts'
+borders travel, and no rank holds an array of the input's length.
 """
 
 from __future__ import annotations
@@ -122,65 +122,23 @@ class Halo:
         return float(self.comm.allreduce(float(value), op=MPI.MAX))
 
 
-def _cyclic_owned_cells(surface: SurfaceMesh) -> tuple[np.ndarray, np.ndarray]:
-    """The owned cells in input numbering, listed cyclically in the mesh's (consistent)
-    orientation, and their input indices."""
+def _cyclic_owned_nodes(surface: SurfaceMesh) -> np.ndarray:
+    """The geometry nodes of the owned cells (local node indices), listed cyclically in
+    the mesh's (consistent) orientation."""
     geometry = surface.mesh.geometry
-    n = surface.num_owned_cells
-    dofmap = geometry.dofmaps[0][:n]
-    cyclic = dofmap[:, [0, 1, 3, 2]] if dofmap.shape[1] == 4 else dofmap
-    return surface.node_input_index[cyclic], surface.cell_input_index[:n]
-
-
-class _Directory:
-    """The input's vertices in contiguous blocks, one per rank, each with its owner and
-    position (a rendezvous: whoever knows an input index knows where to ask).
-
-    Args:
-        comm: The ranks.
-        n: Number of input vertices.
-        vertices: This rank's owned vertices (input indices) and ``points`` their
-            positions.
-    """
-
-    def __init__(self, comm: MPI.Comm, n: int, vertices: np.ndarray, points: np.ndarray) -> None:
-        self.comm = comm
-        self.starts = np.array([n * r // comm.size for r in range(comm.size + 1)], dtype=np.int64)
-        self.first = self.starts[comm.rank]
-        block = self.starts[comm.rank + 1] - self.first
-        owner, (v, x) = exchange(comm, self.keeper(vertices), vertices, points)
-        self.owner = np.full(block, -1, dtype=np.int64)
-        self.position = np.zeros((block, 3))
-        self.owner[v - self.first], self.position[v - self.first] = owner, x
-
-    def keeper(self, vertices: np.ndarray) -> np.ndarray:
-        """The rank whose block holds each input vertex."""
-        return np.searchsorted(self.starts, vertices, side="right") - 1
-
-    def stars(self, ids: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The cells (input indices ``ids``, vertices ``cells``) of every rank, sent to the
-        owner of each of their vertices: this rank's received ids and cells (collective)."""
-        k = cells.shape[1]
-        records = np.concatenate([np.repeat(ids, k)[:, None], np.repeat(cells, k, axis=0)], 1)
-        corner = cells.ravel()
-        _, (v, kept) = exchange(self.comm, self.keeper(corner), corner, records)
-        _, (star,) = exchange(self.comm, self.owner[v - self.first], kept)
-        return star[:, 0], star[:, 1:]
-
-    def lookup(self, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The owner and position of each of ``vertices`` (collective)."""
-        where = self.keeper(vertices)
-        source, (asked,) = exchange(self.comm, where, vertices)
-        row = asked - self.first
-        _, (owner, points) = exchange(self.comm, source, self.owner[row], self.position[row])
-        order = np.argsort(where, kind="stable")  # the answers come back in this order
-        out_owner, out_points = np.empty_like(vertices), np.empty((vertices.size, 3))
-        out_owner[order], out_points[order] = owner, points
-        return out_owner, out_points
+    dofmap = geometry.dofmaps[0][: surface.num_owned_cells]
+    return dofmap[:, [0, 1, 3, 2]] if dofmap.shape[1] == 4 else dofmap
 
 
 def distribute(surface: SurfaceMesh) -> tuple[Halo, np.ndarray, np.ndarray]:
     """This rank's part of ``surface``'s input, for the passes (collective).
+
+    Each rank owns the vertices of its owned geometry nodes and holds its owned
+    cells and the stars of its vertices: a cell goes to every other rank that
+    owns one of its corners (a ghost node here, whose owner dolfinx's geometry
+    index map gives), with its corners' positions and owners.  Only the cells
+    along the parts' borders travel, and no rank holds anything of the input's
+    length.
 
     Returns:
         The :class:`Halo`, the ``(n_local, 3)`` input positions of the local vertices
@@ -189,21 +147,36 @@ def distribute(surface: SurfaceMesh) -> tuple[Halo, np.ndarray, np.ndarray]:
     """
     comm = surface.comm
     geometry = surface.mesh.geometry
-    nodes = geometry.index_map().size_local
-    own_vertices = surface.node_input_index[:nodes]
-    own_points = np.asarray(geometry.x[:nodes], dtype=np.float64)
-    own_cells, own_ids = _cyclic_owned_cells(surface)
-    directory = _Directory(comm, surface.num_input_vertices, own_vertices, own_points)
-    star_ids, star_cells = directory.stars(own_ids, own_cells)
+    imap = geometry.index_map()
+    nodes = imap.size_local
+    node_owner = np.concatenate([np.full(nodes, comm.rank), imap.owners]).astype(np.int64)
+    node_points = np.asarray(geometry.x, dtype=np.float64)
+    node_vertex = np.asarray(surface.node_input_index, dtype=np.int64)
+    own_vertices = node_vertex[:nodes]
+    cyclic = _cyclic_owned_nodes(surface)
+    own_cells = node_vertex[cyclic]
+    own_ids = np.asarray(surface.cell_input_index[: cyclic.shape[0]], dtype=np.int64)
+    # each owned cell to every other rank owning one of its corners, once
+    k = cyclic.shape[1]
+    dest = node_owner[cyclic].ravel()
+    cell = np.repeat(np.arange(cyclic.shape[0]), k)
+    away = dest != comm.rank
+    pairs = np.unique(np.stack([dest[away], cell[away]], axis=1), axis=0)
+    dest, cell = pairs[:, 0], pairs[:, 1]
+    corners = cyclic[cell]
+    _, (star_ids, star_cells, star_points, star_owner) = exchange(
+        comm, dest, own_ids[cell], own_cells[cell], node_points[corners], node_owner[corners]
+    )
     cell_ids, pick = np.unique(np.concatenate([own_ids, star_ids]), return_index=True)
     cells = np.concatenate([own_cells, star_cells])[pick]  # increasing input index
     vertices = np.unique(np.concatenate([cells.ravel(), own_vertices]))
-    owned = np.isin(vertices, own_vertices, assume_unique=True)
-    ghosts = vertices[~owned]
-    ghost_owner, ghost_points = directory.lookup(ghosts)
-    points = np.empty((vertices.size, 3))
-    points[np.searchsorted(vertices, own_vertices)] = own_points
-    points[~owned] = ghost_points
+    # every local vertex is a node here or a corner of a received cell
+    known, first = np.unique(np.concatenate([node_vertex, star_cells.ravel()]), return_index=True)
+    row = first[np.searchsorted(known, vertices)]
+    owners = np.concatenate([node_owner, star_owner.ravel()])[row]
+    points = np.concatenate([node_points, star_points.reshape(-1, 3)])[row]
+    owned = owners == comm.rank
+    ghosts, ghost_owner = vertices[~owned], owners[~owned]
     # the update plan: each ghost asks its owner, which sends its row from then on
     requester, (wanted,) = exchange(comm, ghost_owner, ghosts)
     num_cells = surface.num_input_cells
