@@ -310,6 +310,7 @@ def restore_fidelity(
     movable: np.ndarray,
     limit: float,
     halo: Halo | None = None,
+    back_to: np.ndarray | None = None,
 ) -> tuple[np.ndarray, int]:
     """Put input vertices back where the input is farther than ``limit`` from the output.
 
@@ -320,9 +321,15 @@ def restore_fidelity(
     output; the input itself satisfies that, so the loop ends.  ``halo``: the
     arrays are this rank's part (:mod:`qcfem.remeshing.halo`; collective).
 
+    Args:
+        back_to: The positions the ``movable`` vertices go back to (default:
+            ``source``, the input's); the loop then ends where they keep the
+            input within ``limit``, or with every movable vertex back.
+
     Returns:
         The image and the number of vertices put back (all ranks).
     """
+    source_back = source if back_to is None else back_to
     out = image.copy()
     back = np.zeros(source.shape[0], dtype=bool)
     while True:
@@ -334,9 +341,9 @@ def restore_fidelity(
             new[cells[np.any(far[cells], axis=1)].ravel()] = True
             new = update(halo, new) & movable & ~back
             if not anywhere(halo, new.any()):
-                out[movable] = source[movable]
+                out[movable] = source_back[movable]
                 return out, count_owned(halo, movable)
-        out[new] = source[new]
+        out[new] = source_back[new]
         back |= new
 
 
@@ -486,7 +493,11 @@ def lift(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
     vertices that moved, from the input's triangles onto its smooth surface
     (:class:`qcfem.geometry.smooth.PhongSurface`).  The vertices of cells the lift
     would fold stay on the triangles, ring by ring (a fold of ``image`` itself is
-    left as it is).
+    left as it is), and so do those around an input vertex the lift would take
+    farther than ``max_deviation`` from the output (:func:`restore_fidelity`, back
+    to ``image``): the lift keeps a finished run acceptable (before, a finish
+    whose deviation limit binds was dropped with its lift: ``fertility-femus``
+    10.49 instead of 14.58 degrees).
 
     Returns:
         The image and the number of vertices lifted.
@@ -498,39 +509,66 @@ def lift(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
     mine = src.movable if halo is None else src.movable & halo.owned
     moved = np.flatnonzero(mine & np.any(image != src.points, axis=1))
     triangles = triangulate(src.cells)
+    # a moved vertex is near its own input triangles: the search walks from one
+    start = vertex_triangles(triangles, src.points.shape[0])[moved]
     if halo is None:
         feet = closest_points(
-            image[moved], src.points, triangles, tree=src.tree, return_triangles=True
+            image[moved], src.points, triangles, tree=src.tree, start=start, return_triangles=True
         )[2]
         lifted = PhongSurface(src.points, triangles).lift(image[moved], feet)
     else:
-        lifted = _lift_parts(halo, src.points, triangles, image[moved])
+        lifted = _lift_parts(halo, src.points, triangles, image[moved], start)
     out = image.copy()
     keep = np.ones(moved.size, dtype=bool)
+    while True:
+        out, keep = _unfold_lift(src, image, out, moved, lifted, keep)
+        on = np.zeros(image.shape[0], dtype=bool)
+        on[moved[keep]] = True
+        out, back = restore_fidelity(
+            out, src.points, src.cells, update(halo, on), src.limit, halo, back_to=image
+        )
+        if back == 0:
+            return out, count_owned(halo, on)
+        keep &= np.all(out[moved] != image[moved], axis=1)  # the ones put back stay
+
+
+def _unfold_lift(
+    src: RemeshInput,
+    image: np.ndarray,
+    out: np.ndarray,
+    moved: np.ndarray,
+    lifted: np.ndarray,
+    keep: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The lift of the vertices ``moved[keep]`` (positions ``lifted``, the others at
+    ``image``), less those of the cells it folds, ring by ring; the image and which
+    of ``moved`` stay lifted (collective)."""
+    halo = src.halo
     while True:
         out[moved] = np.where(keep[:, None], lifted, image[moved])
         out = update(halo, out)
         bad = folds(src.points, out, src.cells)
         if not anywhere(halo, bad.size > 0) or not anywhere(halo, keep.any()):
-            return out, int(keep.sum()) if halo is None else halo.sum(int(keep.sum()))
+            return out, keep
         near = np.zeros(src.points.shape[0], dtype=bool)
         near[src.cells[bad].ravel()] = True
         kept = keep & ~update(halo, near)[moved]
         if not anywhere(halo, (kept != keep).any()):  # folded before the lift
-            return out, int(keep.sum()) if halo is None else halo.sum(int(keep.sum()))
+            return out, keep
         keep = kept
 
 
 def _lift_parts(
-    halo: Halo, points: np.ndarray, triangles: np.ndarray, queries: np.ndarray
+    halo: Halo, points: np.ndarray, triangles: np.ndarray, queries: np.ndarray, start: np.ndarray
 ) -> np.ndarray:
     """The Phong lift of this rank's ``queries`` (collective): the vertex normals of
     the owned vertices from their stars, the ghosts' from their owners; a point whose
-    closest triangle is another rank's is lifted there."""
+    closest triangle is another rank's is lifted there.  ``start``: a local triangle
+    near each query, where its search walks from."""
     assert halo.surface is not None
     normals = halo.update(vertex_normals(points, triangles))
     phong = PhongSurface(points, triangles, normals=normals)
-    _, _, feet, ranks = halo.surface.closest_points(queries, return_ranks=True)
+    _, _, feet, ranks = halo.surface.closest_points(queries, start=start, return_ranks=True)
     out = np.empty_like(queries)
     here = feet >= 0
     out[here] = phong.lift(queries[here], feet[here])

@@ -58,3 +58,21 @@ def test_remesh_on_the_smooth_surface_stays_near_the_sphere(scale):
     report = runs["smooth"].report
     assert report["folds"] == 0
     assert report["deviation_input_to_output"] <= report["max_deviation"]
+
+
+def test_the_lift_keeps_the_finish_where_the_deviation_limit_binds(data_meshes):
+    # kitten-femus: the flat finish ends with the input 0.49997% of its size from the
+    # output, against the 0.5% limit; lifting every moved vertex took it to 0.509%, and
+    # the remesh then dropped the finish with the lift (smallest angle 1.33 degrees, the
+    # map's own, instead of 5.96)
+    runs = {s: remesh(data_meshes / "kitten-femus.off", projection=s) for s in ("flat", "smooth")}
+    flat, smooth = runs["flat"].report, runs["smooth"].report
+    assert smooth["deviation_input_to_output"] <= smooth["max_deviation"]
+    assert smooth["finish_vertices_polished"] > 0
+    assert smooth["output_min_angle_deg"] > 4 * smooth["map_min_angle_deg"]
+    assert smooth["output_min_angle_deg"] >= 0.99 * flat["output_min_angle_deg"]
+    # and most moved vertices are lifted off the input's triangles
+    source = runs["flat"].source
+    moved = np.any(runs["flat"].points != source, axis=1)
+    lifted = np.any(runs["smooth"].points != runs["flat"].points, axis=1)
+    assert lifted.sum() > 0.5 * moved.sum()
