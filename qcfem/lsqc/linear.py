@@ -584,6 +584,15 @@ class LinearSystem(Destroyable):
         self._refactor = True
         self._last_refactored = True
 
+    def restart(self) -> None:
+        """Start again as a new system (collective): the factor is freed, the next
+        :meth:`solve` analyses and factorises afresh from a zero initial guess, and
+        :attr:`stats` is a new object.  For new values of the same forms (another
+        reference structure, :meth:`qcfem.lsqc.problem.LSQCProblem.set_structure`)."""
+        self.release()
+        self._x.set(0.0)
+        self.stats = SolverStats()
+
     def _drop_factor(self) -> None:
         """Destroy the factor and the Krylov vectors; the next set-up factorises afresh.
 

@@ -73,6 +73,7 @@ from qcfem.lsqc.structure import (
     NativeStructure,
     ReferenceStructure,
     kinv_expression,
+    set_kinv_values,
 )
 from qcfem.mesh.surface import SurfaceMesh
 from qcfem.options import CONSTRAINTS, SolverOptions
@@ -337,6 +338,25 @@ class LSQCProblem(Destroyable):
         self._set_local_bc_values(self.boundary.local(self.surface, self.V)[1])
 
     # -- public API ----------------------------------------------------------------------
+    def set_structure(self, structure: ReferenceStructure) -> None:
+        """Map relative to another reference structure, with the same forms, matrices
+        and solver (collective).
+
+        The frames and ``K^{-1}`` are those of ``structure``, the solver starts again
+        as a new problem's would (:meth:`~qcfem.lsqc.linear.LinearSystem.restart`),
+        and :attr:`timings` are new: the results are those of
+        ``LSQCProblem(surface, structure, ...)`` (to round-off, as of two problems
+        built alike), without building it (the blends of a remesh,
+        :mod:`qcfem.remeshing.driver`; at 1.28M cells building takes 12 s).
+        """
+        t0 = time.perf_counter()
+        self.structure = structure
+        self.frames = structure.frames(self.surface)
+        set_kinv_values(self._reference_map, self.frames)
+        self.system.restart()
+        self.timings = Timings(solver=self.system.stats)
+        self.timings.setup = time.perf_counter() - t0
+
     def set_mu(self, mu_local: np.ndarray) -> None:
         """Set the Beltrami coefficient from per-local-cell values.
 

@@ -263,17 +263,26 @@ def kinv_expression(
     mesh = surface.mesh
     if frames.cell_type == "triangle":
         kinv = dolfinx.fem.Function(surface.dg0_space((2, 2)), name="kinv")
-        set_cell_values(kinv, frames.kinv.reshape(-1, 4))
+        set_kinv_values(kinv, frames)
         return kinv, kinv
     space = dolfinx.fem.functionspace(mesh, ("DG", 1, (2,)))
     W = dolfinx.fem.Function(space, name="reference_map")
-    dofs = space.dofmap.list  # (cells, 4) in the cell's vertex order
-    assert frames.corners is not None  # the frames of quadrilaterals have their corners
-    values = np.stack([frames.corners.real, frames.corners.imag], axis=2)
-    W.x.array.reshape(-1, 2)[dofs] = values
-    W.x.scatter_forward()
+    set_kinv_values(W, frames)
     K = ufl.grad(W) * ufl.Jacobian(mesh)
     return ufl.inv(K), W
+
+
+def set_kinv_values(function: dolfinx.fem.Function, frames: CellFrames) -> None:
+    """Give the Function of :func:`kinv_expression` the values of ``frames``: ``K^{-1}``
+    per triangle, or the corners of each reference quadrilateral."""
+    if frames.cell_type == "triangle":
+        set_cell_values(function, frames.kinv.reshape(-1, 4))
+        return
+    dofs = function.function_space.dofmap.list  # (cells, 4) in the cell's vertex order
+    assert frames.corners is not None  # the frames of quadrilaterals have their corners
+    values = np.stack([frames.corners.real, frames.corners.imag], axis=2)
+    function.x.array.reshape(-1, 2)[dofs] = values
+    function.x.scatter_forward()
 
 
 class ReferenceStructure(ABC):

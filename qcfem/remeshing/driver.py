@@ -256,6 +256,10 @@ class Blend:
 class MapPass:
     """The QC Iteration of one run and the passes after it (:mod:`qcfem.remeshing.passes`).
 
+    The runs share one problem (its forms, matrices and solver,
+    :meth:`qcfem.lsqc.problem.LSQCProblem.set_structure`), whose factor is freed
+    after each run; :meth:`close` destroys it, before the finishing passes.
+
     Attributes:
         surface: The distributed input.
         src: The input on every rank.
@@ -266,6 +270,7 @@ class MapPass:
     surface: SurfaceMesh
     src: RemeshInput
     callback: Callable[[IterationRecord], None] | None
+    _shared: dict[str, LSQCProblem] = field(default_factory=dict)
 
     def __call__(self, structure: ReferenceStructure, start: str, probe: bool = False) -> Candidate:
         """Map from ``start`` (``"zero"``: ``mu = 0``; ``"input"``: the input's own
@@ -278,15 +283,19 @@ class MapPass:
         self._begin(f"{structure.name}, from {'mu = 0' if start == 'zero' else 'the input'}")
         t_map = time.perf_counter()
         problem = self._problem(structure)
-        # the factor and matrices are freed before the finishing passes (collective; out
-        # of core, this removes the factor's files)
-        with problem:
+        try:
             callback = self._probe(problem, start, t_map) if probe else self.callback
             try:
                 outcome = run_iteration(problem, mu0, options.iteration, callback=callback)
             except _Rejected as rejected:
                 return rejected.candidate
             result = map_result(problem, "teichmuller", t_map, outcome, gather=src.halo is None)
+        except BaseException:
+            self.close()
+            raise
+        finally:
+            if self._shared:  # the factor is freed after each run (collective; out of
+                problem.system.release()  # core, this removes the factor's files)
         report = result.report
         return self._candidate(
             result.points if src.halo is None else result.local_image(),
@@ -298,22 +307,39 @@ class MapPass:
         )
 
     def _problem(self, structure: ReferenceStructure) -> LSQCProblem:
-        """The map's problem: with a sliding boundary, only its fixed vertices are
-        prescribed (rank 0's array; for a distributed input, marked by position)."""
+        """The map's problem, the previous run's with ``structure``'s frames if there is
+        one: with a sliding boundary, only its fixed vertices are prescribed (rank 0's
+        array; for a distributed input, marked by position)."""
+        shared = self._shared.get("problem")
+        if shared is not None:
+            shared.set_structure(structure)
+            return shared
         curves, surface, options = self.src.curves, self.surface, self.src.options
         if curves is not None and not surface.has_input:
             boundary = FunctionBoundary(fixed=curves.marker())
-            return LSQCProblem(
+            problem = LSQCProblem(
                 surface,
                 structure,
                 constraint=options.constraint,
                 boundary=boundary,
                 solver=options.solver,
             )
-        fixed = None
-        if curves is not None and self.src.comm.rank == 0:
-            fixed = curves.fixed_input(surface.num_input_vertices)
-        return map_problem(surface, structure, options.constraint, fixed, None, options.solver)
+        else:
+            fixed = None
+            if curves is not None and self.src.comm.rank == 0:
+                fixed = curves.fixed_input(surface.num_input_vertices)
+            problem = map_problem(
+                surface, structure, options.constraint, fixed, None, options.solver
+            )
+        self._shared["problem"] = problem
+        return problem
+
+    def close(self) -> None:
+        """Destroy the runs' problem (collective; idempotent): its matrices go before
+        the finishing passes."""
+        problem = self._shared.pop("problem", None)
+        if problem is not None:
+            problem.destroy()
 
     def _probe(
         self, problem: LSQCProblem, start: str, t_map: float
@@ -468,6 +494,7 @@ def blend(
     )
     final = bool(good) or len(weights) == 1
     if final:
+        mapper.close()
         done = finished(src, chosen)
         if passes.acceptable(done.run, src.angles, src.options.max_deviation) or not good:
             candidates = [done if c is chosen else c for c in candidates]
@@ -669,8 +696,11 @@ def remesh(
     src = RemeshInput.prepare(s, options)
     mapper = MapPass(s, src, callback)
     blends: list[Blend] = []
-    for weight in weights:
-        blends.append(blend(ideal, weight, weights, mapper))
-        if blends[-1].final:
-            break
+    try:
+        for weight in weights:
+            blends.append(blend(ideal, weight, weights, mapper))
+            if blends[-1].final:
+                break
+    finally:
+        mapper.close()
     return _result(s, src, blends, t0, s.has_input if gather is None else gather)
