@@ -340,6 +340,10 @@ class FinishFigures:
         finish_vertices_polished: Vertices moved by the angle polishing.
         finish_vertices_put_back: Vertices the finished result's repairs put
             back; ``None`` (no key) when the finishing passes were not kept.
+        finish_vertices_lifted: With ``projection="smooth"``, the vertices the
+            lift put on the smooth surface (the others of those that moved stay
+            on the input's triangles: the lift would fold a cell or leave the
+            input beyond ``max_deviation`` there); ``None`` (no key) otherwise.
     """
 
     map_min_angle_deg: float
@@ -347,6 +351,7 @@ class FinishFigures:
     finish_sweeps: int = 0
     finish_vertices_polished: int = 0
     finish_vertices_put_back: int | None = None
+    finish_vertices_lifted: int | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """The ``map_*`` and ``finish_*`` keys."""
@@ -358,6 +363,8 @@ class FinishFigures:
         }
         if self.finish_vertices_put_back is not None:
             out["finish_vertices_put_back"] = self.finish_vertices_put_back
+        if self.finish_vertices_lifted is not None:
+            out["finish_vertices_lifted"] = self.finish_vertices_lifted
         return out
 
 
@@ -586,8 +593,13 @@ class RemeshReport(Report):
             f"below 30 deg {100 * before.share_below_30_deg:.1f}% -> "
             f"{100 * out.angles.share_below_30_deg:.1f}%, {self.verdict()}, "
             f"{self._cell_counts()}{out.folds:d} folds, deviation {deviation:.2e} of the "
-            f"input's size, {self.seconds:.1f} s -> {output}"
+            f"input's size, {self._lifted()}{self.seconds:.1f} s -> {output}"
         )
+
+    def _lifted(self) -> str:
+        """``"1234 vertices on the smooth surface, "`` with ``projection="smooth"``."""
+        lifted = self.accepted.finish.finish_vertices_lifted
+        return "" if lifted is None else f"{lifted:d} vertices on the smooth surface, "
 
     def verdict(self) -> str:
         """What the remesh did to the two figures, for :meth:`summary`.

@@ -451,7 +451,10 @@ def finished(src: RemeshInput, candidate: Candidate) -> Candidate:
     image, lifted = passes.lift(src, done.image)
     if done.seconds == 0.0 and lifted == 0:  # the passes did not run
         return candidate
-    run = replace(candidate.run, finish=done.figures, output=passes.measure(src, image))
+    figures = done.figures
+    if passes.lifts(src.options):
+        figures = replace(figures, finish_vertices_lifted=lifted)
+    run = replace(candidate.run, finish=figures, output=passes.measure(src, image))
     seconds = candidate.seconds + Seconds(0.0, done.seconds)
     return Candidate(run, candidate.history, image, seconds)
 

@@ -83,6 +83,7 @@ __all__ = [
     "acceptable",
     "finish",
     "lift",
+    "lifts",
     "measure",
     "project",
     "project_to_surface",
@@ -502,8 +503,7 @@ def lift(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
     Returns:
         The image and the number of vertices lifted.
     """
-    o = src.options
-    if o.projection != "smooth" or o.constraint != "normal" or not o.project:
+    if not lifts(src.options):
         return image, 0
     halo = src.halo
     mine = src.movable if halo is None else src.movable & halo.owned
@@ -530,6 +530,12 @@ def lift(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
         if back == 0:
             return out, count_owned(halo, on)
         keep &= np.all(out[moved] != image[moved], axis=1)  # the ones put back stay
+
+
+def lifts(options: RemeshOptions) -> bool:
+    """Whether :func:`lift` runs: ``projection="smooth"``, the normal constraint and
+    ``project``."""
+    return options.projection == "smooth" and options.constraint == "normal" and options.project
 
 
 def _unfold_lift(

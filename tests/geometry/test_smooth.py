@@ -71,8 +71,15 @@ def test_the_lift_keeps_the_finish_where_the_deviation_limit_binds(data_meshes):
     assert smooth["finish_vertices_polished"] > 0
     assert smooth["output_min_angle_deg"] > 4 * smooth["map_min_angle_deg"]
     assert smooth["output_min_angle_deg"] >= 0.99 * flat["output_min_angle_deg"]
-    # and most moved vertices are lifted off the input's triangles
+    # and most moved vertices are lifted off the input's triangles (beyond the maps'
+    # round-off, which differs run to run)
     source = runs["flat"].source
+    size = np.ptp(source, axis=0).max()
     moved = np.any(runs["flat"].points != source, axis=1)
-    lifted = np.any(runs["smooth"].points != runs["flat"].points, axis=1)
+    shift = np.linalg.norm(runs["smooth"].points - runs["flat"].points, axis=1)
+    lifted = shift > 1e-9 * size
     assert lifted.sum() > 0.5 * moved.sum()
+    assert smooth["finish_vertices_lifted"] == lifted.sum()  # the report counts them
+    assert "finish_vertices_lifted" not in flat.as_dict()
+    line = runs["smooth"].report.summary("kitten-femus.off", "out.vtu")
+    assert f"{lifted.sum()} vertices on the smooth surface" in line
