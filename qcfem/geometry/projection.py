@@ -25,7 +25,11 @@ taken from the walk when the closest point it found is interior to its
 triangle and farther from the triangle's edges (within its plane) than twice
 the point's distance ``d``: then any nearer surface point would lie within
 ``2 d`` of that closest point yet off the triangle, which takes another sheet
-of the surface (or a fold) within ``2 d``.  The points it does not settle walk
+of the surface (or a fold) within ``2 d``.  The walk assumes there is none: where
+two sheets of the input come that close, its point is on the surface but may not
+be the closest (``igl-camelhead``, whose sheets come within 3e-4 of its size:
+9 of the 121k points its polishing walked, by up to 9e-5; a distance is then an
+upper bound).  The points it does not settle walk
 again from the triangle of their nearest centroid (a remeshed vertex has often
 moved beyond three steps from its own triangle); the rest go to the k-d tree
 search.  On the 128 smoothing sweeps of the 80k-cell kitten scan's map
