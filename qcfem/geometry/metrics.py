@@ -21,6 +21,13 @@ def triangulate(cells: np.ndarray) -> np.ndarray:
     return np.concatenate([cells[:, [0, 1, 2]], cells[:, [0, 2, 3]]])
 
 
+def triangle_ids(cell_ids: np.ndarray, num_cells: int, quads: bool) -> np.ndarray:
+    """Global indices of the :func:`triangulate` triangles of the cells ``cell_ids``
+    (of ``num_cells`` cells in all): a quadrilateral's second triangle is its index
+    plus ``num_cells``, listed after every first one, as :func:`triangulate` does."""
+    return np.concatenate([cell_ids, cell_ids + num_cells]) if quads else cell_ids
+
+
 _triangles = triangulate
 
 

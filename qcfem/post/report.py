@@ -19,6 +19,7 @@ from qcfem.geometry.metrics import (
     corner_normals,
     map_quality,
     mu_statistics,
+    triangle_ids,
     triangulate,
 )
 from qcfem.geometry.parallel_search import DistributedSurface
@@ -276,8 +277,7 @@ def _deviation(problem: LSQCProblem, image_nodes: np.ndarray) -> float:
     cell_map = surface.mesh.topology.index_map(2)
     local = np.arange(cells.shape[0], dtype=np.int32)
     ids = np.asarray(cell_map.local_to_global(local), dtype=np.int64)
-    if quads:  # the two triangles of a quadrilateral, in triangulate's order
-        ids = np.concatenate([ids, ids + cell_map.size_global])
+    ids = triangle_ids(ids, cell_map.size_global, quads)
     source = DistributedSurface(comm, geometry.x, triangles, ids)
     start = vertex_triangles(triangles, geometry.x.shape[0])[:owned]
     far = source.largest_distance(image_nodes[:owned], start=start)

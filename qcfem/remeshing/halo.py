@@ -29,7 +29,13 @@ from mpi4py import MPI
 from scipy.spatial import cKDTree
 
 from qcfem.geometry import metrics
-from qcfem.geometry.metrics import distance_to_surface, folds, interior_angles, triangulate
+from qcfem.geometry.metrics import (
+    distance_to_surface,
+    folds,
+    interior_angles,
+    triangle_ids,
+    triangulate,
+)
 from qcfem.geometry.parallel_search import DistributedSurface
 from qcfem.geometry.projection import closest_points, vertex_triangles
 from qcfem.parallel import exchange
@@ -192,7 +198,7 @@ def distribute(surface: SurfaceMesh) -> tuple[Halo, np.ndarray, np.ndarray]:
         _send_counts=np.bincount(requester, minlength=comm.size).astype(np.int64),
         _recv=np.flatnonzero(~owned)[np.argsort(ghost_owner, kind="stable")],
         _recv_counts=np.bincount(ghost_owner, minlength=comm.size).astype(np.int64),
-        triangle_ids=cell_ids if cells.shape[1] == 3 else np.r_[cell_ids, cell_ids + num_cells],
+        triangle_ids=triangle_ids(cell_ids, num_cells, cells.shape[1] == 4),
     )
     return halo, points, np.searchsorted(vertices, cells)
 
