@@ -47,7 +47,9 @@ from mpi4py import MPI
 from scipy.spatial import cKDTree
 
 from qcfem.geometry.metrics import (
+    BAD_ANGLE_DEG,
     folds,
+    interior_angles,
     largest_distance_to_surface,
     triangulate,
 )
@@ -493,12 +495,14 @@ def lift(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
     """With ``options.projection == "smooth"`` (normal constraint, ``project``): the
     vertices that moved, from the input's triangles onto its smooth surface
     (:class:`qcfem.geometry.smooth.PhongSurface`).  The vertices of cells the lift
-    would fold stay on the triangles, ring by ring (a fold of ``image`` itself is
-    left as it is), and so do those around an input vertex the lift would take
-    farther than ``max_deviation`` from the output (:func:`restore_fidelity`, back
-    to ``image``): the lift keeps a finished run acceptable (before, a finish
-    whose deviation limit binds was dropped with its lift: ``fertility-femus``
-    10.49 instead of 14.58 degrees).
+    would fold or make worse (:func:`_guard_lift`) stay on the triangles, ring by
+    ring (a fold of ``image`` itself is left as it is), and so do those around an
+    input vertex the lift would take farther than ``max_deviation`` from the
+    output (:func:`restore_fidelity`, back to ``image``): the lift keeps a finished
+    run acceptable (before, a finish whose deviation limit binds was dropped with
+    its lift: ``fertility-femus`` 10.49 instead of 14.58 degrees), and neither of
+    its figures gets worse (``gpp-knot``: the share of angles below 30 degrees
+    rose 13.8% -> 15.1% when every moved vertex was lifted).
 
     Returns:
         The image and the number of vertices lifted.
@@ -520,8 +524,9 @@ def lift(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
         lifted = _lift_parts(halo, src.points, triangles, image[moved], start)
     out = image.copy()
     keep = np.ones(moved.size, dtype=bool)
+    before = _CellFigures(src, image)
     while True:
-        out, keep = _unfold_lift(src, image, out, moved, lifted, keep)
+        out, keep = _guard_lift(src, image, out, moved, lifted, keep, before)
         on = np.zeros(image.shape[0], dtype=bool)
         on[moved[keep]] = True
         out, back = restore_fidelity(
@@ -538,22 +543,47 @@ def lifts(options: RemeshOptions) -> bool:
     return options.projection == "smooth" and options.constraint == "normal" and options.project
 
 
-def _unfold_lift(
+class _CellFigures:
+    """Per cell of an image: its smallest angle and its angles below
+    :data:`~qcfem.geometry.metrics.BAD_ANGLE_DEG` (degrees), and the smallest angle of
+    every rank's cells (collective)."""
+
+    def __init__(self, src: RemeshInput, image: np.ndarray) -> None:
+        angles = np.degrees(interior_angles(image, src.cells))
+        self.low = angles.min(axis=1, initial=np.inf)
+        self.bad = np.count_nonzero(angles < BAD_ANGLE_DEG, axis=1)
+        halo = src.halo
+        own = self.low if halo is None else self.low[halo.owned_cells]
+        smallest = float(own.min(initial=np.inf))
+        self.smallest = smallest if halo is None else halo.min(smallest)
+
+    def worse(self, other: _CellFigures) -> np.ndarray:
+        """The cells whose figures in ``other`` are worse than these: more angles below
+        30 degrees, or an angle below the smallest of every cell here."""
+        return (other.bad > self.bad) | (other.low < self.smallest)
+
+
+def _guard_lift(
     src: RemeshInput,
     image: np.ndarray,
     out: np.ndarray,
     moved: np.ndarray,
     lifted: np.ndarray,
     keep: np.ndarray,
+    before: _CellFigures,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The lift of the vertices ``moved[keep]`` (positions ``lifted``, the others at
-    ``image``), less those of the cells it folds, ring by ring; the image and which
-    of ``moved`` stay lifted (collective)."""
+    ``image``, whose cells' figures are ``before``), less those of the cells it folds
+    or makes worse (:meth:`_CellFigures.worse`: neither the smallest angle nor the
+    share below 30 degrees of ``image`` can get worse), ring by ring; the image and
+    which of ``moved`` stay lifted (collective)."""
     halo = src.halo
     while True:
         out[moved] = np.where(keep[:, None], lifted, image[moved])
         out = update(halo, out)
-        bad = folds(src.points, out, src.cells)
+        bad = np.union1d(
+            folds(src.points, out, src.cells), np.flatnonzero(before.worse(_CellFigures(src, out)))
+        )
         if not anywhere(halo, bad.size > 0) or not anywhere(halo, keep.any()):
             return out, keep
         near = np.zeros(src.points.shape[0], dtype=bool)

@@ -83,3 +83,17 @@ def test_the_lift_keeps_the_finish_where_the_deviation_limit_binds(data_meshes):
     assert "finish_vertices_lifted" not in flat.as_dict()
     line = runs["smooth"].report.summary("kitten-femus.off", "out.vtu")
     assert f"{lifted.sum()} vertices on the smooth surface" in line
+
+
+def test_the_lift_makes_neither_figure_worse(data_meshes):
+    # gpp-knot: the remesh takes the native run (the input, polished); lifting all of its
+    # moved vertices raised the share of angles below 30 degrees 13.76% -> 15.07%, now
+    # the vertices of the cells it makes worse stay on the triangles, ring by ring
+    runs = {s: remesh(data_meshes / "gpp-knot.obj", projection=s) for s in ("flat", "smooth")}
+    flat, smooth = runs["flat"].report, runs["smooth"].report
+    assert smooth["structure"] == flat["structure"]
+    assert smooth["finish_vertices_lifted"] > 0
+    assert smooth["output_min_angle_deg"] >= flat["output_min_angle_deg"]
+    assert smooth["output_share_below_30_deg"] <= flat["output_share_below_30_deg"]
+    assert smooth["folds"] == 0
+    assert smooth["deviation_input_to_output"] <= smooth["max_deviation"]
