@@ -263,10 +263,14 @@ def distances_to_image(
 ) -> np.ndarray:
     """Distance of each input vertex to the surface of ``image``, exact above ``within``
     (:func:`qcfem.geometry.metrics.distance_to_surface` with ``near`` each vertex itself;
-    with a halo: collective, every local row)."""
+    with a halo: collective, every local row).  A vertex of no cell is no part of the
+    input surface: its distance is 0 (it stays where it is)."""
     n = source.shape[0]
     if halo is None:
-        return distance_to_surface(source, image, cells, near=np.arange(n), within=within)
+        used = np.flatnonzero(np.bincount(cells.ravel(), minlength=n))
+        out = np.zeros(n)
+        out[used] = distance_to_surface(source[used], image, cells, near=used, within=within)
+        return out
     surface = _image_surface(halo, image, cells)
     owned = np.flatnonzero(halo.owned)
     start = vertex_triangles(surface.triangles, n)[owned]

@@ -33,6 +33,22 @@ def test_remesh_equals_serial(projection):
         )
 
 
+def test_remesh_with_a_vertex_of_no_cell_equals_serial():
+    """An unused vertex far off the surface is ignored in serial as under MPI (in serial
+    the deviation check once measured it and put every vertex back)."""
+    points, cells = jittered_torus(seed=4)
+    points = np.vstack([points, 3.0 * np.ptp(points, axis=0)])
+    options = RemeshOptions(iteration=REMESH_ITERATION.replace(max_iter=5))
+    par = remesh(points, cells, options=options, comm=WORLD)
+    ser = remesh(points, cells, options=options, comm=MPI.COMM_SELF)
+    for key in ("structure", "iterations", "vertices_put_back", "folds"):
+        assert par.report[key] == ser.report[key], key
+    assert ser.report["output_min_angle_deg"] > ser.report["input_min_angle_deg"]
+    if WORLD.rank == 0:
+        assert np.array_equal(par.points[-1], points[-1])
+        assert np.abs(par.points - ser.points).max() < 1e-8 * np.abs(ser.points).max()
+
+
 def test_sliding_remesh_equals_serial():
     """The sliding boundary's curves are built on every rank; the map fixes rank 0's."""
     from qcfem.examples import shapes

@@ -182,6 +182,27 @@ def test_two_components():
         remesh(points, cells, constraint="area", iteration=REMESH_ITERATION.replace(max_iter=5))
 
 
+@pytest.mark.parametrize("where", [0, -1])
+def test_a_vertex_of_no_cell_changes_nothing(where):
+    """An unused vertex off the surface (first or last) is kept and ignored: the
+    remesh moves the others as without it (before, the deviation check measured it
+    against the output, found it far, and put every vertex back)."""
+    points, cells = jittered_torus()
+    without = remesh(points, cells, iteration=REMESH_ITERATION.replace(max_iter=5))
+    extra = 3.0 * np.ptp(points, axis=0)  # far off the torus
+    if where == 0:
+        points2, cells2 = np.vstack([extra, points]), cells + 1
+    else:
+        points2, cells2 = np.vstack([points, extra]), cells
+    result = remesh(points2, cells2, iteration=REMESH_ITERATION.replace(max_iter=5))
+    kept = np.arange(len(points2)) != (where % len(points2))
+    assert np.array_equal(result.points[~kept], extra[None, :])
+    size = np.ptp(points, axis=0).max()
+    assert np.abs(result.points[kept] - without.points).max() < 1e-9 * size
+    assert result.report["vertices_put_back"] == without.report["vertices_put_back"]
+    assert result.report["output_min_angle_deg"] > result.report["input_min_angle_deg"]
+
+
 def test_slide_boundary():
     """A square whose grid lines crowd towards two sides: fixed boundary vertices keep
     their slivers (3.1 -> 3.3 deg); sliding along the sides evens them out (-> 33.1 deg),
