@@ -469,6 +469,9 @@ class RemeshReport(Report):
             (``None`` when not sliding).
         boundary_vertices_sliding: Boundary vertices that could slide.
         boundary_loops: Boundary loops of the input.
+        movable_vertices: The vertices a remesh may move: interior ones, and the
+            sliding boundary vertices (``None``: not recorded).  With none, the
+            output is the input and no map is run.
         structure: Name of the reference structure used.
         weight: Its blend weight of the ideal structure.
         input_angles: The input's angles (``input_*`` keys).
@@ -511,6 +514,7 @@ class RemeshReport(Report):
     seconds_finish: float = 0.0
     max_deviation: float | None = None
     unchanged: bool | None = None
+    movable_vertices: int | None = None
 
     @property
     def output_equals_input(self) -> bool:
@@ -565,6 +569,7 @@ class RemeshReport(Report):
             "max_deviation": self.max_deviation,
             "output_equals_input": self.output_equals_input,
             "worse_than_input": self.worse_than_input,
+            "movable_vertices": self.movable_vertices,  # added later: last
         }
 
     def keys(self) -> list[str]:
@@ -632,6 +637,15 @@ class RemeshReport(Report):
     def unchanged_reason(self) -> str:
         """Why the output is the input: what became of the maps tried (each was
         rejected, :meth:`rejection`), e.g. ``"every blend tried folded"``."""
+        if self.movable_vertices == 0:
+            why = "no vertex can move: every vertex is on a boundary"
+            if not self.slide_boundary:
+                why += " and fixed; --slide-boundary lets them slide"
+            if self.components is not None and self.components > 1:
+                why += (
+                    f"; {self.components} components: cells whose shared vertices are duplicated?"
+                )
+            return why
         reasons = [self.rejection(t.run) for t in self.tried if t.run.mapped]
         if not reasons:
             return "the native structure keeps the input, and the finishing passes moved nothing"

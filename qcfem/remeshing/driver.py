@@ -477,7 +477,7 @@ def blend(
     folds, then the largest smallest angle; the run taken, and only it, is
     finished (:func:`finished`).
     """
-    structure = BlendedStructure(ideal, weight) if len(weights) > 1 else ideal
+    structure = BlendedStructure(ideal, weight) if len(weights) > 1 or weight == 0.0 else ideal
     if weight == 0.0:  # the native structure maps the input onto itself
         run = native(mapper.src)
         return Blend(weight, structure, (run,), run, final=True)
@@ -537,6 +537,7 @@ def _report(
     blends: list[Blend],
     mu: MuStatistics,
     input_mu: MuStatistics,
+    movable: int,
 ) -> RemeshReport:
     """The remesh report (rank 0) of the blends tried, with the ``|mu|`` statistics of
     the result and the input; the times are filled in later."""
@@ -560,6 +561,7 @@ def _report(
         processes=src.comm.size,
         max_deviation=src.options.max_deviation,
         unchanged=False,  # set by _result (collective)
+        movable_vertices=movable,
     )
 
 
@@ -570,7 +572,12 @@ def unchanged(src: RemeshInput, image: np.ndarray) -> bool:
 
 
 def _result(
-    surface: SurfaceMesh, src: RemeshInput, blends: list[Blend], t0: float, gather: bool
+    surface: SurfaceMesh,
+    src: RemeshInput,
+    blends: list[Blend],
+    t0: float,
+    gather: bool,
+    movable: int,
 ) -> RemeshResult:
     """The accepted run's points and coefficients (rank 0, if ``gather``; on the ranks'
     own cells and nodes always) and the report (every rank)."""
@@ -613,7 +620,7 @@ def _result(
         )
     report = None
     if comm.rank == 0 and figures:
-        report = replace(_report(surface, src, blends, *figures), unchanged=same)
+        report = replace(_report(surface, src, blends, *figures, movable), unchanged=same)
     report = comm.bcast(report, root=0)
     seconds = sum((c.seconds for b in blends for c in b.candidates), Seconds())
     report = replace(
@@ -697,6 +704,9 @@ def remesh(
     ideal, weights = _ideal(chosen)
     # the passes after each map: on each rank's part under MPI (qcfem.remeshing.halo)
     src = RemeshInput.prepare(s, options)
+    movable = passes.movable_count(src)  # collective
+    if movable == 0:  # every vertex fixed: the input, without a map
+        weights = (0.0,)
     mapper = MapPass(s, src, callback)
     blends: list[Blend] = []
     try:
@@ -706,4 +716,4 @@ def remesh(
                 break
     finally:
         mapper.close()
-    return _result(s, src, blends, t0, s.has_input if gather is None else gather)
+    return _result(s, src, blends, t0, s.has_input if gather is None else gather, movable)

@@ -87,6 +87,7 @@ __all__ = [
     "lift",
     "lifts",
     "measure",
+    "movable_count",
     "project",
     "project_to_surface",
     "repair",
@@ -226,6 +227,13 @@ class RemeshInput:
             comm=comm,
             angles=AngleFigures.from_dict(angle_statistics(None, points, cells)),
         )
+
+
+def movable_count(src: RemeshInput) -> int:
+    """The vertices a remesh may move (every rank's; collective): the interior ones
+    and the sliding boundary vertices."""
+    sliding = 0 if src.curves is None else int(src.curves.num_sliding)
+    return count_owned(src.halo, src.movable) + sliding
 
 
 def project_to_surface(

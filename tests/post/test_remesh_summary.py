@@ -73,6 +73,24 @@ def test_nothing_to_improve_gives_the_input_back_and_says_so(tmp_path: Path, cap
         assert "(every blend tried made the smallest angle worse)" in line
 
 
+def test_a_mesh_of_separate_triangles_says_that_nothing_can_move(tmp_path: Path, capsys) -> None:
+    """Every vertex on a boundary (a triangle soup: each cell its own vertices): no map
+    is run, the output is the input, and the summary says why (before: "every blend
+    tried improved neither figure", after three maps)."""
+    points, cells = equilateral_grid()
+    soup, separate = points[cells.ravel()], np.arange(cells.size).reshape(cells.shape)
+    qcfem.write_surface(tmp_path / "in.vtu", soup, separate)
+    args = ["remesh", str(tmp_path / "in.vtu"), "-o", str(tmp_path / "out.vtu")]
+    assert main([*args, "--report", str(tmp_path / "r.json")]) == 0
+    line = [s for s in capsys.readouterr().err.splitlines() if "remesh of " in s][-1]
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["movable_vertices"] == 0 and report["output_equals_input"] is True
+    assert [t["stop_reason"] for t in report["tried"]] == ["native"]  # no map
+    assert np.array_equal(meshio.read(tmp_path / "out.vtu").points, soup)
+    assert "no vertex can move: every vertex is on a boundary and fixed" in line
+    assert f"; {len(cells)} components: cells whose shared vertices are duplicated?" in line
+
+
 def test_unchanged_judged_from_the_figures_or_the_field(unchanged: RemeshReport) -> None:
     """Without the ``unchanged`` field the figures decide (the input's angles, deviation
     0); the field, when set, wins."""
@@ -166,7 +184,7 @@ def test_new_keys_come_last_and_old_figures_still_load(unchanged: RemeshReport) 
     """The cell counts and the verdicts are appended to the report (and to each tried
     run); an angle dict from before the counts loads, and its summary has no counts."""
     figures = unchanged.as_dict()
-    assert list(figures)[-7:] == [
+    assert list(figures)[-8:] == [
         "input_cells_below_10_deg",
         "input_cells_below_30_deg",
         "output_cells_below_10_deg",
@@ -174,6 +192,7 @@ def test_new_keys_come_last_and_old_figures_still_load(unchanged: RemeshReport) 
         "max_deviation",
         "output_equals_input",
         "worse_than_input",
+        "movable_vertices",
     ]
     assert list(figures["tried"][-1])[-2:] == [
         "output_cells_below_10_deg",
