@@ -423,7 +423,8 @@ class RemeshOptions:
             ``"area"`` (keep the area, 4.2).
         project: Project interior vertices onto the input surface.
         max_deviation: Keep the input within this distance of the output,
-            relative to the input's size.
+            relative to the input's size (of several components: each within
+            this much of its own size).
         finish: Under the normal constraint, finish the map's result by
             tangential smoothing and local angle polishing.
         slide_boundary: Let boundary vertices slide along their boundary loop

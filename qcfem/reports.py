@@ -310,7 +310,8 @@ class MeshFigures:
         folds: Folded cells.
         deviation_output_to_input: Largest distance of an output vertex to the
             input surface, over the input's size
-            (:func:`qcfem.geometry.metrics.extent`).
+            (:func:`qcfem.geometry.metrics.extent`); of an input of several
+            components, over the size of the vertex's component.
         deviation_input_to_output: The same of the input's vertices to the output.
     """
 
@@ -597,8 +598,8 @@ class RemeshReport(Report):
             f"{before.min_angle_deg:.2f} -> {out.angles.min_angle_deg:.2f} deg, "
             f"below 30 deg {100 * before.share_below_30_deg:.1f}% -> "
             f"{100 * out.angles.share_below_30_deg:.1f}%, {self.verdict()}, "
-            f"{self._cell_counts()}{out.folds:d} folds, deviation {deviation:.2e} of the "
-            f"input's size, {self._lifted()}{self.seconds:.1f} s -> {output}"
+            f"{self._cell_counts()}{out.folds:d} folds, deviation {deviation:.2e} of "
+            f"{self._size_of()}, {self._lifted()}{self.seconds:.1f} s -> {output}"
         )
 
     def _lifted(self) -> str:
@@ -633,6 +634,12 @@ class RemeshReport(Report):
         if after.share_below_30_deg > before.share_below_30_deg:
             parts.append("share below 30 deg worse than the input's")
         return "; ".join(parts)
+
+    def _size_of(self) -> str:
+        """What the deviations are relative to: the input's size, or with several
+        components each one's own."""
+        several = self.components is not None and self.components > 1
+        return "its component's size" if several else "the input's size"
 
     def unchanged_reason(self) -> str:
         """Why the output is the input: what became of the maps tried (each was

@@ -184,7 +184,7 @@ class DistributedSurface:
         points: np.ndarray,
         *,
         start: np.ndarray | None = None,
-        within: float | None = None,
+        within: float | np.ndarray | None = None,
         return_ranks: bool = False,
     ) -> tuple[np.ndarray, ...]:
         """As :func:`qcfem.geometry.projection.closest_points` with ``return_triangles``,

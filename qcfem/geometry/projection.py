@@ -225,7 +225,7 @@ def closest_points(
     *,
     start: np.ndarray | None = None,
     return_triangles: bool = False,
-    within: float | None = None,
+    within: float | np.ndarray | None = None,
 ) -> tuple[np.ndarray, ...]:
     """Closest points on a triangle surface and their distances.
 
@@ -245,7 +245,8 @@ def closest_points(
             point at most this far is settled by it, closest or not.  Its
             distance is then an upper bound (at most ``within``) and its point
             a surface point that near; the others are exact.  For tests of
-            distances against a limit, which need no more.
+            distances against a limit, which need no more.  One value, or one
+            per point.
 
     Returns:
         ``(n, 3)`` closest points, ``(n,)`` distances and, with
@@ -266,7 +267,7 @@ def searched_closest_points(
     tree: cKDTree,
     *,
     start: np.ndarray | None = None,
-    within: float | None = None,
+    within: float | np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`closest_points` (in one process, ``return_triangles``), and which points the
     k-d tree search took: ``(closest, distances, triangles, searched)``, ``searched``
@@ -281,7 +282,8 @@ def searched_closest_points(
     search = np.arange(points.shape[0])
     if start is not None and isinstance(tree, CentroidTree):
         start = np.asarray(start, dtype=np.int64)
-        bound = -np.inf if within is None else float(within)
+        n = points.shape[0]
+        bound = np.full(n, -np.inf) if within is None else np.broadcast_to(within, (n,))
         walked = _walk(points, start, surf_points, triangles, tree, bound)
         done, q, d, t = walked
         closest[done], dist[done], feet[done] = q, d, t
@@ -291,7 +293,7 @@ def searched_closest_points(
         if search.size:  # again from the nearest centroid's triangle (walk_from_nearest)
             p = np.take(points, search, axis=0)
             near = np.asarray(tree.query(p, k=1)[1], dtype=np.int64)
-            done, q, d, t = _walk(p, near, surf_points, triangles, tree, bound)
+            done, q, d, t = _walk(p, near, surf_points, triangles, tree, bound[search])
             rows = search[done]
             closest[rows], dist[rows], feet[rows] = q, d, t
             left[rows] = False
@@ -374,11 +376,12 @@ def _walk(
     surf_points: np.ndarray,
     triangles: np.ndarray,
     tree: CentroidTree,
-    within: float = -np.inf,
+    within: float | np.ndarray = -np.inf,
     bounds: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The points that a walk from ``start`` settles (module docstring), or that it
-    finds a surface point for at most ``within`` away (:func:`closest_points`).
+    finds a surface point for at most ``within`` away (:func:`closest_points`; one
+    value, or one per point).
 
     Args:
         bounds: ``(n,)`` filled with ``inf``: set to the distance of the nearest
@@ -390,6 +393,7 @@ def _walk(
         triangles.
     """
     adjacency = tree.adjacency
+    near_enough = np.broadcast_to(np.asarray(within, dtype=np.float64), (points.shape[0],))
     current = start.copy()
     todo = np.flatnonzero(start >= 0)
     settled: list[tuple[np.ndarray, ...]] = []
@@ -399,7 +403,7 @@ def _walk(
         d = np.linalg.norm(q - p, axis=1)
         if bounds is not None:
             bounds[todo] = d
-        good = (margin > 2.0 * d) | (d <= within)
+        good = (margin > 2.0 * d) | (d <= near_enough[todo])
         settled.append((todo[good], np.compress(good, q, axis=0), d[good], current[todo[good]]))
         todo = todo[~good]
     for _ in range(WALK_STEPS):
@@ -417,7 +421,7 @@ def _walk(
         nearest = d[rows, best]
         if bounds is not None:
             bounds[todo] = np.minimum(bounds[todo], nearest)
-        good = (margin[flat] > 2.0 * nearest) | (nearest <= within)
+        good = (margin[flat] > 2.0 * nearest) | (nearest <= near_enough[todo])
         settled.append((todo[good], q[flat[good]], nearest[good], chosen[good]))
         on = ~good & (chosen != current[todo])  # walk on; stuck ones go to the tree
         current[todo[on]] = chosen[on]

@@ -25,7 +25,9 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+import scipy.sparse
 from mpi4py import MPI
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from qcfem.geometry import metrics
@@ -48,6 +50,7 @@ __all__ = [
     "angle_statistics",
     "anywhere",
     "closest_on_input",
+    "component_sizes",
     "count_owned",
     "distances_to_image",
     "distribute",
@@ -227,7 +230,7 @@ def closest_on_input(
     tree: cKDTree | None,
     *,
     start: np.ndarray | None = None,
-    within: float | None = None,
+    within: float | np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Closest points on the input surface, distances and local triangles (-1: another
     rank's) of this rank's ``points`` (:func:`qcfem.geometry.projection.closest_points`;
@@ -259,13 +262,15 @@ def distances_to_image(
     source: np.ndarray,
     image: np.ndarray,
     cells: np.ndarray,
-    within: float,
+    within: float | np.ndarray | None,
 ) -> np.ndarray:
     """Distance of each input vertex to the surface of ``image``, exact above ``within``
     (:func:`qcfem.geometry.metrics.distance_to_surface` with ``near`` each vertex itself;
     with a halo: collective, every local row).  A vertex of no cell is no part of the
-    input surface: its distance is 0 (it stays where it is)."""
+    input surface: its distance is 0 (it stays where it is).  ``within`` per vertex
+    (a limit per component): exact above its smallest positive entry."""
     n = source.shape[0]
+    within = _smallest(within)
     if halo is None:
         used = np.flatnonzero(np.bincount(cells.ravel(), minlength=n))
         out = np.zeros(n)
@@ -277,6 +282,18 @@ def distances_to_image(
     out = np.zeros(n)
     out[owned] = surface.closest_points(source[owned], start=start, within=within)[1]
     return halo.update(out)
+
+
+def _smallest(limit: float | np.ndarray | None) -> float | None:
+    """The smallest positive entry of a per-vertex ``limit`` (a scalar itself; ``None``
+    without one: every distance exact)."""
+    if limit is None:
+        return None
+    if np.ndim(limit) == 0:
+        return float(limit)
+    values = np.asarray(limit)
+    values = values[values > 0]
+    return float(values.min()) if values.size else None
 
 
 def largest_distance_to_image(
@@ -345,3 +362,63 @@ def extent(halo: Halo | None, points: np.ndarray) -> float:
     centroid = np.array(comm.allreduce(mine.sum(axis=0), op=MPI.SUM)) / count
     far = np.linalg.norm(mine - centroid, axis=1).max(initial=0.0)
     return 2.0 * halo.max(float(far))
+
+
+def component_sizes(
+    halo: Halo | None, points: np.ndarray, cells: np.ndarray, used: np.ndarray
+) -> tuple[np.ndarray, int]:
+    """Per vertex, the size (:func:`extent`) of its connected component of the input
+    (collective with a halo; 0 for a vertex of no cell), and the number of components.
+
+    The deviation limit of a remesh is relative to it: a part of an assembly is
+    kept near itself whatever its distance to the others (with the size of the
+    whole, a small component far from a large one could move by many times its
+    own 0.5%).  One component: :func:`extent` of the used points, as before.
+    """
+    n = points.shape[0]
+    labels = _component_labels(halo, cells, n)
+    mine = used if halo is None else used & halo.owned
+    comm = MPI.COMM_SELF if halo is None else halo.comm
+    ids = np.unique(labels[mine])
+    everyone = np.unique(np.concatenate(comm.allgather(ids)))
+    out = np.zeros(n)
+    if everyone.size <= 1:  # one component: the input's size
+        out[used] = extent(halo, points[used] if halo is None else points)
+        return out, int(everyone.size)
+    k = everyone.size
+    index = np.searchsorted(everyone, labels)
+    index[~used] = 0
+    sums, counts = np.zeros((k, 3)), np.zeros(k)
+    np.add.at(sums, index[mine], points[mine])
+    np.add.at(counts, index[mine], 1.0)
+    comm.Allreduce(MPI.IN_PLACE, sums, op=MPI.SUM)
+    comm.Allreduce(MPI.IN_PLACE, counts, op=MPI.SUM)
+    centroids = sums / np.maximum(counts, 1.0)[:, None]
+    far = np.zeros(k)
+    np.maximum.at(far, index[mine], np.linalg.norm(points[mine] - centroids[index[mine]], axis=1))
+    comm.Allreduce(MPI.IN_PLACE, far, op=MPI.MAX)
+    out[used] = 2.0 * far[index[used]]
+    return out, k
+
+
+def _component_labels(halo: Halo | None, cells: np.ndarray, n: int) -> np.ndarray:
+    """Per local vertex, a label of its connected component, the same on every rank
+    (collective with a halo): each rank labels its part's components, then the
+    smallest label of each spreads through the ghosts until none changes (as many
+    rounds as parts a component crosses in a row)."""
+    rows = cells.ravel()
+    cols = np.roll(cells, -1, axis=1).ravel()
+    graph = scipy.sparse.coo_matrix((np.ones(rows.size), (rows, cols)), shape=(n, n))
+    count, local = connected_components(graph.tocsr(), directed=False)
+    if halo is None:
+        return local.astype(np.int64)
+    offset = int(sum(halo.comm.allgather(int(count))[: halo.comm.rank]))
+    labels = (local + offset).astype(np.int64)
+    while True:
+        seen = halo.update(labels.copy())
+        smallest = np.full(count, np.iinfo(np.int64).max)
+        np.minimum.at(smallest, local, seen)
+        new = smallest[local]
+        if not halo.any(bool((new != labels).any())):
+            return labels
+        labels = new

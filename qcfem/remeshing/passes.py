@@ -48,6 +48,7 @@ from scipy.spatial import cKDTree
 
 from qcfem.geometry.metrics import (
     BAD_ANGLE_DEG,
+    distance_to_surface,
     folds,
     interior_angles,
     largest_distance_to_surface,
@@ -63,6 +64,7 @@ from qcfem.remeshing.halo import (
     angle_statistics,
     anywhere,
     closest_on_input,
+    component_sizes,
     count_owned,
     distances_to_image,
     distribute,
@@ -116,7 +118,12 @@ class RemeshInput:
         boundary_edges: ``(k, 2)`` boundary edges.
         movable: ``(n,)`` bool, the vertices the passes may move (used, interior).
         tree: The input's :func:`qcfem.geometry.projection.centroid_tree`.
-        limit: ``options.max_deviation`` times the input's size (a distance).
+        sizes: ``(n,)`` per vertex, the size of its connected component
+            (:func:`qcfem.remeshing.halo.component_sizes`; of the input, when it
+            has one component).
+        components: The number of connected components.
+        limit: ``(n,)`` ``options.max_deviation`` times ``sizes`` (distances): how
+            far each input vertex may end from the output.
         curves: The boundary loops sliding vertices move along (``None`` when
             ``options.slide_boundary`` is off).
         options: The remesh's options.
@@ -135,7 +142,9 @@ class RemeshInput:
     boundary_edges: np.ndarray
     movable: np.ndarray
     tree: cKDTree
-    limit: float
+    sizes: np.ndarray
+    components: int
+    limit: np.ndarray
     curves: BoundaryCurves | PartCurves | None
     options: RemeshOptions
     finishes: bool
@@ -173,6 +182,7 @@ class RemeshInput:
         assert halo.triangle_ids is not None
         halo.surface = DistributedSurface(surface.comm, points, triangles, halo.triangle_ids, tree)
         used = np.ones(n, dtype=bool)
+        sizes, components = component_sizes(halo, points, cells, used)
         return cls(
             points=points,
             cells=cells,
@@ -181,7 +191,9 @@ class RemeshInput:
             boundary_edges=boundary_edges,
             movable=~boundary,
             tree=tree,
-            limit=options.max_deviation * extent(halo, points),
+            sizes=sizes,
+            components=components,
+            limit=options.max_deviation * sizes,
             curves=PartCurves(halo, points, boundary_edges) if options.slide_boundary else None,
             options=options,
             finishes=options.finish and options.constraint == "normal" and options.project,
@@ -212,6 +224,7 @@ class RemeshInput:
         points, cells, used, boundary_vertices, boundary_edges = fields
         curves = BoundaryCurves(points, boundary_edges) if options.slide_boundary else None
         finishes = options.finish and options.constraint == "normal" and options.project
+        sizes, components = component_sizes(None, points, cells, used)
         return cls(
             points=points,
             cells=cells,
@@ -220,7 +233,9 @@ class RemeshInput:
             boundary_edges=boundary_edges,
             movable=used & ~boundary_vertices,
             tree=centroid_tree(points, triangulate(cells)),
-            limit=options.max_deviation * extent(None, points[used]),
+            sizes=sizes,
+            components=components,
+            limit=options.max_deviation * sizes,
             curves=curves,
             options=options,
             finishes=finishes,
@@ -319,7 +334,7 @@ def restore_fidelity(
     source: np.ndarray,
     cells: np.ndarray,
     movable: np.ndarray,
-    limit: float,
+    limit: float | np.ndarray,
     halo: Halo | None = None,
     back_to: np.ndarray | None = None,
 ) -> tuple[np.ndarray, int]:
@@ -328,8 +343,9 @@ def restore_fidelity(
     A remeshed surface whose vertices lie on the input can still cut across
     a sharp or strongly curved region, leaving input vertices off it.  Those
     vertices (then their neighbours, ring by ring) get their input positions
-    back until every input vertex is within ``limit`` (a distance) of the
-    output; the input itself satisfies that, so the loop ends.  ``halo``: the
+    back until every input vertex is within ``limit`` (a distance, or one per
+    vertex: the limit of its component) of the output; the input itself
+    satisfies that, so the loop ends.  ``halo``: the
     arrays are this rank's part (:mod:`qcfem.remeshing.halo`; collective).
 
     Args:
@@ -625,9 +641,11 @@ def measure(src: RemeshInput, image: np.ndarray) -> MeshFigures:
     """Quality of ``image`` against the input: angles, folds and the two deviations
     (collective)."""
     used, halo = src.used, src.halo
-    size = extent(halo, src.points[used])
     angles = AngleFigures.from_dict(angle_statistics(halo, image, src.cells))
     count = fold_count(halo, src.points, image, src.cells)
+    if src.components > 1:
+        return MeshFigures(angles, count, *_component_deviations(src, image))
+    size = extent(halo, src.points[used])
     if halo is None:
         near = np.flatnonzero(used)  # each vertex is near its own image
         out_to_in = largest_distance_to_surface(image[used], src.points, src.cells, near=near)
@@ -636,6 +654,26 @@ def measure(src: RemeshInput, image: np.ndarray) -> MeshFigures:
         out_to_in = largest_distance_to_image(halo, image, src.points, src.cells, halo.surface)
         in_to_out = largest_distance_to_image(halo, src.points, image, src.cells)
     return MeshFigures(angles, count, out_to_in / size, in_to_out / size)
+
+
+def _component_deviations(src: RemeshInput, image: np.ndarray) -> tuple[float, float]:
+    """The largest distance of an output vertex from the input and of an input vertex
+    from the output, each over the size of its component (collective)."""
+    halo = src.halo
+    mine = src.used if halo is None else src.used & halo.owned
+    rows = np.flatnonzero(mine)
+    if halo is None:
+        out_to_in = distance_to_surface(image[rows], src.points, src.cells, near=rows)
+    else:
+        assert halo.surface is not None
+        start = vertex_triangles(triangulate(src.cells), src.points.shape[0])[rows]
+        out_to_in = halo.surface.closest_points(image[rows], start=start)[1]
+    in_to_out = distances_to_image(halo, src.points, image, src.cells, None)[rows]
+    sizes = src.sizes[rows]
+    ratios = [float((d / sizes).max(initial=0.0)) for d in (out_to_in, in_to_out)]
+    if halo is not None:
+        ratios = [halo.max(r) for r in ratios]
+    return ratios[0], ratios[1]
 
 
 def acceptable(run: RemeshRun, before: AngleFigures, max_deviation: float) -> bool:

@@ -25,7 +25,8 @@ care of them (:func:`qcfem.remeshing.driver.remesh` runs them after the map):
   input positions of its star within the deviation limit (:class:`_StarFidelity`),
   only vertices at or next to the worst stars try, and, while angles below
   30 degrees are left, the rounds stop when five in a row changed neither
-  figure.
+  figure (with none left, when twenty in a row did not raise the smallest
+  angle).
 
 Nothing here needs dolfinx.  Under MPI each rank passes its part of the arrays
 (``halo``, :mod:`qcfem.remeshing.halo`) and moves its own vertices: a round's
@@ -86,6 +87,13 @@ SLACK = 1e-3
 #: farther than allowed (:class:`_StarFidelity`): more than round-off, so that the
 #: same moves are taken in serial and under MPI.
 FIDELITY_SLACK = 1e-6
+
+#: With no angle below 30 degrees left, :func:`polish_angles` stops when this many
+#: rounds raised the smallest angle by less than :data:`MIN_GAIN`: it moves by jumps
+#: then, after up to 10 rounds without (a quadrilateral grid around a cylinder cut
+#: from a box: 30.5 -> 33.1 degrees in 5 rounds, 33.4 after 20, nothing from round 25
+#: to the limit of 100, which took 4 of its 8 s).
+JUMPS = 20
 
 #: Passes of :meth:`_Polish.movers` that fill each round's set of moving vertices.
 FILL = 4
@@ -228,7 +236,7 @@ def best_smoothing(
     source: np.ndarray,
     cells: np.ndarray,
     movable: np.ndarray,
-    limit: float,
+    limit: float | np.ndarray,
     *,
     tree: cKDTree | None = None,
     sweeps: tuple[int, ...] = SWEEPS,
@@ -238,7 +246,7 @@ def best_smoothing(
     """:func:`tangential_smoothing` from ``image`` with the best admissible sweep count.
 
     Admissible: no folded cell, every input vertex within ``limit`` (a
-    distance) of the result, and no larger share of angles below 30
+    distance, or one per vertex) of the result, and no larger share of angles below 30
     degrees than ``image``'s.  Best: the largest smallest angle, then the
     smallest share.  Zero sweeps (``image`` itself) compete too.  ``halo``:
     the arrays are this rank's part, as in :func:`tangential_smoothing`.
@@ -269,16 +277,10 @@ def best_smoothing(
         if fold_count(halo, source, x, cells) or (sound is not None and not sound(x)):
             continue
         distances = distances_to_image(halo, source, x, cells, limit)
-        if _largest(halo, distances) > limit:
+        if anywhere(halo, bool((distances > limit).any())):
             continue
         best, best_key, taken, worse = x.copy(), (low, -share), count, 0
     return best, taken
-
-
-def _largest(halo: Halo | None, values: np.ndarray) -> float:
-    """The largest of ``values`` (of every rank's, with a halo)."""
-    mine = float(values.max(initial=-np.inf))
-    return mine if halo is None else halo.max(mine)
 
 
 class _Stars:
@@ -377,8 +379,9 @@ class _StarFidelity:
         self.k, self.p, self.corner_star = k, state.source[vertices], star
         # a distance the move leaves alone is measured again with other round-off: the
         # slack keeps the decision from depending on it (or on a map's solver round-off)
-        slack = FIDELITY_SLACK * self.limit
-        self.allowed = np.maximum(self._distance(corners), self.limit) + slack
+        limit = self.limit[vertices[self.order][self.groups]]  # each group's vertex's
+        slack = FIDELITY_SLACK * limit
+        self.allowed = np.maximum(self._distance(corners), limit) + slack
 
     def _distance(self, corners: np.ndarray, which: np.ndarray | None = None) -> np.ndarray:
         """Per (star, vertex): the vertex's input position's distance to the star's
@@ -425,11 +428,11 @@ class _Polish:
         movable: np.ndarray,
         tree: cKDTree,
         halo: Halo | None,
-        limit: float | None = None,
+        limit: float | np.ndarray | None = None,
     ) -> None:
         n = source.shape[0]
         self.source, self.cells, self.tree, self.halo = source, cells, tree, halo
-        self.limit = limit
+        self.limit = None if limit is None else np.broadcast_to(np.asarray(limit, float), (n,))
         self.out = image.copy()
         self.normals = cell_normals(source, cells)
         self.stars = _Stars(cells, n)
@@ -526,7 +529,7 @@ class _Polish:
             self.cells,
             self.tree,
             start=np.tile(self.feet[idx], len(STEPS)),
-            within=None if self.limit is None else SLACK * self.limit,
+            within=None if self.limit is None else SLACK * np.tile(self.limit[idx], len(STEPS)),
         )
         return projected.reshape(len(STEPS), idx.size, 3), landed.reshape(len(STEPS), idx.size)
 
@@ -621,7 +624,7 @@ def polish_angles(
     *,
     tree: cKDTree | None = None,
     max_rounds: int = 100,
-    limit: float | None = None,
+    limit: float | np.ndarray | None = None,
     halo: Halo | None = None,
 ) -> tuple[np.ndarray, int]:
     """Raise the smallest angles of ``image`` by local, accept-if-better moves.
@@ -669,10 +672,16 @@ def rounds(state: _Polish, max_rounds: int) -> tuple[np.ndarray, int]:
 def _settled(figures: list[tuple[float, int]], rounds: int = 5) -> bool:
     """Whether the last ``rounds`` rounds (of ``figures``: smallest angle, angles below
     30 degrees, after each) raised the smallest angle by less than :data:`MIN_GAIN`
-    and removed fewer than :data:`SETTLED` of the angles below 30 degrees."""
+    and removed fewer than :data:`SETTLED` of the angles below 30 degrees; with no
+    angle below 30 degrees left, whether the last :data:`JUMPS` rounds did not raise
+    the smallest angle by :data:`MIN_GAIN`."""
+    if figures and figures[-1][1] == 0:
+        # the smallest angle alone moves then, by jumps (its vertex waits until a
+        # neighbour has moved): the rounds go on longer
+        if len(figures) <= JUMPS:
+            return False
+        return figures[-1][0] < figures[-JUMPS - 1][0] + MIN_GAIN
     if len(figures) <= rounds:
         return False
     (low0, bad0), (low, bad) = figures[-rounds - 1], figures[-1]
-    # with no angle below 30 degrees left the smallest angle alone moves, by jumps (its
-    # vertex waits until a neighbour has moved): the rounds go on
-    return bad > 0 and low < low0 + MIN_GAIN and bad0 - bad <= SETTLED * bad0
+    return low < low0 + MIN_GAIN and bad0 - bad <= SETTLED * bad0

@@ -153,7 +153,7 @@ def best_quad_smoothing(
     source: np.ndarray,
     cells: np.ndarray,
     movable: np.ndarray,
-    limit: float,
+    limit: float | np.ndarray,
     *,
     tree: cKDTree | None = None,
     sweeps: tuple[int, ...] = SWEEPS,
@@ -217,13 +217,13 @@ class _QuadPolish(_Polish):
         movable: np.ndarray,
         tree: cKDTree,
         halo: Halo | None,
-        limit: float | None = None,
+        limit: float | np.ndarray | None = None,
     ) -> None:
         if cells.ndim != 2 or cells.shape[1] != 4:
             raise ValueError(f"polish_quad_angles needs (m, 4) quads, got {cells.shape}")
         n = source.shape[0]
         self.source, self.cells, self.tree, self.halo = source, cells, tree, halo
-        self.limit = limit
+        self.limit = None if limit is None else np.broadcast_to(np.asarray(limit, float), (n,))
         self.triangles = triangulate(cells)
         self.out = image.copy()
         self.normals = cell_normals(source, cells)
@@ -268,7 +268,7 @@ def polish_quad_angles(
     *,
     tree: cKDTree | None = None,
     max_rounds: int = 100,
-    limit: float | None = None,
+    limit: float | np.ndarray | None = None,
     halo: Halo | None = None,
 ) -> tuple[np.ndarray, int]:
     """Raise the smallest corner angles of a quad mesh by local, accept-if-better moves.
@@ -303,7 +303,7 @@ def finish_quads(
     source: np.ndarray,
     cells: np.ndarray,
     movable: np.ndarray,
-    limit: float,
+    limit: float | np.ndarray,
     *,
     tree: cKDTree | None = None,
     smooth: bool = True,

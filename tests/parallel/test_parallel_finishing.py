@@ -57,7 +57,9 @@ def test_the_part_is_the_input_near_this_rank(torus):
     # a ghost row follows its owner
     marks = np.where(halo.owned, halo.vertices, -1)
     assert np.array_equal(halo.update(marks), halo.vertices)
-    assert part.limit == pytest.approx(whole.limit, rel=1e-12)
+    # one deviation limit per vertex, of its component (here the torus's size)
+    assert part.limit == pytest.approx(whole.limit[halo.vertices], rel=1e-12)
+    assert np.ptp(whole.limit) == 0.0
     assert part.angles == whole.angles or part.angles.min_angle_deg == whole.angles.min_angle_deg
 
 
@@ -107,12 +109,12 @@ def test_finishing_passes_over_the_parts_equal_one_process(torus):
     limit = whole.limit
     serial, sweeps = best_smoothing(image, source, cells, movable, limit, tree=tree)
     split, sweeps_split = best_smoothing(
-        local, part.points, part.cells, part.movable, limit, tree=part.tree, halo=halo
+        local, part.points, part.cells, part.movable, part.limit, tree=part.tree, halo=halo
     )
     assert sweeps_split == sweeps > 0 and rows(split, serial)
     polished, moved = polish_angles(serial, source, cells, movable, tree=tree, limit=limit)
     split, moved_split = polish_angles(
-        split, part.points, part.cells, part.movable, tree=part.tree, limit=limit, halo=halo
+        split, part.points, part.cells, part.movable, tree=part.tree, limit=part.limit, halo=halo
     )
     assert moved_split == moved > 0 and rows_to_round_off(split, polished)
     # the repairs: a folded image (a vertex pushed across its star) and a far one
@@ -130,7 +132,9 @@ def test_finishing_passes_over_the_parts_equal_one_process(torus):
     far[200] *= 1.2  # off the surface: the input is far from the output there
     back = restore_fidelity(far, source, cells, movable, limit)
     assert back[1] > 0
-    split = restore_fidelity(far[halo.vertices], part.points, part.cells, part.movable, limit, halo)
+    split = restore_fidelity(
+        far[halo.vertices], part.points, part.cells, part.movable, part.limit, halo
+    )
     assert split[1] == back[1] and rows(split[0], back[0])
     # the figures, as one process measures them (the spread up to round-off)
     figures = angle_statistics(far, cells)

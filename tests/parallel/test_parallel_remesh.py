@@ -11,7 +11,7 @@ from qcfem.options import REMESH_ITERATION, RemeshOptions
 from qcfem.remeshing.driver import remesh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "remeshing"))
-from test_remesh import jittered_torus  # noqa: E402
+from test_remesh import far_apart_tori, jittered_torus  # noqa: E402
 
 pytestmark = pytest.mark.parallel
 WORLD = MPI.COMM_WORLD
@@ -46,6 +46,22 @@ def test_remesh_with_a_vertex_of_no_cell_equals_serial():
     assert ser.report["output_min_angle_deg"] > ser.report["input_min_angle_deg"]
     if WORLD.rank == 0:
         assert np.array_equal(par.points[-1], points[-1])
+        assert np.abs(par.points - ser.points).max() < 1e-8 * np.abs(ser.points).max()
+
+
+def test_remesh_of_two_components_equals_serial():
+    """Each component's deviation limit is relative to its own size: its labels are
+    merged through the ghosts, and the result is the serial one."""
+    points, cells, _ = far_apart_tori()
+    options = RemeshOptions(iteration=REMESH_ITERATION.replace(max_iter=5))
+    par = remesh(points, cells, comm=WORLD, options=options)
+    ser = remesh(points, cells, comm=MPI.COMM_SELF, options=options)
+    for key in ("structure", "iterations", "vertices_put_back", "folds", "components"):
+        assert par.report[key] == ser.report[key], key
+    assert par.report["deviation_input_to_output"] == pytest.approx(
+        ser.report["deviation_input_to_output"], rel=1e-8
+    )
+    if WORLD.rank == 0:
         assert np.abs(par.points - ser.points).max() < 1e-8 * np.abs(ser.points).max()
 
 

@@ -182,6 +182,39 @@ def test_two_components():
         remesh(points, cells, constraint="area", iteration=REMESH_ITERATION.replace(max_iter=5))
 
 
+def far_apart_tori() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A torus and one 10x smaller, 20 of its sizes away: points, cells and the
+    component of each vertex."""
+    p1, c1 = jittered_torus(seed=1)
+    p2, c2 = jittered_torus(seed=2)
+    points = np.vstack([p1, 0.1 * p2 + [40.0, 0.0, 0.0]])
+    cells = np.vstack([c1, c2 + len(p1)])
+    return points, cells, np.repeat([0, 1], [len(p1), len(p2)])
+
+
+def test_each_component_stays_within_the_limit_of_its_own_size():
+    """The deviation limit is relative to each component's size: with the size of the
+    whole (15x the large torus's) as the limit's, the input ended 0.54% and 0.53% of
+    their own sizes from the output."""
+    points, cells, part = far_apart_tori()
+    result = remesh(points, cells, iteration=REMESH_ITERATION.replace(max_iter=10))
+    r = result.report
+    assert r["components"] == 2 and r["folds"] == 0
+    assert r["output_min_angle_deg"] > r["input_min_angle_deg"]
+    ratios = []
+    for k in (0, 1):
+        mine = part == k
+        size = metrics.extent(points[mine])
+        local = cells[mine[cells[:, 0]]]
+        d = metrics.distance_to_surface(points[mine], result.points, local)
+        ratios.append(d.max() / size)
+        moved = np.linalg.norm(result.points[mine] - points[mine], axis=1).max() / size
+        assert moved > 1e-3  # both were remeshed
+    assert max(ratios) <= r["max_deviation"] * (1 + 1e-9)
+    assert r["deviation_input_to_output"] == pytest.approx(max(ratios), rel=1e-9)
+    assert "of its component's size" in r.summary("two.off", "out.vtu")
+
+
 @pytest.mark.parametrize("where", [0, -1])
 def test_a_vertex_of_no_cell_changes_nothing(where):
     """An unused vertex off the surface (first or last) is kept and ignored: the
