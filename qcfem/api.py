@@ -231,7 +231,10 @@ def lsqc_map(
         if mine is not None:
             problem.set_mu(mine)
         problem.solve()
-        return map_result(problem, "lsqc", t0, gather=gather)
+        result = map_result(problem, "lsqc", t0, gather=gather)
+        assert result.local_mu is not None  # map_result sets it
+        _check_defined_everywhere(problem.surface, result.local_mu, result.mu)
+        return result
 
 
 def map_problem(
@@ -419,6 +422,23 @@ def _check_defined(mu: np.ndarray) -> None:
             "to a point, or mapped anticonformally onto its own plane), so their Beltrami "
             "coefficient is undefined"
         )
+
+
+def _check_defined_everywhere(
+    surface: SurfaceMesh, mu_local: np.ndarray, mu: np.ndarray | None
+) -> None:
+    """:func:`_check_defined` of a map's coefficient (collective): naming the cells when
+    it is gathered on rank 0 (``mu``), else counting them."""
+    n = surface.num_owned_cells
+    count = surface.comm.allreduce(int((~np.isfinite(mu_local[:n])).sum()), op=MPI.SUM)
+    if count == 0:
+        return
+    if surface.comm.bcast(mu is not None if surface.comm.rank == 0 else None, root=0):
+        run_on_root(surface.comm, _check_defined, mu)
+    raise InputError(
+        f"the image of {count} cells is degenerate (|v+| = 0: collapsed to a point), so "
+        "their Beltrami coefficient is undefined"
+    )
 
 
 def beltrami_coefficient(

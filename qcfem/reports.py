@@ -79,6 +79,14 @@ class Report:
 #: ``|mu|`` max 10% above its mean, where a Teichmüller map has ``|mu|`` constant.
 FAR_FROM_TEICHMULLER = 0.1
 
+#: A map that turns some cell's tangent plane by more than this (degrees) says so in
+#: the summary line: its ``|mu|`` includes the turn (:attr:`MapReport.normal_turn_max_deg`).
+TURNED_DEG = 30.0
+
+#: A map whose ``|mu|`` max is at most this is "conformal" in the summary line, and its
+#: Teichmüller gap (a ratio of round-off) not flagged.
+CONFORMAL_MU = 1e-8
+
 #: How the summary line words each stop reason (:data:`qcfem.iteration.stopping.REASONS`).
 _STOPPED = {
     "converged": "converged",
@@ -147,6 +155,13 @@ class MapReport(Report):
         solves: Iterations plus backtracks.
         history: One record per iteration (:meth:`IterationRecord.as_dict`).
         timings: Seconds per phase (:meth:`qcfem.lsqc.problem.Timings.as_dict`).
+        normal_turn_max_deg: The largest angle (degrees) between a source cell's
+            normal and its image's, of the cells not folded (``None``: not
+            recorded).  ``mu`` compares the image with the source through the
+            *source's* normal (paper
+            Definition 3.3), so where the map turns the tangent plane, ``|mu|``
+            includes the turn: a rigid rotation of a plane out of itself has
+            ``|mu| > 0``.  The summary says so above :data:`TURNED_DEG`.
     """
 
     _OPTIONAL = _ITERATION_FIELDS
@@ -185,6 +200,7 @@ class MapReport(Report):
     solves: int | None = None
     history: list[dict[str, Any]] | None = None
     timings: dict[str, float] | None = None
+    normal_turn_max_deg: float | None = None
 
     def summary(self, source: str, output: str, seconds: float | None = None) -> str:
         """The one line ``qcfem map`` logs for this map.
@@ -200,8 +216,18 @@ class MapReport(Report):
         return (
             f"{self.method} map of {source}: {self.cells:d} cells, QC {self.qc_distortion:.3e}, "
             f"|mu| mean {self.mu_abs_mean:.4f} max {self.mu_abs_max:.4f}, {self.folds:d} "
-            f"folds, {self.iteration_summary()}"
+            f"folds, {self.iteration_summary()}{self._turned()}"
             f"{self.seconds if seconds is None else seconds:.1f} s -> {output}"
+        )
+
+    def _turned(self) -> str:
+        """The note of a map that turns tangent planes by more than :data:`TURNED_DEG`."""
+        turn = self.normal_turn_max_deg
+        if turn is None or turn <= TURNED_DEG:
+            return ""
+        return (
+            f"image planes turned up to {turn:.0f} deg from the source's (|mu| is measured "
+            "through the source normal and includes the turn), "
         )
 
     def iteration_summary(self) -> str:
@@ -210,15 +236,19 @@ class MapReport(Report):
         The iterations and the stop reason (plainly ``stopped at max_iter, not
         converged`` at the limit), the returned iterate when it is not the last
         one, and the Teichmüller gap, ``far from Teichmüller form`` above
-        :data:`FAR_FROM_TEICHMULLER`; e.g. "25 iterations, converged, returned
-        iterate 14, Teichmüller gap 0.0204, ".
+        :data:`FAR_FROM_TEICHMULLER` (a map with ``|mu|`` max at most
+        :data:`CONFORMAL_MU` is "conformal" instead: its gap is a ratio of
+        round-off); e.g. "25 iterations, converged, returned iterate 14,
+        Teichmüller gap 0.0204, ".
         """
         if self.iterations is None or self.stop_reason is None:
             return ""
         text = f"{self.iterations:d} iterations, {_STOPPED.get(self.stop_reason, self.stop_reason)}"
         if self.best_iteration is not None and self.best_iteration != self.iterations - 1:
             text += f", returned iterate {self.best_iteration:d}"
-        if self.teichmuller_gap is not None:
+        if self.teichmuller_gap is not None and self.mu_abs_max <= CONFORMAL_MU:
+            text += f", conformal (|mu| max {self.mu_abs_max:.1e})"
+        elif self.teichmuller_gap is not None:
             text += f", Teichmüller gap {self.teichmuller_gap:.4f}"
             if self.teichmuller_gap > FAR_FROM_TEICHMULLER:
                 text += " (far from Teichmüller form)"

@@ -278,6 +278,23 @@ class MapQuality(TypedDict):
     max_angle_deg: float
     area_ratio: float
     max_deviation: float
+    normal_turn_max_deg: float
+
+
+def normal_turns(source: np.ndarray, image: np.ndarray) -> np.ndarray:
+    """Per cell of corner positions ``(m, k, 3)``, the angle (degrees) between the source
+    cell's normal and its image's: how far the map turns the tangent plane (a folded
+    cell: more than 90)."""
+    a, b = corner_normals(source), corner_normals(image)
+    cos = np.einsum("ij,ij->i", a, b)
+    sin = np.linalg.norm(np.cross(a, b), axis=1)
+    return np.degrees(np.arctan2(sin, cos))
+
+
+def largest_turn(turns: np.ndarray) -> float:
+    """The largest of :func:`normal_turns` below 90 degrees (0 for none): a folded cell's
+    turn is counted as a fold."""
+    return float(turns[turns < 90.0].max(initial=0.0))
 
 
 def mu_statistics(mu: np.ndarray) -> MuStatistics:
@@ -297,7 +314,8 @@ def map_quality(
     cells: np.ndarray,
     used: np.ndarray | None = None,
 ) -> MapQuality:
-    """Folds, angles, area ratio and deviation of ``image`` from ``source``.
+    """Folds, angles, area ratio, deviation and the largest turn of a cell's tangent
+    plane (:func:`normal_turns`) of ``image`` from ``source``.
 
     Args:
         source: ``(n, 3)`` input positions.
@@ -317,4 +335,7 @@ def map_quality(
         "max_angle_deg": float(angles.max()),
         "area_ratio": surface_area(image, cells) / surface_area(source, cells),
         "max_deviation": dev / size if size > 0 else 0.0,
+        "normal_turn_max_deg": largest_turn(
+            normal_turns(np.take(source, cells, axis=0), np.take(image, cells, axis=0))
+        ),
     }

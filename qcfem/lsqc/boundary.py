@@ -106,7 +106,36 @@ def _checked_target(
         raise InputError(
             f"target positions of prescribed vertices {format_indices(bad)} are not finite"
         )
+    if source is not None:
+        _check_not_collapsed(source, fixed, target)
     return target
+
+
+def _check_not_collapsed(source: np.ndarray, fixed: np.ndarray, target: np.ndarray) -> None:
+    """InputError when the fully prescribed vertices' targets collapse their source
+    positions: all onto one point, or from a plane onto one line (the map would then
+    collapse every cell, and its Beltrami coefficient be undefined)."""
+    rows = np.flatnonzero(fixed.all(axis=1))
+    if rows.size < 2:
+        return
+    spans = []
+    for points in (source[rows], target[rows]):
+        spans.append(np.linalg.svd(points - points.mean(axis=0), compute_uv=False))
+    (s, t), scale = spans, max(spans[0][0], spans[1][0])
+    if scale == 0.0:
+        return
+    tiny = 1e-12 * scale
+    if t[0] <= tiny < s[0]:
+        where = ", ".join(f"{x:.6g}" for x in target[rows[0]])
+        raise InputError(
+            f"the target positions of the {rows.size} prescribed vertices all coincide (at "
+            f"({where})): the map would collapse the surface to a point"
+        )
+    if t[1] <= tiny < s[1]:
+        raise InputError(
+            f"the target positions of the {rows.size} prescribed vertices lie on one line, "
+            "their source positions do not: the map would collapse the surface onto it"
+        )
 
 
 class PrescribedBoundary(BoundaryData):

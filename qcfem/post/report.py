@@ -17,8 +17,10 @@ from qcfem.geometry.metrics import (
     MuStatistics,
     corner_angles,
     corner_normals,
+    largest_turn,
     map_quality,
     mu_statistics,
+    normal_turns,
     triangle_ids,
     triangulate,
 )
@@ -72,8 +74,8 @@ def map_report(
         normal) and ``fold_cells`` (the first 100), ``min_angle_deg``,
         ``max_angle_deg``, ``area_ratio``, ``max_deviation`` (largest distance
         from an output vertex to the input surface over the input's size,
-        :func:`qcfem.geometry.metrics.extent`: rotation-invariant, unlike a bounding
-        box diagonal), ``normal_residual``, ``seconds``, ``processes``,
+        :func:`qcfem.geometry.metrics.extent`), ``normal_residual``, ``seconds``,
+        ``processes``, ``normal_turn_max_deg`` (:class:`qcfem.reports.MapReport`),
         ``solver`` (the strategy, ``"direct"`` or ``"reuse"``, with its
         counters: ``solves``, ``factorisations``, ``krylov_iterations``,
         ``retries``, :class:`qcfem.lsqc.linear.SolverStats`, and the Krylov
@@ -255,6 +257,9 @@ def _cell_figures(
         "min_angle_deg": comm.allreduce(float(angles.min(initial=np.inf)), op=MPI.MIN),
         "max_angle_deg": comm.allreduce(float(angles.max(initial=-np.inf)), op=MPI.MAX),
         "area_ratio": float(area[0] / area[1]),
+        "normal_turn_max_deg": comm.allreduce(
+            largest_turn(normal_turns(source, image)), op=MPI.MAX
+        ),
     }
 
 

@@ -368,6 +368,35 @@ def test_closed_surface_needs_constraint():
         qcfem.lsqc_map(points, cells, constraint="none")
 
 
+@pytest.mark.parametrize("method", ["lsqc", "teichmuller"])
+@pytest.mark.parametrize("shape", ["point", "line"])
+def test_a_collapsed_target_is_named(square, method, shape):
+    """Every boundary vertex sent to one point (or the square's boundary onto a line):
+    an InputError before any solve (before: a PETSc traceback, "Absolute tolerance nan",
+    from the Teichmüller map, and NaN |mu| from the LSQC map)."""
+    points, cells = square
+    target = 3.0 * points + [1.0, 2.0, 0.0]
+    target[:, 1] = 0.0 if shape == "line" else target[:, 1]
+    if shape == "point":
+        target[:] = [1.0, 2.0, 0.0]
+    expected = "all coincide" if shape == "point" else "lie on one line"
+    run = qcfem.lsqc_map if method == "lsqc" else qcfem.teichmuller_map
+    with pytest.raises(qcfem.InputError, match=expected):
+        run(points, cells, target=target)
+
+
+def test_a_target_on_a_line_is_fine_for_points_on_one(square):
+    """Prescribed vertices whose source positions lie on one line may keep doing so: the
+    bottom edge fixed, stretched along itself, the rest free (a conformal map)."""
+    points, cells = square
+    fixed = np.isclose(points[:, 1], 0.0)
+    target = points.copy()
+    target[:, 0] *= 2.0
+    result = qcfem.lsqc_map(points, cells, fixed=fixed, target=target)
+    assert np.abs(result.mu).max() < 1e-8
+    assert np.abs(result.points[fixed] - target[fixed]).max() < 1e-12
+
+
 def test_mu_of_wrong_length(square):
     """mu with one value too few is an InputError naming the cell count."""
     points, cells = square

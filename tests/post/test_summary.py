@@ -4,6 +4,7 @@ the Teichmüller gap, "far from Teichmüller form" above 0.1."""
 
 import dataclasses
 
+import numpy as np
 import pytest
 
 import qcfem
@@ -52,3 +53,30 @@ def test_lsqc_summary_has_no_iteration():
     assert "teichmuller_gap" not in report
     line = report.summary("in.off", "out.off", 1.0)
     assert "folds, 1.0 s -> out.off" in line and "iterations" not in line
+
+
+def test_a_conformal_map_is_called_conformal_not_far_from_form():
+    """The identity of a sphere cap (|mu| of round-off): its gap, a ratio of round-off,
+    came out as 4-27 and was flagged "far from Teichmüller form"."""
+    points, cells = examples.shapes.icosphere(2)
+    keep = cells[(points[cells][:, :, 2] > 0.3).all(axis=1)]
+    report = qcfem.teichmuller_map(points, keep, max_iter=3).report
+    assert report["mu_abs_max"] < 1e-8
+    line = report.summary("cap.off", "out.off", 1.0)
+    assert f", conformal (|mu| max {report['mu_abs_max']:.1e}), 1.0 s" in line
+    assert "Teichmüller gap" not in line and "far" not in line
+
+
+def test_a_map_that_turns_the_tangent_planes_says_so():
+    """A flat square turned 60 degrees out of its plane (a rigid map): |mu| compares the
+    image through the source normal (paper Definition 3.3), so the summary says how far
+    the planes turned; an in-plane map says nothing."""
+    points, cells = examples.shapes.rectangle(6, 6)
+    t = np.radians(60.0)
+    turn = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(t), -np.sin(t)], [0.0, np.sin(t), np.cos(t)]])
+    turned = qcfem.lsqc_map(points, cells, target=points @ turn.T).report
+    assert turned["normal_turn_max_deg"] == pytest.approx(60.0, abs=1e-9)
+    assert "image planes turned up to 60 deg from the source's" in turned.summary("a", "b")
+    flat = qcfem.lsqc_map(points, cells, target=2.0 * points).report
+    assert flat["normal_turn_max_deg"] < 1e-6
+    assert "turned" not in flat.summary("a", "b")
