@@ -161,8 +161,25 @@ def read_surface(path: str | os.PathLike) -> SurfaceData:
         raise
     except Exception as err:  # meshio, numpy, xml and OS errors all mean a bad file
         kind = suffix[1:].upper()
-        raise MeshError(f"could not read {path} as {kind}: {_describe(err)}") from err
+        raise MeshError(
+            f"could not read {path} as {kind}: {_describe(err)}{_foreign_hint(path, suffix)}"
+        ) from err
     return _surface_data(points, cells, cell_type, str(path))
+
+
+def _foreign_hint(path: Path, suffix: str) -> str:
+    """What else an unreadable file may be: a ``.msh`` that starts with ``(`` is ANSYS
+    Fluent's format (meshio's default ``.msh`` writer), not gmsh's."""
+    if suffix != ".msh":
+        return ""
+    with open(path, "rb") as file:
+        head = file.read(64).lstrip()
+    if head.startswith(b"("):
+        return (
+            " (this is an ANSYS Fluent .msh file; qcfem reads gmsh's .msh: write it with "
+            "gmsh, or meshio's file_format='gmsh22')"
+        )
+    return ""
 
 
 def write_surface(

@@ -399,6 +399,11 @@ def write_text(tmp_path: Path, name: str, text: str) -> Path:
         ("junk.vtu", "<VTKFile><broken", "could not read .*junk.vtu"),
         ("junk.ply", "ply\nformat nonsense\n", "could not read .*junk.ply"),
         ("junk.msh", "$MeshFormat\n9 9 9\n", "could not read .*junk.msh"),
+        (
+            "fluent.msh",  # what meshio.write("x.msh", ...) writes by default
+            '(1 "meshio 5.3.5")\n(2 3)\n(10 (0 1 3 0))\n',
+            r"could not read .*fluent.msh .*\(this is an ANSYS Fluent .msh file; qcfem reads gmsh",
+        ),
         ("junk.xdmf", "<Xdmf><Domain>", "could not read .*junk.xdmf"),
         ("junk.stl", "solid x\nfacet normal 0 0 1\n", "could not read .*junk.stl"),
         ("junk.vtk", "# vtk DataFile Version 9\n", "could not read .*junk.vtk"),
