@@ -158,7 +158,7 @@ def validate_surface(
         num_components=num_components,
         euler_characteristic=int(used.sum()) - edges.vertices.shape[0] + cls.shape[0],
         num_boundary_loops=_count_loops(boundary, boundary_vertices),
-        notes=_notes(flipped, used),
+        notes=_notes(flipped, used) + _coincident_note(pts, used),
     )
 
 
@@ -449,6 +449,25 @@ def _count_loops(boundary: np.ndarray, boundary_vertices: np.ndarray) -> int:
         return 0
     _, labels = _components(boundary[:, 0], boundary[:, 1], boundary_vertices.size)
     return int(np.unique(labels[boundary_vertices]).size)
+
+
+def _coincident_note(points: np.ndarray, used: np.ndarray) -> tuple[str, ...]:
+    """A note naming used vertices at the same position as another (a seam whose
+    vertices are duplicated, e.g. at a texture seam of an OBJ file: the mesh is cut
+    there, and a remesh keeps both copies fixed as boundary vertices)."""
+    index = np.flatnonzero(used)
+    p = points[index]
+    order = np.lexsort((p[:, 2], p[:, 1], p[:, 0]))
+    same = np.all(p[order[1:]] == p[order[:-1]], axis=1)
+    if not same.any():
+        return ()
+    twins = np.zeros(index.size, dtype=bool)
+    twins[order[1:][same]] = twins[order[:-1][same]] = True
+    found = index[twins]
+    return (
+        f"{_plural(found.size, 'vertex')} at the same position as another ({_listing(found)}): "
+        "the mesh is cut there (duplicated seam vertices?)",
+    )
 
 
 def _notes(flipped: np.ndarray, used: np.ndarray) -> tuple[str, ...]:

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from qcfem.errors import MeshError
+from qcfem.examples import shapes
 from qcfem.mesh.io import read_surface
 from qcfem.mesh.validate import DEGENERATE_RATIO, ValidSurface, validate_surface
 
@@ -448,7 +449,31 @@ def test_real_mesh_topology_matches_sources(name: str, data_meshes: Path) -> Non
     if genus is not None:
         assert surface.genus == genus
         assert surface.euler_characteristic == 2 - 2 * genus - loops
-    assert not surface.flipped.any() and surface.notes == ()  # all consistently oriented
+    assert not surface.flipped.any()  # all consistently oriented
+    # gpp-eight.open is the eight cut open: its cut's vertices are duplicated
+    seams = 96 if name == "gpp-eight.open.off" else 0
+    expected = (f"{seams} vertices at the same position as another",) if seams else ()
+    assert tuple(note.split(" (")[0] for note in surface.notes) == expected
+
+
+def test_coincident_vertices_are_noted() -> None:
+    """A grid cut along a line by duplicating its vertices there: valid (two boundary
+    loops meet there), and a note names the duplicated vertices (a seam?)."""
+    points, cells = shapes.rectangle(4, 4)
+    seam = np.flatnonzero(np.isclose(points[:, 0], 0.5))
+    right = points[cells].mean(axis=1)[:, 0] > 0.5
+    copies = np.arange(len(points), len(points) + seam.size)
+    renumber = np.arange(len(points))
+    renumber[seam] = copies
+    cut = cells.copy()
+    cut[right] = renumber[cells[right]]
+    surface = validate_surface(np.vstack([points, points[seam]]), cut)
+    twins = np.sort(np.concatenate([seam, copies]))
+    assert surface.notes == (
+        f"{twins.size} vertices at the same position as another "
+        f"({', '.join(map(str, twins))}): the mesh is cut there (duplicated seam vertices?)",
+    )
+    assert validate_surface(points, cells).notes == ()
 
 
 def test_every_data_mesh_has_its_topology_listed(data_meshes: Path) -> None:
