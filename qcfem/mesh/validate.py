@@ -31,7 +31,7 @@ from scipy.sparse.csgraph import connected_components
 
 from qcfem.errors import MeshError
 
-__all__ = ["DEGENERATE_RATIO", "ValidSurface", "validate_surface"]
+__all__ = ["DEGENERATE_RATIO", "ValidSurface", "graph_components", "validate_surface"]
 
 DEGENERATE_RATIO = 1e-12
 """A cell is degenerate when its area divided by the square of its longest edge is
@@ -367,7 +367,7 @@ def _check_manifold_vertices(edges: _Edges, shape: tuple[int, int], n: int, name
     high = np.maximum(edges.tail[first], edges.head[first])
     rows = np.concatenate([_corner_at(edges, first, low, k), _corner_at(edges, first, high, k)])
     cols = np.concatenate([_corner_at(edges, second, low, k), _corner_at(edges, second, high, k)])
-    num, labels = _components(rows, cols, m * k)
+    num, labels = graph_components(rows, cols, m * k)
     vertex_of_fan = np.empty(num, dtype=np.int64)
     vertex_of_fan[labels] = edges.tail
     fans = np.bincount(vertex_of_fan, minlength=n)
@@ -382,7 +382,9 @@ def _check_manifold_vertices(edges: _Edges, shape: tuple[int, int], n: int, name
         )
 
 
-def _components(rows: np.ndarray, cols: np.ndarray, size: int) -> tuple[int, np.ndarray]:
+def graph_components(rows: np.ndarray, cols: np.ndarray, size: int) -> tuple[int, np.ndarray]:
+    """The connected components of the graph on ``size`` nodes with the edges
+    ``(rows[i], cols[i])``: their number and each node's label."""
     graph = coo_matrix((np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(size, size))
     return connected_components(graph.tocsr(), directed=False)
 
@@ -406,7 +408,7 @@ def _orient(edges: _Edges, shape: tuple[int, int], name: str) -> tuple[np.ndarra
     same = edges.tail[first] == edges.tail[second]  # both traverse the edge the same way
     rows = np.concatenate([c1, c1 + m])
     cols = np.concatenate([np.where(same, c2 + m, c2), np.where(same, c2, c2 + m)])
-    _, labels = _components(rows, cols, 2 * m)
+    _, labels = graph_components(rows, cols, 2 * m)
     kept, reversed_ = labels[:m], labels[m:]
     _check_orientable(kept == reversed_, kept, name)
     component = np.unique(np.minimum(kept, reversed_), return_inverse=True)[1].reshape(-1)
@@ -447,7 +449,7 @@ def _boundary_edges(edges: _Edges, flipped: np.ndarray, k: int) -> np.ndarray:
 def _count_loops(boundary: np.ndarray, boundary_vertices: np.ndarray) -> int:
     if boundary.shape[0] == 0:
         return 0
-    _, labels = _components(boundary[:, 0], boundary[:, 1], boundary_vertices.size)
+    _, labels = graph_components(boundary[:, 0], boundary[:, 1], boundary_vertices.size)
     return int(np.unique(labels[boundary_vertices]).size)
 
 

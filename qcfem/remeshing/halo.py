@@ -25,9 +25,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse
 from mpi4py import MPI
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from qcfem.geometry import metrics
@@ -40,6 +38,7 @@ from qcfem.geometry.metrics import (
 )
 from qcfem.geometry.parallel_search import DistributedSurface
 from qcfem.geometry.projection import closest_points, vertex_triangles
+from qcfem.mesh.validate import graph_components
 from qcfem.parallel import exchange
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -406,10 +405,7 @@ def _component_labels(halo: Halo | None, cells: np.ndarray, n: int) -> np.ndarra
     (collective with a halo): each rank labels its part's components, then the
     smallest label of each spreads through the ghosts until none changes (as many
     rounds as parts a component crosses in a row)."""
-    rows = cells.ravel()
-    cols = np.roll(cells, -1, axis=1).ravel()
-    graph = scipy.sparse.coo_matrix((np.ones(rows.size), (rows, cols)), shape=(n, n))
-    count, local = connected_components(graph.tocsr(), directed=False)
+    count, local = graph_components(cells.ravel(), np.roll(cells, -1, axis=1).ravel(), n)
     if halo is None:
         return local.astype(np.int64)
     offset = int(sum(halo.comm.allgather(int(count))[: halo.comm.rank]))
