@@ -83,8 +83,9 @@ FAR_FROM_TEICHMULLER = 0.1
 #: the summary line: its ``|mu|`` includes the turn (:attr:`MapReport.normal_turn_max_deg`).
 TURNED_DEG = 30.0
 
-#: A map whose ``|mu|`` max is at most this is "conformal" in the summary line, and its
-#: Teichmüller gap (a ratio of round-off) not flagged.
+#: A map whose ``|mu|`` is at most this on every cell (or within the round-off of its
+#: positions, :func:`qcfem.geometry.metrics.within_round_off`) is "conformal" in the
+#: summary line, and its Teichmüller gap (a ratio of round-off) not flagged.
 CONFORMAL_MU = 1e-8
 
 #: How the summary line words each stop reason (:data:`qcfem.iteration.stopping.REASONS`).
@@ -162,6 +163,11 @@ class MapReport(Report):
             Definition 3.3), so where the map turns the tangent plane, ``|mu|``
             includes the turn: a rigid rotation of a plane out of itself has
             ``|mu| > 0``.  The summary says so above :data:`TURNED_DEG`.
+        conformal: Every cell's ``|mu|`` is at most :data:`CONFORMAL_MU`, or
+            within ten times the ``|mu|`` that round-off in its positions alone
+            can give (:func:`qcfem.geometry.metrics.round_off_mu`: it grows with
+            the distance from the origin, 2e-8 on a unit cap 1e7 from it);
+            ``None``: not recorded.
     """
 
     _OPTIONAL = _ITERATION_FIELDS
@@ -201,6 +207,7 @@ class MapReport(Report):
     history: list[dict[str, Any]] | None = None
     timings: dict[str, float] | None = None
     normal_turn_max_deg: float | None = None
+    conformal: bool | None = None
 
     def summary(self, source: str, output: str, seconds: float | None = None) -> str:
         """The one line ``qcfem map`` logs for this map.
@@ -236,17 +243,17 @@ class MapReport(Report):
         The iterations and the stop reason (plainly ``stopped at max_iter, not
         converged`` at the limit), the returned iterate when it is not the last
         one, and the Teichmüller gap, ``far from Teichmüller form`` above
-        :data:`FAR_FROM_TEICHMULLER` (a map with ``|mu|`` max at most
-        :data:`CONFORMAL_MU` is "conformal" instead: its gap is a ratio of
-        round-off); e.g. "25 iterations, converged, returned iterate 14,
-        Teichmüller gap 0.0204, ".
+        :data:`FAR_FROM_TEICHMULLER` (a :attr:`conformal` map is "conformal"
+        instead: its gap is a ratio of round-off); e.g. "25 iterations,
+        converged, returned iterate 14, Teichmüller gap 0.0204, ".
         """
         if self.iterations is None or self.stop_reason is None:
             return ""
         text = f"{self.iterations:d} iterations, {_STOPPED.get(self.stop_reason, self.stop_reason)}"
         if self.best_iteration is not None and self.best_iteration != self.iterations - 1:
             text += f", returned iterate {self.best_iteration:d}"
-        if self.teichmuller_gap is not None and self.mu_abs_max <= CONFORMAL_MU:
+        conformal = self.mu_abs_max <= CONFORMAL_MU if self.conformal is None else self.conformal
+        if self.teichmuller_gap is not None and conformal:
             text += f", conformal (|mu| max {self.mu_abs_max:.1e})"
         elif self.teichmuller_gap is not None:
             text += f", Teichmüller gap {self.teichmuller_gap:.4f}"

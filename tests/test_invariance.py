@@ -159,3 +159,36 @@ def test_iteration_is_invariant(constraint):
         steps = [np.nan if r["step"] is None else r["step"] for r in res.report["history"]]
         ref_steps = [np.nan if r["step"] is None else r["step"] for r in ref.report["history"]]
         assert steps == pytest.approx(ref_steps, rel=1e-8, abs=1e-12, nan_ok=True)
+
+
+def _cap() -> tuple[np.ndarray, np.ndarray]:
+    """The cells of an icosphere above ``z = 0.2``: a disk with a boundary."""
+    points, cells = shapes.icosphere(3)
+    cells = cells[np.all(points[cells][:, :, 2] > 0.2, axis=1)]
+    used, cells = np.unique(cells, return_inverse=True)
+    return points[used], cells.reshape(-1, 3)
+
+
+@pytest.mark.parametrize("offset", [0.0, 1e7])
+def test_far_from_the_origin_conformal_is_exact(offset):
+    """A unit cap and its conformal image (scaled by 2), both ``offset`` from the origin.
+
+    1e7 from it the positions hold the shape to 1e-9 of its size only, so the map's
+    ``|mu|`` is 2e-8 (the data's round-off over the cell heights), not 1e-15.  The
+    iteration still stops "exact" after one solve and the summary says "conformal"
+    (before: 21 iterations, "converged", "Teichmüller gap 2.04 (far from Teichmüller
+    form)").  The round-off allowance does not hide a real distortion: a 1.2 stretch
+    at the same offset is not called conformal, nor stopped "exact".
+    """
+    points, cells = _cap()
+    o = offset * np.array([1.0, -0.7, 0.3])
+    res = qcfem.teichmuller_map(points + o, cells, target=2.0 * points + o)
+    assert res.report["stop_reason"] == "exact" and res.report["iterations"] == 1
+    assert res.report["conformal"] is True
+    assert "conformal (|mu| max" in res.report.summary("cap", "out")
+    assert np.abs(res.points - o - 2.0 * points).max() < (1e-6 if offset else 1e-12)
+    stretched = points * np.array([1.2, 1.0, 1.0])
+    res = qcfem.teichmuller_map(points + o, cells, target=stretched + o, max_iter=3)
+    assert res.report["conformal"] is False and res.report["mu_abs_max"] > 0.05
+    assert res.report["stop_reason"] != "exact"
+    assert "conformal" not in res.report.summary("cap", "out")

@@ -11,6 +11,7 @@ from typing import TypedDict
 import numpy as np
 
 from qcfem.geometry.projection import closest_points, largest_distance, vertex_triangles
+from qcfem.reports import CONFORMAL_MU
 
 
 def triangulate(cells: np.ndarray) -> np.ndarray:
@@ -295,6 +296,38 @@ def largest_turn(turns: np.ndarray) -> float:
     """The largest of :func:`normal_turns` below 90 degrees (0 for none): a folded cell's
     turn is counted as a fold."""
     return float(turns[turns < 90.0].max(initial=0.0))
+
+
+#: A cell's ``|mu|`` up to this many times :func:`round_off_mu` is round-off: the
+#: stop rule's "exact" and the summary's "conformal" allow for it.
+ROUND_OFF = 10.0
+
+
+def round_off_mu(corners: np.ndarray, magnitude: float) -> np.ndarray:
+    """Per cell of corner positions ``(m, k, 3)``, the ``|mu|`` round-off in its
+    positions alone can give: ``eps * X / h``.
+
+    ``eps`` is the machine epsilon, ``X`` (``magnitude``) the largest coordinate
+    magnitude of the data (it grows with the distance from the origin: 1e7 from
+    it, positions hold a shape to 1e-9 of its size only), and ``h`` the cell's
+    height (twice the area of its first corner triangle over that triangle's
+    longest edge); ``inf`` for a cell of no area.
+    """
+    e1, e2 = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
+    area2 = np.linalg.norm(np.cross(e1, e2), axis=1)
+    edges = np.stack([e1, e2, corners[:, 2] - corners[:, 1]])
+    longest = np.linalg.norm(edges, axis=2).max(axis=0)
+    eps = np.finfo(np.float64).eps * magnitude
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(area2 > 0, eps * longest / area2, np.inf)
+
+
+def within_round_off(mu_abs: np.ndarray, corners: np.ndarray, magnitude: float) -> bool:
+    """Whether every cell's ``|mu|`` is at most :data:`CONFORMAL_MU` or
+    :data:`ROUND_OFF` times its :func:`round_off_mu`: a conformal map, to the
+    precision of its data."""
+    bound = np.maximum(CONFORMAL_MU, ROUND_OFF * round_off_mu(corners, magnitude))
+    return bool(np.all(mu_abs <= bound))
 
 
 def mu_statistics(mu: np.ndarray) -> MuStatistics:

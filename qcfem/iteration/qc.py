@@ -105,7 +105,9 @@ from qcfem.lsqc.problem import LSQCProblem
 from qcfem.options import IterationOptions
 
 #: ``QC / E`` and ``|mu_smooth - mu| v+`` below this (relative to the conformal
-#: energy ``E``): the map solves the Beltrami equation of ``mu`` to round-off and
+#: energy ``E``), or below the level that round-off in the positions gives
+#: (:meth:`qcfem.lsqc.problem.LSQCProblem.round_off_level`: data far from the
+#: origin): the map solves the Beltrami equation of ``mu`` to round-off and
 #: smoothing keeps ``mu``, an exact fixed point.
 EXACT = 1e-20
 
@@ -323,6 +325,9 @@ class QCIteration(Destroyable):
             qcforms.line_search_terms(p.f, p.mu, self.mu_new, p.kinv, w, p.dx)
         )
         self.extent = self._extent()
+        #: The "exact" stop's level of ``QC / E``: :data:`EXACT`, or above it for data
+        #: whose round-off gives more (set by :meth:`run`).
+        self._exact = EXACT
 
     # -- the phase smoothing's stages (issue 24) ---------------------------------------------
     def _stage_names(self, summary: dict) -> tuple[str, ...]:
@@ -523,6 +528,7 @@ class QCIteration(Destroyable):
         """
         p = self.problem
         p.set_mu(self._checked_start(mu0))
+        self._exact = max(EXACT, p.round_off_level())
         tol, window = self.options.tol, self.options.window
         run = _Run(StopRule(tol=tol, window=window), StopRule(tol=tol or 5e-3, window=window))
         self.anderson.reset()
@@ -647,7 +653,7 @@ class QCIteration(Destroyable):
         """
         tol = self.options.tol
         qc, num, den = line.qc, line.num, line.den
-        if tol > 0 and qc <= EXACT * energy and den <= EXACT * energy:
+        if tol > 0 and qc <= self._exact * energy and den <= self._exact * energy:
             return "exact"
         if converged:
             return "converged"
@@ -657,7 +663,7 @@ class QCIteration(Destroyable):
             return "max_iter"
         # QC at round-off: every t > 0 raises it from 0, the line search is
         # degenerate; take Lui et al.'s full smoothing step instead
-        exact_map = qc <= EXACT * energy
+        exact_map = qc <= self._exact * energy
         full_step = self.full_step and not (self._edge_stage and self.options.step is None)
         full = exact_map or self.anderson.depth > 0 or full_step
         line.step = self._step(num, den, line.mu_k, line.direction, full=full)

@@ -64,6 +64,7 @@ from mpi4py import MPI
 from qcfem.errors import InputError, format_indices
 from qcfem.forms import constraints as cforms
 from qcfem.forms import qc as qcforms
+from qcfem.geometry.metrics import ROUND_OFF, round_off_mu
 from qcfem.lsqc.beltrami import set_cell_values
 from qcfem.lsqc.boundary import BoundaryData, PrescribedBoundary
 from qcfem.lsqc.linear import Destroyable, LinearSystem, SolverStats
@@ -403,6 +404,31 @@ class LSQCProblem(Destroyable):
         self.timings.assemble += t1 - t0
         self.timings.solve += t2 - t1
         return self.f
+
+    def data_magnitude(self) -> float:
+        """The largest coordinate magnitude of the source and of the prescribed
+        values, over all ranks: the ``X`` of :func:`qcfem.geometry.metrics.round_off_mu`."""
+        values = [self.x.x.array] + [g.x.array for g, _ in self._bc_values]
+        local = max(float(np.abs(v).max(initial=0.0)) for v in values)
+        return float(self.surface.comm.allreduce(local, op=MPI.MAX))
+
+    def round_off_level(self) -> float:
+        """The ``QC / E`` that round-off in the positions alone can give, over all
+        ranks: the area-weighted mean of ``(ROUND_OFF * eps X / h)^2`` over the cells
+        (:func:`qcfem.geometry.metrics.round_off_mu`; the area of a cell's first
+        corner triangle).  Positions 1e7 from the origin hold the source's shape to
+        1e-9 of its size only, and no map of them is conformal to better than that:
+        the QC Iteration's "exact" stop allows for it."""
+        n = self.surface.num_owned_cells
+        corners = self.surface.local_cell_points()[:n]
+        r = ROUND_OFF * round_off_mu(corners, self.data_magnitude())
+        area = 0.5 * np.linalg.norm(
+            np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1
+        )
+        ok = np.isfinite(r)
+        local = np.array([np.sum(area[ok] * r[ok] ** 2), np.sum(area[ok])])
+        total = self.surface.comm.allreduce(local, op=MPI.SUM)
+        return float(total[0] / total[1]) if total[1] > 0 else 0.0
 
     def qc_distortion(self) -> float:
         """``QC_mu(f)`` of the current map and coefficient, summed over all ranks."""

@@ -23,6 +23,7 @@ from qcfem.geometry.metrics import (
     normal_turns,
     triangle_ids,
     triangulate,
+    within_round_off,
 )
 from qcfem.geometry.parallel_search import DistributedSurface
 from qcfem.geometry.projection import vertex_triangles
@@ -142,9 +143,13 @@ def _input_figures(
     """:func:`mu_statistics` and :func:`map_quality` on rank 0, from the input."""
     source = problem.surface.source  # rank 0 holds the input and the gathered results
     assert source is not None and image is not None and mu is not None
+    used = source.used
+    magnitude = max(float(np.abs(source.points[used]).max()), float(np.abs(image[used]).max()))
+    corners = np.take(source.points, source.cells, axis=0)
     return {
         **mu_statistics(mu),
-        **map_quality(source.points, image, source.cells, source.used),
+        **map_quality(source.points, image, source.cells, used),
+        "conformal": within_round_off(np.abs(mu), corners, magnitude),
     }
 
 
@@ -206,6 +211,13 @@ def distributed_figures(
     figures: dict[str, Any] = dict(distributed_mu_statistics(surface.comm, np.abs(local_mu[:n])))
     figures.update(_cell_figures(surface.comm, source[:n], image[:n], ids))
     figures["max_deviation"] = _deviation(problem, nodes)
+    comm = surface.comm
+    magnitude = comm.allreduce(
+        max(float(np.abs(source).max(initial=0.0)), float(np.abs(image).max(initial=0.0))),
+        op=MPI.MAX,
+    )
+    mine = within_round_off(np.abs(local_mu[:n]), source[:n], magnitude)
+    figures["conformal"] = bool(comm.allreduce(mine, op=MPI.LAND))
     return figures
 
 
