@@ -353,6 +353,7 @@ def teichmuller_map(
         as_surface(surface, cells, comm), structure, constraint, fixed, target, solver
     )
     with _destroyed_on_error(problem):
+        problem.boundary.check_unfolded(problem.surface)
         start = local_mu(problem.surface, mu0)
         outcome = run_iteration(
             problem, start, options, callback=callback, history_file=history_file

@@ -72,6 +72,12 @@ class BoundaryData(ABC):
         """
         raise InputError(f"{type(self).__name__} does not take new target positions")
 
+    def check_unfolded(self, surface: SurfaceMesh) -> None:
+        """InputError (collective) when every map with these boundary values folds,
+        as far as the strategy can tell (:meth:`PrescribedBoundary.check_unfolded`);
+        by default it cannot."""
+        return None
+
 
 def _checked_fixed(surface: SurfaceMesh, fixed: np.ndarray | None) -> np.ndarray:
     """``fixed`` as ``(n, 3)`` bool (default: every coordinate of the boundary vertices)."""
@@ -106,8 +112,8 @@ def _checked_target(
         raise InputError(
             f"target positions of prescribed vertices {format_indices(bad)} are not finite"
         )
-    if source is not None:
-        _check_not_collapsed(source, fixed, target)
+    if surface.source is not None:
+        _check_not_collapsed(surface.source.points, fixed, target)
     return target
 
 
@@ -135,6 +141,125 @@ def _check_not_collapsed(source: np.ndarray, fixed: np.ndarray, target: np.ndarr
         raise InputError(
             f"the target positions of the {rows.size} prescribed vertices lie on one line, "
             "their source positions do not: the map would collapse the surface onto it"
+        )
+
+
+#: A source whose points lie within this share of its size from a plane is planar
+#: (:func:`_check_turning`).
+PLANAR = 1e-9
+
+
+def boundary_loops(cells: np.ndarray) -> list[np.ndarray] | None:
+    """The boundary loops of consistently oriented cells, each as its vertices in the
+    order the cells induce (the surface on the left); ``None`` when a boundary vertex
+    has more than one boundary edge out of it (the loops are not determined)."""
+    k = cells.shape[1]
+    directed = np.stack([cells, np.roll(cells, -1, axis=1)], axis=2).reshape(-1, 2)
+    n = int(cells.max(initial=-1)) + 1
+    key = directed[:, 0] * n + directed[:, 1]
+    reverse = directed[:, 1] * n + directed[:, 0]
+    edges = directed[~np.isin(key, reverse)]
+    if edges.size == 0:
+        return []
+    if np.unique(edges[:, 0]).size != edges.shape[0] or k < 3:
+        return None
+    after = dict(zip(edges[:, 0].tolist(), edges[:, 1].tolist(), strict=True))
+    loops, seen = [], set()
+    for first in edges[:, 0].tolist():
+        if first in seen:
+            continue
+        loop, v = [], first
+        while v not in seen:
+            seen.add(v)
+            loop.append(v)
+            v = after.get(v, first)
+        loops.append(np.array(loop, dtype=np.int64))
+    return loops
+
+
+def turning_number(loop: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> float:
+    """How many times the closed polygon ``loop`` ``(p, 3)`` turns in the plane of the
+    orthonormal ``e1``, ``e2`` (projected onto it): +1 for a simple counter-clockwise
+    one, -1 clockwise, 0 for a figure eight.  Edges of no projected length are left out."""
+    edges = np.roll(loop, -1, axis=0) - loop
+    uv = np.stack([edges @ e1, edges @ e2], axis=1)
+    uv = uv[np.linalg.norm(uv, axis=1) > 1e-12 * np.abs(uv).max(initial=0.0)]
+    if uv.shape[0] < 3:
+        return 0.0
+    angle = np.arctan2(uv[:, 1], uv[:, 0])
+    turn = np.angle(np.exp(1j * (np.roll(angle, -1) - angle)))
+    return float(turn.sum() / (2.0 * np.pi))
+
+
+def signed_area(loop: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> float:
+    """The signed area the closed polygon ``loop`` ``(p, 3)`` encloses in the plane of the
+    orthonormal ``e1``, ``e2`` (projected onto it; positive counter-clockwise)."""
+    u, v = (loop - loop[0]) @ e1, (loop - loop[0]) @ e2
+    return float(0.5 * np.sum(u * np.roll(v, -1) - np.roll(u, -1) * v))
+
+
+def _check_turning(
+    source: np.ndarray, cells: np.ndarray, fixed: np.ndarray, target: np.ndarray
+) -> None:
+    """InputError when a planar source's fully prescribed boundary is mirrored or goes
+    round the wrong number of times: every map with it folds.
+
+    A fold-free map of a planar source is, seen along the source's normal, an
+    orientation-preserving immersion into the plane.  So the area its boundary
+    loops enclose (the sum of its cells' signed areas) is positive, and
+    (Gauss-Bonnet) their turning numbers add up to the source's own (its Euler
+    characteristic): 1 for a disk.  A mirrored disk's target gives -1, a figure
+    eight 0.  Checked when every boundary vertex is prescribed in all three
+    coordinates.
+    """
+    used = np.unique(cells)
+    points = source[used]
+    centred = points - points.mean(axis=0)
+    _, sigma, vt = np.linalg.svd(centred, full_matrices=False)
+    if sigma.size < 3 or sigma[0] == 0.0 or sigma[2] > PLANAR * sigma[0]:
+        return
+    loops = boundary_loops(cells)
+    if not loops or not all(fixed[loop].all() for loop in loops):
+        return
+    normal = vt[2]
+    corners = source[cells[:, :3]]
+    facing = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]) @ normal
+    if facing.sum() < 0:
+        normal = -normal
+    e1 = vt[0]
+    e2 = np.cross(normal, e1)
+    firsts = format_indices(np.array([loop[0] for loop in loops]))
+    which = (
+        f"the loop from vertex {firsts}, {loops[0].size} vertices"
+        if len(loops) == 1
+        else f"{len(loops)} loops, from vertices {firsts}"
+    )
+    turns = [round(turning_number(target[loop], e1, e2)) for loop in loops]
+    own = [round(turning_number(source[loop], e1, e2)) for loop in loops]
+    if sum(turns) != sum(own):
+        if len(loops) == 1 and turns[0] == -own[0]:
+            what = "mirrored (reverse it, or the order of its vertices)"
+        elif turns == [0]:
+            what = "crossing itself (a figure eight?)"
+        else:
+            what = "not the source's"
+        raise InputError(
+            f"the target boundary ({which}) turns {sum(turns):+d} times around the planar "
+            f"source's normal, the source's boundary {sum(own):+d}: it is {what}, and every "
+            "map onto it folds"
+        )
+    area = sum(signed_area(target[loop], e1, e2) for loop in loops)
+    if area <= 0.0:
+        own_area = sum(signed_area(source[loop], e1, e2) for loop in loops)
+        what = (
+            "mirrored (reverse it, or the order of its vertices)"
+            if area < -1e-9 * own_area
+            else "doubling back on itself"
+        )
+        raise InputError(
+            f"the target boundary ({which}) encloses an area of {area:.3g} seen along the "
+            f"planar source's normal, the source's {own_area:.3g}: it is {what}, and every "
+            "map onto it folds"
         )
 
 
@@ -191,6 +316,19 @@ class PrescribedBoundary(BoundaryData):
             values = np.where(self.fixed, self.target, surface.source.points)
         local_fixed = surface.local_vertex_values(V, self.fixed)
         return local_fixed, surface.local_vertex_values(V, values)
+
+    def check_unfolded(self, surface: SurfaceMesh) -> None:
+        """InputError (collective, after :meth:`prepare`) when the source is planar, its
+        whole boundary is prescribed and every map onto the target boundary folds: a
+        mirrored target, or one crossing itself (:func:`_check_turning`).  The QC
+        Iteration checks it; an LSQC map of such a boundary is computed, folded."""
+        source = surface.source  # rank 0, with the prepared arrays
+
+        def check() -> None:
+            assert source is not None and self.fixed is not None and self.target is not None
+            _check_turning(source.points, source.cells, self.fixed, self.target)
+
+        run_on_root(surface.comm, check)
 
     def set_target(self, surface: SurfaceMesh, target: np.ndarray | None) -> None:
         """New positions for the same prescribed coordinates (rank 0; checked)."""

@@ -98,7 +98,9 @@ def test_ctrl_c_console(tmp_path):
     """SIGINT during the QC Iteration of the installed command: exit 130, one line."""
     points, cells = shapes.rectangle(40, 40, perturb=0.2, seed=1)
     qcfem.write_surface(tmp_path / "s.vtu", points, cells)
-    qcfem.write_surface(tmp_path / "t.vtu", affine(points) ** 2, cells)
+    bent = affine(points)
+    bent[:, 0] += 0.2 * bent[:, 1] ** 2  # not affine: the iteration runs until stopped
+    qcfem.write_surface(tmp_path / "t.vtu", bent, cells)
     argv = [sys.executable, "-m", "qcfem", "map", str(tmp_path / "s.vtu")]
     argv += ["--target", str(tmp_path / "t.vtu"), "-o", str(tmp_path / "o.vtu")]
     argv += ["--max-iter", "100000", "--tol", "0"]

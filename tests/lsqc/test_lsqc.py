@@ -14,7 +14,7 @@ import scipy.sparse.linalg
 import qcfem
 from qcfem.examples import shapes
 from qcfem.lsqc.beltrami import mu_from_input
-from qcfem.lsqc.boundary import PrescribedBoundary
+from qcfem.lsqc.boundary import PrescribedBoundary, boundary_loops
 from qcfem.lsqc.problem import LSQCProblem
 from qcfem.options import SolverOptions
 
@@ -395,6 +395,49 @@ def test_a_target_on_a_line_is_fine_for_points_on_one(square):
     result = qcfem.lsqc_map(points, cells, fixed=fixed, target=target)
     assert np.abs(result.mu).max() < 1e-8
     assert np.abs(result.points[fixed] - target[fixed]).max() < 1e-12
+
+
+def _annulus() -> tuple[np.ndarray, np.ndarray]:
+    """A 16 x 16 unit square grid without the cells near its centre: two boundary loops."""
+    points, cells = shapes.rectangle(16, 16)
+    cells = cells[np.linalg.norm(points[cells].mean(axis=1)[:, :2] - 0.5, axis=1) > 0.2]
+    used, cells = np.unique(cells, return_inverse=True)
+    return points[used], cells.reshape(-1, 3)
+
+
+def _lemniscate(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """The boundary loop sent, in its order, round a figure eight (turning number 0)."""
+    (loop,) = boundary_loops(cells)
+    t = 2.0 * np.pi * np.arange(loop.size) / loop.size
+    target = points.copy()
+    target[loop, 0], target[loop, 1] = np.sin(t), np.sin(t) * np.cos(t)
+    return target
+
+
+@pytest.mark.parametrize("case", ["mirrored", "mirrored in 3d", "figure eight", "annulus"])
+def test_a_target_every_map_folds_is_named(case):
+    """A planar source's boundary sent to a mirrored loop, round a figure eight, or (with
+    a hole) mirrored: the Teichmüller map is an InputError naming the loop before any
+    solve (before: it ran to its end and reported 375 or 752 folds).  The valid targets
+    of the same sources (a stretch) pass, with 0 folds; the LSQC map (one solve) of the
+    bad ones is computed, folded."""
+    rotation = np.linalg.qr(np.random.default_rng(1).normal(size=(3, 3)))[0]
+    points, cells = _annulus() if case == "annulus" else shapes.rectangle(16, 16)
+    mirror = points * [-1.0, 1.0, 1.0]
+    target, expected = {
+        "mirrored": (mirror, "turns -1 times .* the source's boundary \\+1: it is mirrored"),
+        "mirrored in 3d": (mirror @ rotation.T, "turns -1 times"),
+        "figure eight": (None, "turns \\+0 times .*figure eight"),
+        "annulus": (mirror, "2 loops, from vertices 0, .* encloses an area of -0.875"),
+    }[case]
+    if case == "figure eight":
+        target = _lemniscate(points, cells)
+    source = points @ rotation.T if case == "mirrored in 3d" else points
+    with pytest.raises(qcfem.InputError, match=expected):
+        qcfem.teichmuller_map(source, cells, target=target)
+    assert qcfem.lsqc_map(source, cells, target=target).report["folds"] > 0
+    stretched = source * [1.5, 1.0, 1.0] if case != "mirrored in 3d" else 1.5 * source
+    assert qcfem.teichmuller_map(source, cells, target=stretched).report["folds"] == 0
 
 
 def test_mu_of_wrong_length(square):
