@@ -3,9 +3,10 @@
 Six bad input meshes, built here with fixed seeds, each solved with dolfinx
 on four vertex positions of the same connectivity, side by side in one run:
 the input, the output of :func:`qcfem.remeshing.driver.remesh` with its
-defaults (``qcfem``) and with ``projection="smooth"`` (``qcfem_smooth``: the
-moved vertices on the Phong surface through the input's vertices,
-:mod:`qcfem.geometry.smooth`), and the tangential Laplacian smoother users
+defaults (``qcfem``: ``projection="auto"``, the moved vertices on the Phong
+surface through the input's vertices, :mod:`qcfem.geometry.smooth`) and with
+``projection="flat"`` (``qcfem_flat``: on the input's triangles, the default
+before 24 Dec 2026), and the tangential Laplacian smoother users
 would otherwise run (:func:`qcfem.remeshing.polish.tangential_smoothing`, with
 the rule of ``bench_remesh.smoothed``: sweeps ``1, 2, 4, ..., 256``, the
 best fold-free count, largest min angle then smallest share below 30 degrees,
@@ -80,10 +81,10 @@ from qcfem.remeshing.driver import remesh
 
 #: Exact nonzero Laplace-Beltrami eigenvalues of the unit sphere, l = 1, 2, 3.
 SPHERE_EIGENVALUES = np.repeat([2.0, 6.0, 12.0], [3, 5, 7])
-METHODS = ("input", "qcfem", "qcfem_smooth", "smoother")
+METHODS = ("input", "qcfem", "qcfem_flat", "smoother")
 
-#: The qcfem runs: ``qcfem remesh`` with its defaults, and with ``--projection smooth``.
-QCFEM = {"qcfem": "flat", "qcfem_smooth": "smooth"}
+#: The qcfem runs: ``qcfem remesh`` with its defaults, and with ``--projection flat``.
+QCFEM = {"qcfem": "auto", "qcfem_flat": "flat"}
 QUADRATURE = {"quadrature_degree": 6}
 
 
@@ -437,9 +438,7 @@ def plot(rows: list[dict], path: Path) -> None:
         for j, method in enumerate(methods):
             ratio = [ratio_to_input(r, method, primary(r) if panel == 0 else "cond") for r in rows]
             offset = (j - (len(methods) - 1) / 2) * width
-            label = {"qcfem": "qcfem", "qcfem_smooth": "qcfem --projection smooth"}.get(
-                method, method
-            )
+            label = {"qcfem": "qcfem", "qcfem_flat": "qcfem --projection flat"}.get(method, method)
             bars = ax.bar(x + offset, ratio, width, label=label)
             ax.bar_label(bars, fmt="%.3g", fontsize=7)
         ax.axhline(1.0, color="k", lw=0.8)

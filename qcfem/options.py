@@ -59,8 +59,9 @@ REMESH_CONSTRAINTS = ("normal", "area")
 #: towards the input's own, :mod:`qcfem.remeshing.driver`).
 REMESH_STRUCTURES = ("auto", "valence", "equiangular", "native")
 
-#: Where a remesh puts the vertices it moved (:attr:`RemeshOptions.projection`).
-REMESH_PROJECTIONS = ("flat", "smooth")
+#: Where a remesh puts the vertices it moved (:attr:`RemeshOptions.projection`); the
+#: first is the default.
+REMESH_PROJECTIONS = ("auto", "flat", "smooth")
 
 #: The phase smoothings of the QC Iteration (:mod:`qcfem.iteration.phase`): the
 #: first is the default.
@@ -429,11 +430,17 @@ class RemeshOptions:
             tangential smoothing and local angle polishing.
         slide_boundary: Let boundary vertices slide along their boundary loop
             (normal constraint only).
-        projection: Where the vertices that moved end, under the normal
-            constraint with ``project``: ``"flat"``, on the input's triangles, or
-            ``"smooth"``, on the smooth surface through the input's vertices
-            (:class:`qcfem.geometry.smooth.PhongSurface`; flat at creases), for a
-            mesh of a curved surface whose geometry a PDE solved on it sees.
+        projection: Where the vertices that moved end: ``"flat"``, on the
+            input's triangles, or ``"smooth"``, on the smooth surface through the
+            input's vertices (:class:`qcfem.geometry.smooth.PhongSurface`; flat at
+            creases), for a mesh of a curved surface whose geometry a PDE solved
+            on it sees (``bench_downstream.py``: the eigenvalues of the three
+            spheres 14-28% more accurate than flat); ``"smooth"`` needs the
+            normal constraint with ``project``.  ``"auto"`` (the default) is
+            ``"smooth"`` where it can be and ``"flat"`` otherwise (the area
+            constraint, or ``project`` off).  A vertex stays on the triangles
+            where the lift would make a cell worse or take it farther than
+            ``max_deviation`` from them (:func:`qcfem.remeshing.passes.lift`).
         iteration: The QC Iteration (default :data:`REMESH_ITERATION`, 20
             iterations).
         solver: The linear solves (default :data:`REMESH_SOLVER`, Krylov
@@ -456,7 +463,7 @@ class RemeshOptions:
         default=False, metadata=_help("let boundary vertices slide along the boundary")
     )
     projection: str = field(
-        default="flat", metadata=_help("the surface the moved vertices are projected onto")
+        default="auto", metadata=_help("the surface the moved vertices are projected onto")
     )
     iteration: IterationOptions = field(default_factory=lambda: REMESH_ITERATION)
     solver: SolverOptions = field(default_factory=lambda: REMESH_SOLVER)

@@ -640,9 +640,10 @@ class RemeshReport(Report):
         )
 
     def _lifted(self) -> str:
-        """``"1234 vertices on the smooth surface, "`` with ``projection="smooth"``."""
+        """``"1234 vertices on the smooth surface, "`` with the smooth projection (none
+        lifted, as on a planar mesh: nothing)."""
         lifted = self.accepted.finish.finish_vertices_lifted
-        return "" if lifted is None else f"{lifted:d} vertices on the smooth surface, "
+        return "" if not lifted else f"{lifted:d} vertices on the smooth surface, "
 
     def verdict(self) -> str:
         """What the remesh did to the two figures, for :meth:`summary`.

@@ -88,9 +88,10 @@ def _add_remesh_options(r: argparse.ArgumentParser) -> None:
         RemeshOptions,
         "projection",
         choices=REMESH_PROJECTIONS,
-        help="where the moved vertices end: on the input's triangles ('{default}', default) "
-        "or 'smooth', on the smooth (Phong) surface through the input's vertices, flat at "
-        "creases: for meshes of curved surfaces that a PDE solve will see",
+        help="where the moved vertices end: 'smooth', on the smooth (Phong) surface through "
+        "the input's vertices, flat at creases (what a PDE solve on a curved surface sees), "
+        "or 'flat', on the input's triangles; '{default}' (default): smooth under the normal "
+        "constraint, else flat",
     )
     add_option(
         r,

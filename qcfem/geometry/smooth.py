@@ -14,9 +14,19 @@ triangle ``(a, b, c)``, barycentric coordinates ``(u, v, w)``, to
 area-weighted normal), with the shape factor ``alpha = 3/4``.  It keeps every
 vertex, is continuous across edges and flat where the mesh is; on the spheres
 of ``benchmarks/bench_downstream.py`` the moved vertices of a remesh come 2-5x
-closer to the sphere (mean distance).  A triangle with a vertex normal more
-than ``feature_deg`` from its own normal (a crease, a corner, a boundary fan)
-stays flat: Phong would round off the feature.
+closer to the sphere (mean distance).  A vertex whose normal is more than
+``feature_deg`` from one of its triangles' normals (on a crease, a corner, a
+boundary fan) does not pull: with ``alpha_i`` per vertex,
+
+    q* = q + sum_i b_i alpha_i (pi_i(q) - q),
+
+0 at such a vertex, so an edge between two of them stays straight and Phong
+does not round off the feature.  (With every ``alpha_i = alpha`` this is the
+formula above.)  On an edge only its two vertices pull, so the surface is
+continuous: a point on an edge lifts alike through either triangle, whichever
+the closest-point search found (with a flat triangle instead, the lift of a
+point on its edge depended on that choice, and a remesh under MPI differed from
+one process by up to 0.9% of the size on a jittered quad torus).
 
 Nothing here needs dolfinx.
 """
@@ -25,13 +35,13 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["PhongSurface", "vertex_normals"]
+__all__ = ["PhongSurface", "feature_vertices", "vertex_normals"]
 
 #: Boubekeur and Alexa's shape factor.
 ALPHA = 0.75
 
-#: A triangle with a vertex normal farther than this (degrees) from its own normal
-#: stays flat.
+#: A vertex whose normal is farther than this (degrees) from one of its triangles'
+#: normals does not pull (:func:`feature_vertices`).
 FEATURE_DEG = 30.0
 
 
@@ -42,11 +52,16 @@ class PhongSurface:
         points: ``(n, 3)`` vertices.
         triangles: ``(m, 3)`` triangles.
         alpha: Shape factor (0: the flat triangles).
-        feature_deg: Triangles with a vertex normal farther than this from their
-            own normal stay flat.
+        feature_deg: A vertex whose normal is farther than this from one of its
+            triangles' normals does not pull (:func:`feature_vertices`).
         normals: ``(n, 3)`` the unit vertex normals, when they are not those of
             ``triangles`` (a rank's part of a mesh: its ghosts' normals come from
             their owners, :func:`vertex_normals`).
+        features: ``(n,)`` bool, the vertices that do not pull, when they are not
+            those of ``triangles`` (a rank's part: its ghosts' from their owners).
+
+    Attributes:
+        alpha: ``(n,)`` the shape factor of each vertex (0 at a feature).
     """
 
     def __init__(
@@ -56,15 +71,13 @@ class PhongSurface:
         alpha: float = ALPHA,
         feature_deg: float = FEATURE_DEG,
         normals: np.ndarray | None = None,
+        features: np.ndarray | None = None,
     ) -> None:
         self.points, self.triangles = points, triangles
-        corners = points[triangles]
-        areas = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
         self.normals = vertex_normals(points, triangles) if normals is None else normals
-        own = _unit(areas)[:, None, :]
-        cosines = (self.normals[triangles] * own).sum(axis=2)
-        smooth = cosines.min(axis=1) >= np.cos(np.radians(feature_deg))
-        self.alpha = np.where(smooth, alpha, 0.0)
+        if features is None:
+            features = feature_vertices(points, triangles, self.normals, feature_deg)
+        self.alpha = np.where(features, 0.0, alpha)
 
     def lift(self, points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
         """Points of the mesh's triangles lifted onto the Phong surface.
@@ -80,13 +93,31 @@ class PhongSurface:
         tri = self.triangles[triangles]
         a, b, c = (self.points[tri[:, i]] for i in range(3))
         bary = _barycentric(points, a, b, c)
-        phong = np.zeros_like(points)
+        out = points.copy()
         for i in range(3):
             corner, normal = self.points[tri[:, i]], self.normals[tri[:, i]]
             height = np.einsum("ij,ij->i", points - corner, normal)
-            phong += bary[:, i, None] * (points - height[:, None] * normal)
-        alpha = self.alpha[triangles][:, None]
-        return (1.0 - alpha) * points + alpha * phong
+            pull = bary[:, i] * self.alpha[tri[:, i]] * height
+            out -= pull[:, None] * normal  # b_i alpha_i (pi_i(q) - q)
+        return out
+
+
+def feature_vertices(
+    points: np.ndarray,
+    triangles: np.ndarray,
+    normals: np.ndarray,
+    feature_deg: float = FEATURE_DEG,
+) -> np.ndarray:
+    """``(n,)`` bool: the vertices whose (unit) normal is farther than ``feature_deg``
+    from the normal of one of their ``triangles`` (exact for a vertex whose star is
+    complete: under MPI, an owned one)."""
+    corners = points[triangles]
+    own = _unit(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]))
+    cosines = np.einsum("tij,tj->ti", normals[triangles], own)
+    lowest = np.full(points.shape[0], np.inf)
+    for i in range(3):
+        np.minimum.at(lowest, triangles[:, i], cosines[:, i])
+    return lowest < np.cos(np.radians(feature_deg))
 
 
 def vertex_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:

@@ -15,8 +15,9 @@ its result, each with one job:
 4. :func:`finish`: tangential smoothing and angle polishing
    (:mod:`qcfem.remeshing.polish`; quadrilaterals: :mod:`qcfem.remeshing.quads`,
    by corner angles), kept only if neither figure gets worse;
-5. :func:`lift`: with ``projection="smooth"``, the moved vertices of the run taken
-   from the input's triangles onto its smooth (Phong) surface;
+5. :func:`lift`: with ``projection="smooth"`` (and ``"auto"``, the default, under
+   the normal constraint), the moved vertices of the run taken from the input's
+   triangles onto its smooth (Phong) surface;
 6. :func:`measure` and :func:`acceptable`: the result's figures, and whether
    a blend may be taken ("never worse").
 
@@ -56,7 +57,7 @@ from qcfem.geometry.metrics import (
 )
 from qcfem.geometry.parallel_search import DistributedSurface
 from qcfem.geometry.projection import centroid_tree, closest_points, vertex_triangles
-from qcfem.geometry.smooth import PhongSurface, vertex_normals
+from qcfem.geometry.smooth import PhongSurface, feature_vertices, vertex_normals
 from qcfem.mesh.validate import validate_surface
 from qcfem.options import RemeshOptions
 from qcfem.remeshing.halo import (
@@ -516,9 +517,12 @@ def finish(src: RemeshInput, image: np.ndarray) -> Finished:
 
 
 def lift(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
-    """With ``options.projection == "smooth"`` (normal constraint, ``project``): the
-    vertices that moved, from the input's triangles onto its smooth surface
-    (:class:`qcfem.geometry.smooth.PhongSurface`).  The vertices of cells the lift
+    """With ``options.projection`` ``"smooth"`` or ``"auto"`` (normal constraint,
+    ``project``): the vertices that moved, from the input's triangles onto its smooth
+    surface (:class:`qcfem.geometry.smooth.PhongSurface`).  A vertex the lift would
+    take farther than its deviation limit from the triangles stays on them (the Phong
+    offset, ``h^2 kappa / 8``, can exceed 0.5% on a coarse mesh), so the output stays
+    within ``max_deviation`` of the input both ways.  The vertices of cells the lift
     would fold or make worse (:func:`_guard_lift`) stay on the triangles, ring by
     ring (a fold of ``image`` itself is left as it is), and so do those around an
     input vertex the lift would take farther than ``max_deviation`` from the
@@ -547,7 +551,8 @@ def lift(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
     else:
         lifted = _lift_parts(halo, src.points, triangles, image[moved], start)
     out = image.copy()
-    keep = np.ones(moved.size, dtype=bool)
+    # a vertex the lift takes farther than its limit from the triangles stays on them
+    keep = np.linalg.norm(lifted - image[moved], axis=1) <= src.limit[moved]
     before = _CellFigures(src, image)
     while True:
         out, keep = _guard_lift(src, image, out, moved, lifted, keep, before)
@@ -562,9 +567,10 @@ def lift(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
 
 
 def lifts(options: RemeshOptions) -> bool:
-    """Whether :func:`lift` runs: ``projection="smooth"``, the normal constraint and
-    ``project``."""
-    return options.projection == "smooth" and options.constraint == "normal" and options.project
+    """Whether :func:`lift` runs: ``projection`` ``"smooth"`` or ``"auto"``, the normal
+    constraint and ``project``."""
+    smooth = options.projection in ("smooth", "auto")
+    return smooth and options.constraint == "normal" and options.project
 
 
 class _CellFigures:
@@ -627,7 +633,8 @@ def _lift_parts(
     near each query, where its search walks from."""
     assert halo.surface is not None
     normals = halo.update(vertex_normals(points, triangles))
-    phong = PhongSurface(points, triangles, normals=normals)
+    features = halo.update(feature_vertices(points, triangles, normals))
+    phong = PhongSurface(points, triangles, normals=normals, features=features)
     _, _, feet, ranks = halo.surface.closest_points(queries, start=start, return_ranks=True)
     out = np.empty_like(queries)
     here = feet >= 0

@@ -1,4 +1,5 @@
-"""The Phong surface that ``qcfem remesh --projection smooth`` puts moved vertices on."""
+"""The Phong surface that ``qcfem remesh`` (``--projection auto``, the default, or
+``smooth``) puts moved vertices on."""
 
 import numpy as np
 import pytest
@@ -40,6 +41,39 @@ def test_creases_stay_flat():
     assert np.all(surface.alpha == 0.0)
     centres = _midpoints(points, cells)
     assert np.array_equal(surface.lift(centres, np.arange(len(cells))), centres)
+
+
+def test_the_surface_is_continuous_across_edges():
+    """A sphere with a spike (a feature vertex, whose triangles used to stay flat next to
+    curved ones): the midpoint of every edge lifts alike through its two triangles, so
+    the lift does not depend on which one a closest-point search returns."""
+    points, cells = shapes.icosphere(2)
+    points[0] *= 1.6  # a spike: its vertex normal is far from its triangles'
+    surface = PhongSurface(points, cells)
+    assert np.count_nonzero(surface.alpha == 0.0) >= 1
+    edges = np.sort(np.stack([cells, np.roll(cells, -1, axis=1)], axis=2), axis=2).reshape(-1, 2)
+    order = np.lexsort(edges.T[::-1])
+    pairs = order.reshape(-1, 2)  # a closed surface: each edge twice, adjacently sorted
+    assert np.array_equal(edges[pairs[:, 0]], edges[pairs[:, 1]])
+    mid = points[edges[pairs[:, 0]]].mean(axis=1)
+    first, second = (surface.lift(mid, pairs[:, i] // 3) for i in (0, 1))
+    assert np.abs(first - second).max() < 1e-12
+    assert np.abs(first - mid).max() > 1e-3  # and the lift does move them
+
+
+@pytest.mark.parametrize("projection", ["auto", "smooth"])
+def test_the_lift_keeps_the_output_within_the_deviation_limit(projection):
+    """A coarse jittered sphere (320 triangles): the Phong offset of its triangles,
+    ``h^2 kappa / 8``, exceeds 0.5% of the size, and a vertex the lift would take that
+    far stays on the triangles (before: the output 1.1% of the size from the input)."""
+    points, cells = shapes.icosphere(2)
+    rng = np.random.default_rng(0)
+    points = points + 0.08 * rng.normal(size=points.shape)
+    points /= np.linalg.norm(points, axis=1)[:, None]
+    report = remesh(points, cells, projection=projection).report
+    assert report["finish_vertices_lifted"] > 50  # 85 of the moved vertices
+    assert report["deviation_output_to_input"] <= 5e-3
+    assert report["deviation_input_to_output"] <= 5e-3
 
 
 @pytest.mark.parametrize("scale", [1.0, 1e3])

@@ -69,10 +69,17 @@ def test_remesh_improves_without_folds_and_stays_on_the_surface(make):
     assert after["min_angle_deg"] > 5 * before["min_angle_deg"]  # 3.1 -> 31, 0.04 -> 27
     assert after["share_below_30_deg"] < 0.05 * before["share_below_30_deg"]
     size = metrics.extent(points)
-    assert metrics.distance_to_surface(result.points, points, cells).max() < 1e-9 * size
+    # the default projection puts the moved vertices on the smooth surface: within the
+    # deviation limit of the input both ways, nearer the torus than the triangles are
+    assert metrics.distance_to_surface(result.points, points, cells).max() < 5e-3 * size
     assert metrics.distance_to_surface(points, result.points, cells).max() < 5e-3 * size
+    assert report["finish_vertices_lifted"] > 0
     assert report["output_min_angle_deg"] == pytest.approx(after["min_angle_deg"])
     assert np.abs(result.mu).max() < 1
+    flat = remesh(points, cells, projection="flat")  # on the input's triangles
+    assert metrics.distance_to_surface(flat.points, points, cells).max() < 1e-9 * size
+    assert metrics.distance_to_surface(points, flat.points, cells).max() < 5e-3 * size
+    assert "finish_vertices_lifted" not in flat.report
 
 
 def test_repair_folds_puts_back_only_what_is_needed():
@@ -177,7 +184,7 @@ def test_two_components():
     r = result.report
     assert r["components"] == 2 and r["boundary_loops"] == 0
     assert r["folds"] == 0 and r["output_min_angle_deg"] > r["input_min_angle_deg"]
-    assert r["deviation_input_to_output"] <= 5e-3 and r["deviation_output_to_input"] < 1e-9
+    assert r["deviation_input_to_output"] <= 5e-3 and r["deviation_output_to_input"] <= 5e-3
     with pytest.raises(qcfem.InputError, match="2 separate components"):
         remesh(points, cells, constraint="area", iteration=REMESH_ITERATION.replace(max_iter=5))
 
@@ -296,6 +303,7 @@ def test_remesh_report_is_typed_and_gives_the_report_dict():
     run = ["start", "iterations", "stop_reason", "best_iteration", "solver", "vertices_put_back"]
     run += ["map_min_angle_deg", "map_share_below_30_deg", "finish_sweeps"]
     run += ["finish_vertices_polished", "finish_vertices_put_back"]
+    run += ["finish_vertices_lifted"]  # the default projection: smooth
     output = ["output_min_angle_deg", "output_max_angle_deg", "output_angle_std_deg"]
     output += ["output_share_below_30_deg", "folds", "deviation_output_to_input"]
     output += ["deviation_input_to_output"]
