@@ -155,6 +155,10 @@ def test_iteration_is_invariant(constraint):
         )
         assert res.report["iterations"] == 5
         assert_invariant(ref, res, scale, moved)
+        # QC / E, what the progress lines show, is scale-free (QC itself scales like s^2)
+        relative = [r["qc"] / r["energy"] for r in res.report["history"]]
+        ref_relative = [r["qc"] / r["energy"] for r in ref.report["history"]]
+        assert relative == pytest.approx(ref_relative, rel=1e-7)
         # the line-search steps (None where no step was taken) are scale-free
         steps = [np.nan if r["step"] is None else r["step"] for r in res.report["history"]]
         ref_steps = [np.nan if r["step"] is None else r["step"] for r in ref.report["history"]]

@@ -207,11 +207,12 @@ def add_parser(sub: Any) -> None:
         "map",
         help="map a surface mesh (LSQC or Teichmüller)",
         description="Compute a quasiconformal map of SOURCE with prescribed boundary data.  "
-        "The progress lines of the QC Iteration give QC, the QC distortion QC_mu(f): the "
-        "squared L2 norm of the Beltrami residual f_zbar - mu f_z of the map f for the "
-        "current mu, which the least-squares solve minimises (docs/conventions.md); "
-        "mu_max and mu_mean are the largest and mean |mu| over the cells, folds the "
-        "number of folded cells.",
+        "The progress lines of the QC Iteration give QC/E: the QC distortion QC_mu(f), "
+        "the squared L2 norm of the Beltrami residual f_zbar - mu f_z of the map f for the "
+        "current mu, which the least-squares solve minimises (docs/conventions.md), over "
+        "the conformal energy E of f (so it does not depend on the units); mu_max and "
+        "mu_mean are the largest and mean |mu| over the cells, folds the number of folded "
+        "cells.",
     )
     _add_inputs(m)
     add_option(

@@ -140,6 +140,9 @@ class IterationRecord:
         restarted: The next stage started here from the best iterate (no
             progress for ``patience`` iterations), not from this one.
         seconds: Time of each phase in this iteration.
+        energy: The conformal energy ``E = 2 int |v+|^2`` of ``f_k``, in the units of
+            ``qc`` (length squared): ``qc / energy`` is scale-free, what the progress
+            lines show (``None``: not recorded).
     """
 
     iteration: int
@@ -156,6 +159,7 @@ class IterationRecord:
     stage: int = 0
     restarted: bool = False
     seconds: dict[str, float] = field(default_factory=dict)
+    energy: float | None = None
 
     def as_dict(self) -> dict:
         """A JSON-ready dictionary."""
@@ -174,6 +178,7 @@ class IterationRecord:
             "stage": self.stage,
             "restarted": self.restarted,
             "seconds": self.seconds,
+            "energy": self.energy,
         }
 
 
@@ -595,6 +600,7 @@ class QCIteration(Destroyable):
                 displacement=displacement,
                 backtracks=backtracks,
                 seconds=seconds,
+                energy=float(energy),
             )
             if run.best.offer(k, folds, mu_max, qc):
                 run.saved = self._save(mu_b)

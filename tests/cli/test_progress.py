@@ -15,10 +15,15 @@ FIRST = "valence*1+native*0, from mu = 0"
 SECOND = "valence*0.5+native*0.5, from the input"
 
 
-def record(iteration: int) -> SimpleNamespace:
-    """What Progress reads of an IterationRecord."""
+def record(iteration: int, energy: float | None = 2.0) -> SimpleNamespace:
+    """What Progress reads of an IterationRecord (QC / E = 0.25 / (iteration + 1))."""
     return SimpleNamespace(
-        iteration=iteration, qc=0.5 / (iteration + 1), mu_abs_max=0.25, mu_abs_mean=0.125, folds=0
+        iteration=iteration,
+        qc=0.5 / (iteration + 1),
+        mu_abs_max=0.25,
+        mu_abs_mean=0.125,
+        folds=0,
+        energy=energy,
     )
 
 
@@ -50,15 +55,17 @@ def test_log_lines_carry_the_label(log: pytest.LogCaptureFixture, monkeypatch) -
     progress.begin(SECOND)
     progress(record(0))
     progress.close()
-    figures = "QC 5.000e-01 mu_max 0.2500 mu_mean 0.1250 folds 0"
+    progress(record(0, energy=None))  # no energy recorded: QC itself
+    figures = "QC/E 2.500e-01 mu_max 0.2500 mu_mean 0.1250 folds 0"
     assert log.messages == [
         f"QC iteration 0: {figures}",
-        "QC iteration 2: QC 1.667e-01 mu_max 0.2500 mu_mean 0.1250 folds 0",
+        "QC iteration 2: QC/E 8.333e-02 mu_max 0.2500 mu_mean 0.1250 folds 0",
         f"{FIRST}: started",
         f"{FIRST}: QC iteration 0: {figures}",
-        f"{FIRST}: QC iteration 2: QC 1.667e-01 mu_max 0.2500 mu_mean 0.1250 folds 0",
+        f"{FIRST}: QC iteration 2: QC/E 8.333e-02 mu_max 0.2500 mu_mean 0.1250 folds 0",
         f"{SECOND}: started",
         f"{SECOND}: QC iteration 0: {figures}",
+        f"{SECOND}: QC iteration 0: QC 5.000e-01 mu_max 0.2500 mu_mean 0.1250 folds 0",
     ]
 
 
