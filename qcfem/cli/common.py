@@ -78,10 +78,10 @@ class Progress:
     def __call__(self, record: IterationRecord) -> None:
         if not self.enabled:
             return
-        energy = getattr(record, "energy", None)
-        qc = ("QC/E", record.qc / energy) if energy else ("QC", record.qc)  # E: scale-free
+        energy = getattr(record, "energy", None)  # QC / E is scale-free
+        name, qc = ("QC/E", record.qc / energy) if energy else ("QC", record.qc)
         figures = {
-            qc[0]: f"{qc[1]:.3e}",
+            name: f"{qc:.3e}",
             "mu_max": f"{record.mu_abs_max:.4f}",
             "mu_mean": f"{record.mu_abs_mean:.4f}",
             "folds": record.folds,

@@ -313,8 +313,8 @@ def round_off_mu(corners: np.ndarray, magnitude: float) -> np.ndarray:
     height (twice the area of its first corner triangle over that triangle's
     longest edge); ``inf`` for a cell of no area.
     """
+    area2 = np.linalg.norm(corner_normals(corners[:, :3]), axis=1)
     e1, e2 = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
-    area2 = np.linalg.norm(np.cross(e1, e2), axis=1)
     edges = np.stack([e1, e2, corners[:, 2] - corners[:, 1]])
     longest = np.linalg.norm(edges, axis=2).max(axis=0)
     eps = np.finfo(np.float64).eps * magnitude

@@ -26,7 +26,9 @@ import dolfinx.fem
 import numpy as np
 
 from qcfem.errors import InputError, format_indices
+from qcfem.geometry.metrics import corner_normals
 from qcfem.mesh.surface import SurfaceMesh
+from qcfem.mesh.validate import ValidSurface
 from qcfem.parallel import run_on_root
 
 __all__ = ["BoundaryData", "PrescribedBoundary"]
@@ -149,19 +151,13 @@ def _check_not_collapsed(source: np.ndarray, fixed: np.ndarray, target: np.ndarr
 PLANAR = 1e-9
 
 
-def boundary_loops(cells: np.ndarray) -> list[np.ndarray] | None:
-    """The boundary loops of consistently oriented cells, each as its vertices in the
-    order the cells induce (the surface on the left); ``None`` when a boundary vertex
-    has more than one boundary edge out of it (the loops are not determined)."""
-    k = cells.shape[1]
-    directed = np.stack([cells, np.roll(cells, -1, axis=1)], axis=2).reshape(-1, 2)
-    n = int(cells.max(initial=-1)) + 1
-    key = directed[:, 0] * n + directed[:, 1]
-    reverse = directed[:, 1] * n + directed[:, 0]
-    edges = directed[~np.isin(key, reverse)]
-    if edges.size == 0:
-        return []
-    if np.unique(edges[:, 0]).size != edges.shape[0] or k < 3:
+def boundary_loops(boundary_edges: np.ndarray) -> list[np.ndarray] | None:
+    """The boundary loops, each as its vertices in the order of ``boundary_edges``
+    (:attr:`qcfem.mesh.validate.ValidSurface.boundary_edges`: as their reoriented cells
+    traverse them, the surface on the left); ``None`` when a boundary vertex has more
+    than one boundary edge out of it (the loops are not determined)."""
+    edges = np.asarray(boundary_edges, dtype=np.int64).reshape(-1, 2)
+    if np.unique(edges[:, 0]).size != edges.shape[0]:
         return None
     after = dict(zip(edges[:, 0].tolist(), edges[:, 1].tolist(), strict=True))
     loops, seen = [], set()
@@ -198,9 +194,7 @@ def signed_area(loop: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> float:
     return float(0.5 * np.sum(u * np.roll(v, -1) - np.roll(u, -1) * v))
 
 
-def _check_turning(
-    source: np.ndarray, cells: np.ndarray, fixed: np.ndarray, target: np.ndarray
-) -> None:
+def _check_turning(source: ValidSurface, fixed: np.ndarray, target: np.ndarray) -> None:
     """InputError when a planar source's fully prescribed boundary is mirrored or goes
     round the wrong number of times: every map with it folds.
 
@@ -212,18 +206,16 @@ def _check_turning(
     eight 0.  Checked when every boundary vertex is prescribed in all three
     coordinates.
     """
-    used = np.unique(cells)
-    points = source[used]
+    points = source.points[source.used]
     centred = points - points.mean(axis=0)
     _, sigma, vt = np.linalg.svd(centred, full_matrices=False)
     if sigma.size < 3 or sigma[0] == 0.0 or sigma[2] > PLANAR * sigma[0]:
         return
-    loops = boundary_loops(cells)
+    loops = boundary_loops(source.boundary_edges)
     if not loops or not all(fixed[loop].all() for loop in loops):
         return
     normal = vt[2]
-    corners = source[cells[:, :3]]
-    facing = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]) @ normal
+    facing = corner_normals(np.take(source.points, source.cells[:, :3], axis=0)) @ normal
     if facing.sum() < 0:
         normal = -normal
     e1 = vt[0]
@@ -235,7 +227,7 @@ def _check_turning(
         else f"{len(loops)} loops, from vertices {firsts}"
     )
     turns = [round(turning_number(target[loop], e1, e2)) for loop in loops]
-    own = [round(turning_number(source[loop], e1, e2)) for loop in loops]
+    own = [round(turning_number(source.points[loop], e1, e2)) for loop in loops]
     if sum(turns) != sum(own):
         if len(loops) == 1 and turns[0] == -own[0]:
             what = "mirrored (reverse it, or the order of its vertices)"
@@ -250,7 +242,7 @@ def _check_turning(
         )
     area = sum(signed_area(target[loop], e1, e2) for loop in loops)
     if area <= 0.0:
-        own_area = sum(signed_area(source[loop], e1, e2) for loop in loops)
+        own_area = sum(signed_area(source.points[loop], e1, e2) for loop in loops)
         what = (
             "mirrored (reverse it, or the order of its vertices)"
             if area < -1e-9 * own_area
@@ -326,7 +318,7 @@ class PrescribedBoundary(BoundaryData):
 
         def check() -> None:
             assert source is not None and self.fixed is not None and self.target is not None
-            _check_turning(source.points, source.cells, self.fixed, self.target)
+            _check_turning(source, self.fixed, self.target)
 
         run_on_root(surface.comm, check)
 

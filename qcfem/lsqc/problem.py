@@ -64,7 +64,7 @@ from mpi4py import MPI
 from qcfem.errors import InputError, format_indices
 from qcfem.forms import constraints as cforms
 from qcfem.forms import qc as qcforms
-from qcfem.geometry.metrics import ROUND_OFF, round_off_mu
+from qcfem.geometry.metrics import ROUND_OFF, corner_normals, round_off_mu
 from qcfem.lsqc.beltrami import set_cell_values
 from qcfem.lsqc.boundary import BoundaryData, PrescribedBoundary
 from qcfem.lsqc.linear import Destroyable, LinearSystem, SolverStats
@@ -422,9 +422,7 @@ class LSQCProblem(Destroyable):
         n = self.surface.num_owned_cells
         corners = self.surface.local_cell_points()[:n]
         r = ROUND_OFF * round_off_mu(corners, self.data_magnitude())
-        area = 0.5 * np.linalg.norm(
-            np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1
-        )
+        area = 0.5 * np.linalg.norm(corner_normals(corners[:, :3]), axis=1)
         ok = np.isfinite(r)
         local = np.array([np.sum(area[ok] * r[ok] ** 2), np.sum(area[ok])])
         total = self.surface.comm.allreduce(local, op=MPI.SUM)

@@ -69,7 +69,6 @@ from qcfem.remeshing.halo import (
     count_owned,
     distances_to_image,
     distribute,
-    extent,
     fold_count,
     largest_distance_to_image,
     update,
@@ -652,7 +651,8 @@ def measure(src: RemeshInput, image: np.ndarray) -> MeshFigures:
     count = fold_count(halo, src.points, image, src.cells)
     if src.components > 1:
         return MeshFigures(angles, count, *_component_deviations(src, image))
-    size = extent(halo, src.points[used])
+    size = float(src.sizes.max(initial=0.0))  # one component: the input's extent
+    size = size if halo is None else halo.max(size)
     if halo is None:
         near = np.flatnonzero(used)  # each vertex is near its own image
         out_to_in = largest_distance_to_surface(image[used], src.points, src.cells, near=near)

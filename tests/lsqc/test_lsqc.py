@@ -16,6 +16,7 @@ from qcfem.examples import shapes
 from qcfem.lsqc.beltrami import mu_from_input
 from qcfem.lsqc.boundary import PrescribedBoundary, boundary_loops
 from qcfem.lsqc.problem import LSQCProblem
+from qcfem.mesh.validate import validate_surface
 from qcfem.options import SolverOptions
 
 K = 0.3 + 0.2j  # f(z) = z + K conj(z), |K| < 1
@@ -407,7 +408,7 @@ def _annulus() -> tuple[np.ndarray, np.ndarray]:
 
 def _lemniscate(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """The boundary loop sent, in its order, round a figure eight (turning number 0)."""
-    (loop,) = boundary_loops(cells)
+    (loop,) = boundary_loops(validate_surface(points, cells).boundary_edges)
     t = 2.0 * np.pi * np.arange(loop.size) / loop.size
     target = points.copy()
     target[loop, 0], target[loop, 1] = np.sin(t), np.sin(t) * np.cos(t)
