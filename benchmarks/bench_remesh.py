@@ -96,6 +96,12 @@ def main() -> None:
         "--patience", type=int, default=None, help="remesh's QC Iteration patience (its default)"
     )
     p.add_argument(
+        "--backtracks",
+        type=int,
+        default=None,
+        help="remesh's QC Iteration max_backtracks (its default)",
+    )
+    p.add_argument(
         "--projection", default=None, help="remesh's projection, flat or smooth (its default)"
     )
     p.add_argument(
@@ -129,7 +135,11 @@ def main() -> None:
         options = RemeshOptions()
         if args.projection is not None:
             options = dataclasses.replace(options, projection=args.projection)
-        changes = {"max_iter": args.max_iter, "patience": args.patience}
+        changes = {
+            "max_iter": args.max_iter,
+            "patience": args.patience,
+            "max_backtracks": args.backtracks,
+        }
         changes = {k: v for k, v in changes.items() if v is not None}
         if changes:
             iteration = options.iteration.replace(**changes)

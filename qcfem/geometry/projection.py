@@ -8,10 +8,15 @@ those that can be nearer (centroid distance minus the triangle's radius below
 that distance: on a remeshed image, about 6 of 24) are measured.
 A triangle beyond the ``k`` nearest centroids is at least its centroid's
 distance minus its radius away.  The search goes on where that does not rule
-one out: among the typical triangles (radius at most twice the median), those
-whose centroids lie within the found distance plus the typical radius; among
-the few larger ones (long slivers of scanned meshes, kept in a k-d tree of
-their own), those within it plus the largest radius.  So the search is exact.
+one out, class by class: the triangles are grouped by radius (classes a factor
+of 2 apart, each with a k-d tree of its centroids), and of a class of largest
+radius ``R`` only the triangles whose centroids lie within the found distance
+plus ``R`` are measured, and none if the ``k``-th nearest centroid is farther than
+that.  Where the mesh is finer than its median (a scan's dense region:
+``igl-camelhead``'s polishing), the few larger triangles nearby are all that is
+left to measure (before, one search among all triangles within the found
+distance plus twice the median radius measured 57 per point).
+So the search is exact.
 The points are processed in chunks of
 :data:`CHUNK`, so the memory is that of ``CHUNK * k`` candidates, not of
 ``k`` times the number of points (24 GB for 1M points).
@@ -49,6 +54,10 @@ CHUNK = 32768
 
 #: Steps of the walk from the ``start`` triangles of :func:`closest_points`.
 WALK_STEPS = 3
+
+#: Centroids per point a search beyond the nearest ones gets as arrays; a point with
+#: more within its reach gets the rest from SciPy's ball search (Python lists).
+BALL_K = 8
 
 
 def closest_point_on_triangles(
@@ -149,11 +158,8 @@ class CentroidTree(cKDTree):
         geometry: ``(m, 12)`` each triangle's first corner, its edge vectors
             to the other two and their :func:`_gram` products (for measuring
             distances).
-        large: The triangles of radius above twice the median, and
-            ``large_tree`` the k-d tree of their centroids (``None`` if none).
-        radius_small, radius_large: The largest radius of the other triangles
-            and of the large ones (the search beyond the nearest centroids,
-            module docstring).
+        classes: The triangles by radius (:func:`_radius_classes`): per class its
+            triangles, the k-d tree of their centroids and their largest radius.
     """
 
     def __init__(self, surf_points: np.ndarray, triangles: np.ndarray) -> None:
@@ -161,14 +167,7 @@ class CentroidTree(cKDTree):
         centroids = corners.mean(axis=1)
         super().__init__(centroids)
         self.radii = np.linalg.norm(corners - centroids[:, None], axis=2).max(axis=1)
-        # the few triangles much larger than the typical one get a tree of their own,
-        # so that the exact search (:func:`_tree_search`) looks beyond the nearest
-        # centroids by the typical radius, and at the large ones by theirs
-        typical = 2.0 * float(np.median(self.radii)) if self.radii.size else 0.0
-        self.large = np.flatnonzero(self.radii > typical)
-        self.radius_small = min(typical, float(self.radii.max(initial=0.0)))
-        self.radius_large = float(self.radii[self.large].max(initial=0.0))
-        self.large_tree = cKDTree(centroids[self.large]) if self.large.size else None
+        self.classes = _radius_classes(centroids, self.radii)
         ab, ac = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
         # one row per triangle, gathered at once: corner, ab, ac, gram
         self.geometry = np.concatenate([corners[:, 0], ab, ac, _gram(ab, ac)], axis=1)
@@ -464,17 +463,12 @@ def _tree_search(
         q_best, d_best, t_best = q[index, best], d[index, best], near[index, best]
         if isinstance(tree, CentroidTree) and k < triangles.shape[0]:
             # a triangle beyond the k nearest centroids is at least its centroid's
-            # distance minus its radius away: search farther where that does not
-            # rule one out, among the typical triangles and among the large ones
-            unsure = np.flatnonzero(d_centroid[:, -1] - tree.radius_small <= d_best)
-            searches: list[tuple[np.ndarray, cKDTree, np.ndarray | None, float]] = [
-                (unsure, tree, None, tree.radius_small)
-            ]
-            if tree.large_tree is not None:  # the nearest large centroid rules most out
-                nearest_large = tree.large_tree.query(chunk, k=1)[0]
-                maybe_large = np.flatnonzero(nearest_large - tree.radius_large <= d_best)
-                searches.append((maybe_large, tree.large_tree, tree.large, tree.radius_large))
-            for rows, where, ids, radius in searches:
+            # distance minus its radius away: search farther, class by class of
+            # radius, where that does not rule one out
+            beyond = d_centroid[:, -1]
+            for ids, where, radius in tree.classes:
+                rows = np.flatnonzero(beyond - radius <= d_best)
+                rows = rows[np.argsort(d_best[rows], kind="stable")]  # parts of like reach
                 for part in np.array_split(rows, max(1, rows.size // 1024)):
                     if not part.size:
                         continue
@@ -488,6 +482,50 @@ def _tree_search(
         dist[start : start + CHUNK] = d_best
         feet[start : start + CHUNK] = t_best
     return closest, dist, feet
+
+
+def _radius_classes(
+    centroids: np.ndarray, radii: np.ndarray
+) -> list[tuple[np.ndarray, cKDTree, float]]:
+    """The triangles grouped by radius, classes a factor of 2 apart around the median
+    (those below a quarter of it in one): per class, its triangles, the k-d tree of
+    their centroids and their largest radius, largest class first."""
+    if radii.size == 0:
+        return []
+    median = float(np.median(radii))
+    scale = median if median > 0 else float(radii.max())
+    if scale <= 0:  # every triangle a point
+        return [(np.arange(radii.size), cKDTree(centroids), 0.0)]
+    level = np.ceil(np.log2(np.maximum(radii, 1e-300) / scale))
+    level = np.maximum(level, -2).astype(np.int64)
+    out = []
+    for j in np.unique(level)[::-1]:
+        ids = np.flatnonzero(level == j)
+        out.append((ids, cKDTree(centroids[ids]), float(radii[ids].max())))
+    return out
+
+
+def _ball_candidates(
+    points: np.ndarray, reach: np.ndarray, where: cKDTree
+) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs (row, centroid of ``where``) of the centroids within ``reach`` of each
+    point: the :data:`BALL_K` nearest within the largest ``reach`` first (arrays, no
+    Python lists), the ball search for the rows that found that many."""
+    k = min(BALL_K, where.n)
+    dist, near = where.query(points, k=k, distance_upper_bound=float(reach.max(initial=0.0)))
+    dist, near = dist.reshape(points.shape[0], k), near.reshape(points.shape[0], k)
+    inside = dist <= reach[:, None]
+    full = np.flatnonzero(inside[:, -1]) if k < where.n else np.empty(0, dtype=np.int64)
+    inside[full] = False
+    rows, cols = np.nonzero(inside)
+    candidates = near[rows, cols]
+    if full.size:
+        lists = where.query_ball_point(points[full], reach[full])
+        counts = np.fromiter((len(found) for found in lists), dtype=np.int64, count=len(lists))
+        rows = np.concatenate([rows, np.repeat(full, counts)])
+        more = np.fromiter(itertools.chain.from_iterable(lists), dtype=np.int64)
+        candidates = np.concatenate([candidates, more])
+    return rows, candidates.astype(np.int64)
 
 
 def _ball_search(
@@ -505,10 +543,7 @@ def _ball_search(
     within ``bound`` of each point (centroid within ``bound + radius``, then
     ``|p - c| - r <= bound``), their distances and triangles (``inf`` and -1 where
     none is)."""
-    lists = where.query_ball_point(points, bound + radius)
-    counts = np.fromiter((len(found) for found in lists), dtype=np.int64, count=len(lists))
-    rows = np.repeat(np.arange(points.shape[0]), counts)
-    candidates = np.fromiter(itertools.chain.from_iterable(lists), dtype=np.int64)
+    rows, candidates = _ball_candidates(points, bound + radius, where)
     if ids is not None:
         candidates = ids[candidates]
     p = np.take(points, rows, axis=0)

@@ -187,3 +187,32 @@ def test_a_long_triangle_beyond_the_nearest_centroids_is_found():
     q, d, t = closest_points(query, corners, triangles, tree=tree, return_triangles=True)
     assert t[0] == len(triangles) - 1 and d[0] < 1e-3
     assert np.allclose(d, brute_force(query, corners, triangles), rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("k, ball_k", [(24, projection.BALL_K), (2, projection.BALL_K), (2, 1)])
+def test_graded_mesh_searched_by_radius_class(k, ball_k, monkeypatch):
+    """A grid graded towards a corner (triangle radii over four orders of magnitude,
+    bent out of its plane): the search beyond the ``k`` nearest centroids, class by
+    class of radius, gives the brute-force distances (``k`` 2: it finds most of
+    them), also when every point has more centroids within its reach than the arrays
+    hold (``BALL_K`` 1: the ball search's share)."""
+    monkeypatch.setattr(projection, "BALL_K", ball_k)
+    n = 24
+    t = np.linspace(0.0, 1.0, n + 1) ** 3
+    x, y = np.meshgrid(t, t, indexing="xy")
+    points = np.stack([x.ravel(), y.ravel(), 0.3 * np.sin(3.0 * x.ravel()) * y.ravel()], axis=1)
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="xy")
+    v0 = (j * (n + 1) + i).ravel()
+    cells = np.concatenate(
+        [np.stack([v0, v0 + 1, v0 + n + 2], 1), np.stack([v0, v0 + n + 2, v0 + n + 1], 1)]
+    )
+    tree = centroid_tree(points, cells)
+    radii = [radius for _, _, radius in tree.classes]
+    assert len(radii) >= 4 and radii == sorted(radii, reverse=True)
+    assert sorted(np.concatenate([ids for ids, _, _ in tree.classes])) == list(range(len(cells)))
+    rng = np.random.default_rng(7)
+    near_corner = rng.uniform(0.0, 0.05, size=(150, 3)) * np.array([1.0, 1.0, 0.1])
+    anywhere = rng.uniform(0.0, 1.0, size=(150, 3)) * np.array([1.0, 1.0, 0.2])
+    query = np.concatenate([near_corner, anywhere])
+    d = closest_points(query, points, cells, k=k, tree=tree)[1]
+    assert np.abs(d - brute_force(query, points, cells)).max() <= 1e-12
