@@ -482,8 +482,12 @@ def finish(src: RemeshInput, image: np.ndarray) -> Finished:
     Smoothing (:func:`qcfem.remeshing.polish.best_smoothing`) then polishing
     (:func:`qcfem.remeshing.polish.polish_angles`), else polishing alone, each
     followed by :func:`restore` (fidelity and folds); the first
-    whose result is fold-free and makes neither the smallest angle nor the
-    share below 30 degrees worse than the map's is kept.
+    whose result is fold-free, makes neither the smallest angle nor the
+    share below 30 degrees worse than the map's and betters one of them is kept.
+    A pass that betters neither is not taken: its moves only trade one cell's
+    angles for another's (a square graded towards a corner, whose smallest angle
+    is a boundary cell's: 62 vertices polished, the largest angle 90 -> 149
+    degrees), and the input then comes back as it was.
     """
     halo = src.halo
     angles = angle_statistics(halo, image, src.cells)
@@ -504,9 +508,11 @@ def finish(src: RemeshInput, image: np.ndarray) -> Finished:
         trial, polished = polishing(trial, pts, tri, movable, tree=tree, limit=src.limit, halo=halo)
         trial, kept = restore(src, trial)
         after = angle_statistics(halo, trial, tri)
+        low1, share1 = after["min_angle_deg"], after["share_below_30_deg"]
         if (
-            after["min_angle_deg"] >= low
-            and after["share_below_30_deg"] <= share
+            low1 >= low
+            and share1 <= share
+            and _improves(low, share, low1, share1)
             and fold_count(halo, pts, trial, tri) == 0
         ):
             out = trial
@@ -560,8 +566,9 @@ def lift(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
         out, back = restore_fidelity(
             out, src.points, src.cells, update(halo, on), src.limit, halo, back_to=image
         )
-        if back == 0:
-            return out, count_owned(halo, on)
+        if back == 0:  # counted: the vertices the lift moved (none on a planar mesh)
+            changed = mine & np.any(out != image, axis=1)
+            return out, count_owned(halo, changed)
         keep &= np.all(out[moved] != image[moved], axis=1)  # the ones put back stay
 
 
@@ -689,6 +696,17 @@ def acceptable(run: RemeshRun, before: AngleFigures, max_deviation: float) -> bo
     out = run.output
     low, share = out.angles.min_angle_deg, out.angles.share_below_30_deg
     low0, share0 = before.min_angle_deg, before.share_below_30_deg
-    better = low > low0 * (1 + 1e-6) or share < share0 - 1e-9  # not round-off
     close = out.deviation_input_to_output <= max_deviation
-    return out.folds == 0 and low >= low0 and share <= share0 and better and close
+    return (
+        out.folds == 0
+        and low >= low0
+        and share <= share0
+        and close
+        and _improves(low0, share0, low, share)
+    )
+
+
+def _improves(low0: float, share0: float, low: float, share: float) -> bool:
+    """Whether ``(low, share)`` (smallest angle, share below 30 degrees) betters
+    ``(low0, share0)`` on one figure by more than round-off."""
+    return low > low0 * (1 + 1e-6) or share < share0 - 1e-9

@@ -332,3 +332,27 @@ def test_remesh_report_is_typed_and_gives_the_report_dict():
     assert line.endswith(f"{report['seconds']:.1f} s -> out.off") and "% -> " in line
     with pytest.raises(qcfem.InputError, match="max_iter"):
         remesh(points, cells, max_iter=3)
+
+
+def test_a_graded_square_gives_the_input_back_and_says_so():
+    """A grid graded towards a corner (``(x, y) -> (x^3, y^3)``): its smallest angle is a
+    cell of three boundary vertices and every map raises the share below 30 degrees,
+    so nothing can improve.  The finishing passes then take no polish that betters
+    neither figure (before, 77 vertices moved, the largest angle 90 -> 149 degrees,
+    the same two figures), and the output is the input bit for bit."""
+    n = 20
+    t = np.linspace(0.0, 1.0, n + 1) ** 3
+    x, y = np.meshgrid(t, t, indexing="xy")
+    points = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="xy")
+    v0 = (j * (n + 1) + i).ravel()
+    cells = np.concatenate(
+        [np.stack([v0, v0 + 1, v0 + n + 2], 1), np.stack([v0, v0 + n + 2, v0 + n + 1], 1)]
+    )
+    result = remesh(points, cells)
+    report = result.report
+    assert np.array_equal(result.points, points)
+    assert report.unchanged and report.output_equals_input
+    assert report.accepted.finish.finish_vertices_polished == 0
+    line = report.summary("graded.off", "out.vtu")
+    assert "no improvement: output = input (" in line and "smooth surface" not in line
