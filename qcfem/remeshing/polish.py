@@ -353,10 +353,16 @@ class _StarFidelity:
     :func:`qcfem.remeshing.passes.restore_fidelity` then undoes, angles and all
     (``fertility-femus``: polishing raised the smallest angle 10.5 -> 14.9
     degrees, restoring 85 vertices dropped it to 5.5).  A move is kept only if
-    the input position of every vertex of the star stays within ``limit`` of
-    the star's cells around that vertex, or no farther from them than before
-    the move (the distance to some cells bounds the distance to the surface
-    from above).
+    the input position of every vertex of the star stays within ``limit`` of the
+    star's cells around that vertex, or no farther from them than before the
+    move (the distance to some cells bounds the distance to the surface from
+    above).  An input position farther than ``limit`` from those cells but
+    within it of the output (:attr:`_Polish.within_limit`, at the start) is near the
+    output at other cells, which the move leaves alone: it sets no bound.  (A
+    remesh polishes a restored result, whose input vertices are all that near;
+    before, such a position was held no farther than it was, which blocked every
+    move of ``igl-fertility``'s worst cell, 13.64 degrees, through input
+    positions 2.2-4.9 limits from their star's cells: now 14.74.)
     """
 
     def __init__(
@@ -379,9 +385,12 @@ class _StarFidelity:
         self.k, self.p, self.corner_star = k, state.source[vertices], star
         # a distance the move leaves alone is measured again with other round-off: the
         # slack keeps the decision from depending on it (or on a map's solver round-off)
-        limit = self.limit[vertices[self.order][self.groups]]  # each group's vertex's
+        vertex = vertices[self.order][self.groups]  # each group's vertex
+        limit = self.limit[vertex]
         slack = FIDELITY_SLACK * limit
-        self.allowed = np.maximum(self._distance(corners), limit) + slack
+        distance = self._distance(corners)
+        elsewhere = (distance > limit) & state.within_limit[vertex]
+        self.allowed = np.where(elsewhere, np.inf, np.maximum(distance, limit) + slack)
 
     def _distance(self, corners: np.ndarray, which: np.ndarray | None = None) -> np.ndarray:
         """Per (star, vertex): the vertex's input position's distance to the star's
@@ -432,7 +441,7 @@ class _Polish:
     ) -> None:
         n = source.shape[0]
         self.source, self.cells, self.tree, self.halo = source, cells, tree, halo
-        self.limit = None if limit is None else np.broadcast_to(np.asarray(limit, float), (n,))
+        self._set_limit(image, limit)
         self.out = image.copy()
         self.normals = cell_normals(source, cells)
         self.stars = _Stars(cells, n)
@@ -448,6 +457,16 @@ class _Polish:
         near = np.zeros(n, dtype=bool)
         near[cells[np.any((self.low < threshold)[cells], axis=1)].ravel()] = True
         self._start(movable & (self.stars.degree > 0) & near)
+
+    def _set_limit(self, image: np.ndarray, limit: float | np.ndarray | None) -> None:
+        """:attr:`limit` per vertex (``None``: no fidelity test) and :attr:`within_limit`, whether
+        each input position is within its limit of ``image`` (collective)."""
+        n = self.source.shape[0]
+        self.limit = None if limit is None else np.broadcast_to(np.asarray(limit, float), (n,))
+        self.within_limit = np.zeros(n, dtype=bool)
+        if self.limit is not None:
+            within = distances_to_image(self.halo, self.source, image, self.cells, self.limit)
+            self.within_limit = within <= self.limit
 
     def _mine(self, mask: np.ndarray) -> np.ndarray:
         """``mask`` and this rank's own vertices."""

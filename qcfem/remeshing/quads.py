@@ -223,7 +223,7 @@ class _QuadPolish(_Polish):
             raise ValueError(f"polish_quad_angles needs (m, 4) quads, got {cells.shape}")
         n = source.shape[0]
         self.source, self.cells, self.tree, self.halo = source, cells, tree, halo
-        self.limit = None if limit is None else np.broadcast_to(np.asarray(limit, float), (n,))
+        self._set_limit(image, limit)
         self.triangles = triangulate(cells)
         self.out = image.copy()
         self.normals = cell_normals(source, cells)

@@ -356,3 +356,16 @@ def test_a_graded_square_gives_the_input_back_and_says_so():
     assert report.accepted.finish.finish_vertices_polished == 0
     line = report.summary("graded.off", "out.vtu")
     assert "no improvement: output = input (" in line and "smooth surface" not in line
+
+
+def test_polishing_is_not_held_by_input_positions_near_the_output_elsewhere(data_meshes):
+    """``fertility-femus``: the polishing's fidelity test sets no bound for an input
+    position farther than the limit from a moved star's cells but within it of the
+    output (it is near the output at cells the move leaves alone).  Before, such
+    positions were held no farther than they were: the smallest angle ended at 14.61
+    degrees and the share below 30 degrees at 5.33%; now 14.91 and 5.26%, with every
+    input vertex still within 0.5% of the output."""
+    result = remesh(data_meshes / "fertility-femus.off")
+    out = result.report.accepted.output
+    assert out.angles.min_angle_deg > 14.8 and out.angles.share_below_30_deg < 0.053
+    assert out.folds == 0 and out.deviation_input_to_output <= 0.005
