@@ -328,6 +328,13 @@ class AngleFigures(_Figures):
     cells_below_30_deg: int | None = None
 
 
+def betters(low0: float, share0: float, low: float, share: float) -> bool:
+    """Whether ``(low, share)`` (smallest angle, share of angles below 30 degrees)
+    betters ``(low0, share0)`` on one figure by more than round-off: the rule a remesh
+    takes a run or a finishing pass by."""
+    return low > low0 * (1 + 1e-6) or share < share0 - 1e-9
+
+
 @dataclass(frozen=True)
 class MuFigures(_Figures):
     """``|mu|`` of a Beltrami coefficient (:func:`qcfem.geometry.metrics.mu_statistics`)."""
@@ -714,8 +721,7 @@ class RemeshReport(Report):
             return "made the smallest angle worse"
         if share > before.share_below_30_deg:
             return "raised the share below 30 deg"
-        better = low > before.min_angle_deg * (1 + 1e-6) or share < before.share_below_30_deg - 1e-9
-        if not better:  # by more than round-off, as the remesh asks
+        if not betters(before.min_angle_deg, before.share_below_30_deg, low, share):
             return "improved neither figure"
         if self.max_deviation is None:  # better on both figures: only the deviation is left
             return "moved the surface more than max_deviation"

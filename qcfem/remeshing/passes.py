@@ -76,7 +76,7 @@ from qcfem.remeshing.halo import (
 from qcfem.remeshing.polish import best_smoothing, neighbour_mean, polish_angles
 from qcfem.remeshing.quads import best_quad_smoothing, polish_quad_angles
 from qcfem.remeshing.sliding import BoundaryCurves, PartCurves
-from qcfem.reports import AngleFigures, FinishFigures, MeshFigures, RemeshRun
+from qcfem.reports import AngleFigures, FinishFigures, MeshFigures, RemeshRun, betters
 
 if TYPE_CHECKING:  # pragma: no cover
     from qcfem.mesh.surface import SurfaceMesh
@@ -512,7 +512,7 @@ def finish(src: RemeshInput, image: np.ndarray) -> Finished:
         if (
             low1 >= low
             and share1 <= share
-            and _improves(low, share, low1, share1)
+            and betters(low, share, low1, share1)
             and fold_count(halo, pts, trial, tri) == 0
         ):
             out = trial
@@ -702,11 +702,5 @@ def acceptable(run: RemeshRun, before: AngleFigures, max_deviation: float) -> bo
         and low >= low0
         and share <= share0
         and close
-        and _improves(low0, share0, low, share)
+        and betters(low0, share0, low, share)
     )
-
-
-def _improves(low0: float, share0: float, low: float, share: float) -> bool:
-    """Whether ``(low, share)`` (smallest angle, share below 30 degrees) betters
-    ``(low0, share0)`` on one figure by more than round-off."""
-    return low > low0 * (1 + 1e-6) or share < share0 - 1e-9

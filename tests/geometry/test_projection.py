@@ -197,15 +197,9 @@ def test_graded_mesh_searched_by_radius_class(k, ball_k, monkeypatch):
     them), also when every point has more centroids within its reach than the arrays
     hold (``BALL_K`` 1: the ball search's share)."""
     monkeypatch.setattr(projection, "BALL_K", ball_k)
-    n = 24
-    t = np.linspace(0.0, 1.0, n + 1) ** 3
-    x, y = np.meshgrid(t, t, indexing="xy")
-    points = np.stack([x.ravel(), y.ravel(), 0.3 * np.sin(3.0 * x.ravel()) * y.ravel()], axis=1)
-    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="xy")
-    v0 = (j * (n + 1) + i).ravel()
-    cells = np.concatenate(
-        [np.stack([v0, v0 + 1, v0 + n + 2], 1), np.stack([v0, v0 + n + 2, v0 + n + 1], 1)]
-    )
+    points, cells = shapes.rectangle(24, 24)
+    points[:, :2] **= 3
+    points[:, 2] = 0.3 * np.sin(3.0 * points[:, 0]) * points[:, 1]
     tree = centroid_tree(points, cells)
     radii = [radius for _, _, radius in tree.classes]
     assert len(radii) >= 4 and radii == sorted(radii, reverse=True)

@@ -339,7 +339,9 @@ def test_a_graded_square_gives_the_input_back_and_says_so():
     cell of three boundary vertices and every map raises the share below 30 degrees,
     so nothing can improve.  The finishing passes then take no polish that betters
     neither figure (before, 77 vertices moved, the largest angle 90 -> 149 degrees,
-    the same two figures), and the output is the input bit for bit."""
+    the same two figures), and the output is the input bit for bit.  The grid's
+    diagonals run as ``bench_downstream``'s, not as ``shapes.rectangle``'s: graded that
+    way, the polishing lowers the share below 30 degrees (25.2% -> 24.9%)."""
     n = 20
     t = np.linspace(0.0, 1.0, n + 1) ** 3
     x, y = np.meshgrid(t, t, indexing="xy")
