@@ -31,9 +31,10 @@ import numpy as np
 import qcfem
 from qcfem.geometry import metrics
 from qcfem.geometry.metrics import angle_statistics
-from qcfem.mesh.surface import create_surface_mesh
+from qcfem.lsqc.structure import BlendedStructure, ValenceStructure
+from qcfem.mesh.surface import SurfaceMesh, create_surface_mesh
 from qcfem.options import REMESH_SOLVER, RemeshOptions
-from qcfem.remeshing.driver import remesh
+from qcfem.remeshing.driver import RemeshResult, remesh
 from qcfem.remeshing.polish import tangential_smoothing
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "meshes"
@@ -84,6 +85,25 @@ def best_smoothing(points: np.ndarray, cells: np.ndarray, movable: np.ndarray) -
     return smoothed(points, cells, movable)[1]
 
 
+def chosen_alone(
+    surface: SurfaceMesh, options: RemeshOptions, result: RemeshResult
+) -> float | None:
+    """Seconds of a remesh with the blend of ``auto``'s ``result`` as its only structure
+    (no probe of the other weights; the same map, to round-off), ``None`` for the
+    native weight (no map); it must give ``result``'s positions."""
+    weight = result.report.weight
+    if options.structure != "auto" or weight == 0.0:
+        return None
+    t0 = time.perf_counter()
+    alone = remesh(surface, options=options, structure=BlendedStructure(ValenceStructure(), weight))
+    seconds = time.perf_counter() - t0
+    scale = metrics.extent(result.points)
+    gap = float(np.abs(alone.points - result.points).max()) / scale
+    if gap > 1e-6:
+        raise RuntimeError(f"the chosen weight alone gave other positions ({gap:.1e} of the size)")
+    return seconds
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--meshes", nargs="+", type=Path, default=None)
@@ -110,6 +130,12 @@ def main() -> None:
         default=None,
         help="take the smoother's rows from this earlier results file (it does not "
         "depend on qcfem's map) instead of running it again",
+    )
+    p.add_argument(
+        "--chosen-alone",
+        action="store_true",
+        help="also time a remesh given the blend weight auto took (no probes of the "
+        "others): what auto would take if it knew the weight in advance",
     )
     args = p.parse_args()
     files = args.meshes or sorted(
@@ -149,16 +175,19 @@ def main() -> None:
             solver = dataclasses.replace(REMESH_SOLVER, reuse=reuse)
             options = dataclasses.replace(options, solver=solver)
         result = remesh(surface, options=options)
+        seconds = time.perf_counter() - t0  # remesh alone, not the figures below
         q = result.report
         row["qcfem"] = {
             **figures(src.points, result.points, src.cells),
-            "seconds": time.perf_counter() - t0,
+            "seconds": seconds,
             **{k: q[k] for k in ("structure", "iterations", "stop_reason", "mu_abs_mean")},
             **{k: q.get(k) for k in ("seconds_map", "seconds_finish")},
             **{k: q.get(k) for k in ("map_min_angle_deg", "map_share_below_30_deg")},
             **{k: q.get(k) for k in ("finish_sweeps", "finish_vertices_polished")},
             "mu_abs_max": q["mu_abs_max"],
         }
+        if args.chosen_alone:
+            row["qcfem"]["seconds_chosen_alone"] = chosen_alone(surface, options, result)
         if path.name in earlier:
             row["smoother"] = dict(earlier[path.name], from_file=str(args.smoother_from))
         else:
@@ -177,7 +206,12 @@ def main() -> None:
             f"{i['share_below_30_deg']:.3f} -> {q['share_below_30_deg']:.3f} / "
             f"{s['share_below_30_deg']:.3f}   dev in {q['deviation_input_to_output']:.1e} / "
             f"{s['deviation_input_to_output']:.1e}  folds {q['folds']}  "
-            f"{q['seconds']:.1f} s / {s['seconds']:.1f} s ({s['sweeps']} sweeps)",
+            f"{q['seconds']:.1f} s / {s['seconds']:.1f} s ({s['sweeps']} sweeps)"
+            + (
+                f", its weight alone {q['seconds_chosen_alone']:.1f} s"
+                if q.get("seconds_chosen_alone") is not None
+                else ""
+            ),
             flush=True,
         )
         common.write_json(args.out, {"machine": common.machine_info(), "rows": rows})
