@@ -27,7 +27,9 @@ the whole input.  Under MPI (:meth:`RemeshInput.prepare`) it is each rank's part
 and their other vertices as ghosts.  Each rank computes its owned rows from their
 complete stars, ghosts follow their owners, closest points are searched over
 every rank's part (:mod:`qcfem.geometry.parallel_search`), and decisions use
-reductions; no rank holds an array of the input's length.  The owned rows are
+reductions; no rank holds an array of the input's length.  On a surface that
+does not meet itself (where it does, a walk's answer depends on the partition:
+``docs/remeshing.md``, "Under MPI") the owned rows are
 those one process computes from the same map, bit for bit, with three
 exceptions, all round-off: the input's size (:func:`qcfem.remeshing.halo.extent`,
 a centroid summed over the ranks), so the deviation limit and the reported
