@@ -37,6 +37,7 @@ _EXPORTS: dict[str, str] = {
     "QcfemError": "qcfem.errors",
     "SolverError": "qcfem.errors",
     "read_surface": "qcfem.mesh.io",
+    "self_intersections": "qcfem.geometry.intersections",
     "write_surface": "qcfem.mesh.io",
     "QCIteration": "qcfem.iteration.qc",
     "IterationOptions": "qcfem.options",
@@ -90,6 +91,7 @@ __all__ = [
     "qc_distortion",
     "read_surface",
     "remesh",
+    "self_intersections",
     "teichmuller_map",
     "write_surface",
 ]
@@ -104,6 +106,7 @@ if TYPE_CHECKING:  # pragma: no cover
         teichmuller_map,
     )
     from qcfem.errors import InputError, MeshError, QcfemError, SolverError
+    from qcfem.geometry.intersections import self_intersections
     from qcfem.iteration.qc import QCIteration
     from qcfem.lsqc.boundary import PrescribedBoundary
     from qcfem.lsqc.problem import LSQCProblem

@@ -20,9 +20,10 @@ def add_parser(sub: Any) -> None:
         help="validate a mesh and print its topology",
         description="Read MESH, validate it as qcfem does before a map (orientation, "
         "manifold edges and vertices, degenerate cells) and print as JSON its vertices, "
-        "cells, cell type, components, Euler characteristic, boundary loops, genus and "
-        "the notes of the validation.  Exit status 2, with one line, for a mesh qcfem "
-        "cannot use.",
+        "cells, cell type, components, Euler characteristic, boundary loops, genus, its "
+        "angle figures (what a remesh improves), the number of pairs of cells where it "
+        "crosses itself and the notes of the validation.  Exit status 2, with one line, "
+        "for a mesh qcfem cannot use.",
     )
     i.add_argument(
         "source", metavar="MESH", help="surface mesh (.off .obj .ply .stl .vtu .vtk .msh .xdmf)"
@@ -35,12 +36,15 @@ def check(args: argparse.Namespace, comm: MPI.Comm) -> None:
 
 def run(args: argparse.Namespace, comm: MPI.Comm, checked: None = None) -> None:
     """Print vertices, cells, cell type, components, Euler characteristic, boundary
-    loops, genus and the validation notes of the mesh (rank 0).
+    loops, genus, angle figures, self-intersections and the validation notes of the
+    mesh (rank 0).
 
     Raises:
         InputError: The mesh cannot be read.
         MeshError: The mesh is not a valid surface.
     """
+    from qcfem.geometry.intersections import crossing_note, self_intersections
+    from qcfem.geometry.metrics import angle_statistics
     from qcfem.mesh.io import read_surface
     from qcfem.mesh.validate import validate_surface
     from qcfem.parallel import run_on_root
@@ -48,6 +52,7 @@ def run(args: argparse.Namespace, comm: MPI.Comm, checked: None = None) -> None:
     def info() -> None:
         data = read_surface(args.source)
         s = validate_surface(data.points, data.cells, name=os.path.basename(args.source))
+        crossings = self_intersections(s.points, s.cells)
         print(
             json.dumps(
                 {
@@ -58,7 +63,9 @@ def run(args: argparse.Namespace, comm: MPI.Comm, checked: None = None) -> None:
                     "euler_characteristic": s.euler_characteristic,
                     "boundary_loops": s.num_boundary_loops,
                     "genus": s.genus,
-                    "notes": list(s.notes),
+                    "angles": angle_statistics(s.points, s.cells),
+                    "self_intersections": int(crossings.shape[0]),
+                    "notes": list(s.notes) + crossing_note(crossings),
                 },
                 indent=2,
             )

@@ -11,6 +11,7 @@ import qcfem
 from qcfem import examples
 from qcfem.cli import main
 from qcfem.examples import shapes
+from qcfem.geometry.intersections import self_intersections
 from qcfem.mesh.io import SUPPORTED_SUFFIXES
 
 K = 0.25 - 0.15j
@@ -237,12 +238,44 @@ def test_console_script_error_exit(tmp_path):
 
 
 def test_info(tmp_path, capsys):
-    """`qcfem info` prints the topology of a mesh."""
+    """`qcfem info` prints the topology of a mesh, its angles and no crossing."""
     points, cells = shapes.torus(12, 8)
     qcfem.write_surface(tmp_path / "t.off", points, cells)
     assert main(["info", str(tmp_path / "t.off")]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["genus"] == 1 and info["boundary_loops"] == 0 and info["cells"] == 192
+    corners = points[cells]
+    smallest = min(
+        np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", u, v), -1, 1))).min()
+        for u, v in (
+            (_unit(corners[:, b] - corners[:, a]), _unit(corners[:, c] - corners[:, a]))
+            for a, b, c in ((0, 1, 2), (1, 2, 0), (2, 0, 1))
+        )
+    )
+    assert info["angles"]["min_angle_deg"] == pytest.approx(smallest, rel=1e-12)
+    assert info["self_intersections"] == 0 and info["notes"] == []
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def test_info_names_the_cells_where_a_surface_crosses_itself(tmp_path, capsys):
+    """Two grids crossing each other as one mesh: the count and the first cells."""
+    pa, ca = shapes.rectangle(4, 4)
+    pb, cb = shapes.rectangle(4, 4)
+    pb = np.stack([np.full(pb.shape[0], 0.4137), pb[:, 1] + 0.0371, pb[:, 0] - 0.3], axis=1)
+    points, cells = np.concatenate([pa, pb]), np.concatenate([ca, cb + pa.shape[0]])
+    qcfem.write_surface(tmp_path / "x.off", points, cells)
+    assert main(["info", str(tmp_path / "x.off")]) == 0
+    info = json.loads(capsys.readouterr().out)
+    crossing = self_intersections(points, cells)
+    assert info["self_intersections"] == crossing.shape[0] > 4
+    a, b = crossing[0]
+    assert (
+        f"crosses itself: {crossing.shape[0]} pairs of cells intersect (cells {a} and {b}"
+        in (info["notes"][0])
+    )
 
 
 def test_example_files(tmp_path):
