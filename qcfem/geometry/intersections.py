@@ -25,8 +25,9 @@ from qcfem.geometry.projection import CentroidTree, _ball_candidates
 
 __all__ = ["crossing_note", "self_intersections"]
 
-#: Candidate pairs tested at once (memory: about 1 kB each).
-CHUNK = 200_000
+#: Triangles whose candidate pairs are found and tested at once (memory: about
+#: 10 pairs of 1 kB each per triangle).
+CHUNK = 50_000
 
 
 def self_intersections(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
@@ -46,14 +47,14 @@ def self_intersections(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     owner = np.tile(np.arange(cells.shape[0]), triangles.shape[0] // max(cells.shape[0], 1))
     if triangles.shape[0] < 2:
         return np.empty((0, 2), dtype=np.int64)
-    first, second = _candidates(points, triangles)
+    tree = CentroidTree(points, triangles)
     found = []
-    for start in range(0, first.size, CHUNK):
-        a, b = first[start : start + CHUNK], second[start : start + CHUNK]
+    for start in range(0, triangles.shape[0], CHUNK):
+        rows = np.arange(start, min(start + CHUNK, triangles.shape[0]))
+        a, b = _candidates(tree, triangles, rows)
         hit = _crossing(points, triangles[a], triangles[b])
         found.append(np.stack([owner[a[hit]], owner[b[hit]]], axis=1))
-    pairs = np.concatenate(found) if found else np.empty((0, 2), dtype=np.int64)
-    pairs = np.sort(pairs, axis=1)
+    pairs = np.sort(np.concatenate(found), axis=1)
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]  # (a quadrilateral's own two triangles)
     return np.unique(pairs, axis=0) if pairs.size else np.empty((0, 2), dtype=np.int64)
 
@@ -73,25 +74,25 @@ def crossing_note(pairs: np.ndarray, shown: int = 5) -> list[str]:
     ]
 
 
-def _candidates(points: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The pairs ``i < j`` of triangles whose bounding spheres overlap and that share
-    no vertex."""
-    tree = CentroidTree(points, triangles)
+def _candidates(
+    tree: CentroidTree, triangles: np.ndarray, rows: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs ``i < j`` (``i`` of ``rows``) of triangles whose bounding spheres overlap
+    and that share no vertex."""
     centroids, radii = tree.data, tree.radii
-    rows_all, cols_all = [], []
+    firsts, seconds = [], []
     for ids, where, radius in tree.classes:
-        rows, near = _ball_candidates(centroids, radii + radius, where)
-        cols = ids[near]
-        reach = radii[rows] + radii[cols]
-        close = np.linalg.norm(centroids[rows] - centroids[cols], axis=1) <= reach
-        keep = close & (rows < cols)
-        rows_all.append(rows[keep])
-        cols_all.append(cols[keep])
-    rows = np.concatenate(rows_all)
-    cols = np.concatenate(cols_all)
-    a, b = triangles[rows], triangles[cols]
+        pick, near = _ball_candidates(centroids[rows], radii[rows] + radius, where)
+        first, second = rows[pick], ids[near]
+        reach = radii[first] + radii[second]
+        close = np.linalg.norm(centroids[first] - centroids[second], axis=1) <= reach
+        keep = close & (first < second)
+        firsts.append(first[keep])
+        seconds.append(second[keep])
+    first, second = np.concatenate(firsts), np.concatenate(seconds)
+    a, b = triangles[first], triangles[second]
     shared = (a[:, :, None] == b[:, None, :]).any(axis=(1, 2))
-    return rows[~shared], cols[~shared]
+    return first[~shared], second[~shared]
 
 
 def _crossing(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
