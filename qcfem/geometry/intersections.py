@@ -12,8 +12,9 @@ distance) overlap, found class by class of radius
 (:class:`qcfem.geometry.projection.CentroidTree`), so a graded mesh costs no
 more than a uniform one; each candidate is tested by the six segment-triangle
 tests of its edges (Moller and Trumbore), vectorised.  Two triangles in one plane
-that overlap are not found (no edge crosses the other's plane); nor are
-triangles that share a vertex (next to each other on the surface).
+that overlap are not found (no edge crosses the other's plane); nor are cells
+that share a vertex (next to each other on the surface; a quadrilateral's two
+triangles among them).
 """
 
 from __future__ import annotations
@@ -51,11 +52,10 @@ def self_intersections(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     found = []
     for start in range(0, triangles.shape[0], CHUNK):
         rows = np.arange(start, min(start + CHUNK, triangles.shape[0]))
-        a, b = _candidates(tree, triangles, rows)
+        a, b = _candidates(tree, cells, owner, rows)
         hit = _crossing(points, triangles[a], triangles[b])
         found.append(np.stack([owner[a[hit]], owner[b[hit]]], axis=1))
     pairs = np.sort(np.concatenate(found), axis=1)
-    pairs = pairs[pairs[:, 0] != pairs[:, 1]]  # (a quadrilateral's own two triangles)
     return np.unique(pairs, axis=0) if pairs.size else np.empty((0, 2), dtype=np.int64)
 
 
@@ -75,10 +75,10 @@ def crossing_note(pairs: np.ndarray, shown: int = 5) -> list[str]:
 
 
 def _candidates(
-    tree: CentroidTree, triangles: np.ndarray, rows: np.ndarray
+    tree: CentroidTree, cells: np.ndarray, owner: np.ndarray, rows: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """The pairs ``i < j`` (``i`` of ``rows``) of triangles whose bounding spheres overlap
-    and that share no vertex."""
+    and whose cells (``owner``) share no vertex."""
     centroids, radii = tree.data, tree.radii
     firsts, seconds = [], []
     for ids, where, radius in tree.classes:
@@ -90,7 +90,7 @@ def _candidates(
         firsts.append(first[keep])
         seconds.append(second[keep])
     first, second = np.concatenate(firsts), np.concatenate(seconds)
-    a, b = triangles[first], triangles[second]
+    a, b = cells[owner[first]], cells[owner[second]]
     shared = (a[:, :, None] == b[:, None, :]).any(axis=(1, 2))
     return first[~shared], second[~shared]
 
