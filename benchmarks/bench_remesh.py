@@ -10,7 +10,8 @@ input triangles; sweeps ``1, 2, 4, ..., 256``, keeping the best sweep count
 those that are fold-free and whose input lies within 0.5% of the output.
 
 Reported per mesh and method: min angle, share of angles below 30 degrees,
-angle std, folds, deviation both ways over the input's size
+angle std, folds, the pairs of cells that cross (``self_intersections``, not
+timed), deviation both ways over the input's size
 (:func:`qcfem.geometry.metrics.extent`), seconds; for qcfem also the structure used,
 iterations, stop reason and ``|mu|`` mean/max; and peak memory of the run.
 Results in ``benchmarks/results/remesh.json``.
@@ -83,6 +84,11 @@ def smoothed(points: np.ndarray, cells: np.ndarray, movable: np.ndarray) -> tupl
 def best_smoothing(points: np.ndarray, cells: np.ndarray, movable: np.ndarray) -> dict:
     """The figures of the tangential smoother at its best admissible sweep count."""
     return smoothed(points, cells, movable)[1]
+
+
+def crossings(image: np.ndarray, cells: np.ndarray) -> int:
+    """The pairs of cells of ``image`` that cross (:func:`qcfem.self_intersections`)."""
+    return int(qcfem.self_intersections(image, cells).shape[0])
 
 
 def chosen_alone(
@@ -191,7 +197,11 @@ def main() -> None:
         if path.name in earlier:
             row["smoother"] = dict(earlier[path.name], from_file=str(args.smoother_from))
         else:
-            row["smoother"] = best_smoothing(src.points, src.cells, movable)
+            image, row["smoother"] = smoothed(src.points, src.cells, movable)
+            row["smoother"]["self_intersections"] = crossings(image, src.cells)
+        # not timed: where the surface crosses itself (no pass guards it, docs/remeshing.md)
+        row["input"]["self_intersections"] = crossings(src.points, src.cells)
+        row["qcfem"]["self_intersections"] = crossings(result.points, src.cells)
         row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         q, s, i = row["qcfem"], row["smoother"], row["input"]
         row["qcfem_at_least_as_good"] = bool(
@@ -205,7 +215,9 @@ def main() -> None:
             f"{s['min_angle_deg']:6.2f}   <30: "
             f"{i['share_below_30_deg']:.3f} -> {q['share_below_30_deg']:.3f} / "
             f"{s['share_below_30_deg']:.3f}   dev in {q['deviation_input_to_output']:.1e} / "
-            f"{s['deviation_input_to_output']:.1e}  folds {q['folds']}  "
+            f"{s['deviation_input_to_output']:.1e}  folds {q['folds']}  crossings "
+            f"{i['self_intersections']} -> {q['self_intersections']} / "
+            f"{s.get('self_intersections', '-')}  "
             f"{q['seconds']:.1f} s / {s['seconds']:.1f} s ({s['sweeps']} sweeps)"
             + (
                 f", its weight alone {q['seconds_chosen_alone']:.1f} s"
