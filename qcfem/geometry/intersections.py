@@ -14,7 +14,8 @@ more than a uniform one; each candidate is tested by the six segment-triangle
 tests of its edges (Moller and Trumbore), vectorised.  Two triangles in one plane
 that overlap are not found (no edge crosses the other's plane); nor are cells
 that share a vertex (next to each other on the surface; a quadrilateral's two
-triangles among them).
+triangles among them), or a position (the two sides of a seam cut open, whose
+vertices are duplicated).
 """
 
 from __future__ import annotations
@@ -49,10 +50,14 @@ def self_intersections(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     if triangles.shape[0] < 2:
         return np.empty((0, 2), dtype=np.int64)
     tree = CentroidTree(points, triangles)
+    # a vertex at the same position as another (a seam cut open) is one vertex here:
+    # the cells on either side of the cut meet there, they do not cross
+    same = np.unique(points, axis=0, return_inverse=True)[1].reshape(-1)
+    corners = same[cells]
     found = []
     for start in range(0, triangles.shape[0], CHUNK):
         rows = np.arange(start, min(start + CHUNK, triangles.shape[0]))
-        a, b = _candidates(tree, cells, owner, rows)
+        a, b = _candidates(tree, corners, owner, rows)
         hit = _crossing(points, triangles[a], triangles[b])
         found.append(np.stack([owner[a[hit]], owner[b[hit]]], axis=1))
     pairs = np.sort(np.concatenate(found), axis=1)
@@ -78,7 +83,7 @@ def _candidates(
     tree: CentroidTree, cells: np.ndarray, owner: np.ndarray, rows: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """The pairs ``i < j`` (``i`` of ``rows``) of triangles whose bounding spheres overlap
-    and whose cells (``owner``) share no vertex."""
+    and whose cells (``owner``; ``cells``: their vertices) share no vertex."""
     centroids, radii = tree.data, tree.radii
     firsts, seconds = [], []
     for ids, where, radius in tree.classes:

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from fractions import Fraction
+
 import numpy as np
 import pytest
 
+import qcfem
 from qcfem.examples import shapes
 from qcfem.geometry.intersections import self_intersections
 
@@ -94,6 +97,54 @@ def test_a_surface_that_does_not_meet_itself_has_no_crossing() -> None:
         shapes.rectangle(12, 12, perturb=0.3),
     ):
         assert self_intersections(points, cells).shape == (0, 2)
+
+
+def test_the_two_sides_of_a_seam_cut_open_do_not_cross(data_meshes) -> None:
+    """`gpp-eight.open` is cut open along a seam (its vertices there duplicated): the
+    cells on the two sides meet along it but do not cross (by vertex index alone,
+    338 pairs met at the seam)."""
+    data = qcfem.read_surface(data_meshes / "gpp-eight.open.off")
+    distinct = np.unique(data.points, axis=0).shape[0]
+    assert distinct < data.points.shape[0]  # the seam's copies
+    assert self_intersections(data.points, data.cells).shape == (0, 2)
+
+
+def _orient(a: list, b: list, c: list, d: list) -> Fraction:
+    """The sign-exact orientation of ``d`` against the plane ``a b c`` (rationals)."""
+    u = [b[i] - a[i] for i in range(3)]
+    v = [c[i] - a[i] for i in range(3)]
+    w = [d[i] - a[i] for i in range(3)]
+    return (
+        u[0] * (v[1] * w[2] - v[2] * w[1])
+        - u[1] * (v[0] * w[2] - v[2] * w[0])
+        + u[2] * (v[0] * w[1] - v[1] * w[0])
+    )
+
+
+def _crosses_exactly(p: list, q: list) -> bool:
+    """Whether an edge of one triangle (three rational points) passes strictly through
+    the other's interior, by exact orientation tests."""
+    for edges, (a, b, c) in ((p, q), (q, p)):
+        for i in range(3):
+            s, t = edges[i], edges[(i + 1) % 3]
+            if _orient(a, b, c, s) * _orient(a, b, c, t) < 0:
+                sides = [_orient(s, t, a, b), _orient(s, t, b, c), _orient(s, t, c, a)]
+                if all(x > 0 for x in sides) or all(x < 0 for x in sides):
+                    return True
+    return False
+
+
+def test_the_crossings_of_a_real_scan_are_crossings_in_exact_arithmetic(data_meshes) -> None:
+    """`moai` crosses itself at 6 pairs of cells: each one an edge through the other
+    cell's interior, in rational arithmetic."""
+    data = qcfem.read_surface(data_meshes / "moai.off")
+    pairs = self_intersections(data.points, data.cells)
+    assert pairs.shape[0] == 6
+
+    def exact(cell: int) -> list:
+        return [[Fraction(float(x)) for x in data.points[v]] for v in data.cells[cell]]
+
+    assert all(_crosses_exactly(exact(a), exact(b)) for a, b in pairs.tolist())
 
 
 def test_the_crossings_do_not_depend_on_units_position_or_orientation() -> None:
