@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import sys
 from fractions import Fraction
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,15 +13,10 @@ import qcfem
 from qcfem.examples import shapes
 from qcfem.geometry.intersections import self_intersections
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "lsqc"))
+from test_quads import quad_grid, rotation  # noqa: E402
+
 X0 = 0.4137  # where the second sheet crosses the first: off every grid line
-
-
-def _grid_quads(nx: int, ny: int) -> np.ndarray:
-    """The quadrilaterals of :func:`qcfem.examples.shapes.rectangle`'s ``nx`` by ``ny``
-    grid (counter-clockwise)."""
-    i, j = np.meshgrid(np.arange(nx), np.arange(ny))
-    v = (j * (nx + 1) + i).ravel()
-    return np.stack([v, v + 1, v + nx + 2, v + nx + 1], axis=1)
 
 
 def _standing_sheet(perturb: float, bend: float = 0.0) -> np.ndarray:
@@ -152,8 +149,7 @@ def test_the_crossings_do_not_depend_on_units_position_or_orientation() -> None:
     pa, ca = shapes.rectangle(7, 6, perturb=0.3, seed=3)
     points = np.concatenate([pa, _standing_sheet(0.3)])
     cells = np.concatenate([ca, shapes.rectangle(5, 6)[1] + pa.shape[0]])
-    rotation, _ = np.linalg.qr(np.random.default_rng(1).normal(size=(3, 3)))
-    moved = 1e-6 * (points @ rotation.T + np.array([1e3, -2e3, 5e2]))
+    moved = 1e-6 * (points @ rotation().T + np.array([1e3, -2e3, 5e2]))
     found = self_intersections(points, cells)
     assert found.shape[0] > 10
     np.testing.assert_array_equal(self_intersections(moved, cells), found)
@@ -164,7 +160,7 @@ def test_quadrilaterals_cross_where_their_triangles_do() -> None:
     quads one of whose triangles along the diagonal 0-2 meets one of the other's."""
     pa, _ = shapes.rectangle(7, 6)
     pb = _standing_sheet(0.3, bend=0.05)
-    qa, qb = _grid_quads(7, 6), _grid_quads(5, 6) + pa.shape[0]
+    qa, qb = quad_grid(7, 6)[1], quad_grid(5, 6)[1] + pa.shape[0]
     points, quads = np.concatenate([pa, pb]), np.concatenate([qa, qb])
     ta = np.concatenate([qa[:, [0, 1, 2]], qa[:, [0, 2, 3]]])
     tb = np.concatenate([qb[:, [0, 1, 2]], qb[:, [0, 2, 3]]])
