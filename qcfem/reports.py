@@ -389,6 +389,12 @@ class FinishFigures:
             lift put on the smooth surface (the others of those that moved stay
             on the input's triangles: the lift would fold a cell or leave the
             input beyond ``max_deviation`` there); ``None`` (no key) otherwise.
+        finish_vertices_uncrossed: Vertices put back so that the output does not
+            cross itself where the input does not
+            (:func:`qcfem.remeshing.passes.uncross`); ``None`` (no key) when not
+            checked (a run not taken).
+        output_crossing_pairs: Pairs of cells of the output that intersect (each
+            one the input's too); ``None`` (no key) when not checked.
     """
 
     map_min_angle_deg: float
@@ -397,6 +403,8 @@ class FinishFigures:
     finish_vertices_polished: int = 0
     finish_vertices_put_back: int | None = None
     finish_vertices_lifted: int | None = None
+    finish_vertices_uncrossed: int | None = None
+    output_crossing_pairs: int | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """The ``map_*`` and ``finish_*`` keys."""
@@ -410,6 +418,10 @@ class FinishFigures:
             out["finish_vertices_put_back"] = self.finish_vertices_put_back
         if self.finish_vertices_lifted is not None:
             out["finish_vertices_lifted"] = self.finish_vertices_lifted
+        if self.finish_vertices_uncrossed is not None:
+            out["finish_vertices_uncrossed"] = self.finish_vertices_uncrossed
+        if self.output_crossing_pairs is not None:
+            out["output_crossing_pairs"] = self.output_crossing_pairs
         return out
 
 
@@ -643,8 +655,25 @@ class RemeshReport(Report):
             f"below 30 deg {100 * before.share_below_30_deg:.1f}% -> "
             f"{100 * out.angles.share_below_30_deg:.1f}%, {self.verdict()}, "
             f"{self._cell_counts()}{out.folds:d} folds, deviation {deviation:.2e} of "
-            f"{self._size_of()}, {self._lifted()}{self.seconds:.1f} s -> {output}"
+            f"{self._size_of()}, {self._lifted()}{self._crossings()}{self.seconds:.1f} s "
+            f"-> {output}"
         )
+
+    def _crossings(self) -> str:
+        """``"12 vertices put back where the output crossed itself, "`` and ``"3 pairs of
+        cells cross (as in the input), "`` when there were any."""
+        finish = self.accepted.finish
+        parts = []
+        if finish.finish_vertices_uncrossed:
+            parts.append(
+                f"{finish.finish_vertices_uncrossed:d} vertices put back where the output "
+                "crossed itself"
+            )
+        if finish.output_crossing_pairs:
+            pairs = finish.output_crossing_pairs
+            plural = "s" if pairs > 1 else ""
+            parts.append(f"{pairs:d} pair{plural} of cells cross, as in the input")
+        return "".join(f"{part}, " for part in parts)
 
     def _lifted(self) -> str:
         """``"1234 vertices on the smooth surface, "`` with the smooth projection (none

@@ -15,30 +15,42 @@ tests of its edges (Moller and Trumbore), vectorised.  Two triangles in one plan
 that overlap are not found (no edge crosses the other's plane); nor are cells
 that share a vertex (next to each other on the surface; a quadrilateral's two
 triangles among them), or a position (the two sides of a seam cut open, whose
-vertices are duplicated).
+vertices are duplicated).  :func:`distributed_self_intersections` finds the same
+pairs on a surface distributed over the ranks (the crossing check of a remesh under
+MPI, :func:`qcfem.remeshing.passes.uncross_image`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
+from mpi4py import MPI
+from scipy.spatial import cKDTree
 
 from qcfem.geometry.metrics import triangulate
-from qcfem.geometry.projection import CentroidTree, _ball_candidates
+from qcfem.geometry.parallel_search import Boxes
+from qcfem.geometry.projection import CentroidTree
+from qcfem.parallel import exchange
 
-__all__ = ["crossing_note", "self_intersections"]
+__all__ = ["crossing_note", "distributed_self_intersections", "self_intersections"]
 
 #: Triangles whose candidate pairs are found and tested at once (memory: about
-#: 10 pairs of 1 kB each per triangle).
+#: 15 pairs of 1 kB each per triangle).
 CHUNK = 50_000
 
 
-def self_intersections(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+def self_intersections(
+    points: np.ndarray, cells: np.ndarray, among: np.ndarray | None = None
+) -> np.ndarray:
     """The pairs of cells that intersect without sharing a vertex.
 
     Args:
         points: ``(n, 3)`` vertex positions.
         cells: ``(m, 3)`` triangles or ``(m, 4)`` quadrilaterals (each as its two
             triangles along the diagonal 0-2).
+        among: ``(m,)`` bool: only the pairs with at least one of these cells
+            (default: every pair).
 
     Returns:
         ``(k, 2)`` cell indices, each pair once, the lower first, sorted.
@@ -54,14 +66,79 @@ def self_intersections(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     # the cells on either side of the cut meet there, they do not cross
     same = np.unique(points, axis=0, return_inverse=True)[1].reshape(-1)
     corners = same[cells]
-    found = []
-    for start in range(0, triangles.shape[0], CHUNK):
-        rows = np.arange(start, min(start + CHUNK, triangles.shape[0]))
-        a, b = _candidates(tree, corners, owner, rows)
+    chosen = None if among is None else np.asarray(among, dtype=bool)[owner]
+    found = [np.empty((0, 2), dtype=np.int64)]
+    for a, b in _candidates(tree, corners, owner, chosen):
         hit = _crossing(points, triangles[a], triangles[b])
         found.append(np.stack([owner[a[hit]], owner[b[hit]]], axis=1))
     pairs = np.sort(np.concatenate(found), axis=1)
     return np.unique(pairs, axis=0) if pairs.size else np.empty((0, 2), dtype=np.int64)
+
+
+def distributed_self_intersections(
+    comm: MPI.Comm,
+    points: np.ndarray,
+    cells: np.ndarray,
+    cell_ids: np.ndarray,
+    owned_cells: np.ndarray,
+    among: np.ndarray | None = None,
+) -> np.ndarray:
+    """:func:`self_intersections` of a surface distributed over the ranks (collective).
+
+    Each rank holds a part (its cells, numbered globally by ``cell_ids``; every cell
+    is owned by one rank).  Each rank sends its owned cells to every other rank
+    with a box of its part (:class:`qcfem.geometry.parallel_search.Boxes`) that a
+    cell's bounding sphere reaches, and tests its own cells against its own and
+    the received ones; a pair of crossing cells is therefore found on every rank
+    that holds one of them, whatever the partition (the tests are those of one
+    process, pair by pair).  Shared vertices are recognised by position.
+
+    Args:
+        comm: The ranks.
+        points: ``(n, 3)`` this rank's vertex positions.
+        cells: ``(m, k)`` this rank's cells (local vertex indices).
+        cell_ids: ``(m,)`` their global indices.
+        owned_cells: ``(m,)`` bool, the cells this rank owns (each cell owned once).
+        among: ``(m,)`` bool: only the pairs with at least one of these cells (the
+            same cells wherever they are held).
+
+    Returns:
+        ``(p, 2)`` global cell indices, the lower first, sorted: the crossing pairs
+        with at least one cell of this rank.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    cells = np.asarray(cells, dtype=np.int64)
+    cell_ids = np.asarray(cell_ids, dtype=np.int64)
+    k = cells.shape[1] if cells.ndim == 2 else 3
+    corners = points[cells].reshape(-1, k, 3)
+    boxes = Boxes(comm, points[triangulate(cells)])
+    mine = np.flatnonzero(owned_cells)
+    centre = corners[mine].mean(axis=1)
+    reach = np.linalg.norm(corners[mine] - centre[:, None], axis=2).max(axis=1, initial=0.0)
+    rows, ranks = boxes.near(centre, reach)
+    chosen = np.ones(cells.shape[0], dtype=bool) if among is None else np.asarray(among, bool)
+    _, (their_ids, their_corners, their_among) = exchange(
+        comm, ranks, cell_ids[mine[rows]], corners[mine[rows]], chosen[mine[rows]]
+    )
+    new = ~np.isin(their_ids, cell_ids)
+    their_ids, their_corners, their_among = their_ids[new], their_corners[new], their_among[new]
+    n = points.shape[0]
+    all_points = np.concatenate([points, their_corners.reshape(-1, 3)])
+    their_cells = n + np.arange(their_ids.size * k, dtype=np.int64).reshape(-1, k)
+    all_cells = np.concatenate([cells, their_cells]) if cells.size else their_cells
+    ids = np.concatenate([cell_ids, their_ids])
+    local = np.concatenate([np.ones(cells.shape[0], bool), np.zeros(their_ids.size, bool)])
+    wanted = np.concatenate([chosen, their_among])
+    # the pairs of a cell of this rank: one of this rank's cells among them, or one of
+    # this rank's and one of the wanted received cells
+    first = self_intersections(all_points, all_cells, among=local & wanted)
+    pairs = first
+    if among is not None:
+        second = self_intersections(all_points, all_cells, among=~local & wanted)
+        pairs = np.concatenate([first, second])
+    pairs = pairs[local[pairs[:, 0]] | local[pairs[:, 1]]]
+    out = np.sort(ids[pairs], axis=1)
+    return np.unique(out, axis=0) if out.size else np.empty((0, 2), dtype=np.int64)
 
 
 def crossing_note(pairs: np.ndarray, shown: int = 5) -> list[str]:
@@ -80,35 +157,71 @@ def crossing_note(pairs: np.ndarray, shown: int = 5) -> list[str]:
 
 
 def _candidates(
-    tree: CentroidTree, cells: np.ndarray, owner: np.ndarray, rows: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """The pairs ``i < j`` (``i`` of ``rows``) of triangles whose bounding spheres overlap
-    and whose cells (``owner``; ``cells``: their vertices) share no vertex."""
+    tree: CentroidTree, cells: np.ndarray, owner: np.ndarray, chosen: np.ndarray | None = None
+) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """The pairs of triangles whose bounding spheres overlap and whose cells (``owner``;
+    ``cells``: their vertices) share no vertex, each once, in batches of up to
+    :data:`CHUNK` triangles: ``i < j``, or with ``chosen`` (only pairs with a chosen
+    triangle) ``i`` chosen and ``j`` not, or chosen and above ``i``.
+
+    Class by class of radius (:class:`qcfem.geometry.projection.CentroidTree`), the
+    centroids of a batch of one class within the two classes' largest radii of
+    another's (SciPy's ``sparse_distance_matrix``, arrays throughout), then each pair's
+    own radii."""
     centroids, radii = tree.data, tree.radii
-    firsts, seconds = [], []
-    for ids, where, radius in tree.classes:
-        pick, near = _ball_candidates(centroids[rows], radii[rows] + radius, where)
-        first, second = rows[pick], ids[near]
-        reach = radii[first] + radii[second]
-        close = np.linalg.norm(centroids[first] - centroids[second], axis=1) <= reach
-        keep = close & (first < second)
-        firsts.append(first[keep])
-        seconds.append(second[keep])
-    first, second = np.concatenate(firsts), np.concatenate(seconds)
-    a, b = cells[owner[first]], cells[owner[second]]
-    shared = (a[:, :, None] == b[:, None, :]).any(axis=(1, 2))
-    return first[~shared], second[~shared]
+    classes = tree.classes
+    for i, (ids, _, radius) in enumerate(classes):
+        rows_of = ids if chosen is None else ids[chosen[ids]]
+        for start in range(0, rows_of.size, CHUNK):
+            rows = rows_of[start : start + CHUNK]
+            batch = cKDTree(centroids[rows])
+            firsts, seconds = [], []
+            for j, (others, where, other_radius) in enumerate(classes):
+                if chosen is None and j < i:
+                    continue  # found from the other class
+                near = batch.sparse_distance_matrix(
+                    where, radius + other_radius, output_type="ndarray"
+                )
+                first, second = rows[near["i"]], others[near["j"]]
+                keep = (near["v"] <= radii[first] + radii[second]) & (first != second)
+                if chosen is None:
+                    keep &= (first < second) | (j > i)
+                else:
+                    keep &= ~(chosen[second] & (second < first))
+                firsts.append(first[keep])
+                seconds.append(second[keep])
+            first, second = np.concatenate(firsts), np.concatenate(seconds)
+            a, b = cells[owner[first]], cells[owner[second]]
+            shared = (a[:, :, None] == b[:, None, :]).any(axis=(1, 2))
+            yield first[~shared], second[~shared]
 
 
 def _crossing(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Per pair of triangles (vertex indices ``a``, ``b``), whether an edge of one
     crosses the other."""
     pa, pb = points[a], points[b]  # (k, 3, 3)
+    # a triangle with every corner strictly on one side of the other's plane crosses
+    # nothing of it (most candidates): only the others get the segment tests
+    apart = _one_side(pa, pb) | _one_side(pb, pa)
     hit = np.zeros(a.shape[0], dtype=bool)
+    rest = np.flatnonzero(~apart)
+    pa, pb = pa[rest], pb[rest]
+    found = np.zeros(rest.size, dtype=bool)
     for edges_of, triangle in ((pa, pb), (pb, pa)):
         for i in range(3):
-            hit |= _segment_hits(edges_of[:, i], edges_of[:, (i + 1) % 3], triangle)
+            found |= _segment_hits(edges_of[:, i], edges_of[:, (i + 1) % 3], triangle)
+    hit[rest] = found
     return hit
+
+
+def _one_side(plane: np.ndarray, other: np.ndarray) -> np.ndarray:
+    """Per pair, whether every corner of ``other`` is strictly on one side of the plane
+    of ``plane`` (corners ``(k, 3, 3)`` each), by more than round-off."""
+    normal = np.cross(plane[:, 1] - plane[:, 0], plane[:, 2] - plane[:, 0])
+    side = np.einsum("ijk,ik->ij", other - plane[:, :1], normal)
+    size = np.abs(other - plane[:, :1]).max(axis=(1, 2)) * np.abs(normal).max(axis=1)
+    tiny = 1e-12 * size[:, None]
+    return (side > tiny).all(axis=1) | (side < -tiny).all(axis=1)
 
 
 def _segment_hits(p: np.ndarray, q: np.ndarray, triangle: np.ndarray) -> np.ndarray:

@@ -8,7 +8,7 @@ shapes close to the ideal ones, with the distortion spread evenly.
 
     map -> project -> repair -> restore fidelity -> measure -> accept
 
-and finishes the run it takes (``finish -> measure``),
+and finishes the run it takes (``finish -> uncross -> measure``),
 
 whose passes after the map live in :mod:`qcfem.remeshing.passes`:
 
@@ -42,7 +42,10 @@ whose passes after the map live in :mod:`qcfem.remeshing.passes`:
   (:mod:`qcfem.remeshing.polish`).  The passes never make a result worse, so
   each blend is judged before them and only the run taken is finished (the
   finishing took 12 of 16 s on ``fertility-femus`` when every run was); the
-  report gives the map's own figures too.
+  report gives the map's own figures too;
+* *no new crossings*: where two sheets come closer than a cell's size, a move
+  along one can take cells through the other; the run taken has those moves
+  taken back (:func:`qcfem.remeshing.passes.uncross`).
 
 Boundary vertices keep their positions.
 
@@ -459,6 +462,21 @@ def finished(src: RemeshInput, candidate: Candidate) -> Candidate:
     return Candidate(run, candidate.history, image, seconds)
 
 
+def uncrossed(src: RemeshInput, candidate: Candidate) -> Candidate:
+    """``candidate`` with no new self-intersections (:func:`qcfem.remeshing.passes.uncross`,
+    on the run a remesh takes), measured again if a vertex was put back; its
+    finishing figures count the vertices and the pairs of cells still crossing."""
+    t = time.perf_counter()
+    image, count, pairs = passes.uncross(src, candidate.image)
+    figures = replace(
+        candidate.run.finish, finish_vertices_uncrossed=count, output_crossing_pairs=pairs
+    )
+    output = passes.measure(src, image) if count else candidate.run.output
+    run = replace(candidate.run, finish=figures, output=output)
+    seconds = candidate.seconds + Seconds(0.0, time.perf_counter() - t)
+    return Candidate(run, candidate.history, image, seconds)
+
+
 def blend(
     ideal: ReferenceStructure,
     weight: float,
@@ -475,7 +493,8 @@ def blend(
     finishing passes, which never make a result worse: the acceptable runs
     (:func:`qcfem.remeshing.passes.acceptable`) are preferred, then the fewest
     folds, then the largest smallest angle; the run taken, and only it, is
-    finished (:func:`finished`).
+    finished (:func:`finished`) and kept from crossing itself where the input
+    does not (:func:`uncrossed`).
     """
     structure = BlendedStructure(ideal, weight) if len(weights) > 1 or weight == 0.0 else ideal
     if weight == 0.0:  # the native structure maps the input onto itself
@@ -499,9 +518,10 @@ def blend(
     if final:
         mapper.close()
         done = finished(src, chosen)
-        if passes.acceptable(done.run, src.angles, src.options.max_deviation) or not good:
-            candidates = [done if c is chosen else c for c in candidates]
-            chosen = done
+        kept = passes.acceptable(done.run, src.angles, src.options.max_deviation) or not good
+        taken = uncrossed(src, done if kept else chosen)
+        candidates = [taken if c is chosen else c for c in candidates]
+        chosen = taken
     return Blend(weight, structure, tuple(candidates), chosen, final)
 
 

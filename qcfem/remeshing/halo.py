@@ -29,6 +29,7 @@ from mpi4py import MPI
 from scipy.spatial import cKDTree
 
 from qcfem.geometry import metrics
+from qcfem.geometry.intersections import distributed_self_intersections, self_intersections
 from qcfem.geometry.metrics import (
     distance_to_surface,
     folds,
@@ -51,6 +52,7 @@ __all__ = [
     "closest_on_input",
     "component_sizes",
     "count_owned",
+    "crossing_pairs",
     "distances_to_image",
     "distribute",
     "extent",
@@ -340,6 +342,20 @@ def angle_statistics(halo: Halo | None, points: np.ndarray, cells: np.ndarray) -
         "cells_below_10_deg": int(sums[1]),
         "cells_below_30_deg": int(sums[2]),
     }
+
+
+def crossing_pairs(
+    halo: Halo | None, points: np.ndarray, cells: np.ndarray, among: np.ndarray | None = None
+) -> np.ndarray:
+    """The pairs of cells that cross (:func:`qcfem.geometry.intersections.self_intersections`;
+    with a halo, the pairs of input cell indices with a local cell,
+    :func:`~qcfem.geometry.intersections.distributed_self_intersections`, collective);
+    ``among``: only pairs with one of these cells."""
+    if halo is None:
+        return self_intersections(points, cells, among=among)
+    return distributed_self_intersections(
+        halo.comm, points, cells, halo.cell_ids, halo.owned_cells, among=among
+    )
 
 
 def fold_count(halo: Halo | None, source: np.ndarray, image: np.ndarray, cells: np.ndarray) -> int:

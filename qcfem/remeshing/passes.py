@@ -18,7 +18,9 @@ its result, each with one job:
 5. :func:`lift`: with ``projection="smooth"`` (and ``"auto"``, the default, under
    the normal constraint), the moved vertices of the run taken from the input's
    triangles onto its smooth (Phong) surface;
-6. :func:`measure` and :func:`acceptable`: the result's figures, and whether
+6. :func:`uncross`: on the run taken, moves taken back where the output
+   crosses itself and the input does not (:func:`uncross_image`);
+7. :func:`measure` and :func:`acceptable`: the result's figures, and whether
    a blend may be taken ("never worse").
 
 Every pass reads the input from a :class:`RemeshInput`.  In one process it is
@@ -69,6 +71,7 @@ from qcfem.remeshing.halo import (
     closest_on_input,
     component_sizes,
     count_owned,
+    crossing_pairs,
     distances_to_image,
     distribute,
     fold_count,
@@ -98,6 +101,8 @@ __all__ = [
     "repair_folds",
     "restore",
     "restore_fidelity",
+    "uncross",
+    "uncross_image",
     "unslide_folds",
 ]
 
@@ -376,6 +381,127 @@ def restore_fidelity(
         back |= new
 
 
+#: Halvings of a vertex's move in :func:`uncross_image` before it is put back whole.
+UNCROSS_HALVINGS = 4
+
+
+def uncross_image(
+    image: np.ndarray,
+    source: np.ndarray,
+    cells: np.ndarray,
+    movable: np.ndarray,
+    limit: float | np.ndarray | None = None,
+    tree: cKDTree | None = None,
+    halo: Halo | None = None,
+    whole: np.ndarray | None = None,
+) -> tuple[np.ndarray, int, int]:
+    """Take moves back where the output crosses itself and the input does not.
+
+    Where two sheets of the surface come closer than a cell's size, moving the
+    vertices along the surface can make a cell of one pass through a cell of
+    the other.  The vertices of the cells of such new pairs (found by
+    :func:`qcfem.geometry.intersections.self_intersections`; a pair the input has
+    too is left as it is) have their moves from the input halved, and projected
+    onto the input, up to :data:`UNCROSS_HALVINGS` times, then undone; a cell whose
+    vertices are all back spreads to their neighbours, ring by ring.  This goes on
+    until no new pair is left, no cell is folded or sharper than both the image's
+    sharpest and itself in the input, and, with ``limit``, the input is within
+    ``limit`` of the output (:func:`restore_fidelity`).  Moves only shrink, so the
+    loop ends (at worst with the input).  ``tree``: the input's
+    :func:`qcfem.geometry.projection.centroid_tree`; ``halo``: the arrays are this
+    rank's part (:mod:`qcfem.remeshing.halo`; collective), pairs are found across
+    the ranks.  ``whole``: vertices whose moves are undone at once, not halved (the
+    sliding boundary vertices, whose halved move would leave their loop).
+
+    Returns:
+        The image, the number of vertices it moved (back towards the input) and the
+        number of pairs of cells that still cross (each one the input's too; all ranks).
+    """
+    out = image.copy()
+    ids = np.arange(cells.shape[0]) if halo is None else halo.cell_ids
+    pairs = crossing_pairs(halo, out, cells)
+    if not anywhere(halo, pairs.size > 0):
+        return out, 0, 0
+    tree = centroid_tree(source, triangulate(cells)) if tree is None else tree
+    scale = np.int64(cells.shape[0] if halo is None else halo.num_cells)
+    known = crossing_pairs(halo, source, cells)
+    known = known[:, 0] * scale + known[:, 1]
+    sharpest = np.degrees(interior_angles(image, cells)).min(axis=1, initial=180.0)
+    floor = sharpest.min(initial=180.0)
+    floor = floor if halo is None else halo.min(floor)
+    smallest = np.minimum(floor, np.degrees(interior_angles(source, cells)).min(axis=1))
+    level = np.zeros(source.shape[0], dtype=np.int64)  # halvings so far
+    jump = np.zeros_like(movable) if whole is None else whole
+    while True:
+        bad = np.isin(ids, pairs[~np.isin(pairs[:, 0] * scale + pairs[:, 1], known)])
+        bad |= np.degrees(interior_angles(out, cells)).min(axis=1) < smallest
+        bad[folds(source, out, cells)] = True
+        if anywhere(halo, bad.any()):
+            out, new = _step_back(out, image, source, cells, movable, bad, level, jump, tree, halo)
+        elif limit is not None:
+            before = out
+            free = movable & (level <= UNCROSS_HALVINGS)
+            out, _ = restore_fidelity(out, source, cells, free, limit, halo=halo)
+            new = np.any(out != before, axis=1)
+            level[new] = UNCROSS_HALVINGS + 1
+        else:
+            new = np.zeros_like(movable)
+        if not anywhere(halo, new.any()):
+            moved = count_owned(halo, np.any(out != image, axis=1))
+            return out, moved, _pair_count(halo, ids, pairs)
+        # the pairs again, of every cell that moved or was in one (a pair's other cell
+        # may be another rank's: its new position comes with it)
+        again = np.any(new[cells], axis=1) | np.isin(ids, pairs)
+        pairs = crossing_pairs(halo, out, cells, among=again)
+
+
+def _step_back(
+    out: np.ndarray,
+    image: np.ndarray,
+    source: np.ndarray,
+    cells: np.ndarray,
+    movable: np.ndarray,
+    bad: np.ndarray,
+    level: np.ndarray,
+    jump: np.ndarray,
+    tree: cKDTree,
+    halo: Halo | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One round of :func:`uncross_image`: the movable vertices of the ``bad`` cells
+    (or, with all of them back, of the ring around) take their next halving
+    (``level``, in place), projected onto the input, or their input position (at
+    once for the ``jump`` vertices)."""
+    last = UNCROSS_HALVINGS + 1  # the move undone
+    near = np.zeros_like(movable)
+    near[cells[bad].ravel()] = True
+    new = update(halo, near) & movable & (level < last)
+    if not anywhere(halo, new.any()):  # grow by one ring around what is still bad
+        near[cells[np.any(near[cells], axis=1)].ravel()] = True
+        new = update(halo, near) & movable & (level < last)
+        if not anywhere(halo, new.any()):
+            new = movable & (level < last)  # the last resort: the input itself
+    level[new] += 1
+    level[new & jump] = last
+    half = new & (level < last)
+    out = out.copy()
+    out[new] = source[new]
+    if anywhere(halo, half.any()):
+        shrink = 0.5 ** level[half][:, None]
+        out[half] = source[half] + shrink * (image[half] - source[half])
+        out = project_to_surface(out, source, cells, half, tree, halo)
+    return out, new
+
+
+def _pair_count(halo: Halo | None, ids: np.ndarray, pairs: np.ndarray) -> int:
+    """The number of ``pairs`` over the ranks: each counted by its lower cell's owner."""
+    if halo is None:
+        return int(pairs.shape[0])
+    lower = np.minimum(np.searchsorted(ids, pairs[:, 0]), max(ids.size - 1, 0))
+    mine = np.isin(pairs[:, 0], ids)
+    mine[mine] &= halo.owned_cells[lower[mine]]
+    return halo.sum(int(np.count_nonzero(mine)))
+
+
 def unslide_folds(
     image: np.ndarray,
     source: np.ndarray,
@@ -521,6 +647,21 @@ def finish(src: RemeshInput, image: np.ndarray) -> Finished:
             figures = FinishFigures(low, share, sweeps, polished, kept)
             break
     return Finished(out, figures, time.perf_counter() - t0)
+
+
+def uncross(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int, int]:
+    """No new crossings: :func:`uncross_image`, with the input kept within the deviation
+    limit under the normal constraint (sliding vertices go back too).
+
+    Returns:
+        The image, the vertices put back and the pairs of cells that still cross.
+    """
+    movable = src.movable if src.curves is None else src.movable | src.curves.sliding
+    limit = src.limit if src.options.constraint == "normal" else None
+    sliding = None if src.curves is None else src.curves.sliding
+    return uncross_image(
+        image, src.points, src.cells, movable, limit, src.tree, src.halo, whole=sliding
+    )
 
 
 def lift(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:

@@ -170,3 +170,18 @@ def test_quadrilaterals_cross_where_their_triangles_do() -> None:
     found = {tuple(p) for p in self_intersections(points, quads).tolist()}
     assert len(expected) > 10
     assert found == expected
+
+
+def test_among_keeps_the_pairs_of_those_cells() -> None:
+    """``among``: exactly the pairs with one of the chosen cells (two crossing sheets)."""
+    pa, ca = shapes.rectangle(7, 6, perturb=0.3, seed=3)
+    pb = _standing_sheet(0.3)
+    cb = shapes.rectangle(5, 6)[1]
+    points, cells = np.concatenate([pa, pb]), np.concatenate([ca, cb + pa.shape[0]])
+    every = self_intersections(points, cells)
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        among = rng.uniform(size=cells.shape[0]) < 0.3
+        expected = every[among[every[:, 0]] | among[every[:, 1]]]
+        assert 0 < expected.shape[0] < every.shape[0]
+        assert np.array_equal(self_intersections(points, cells, among=among), expected)

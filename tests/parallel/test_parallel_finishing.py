@@ -259,3 +259,30 @@ def test_sliding_boundary_over_the_parts_equals_one_process():
         part.curves.project(moved[halo.vertices]) - whole.curves.project(moved)[halo.vertices]
     )
     assert WORLD.allreduce(gap.max(initial=0.0), op=MPI.MAX) <= 1e-14 * extent(points)
+
+
+def test_crossings_and_their_undoing_over_the_parts_equal_one_process(torus):
+    """A vertex pushed through the tube's far side, another rank's part on 2 or 3
+    processes: the pairs found over the parts are those of one process, and so is
+    what :func:`qcfem.remeshing.passes.uncross` makes of them, bit for bit."""
+    from qcfem.geometry.intersections import self_intersections
+
+    whole, part, _ = torus
+    halo = part.halo
+    image = whole.points.copy()
+    pushed = int(np.argmax(image[:, 0]))
+    image[pushed] = [0.45, image[pushed, 1], image[pushed, 2]]
+    serial = self_intersections(image, whole.cells)
+    assert serial.shape[0] > 0
+    local = image[halo.vertices]
+    found = halo_ops.crossing_pairs(halo, local, part.cells)
+    every = np.unique(np.concatenate(WORLD.allgather(found)), axis=0)
+    assert np.array_equal(every, serial)
+    # each rank has the pairs of its own cells
+    mine = serial[np.isin(serial, halo.cell_ids).any(axis=1)]
+    assert np.array_equal(found, mine)
+    out, moved, left = passes.uncross(whole, image)
+    split, split_moved, split_left = passes.uncross(part, local)
+    assert moved > 0 and (split_moved, split_left) == (moved, left)
+    assert all(WORLD.allgather(np.array_equal(split, out[halo.vertices])))
+    assert self_intersections(out, whole.cells).shape[0] == left == 0

@@ -304,6 +304,7 @@ def test_remesh_report_is_typed_and_gives_the_report_dict():
     run += ["map_min_angle_deg", "map_share_below_30_deg", "finish_sweeps"]
     run += ["finish_vertices_polished", "finish_vertices_put_back"]
     run += ["finish_vertices_lifted"]  # the default projection: smooth
+    run += ["finish_vertices_uncrossed", "output_crossing_pairs"]  # of the run taken
     output = ["output_min_angle_deg", "output_max_angle_deg", "output_angle_std_deg"]
     output += ["output_share_below_30_deg", "folds", "deviation_output_to_input"]
     output += ["deviation_input_to_output"]
