@@ -424,8 +424,8 @@ def uncross_image(
         return out, 0, 0
     tree = centroid_tree(source, triangulate(cells)) if tree is None else tree
     scale = np.int64(cells.shape[0] if halo is None else halo.num_cells)
-    known = crossing_pairs(halo, source, cells)
-    known = known[:, 0] * scale + known[:, 1]
+    known = np.empty(0, dtype=np.int64)  # the input's pairs, of the cells checked
+    checked = np.zeros(cells.shape[0], dtype=bool)
     sharpest = np.degrees(interior_angles(image, cells)).min(axis=1, initial=180.0)
     floor = sharpest.min(initial=180.0)
     floor = floor if halo is None else halo.min(floor)
@@ -433,6 +433,11 @@ def uncross_image(
     level = np.zeros(source.shape[0], dtype=np.int64)  # halvings so far
     jump = np.zeros_like(movable) if whole is None else whole
     while True:
+        need = np.isin(ids, pairs) & ~checked  # whether the input has these pairs too
+        if anywhere(halo, need.any()):
+            more = crossing_pairs(halo, source, cells, among=need)
+            known = np.union1d(known, more[:, 0] * scale + more[:, 1])
+            checked |= need
         bad = np.isin(ids, pairs[~np.isin(pairs[:, 0] * scale + pairs[:, 1], known)])
         bad |= np.degrees(interior_angles(out, cells)).min(axis=1) < smallest
         bad[folds(source, out, cells)] = True
