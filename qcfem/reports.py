@@ -392,7 +392,7 @@ class FinishFigures:
         finish_vertices_uncrossed: Vertices put back so that the output does not
             cross itself where the input does not
             (:func:`qcfem.remeshing.passes.uncross`); ``None`` (no key) when not
-            checked (a run not taken).
+            checked: a run not taken, or the native structure's (the input itself).
         output_crossing_pairs: Pairs of cells of the output that intersect (each
             one the input's too); ``None`` (no key) when not checked.
     """
