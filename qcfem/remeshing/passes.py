@@ -394,6 +394,7 @@ def uncross_image(
     tree: cKDTree | None = None,
     halo: Halo | None = None,
     whole: np.ndarray | None = None,
+    onto_input: bool = True,
 ) -> tuple[np.ndarray, int, int]:
     """Take moves back where the output crosses itself and the input does not.
 
@@ -411,7 +412,9 @@ def uncross_image(
     :func:`qcfem.geometry.projection.centroid_tree`; ``halo``: the arrays are this
     rank's part (:mod:`qcfem.remeshing.halo`; collective), pairs are found across
     the ranks.  ``whole``: vertices whose moves are undone at once, not halved (the
-    sliding boundary vertices, whose halved move would leave their loop).
+    sliding boundary vertices, whose halved move would leave their loop);
+    ``onto_input``: whether a halved move is projected onto the input's triangles
+    (a remesh that keeps its vertices on the input surface) or left where it is.
 
     Returns:
         The image, the number of vertices it moved (back towards the input) and the
@@ -422,7 +425,8 @@ def uncross_image(
     pairs = crossing_pairs(halo, out, cells)
     if not anywhere(halo, pairs.size > 0):
         return out, 0, 0
-    tree = centroid_tree(source, triangulate(cells)) if tree is None else tree
+    if onto_input and tree is None:
+        tree = centroid_tree(source, triangulate(cells))
     scale = np.int64(cells.shape[0] if halo is None else halo.num_cells)
     known = np.empty(0, dtype=np.int64)  # the input's pairs, of the cells checked
     checked = np.zeros(cells.shape[0], dtype=bool)
@@ -442,7 +446,18 @@ def uncross_image(
         bad |= np.degrees(interior_angles(out, cells)).min(axis=1) < smallest
         bad[folds(source, out, cells)] = True
         if anywhere(halo, bad.any()):
-            out, new = _step_back(out, image, source, cells, movable, bad, level, jump, tree, halo)
+            out, new = _step_back(
+                out,
+                image,
+                source,
+                cells,
+                movable,
+                bad,
+                level,
+                jump,
+                tree if onto_input else None,
+                halo,
+            )
         elif limit is not None:
             before = out
             free = movable & (level <= UNCROSS_HALVINGS)
@@ -469,13 +484,13 @@ def _step_back(
     bad: np.ndarray,
     level: np.ndarray,
     jump: np.ndarray,
-    tree: cKDTree,
+    tree: cKDTree | None,
     halo: Halo | None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """One round of :func:`uncross_image`: the movable vertices of the ``bad`` cells
     (or, with all of them back, of the ring around) take their next halving
-    (``level``, in place), projected onto the input, or their input position (at
-    once for the ``jump`` vertices)."""
+    (``level``, in place), projected onto the input (with its ``tree``; none: not
+    projected), or their input position (at once for the ``jump`` vertices)."""
     last = UNCROSS_HALVINGS + 1  # the move undone
     near = np.zeros_like(movable)
     near[cells[bad].ravel()] = True
@@ -493,7 +508,8 @@ def _step_back(
     if anywhere(halo, half.any()):
         shrink = 0.5 ** level[half][:, None]
         out[half] = source[half] + shrink * (image[half] - source[half])
-        out = project_to_surface(out, source, cells, half, tree, halo)
+        if tree is not None:
+            out = project_to_surface(out, source, cells, half, tree, halo)
     return out, new
 
 
@@ -664,8 +680,9 @@ def uncross(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int, int]:
     movable = src.movable if src.curves is None else src.movable | src.curves.sliding
     limit = src.limit if src.options.constraint == "normal" else None
     sliding = None if src.curves is None else src.curves.sliding
+    onto = src.options.project and src.options.constraint == "normal"
     return uncross_image(
-        image, src.points, src.cells, movable, limit, src.tree, src.halo, whole=sliding
+        image, src.points, src.cells, movable, limit, src.tree, src.halo, sliding, onto
     )
 
 

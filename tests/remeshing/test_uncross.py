@@ -101,3 +101,22 @@ def test_vertices_taken_back_whole_are_at_their_input_positions() -> None:
     assert moved == np.count_nonzero(changed) >= 1 and left == 0
     assert np.array_equal(out[changed], source[changed])
     assert self_intersections(out, cells).shape[0] == 0
+
+
+def test_a_halved_move_stays_off_the_surface_when_the_remesh_does_not_project() -> None:
+    """``onto_input=False`` (the area constraint, ``--no-project``): each changed vertex
+    ends on the segment from its input position to its image, a fraction of the move
+    that is a power of 1/2 (or 0)."""
+    source, image, cells, pushed = pierced_torus()
+    movable = np.ones(source.shape[0], dtype=bool)
+    out, moved, left = uncross_image(image, source, cells, movable, onto_input=False)
+    assert left == 0 and moved >= 1
+    changed = np.flatnonzero(np.any(out != image, axis=1))
+    move = image[changed] - source[changed]
+    fraction = np.einsum("ij,ij->i", out[changed] - source[changed], move) / np.einsum(
+        "ij,ij->i", move, move
+    )
+    assert np.allclose(out[changed], source[changed] + fraction[:, None] * move, atol=1e-15)
+    powers = 0.5 ** np.arange(5)
+    assert all(np.isclose(f, 0.0) or np.isclose(powers, f).any() for f in fraction)
+    assert self_intersections(out, cells).shape[0] == 0
