@@ -394,7 +394,8 @@ class FinishFigures:
             (:func:`qcfem.remeshing.passes.uncross`); ``None`` (no key) when not
             checked: a run not taken, or the native structure's (the input itself).
         output_crossing_pairs: Pairs of cells of the output that intersect (each
-            one the input's too); ``None`` (no key) when not checked.
+            one the input's, or within two rings of one); ``None`` (no key) when not
+            checked.
     """
 
     map_min_angle_deg: float
@@ -661,7 +662,7 @@ class RemeshReport(Report):
 
     def _crossings(self) -> str:
         """``"12 vertices put back where the output crossed itself, "`` and ``"3 pairs of
-        cells cross (as in the input), "`` when there were any."""
+        cells cross where the input does, "`` when there were any."""
         finish = self.accepted.finish
         parts = []
         if finish.finish_vertices_uncrossed:
@@ -672,7 +673,7 @@ class RemeshReport(Report):
         if finish.output_crossing_pairs:
             pairs = finish.output_crossing_pairs
             plural = "s" if pairs > 1 else ""
-            parts.append(f"{pairs:d} pair{plural} of cells cross, as in the input")
+            parts.append(f"{pairs:d} pair{plural} of cells cross where the input does")
         return "".join(f"{part}, " for part in parts)
 
     def _lifted(self) -> str:

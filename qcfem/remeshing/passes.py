@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import partial
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -384,6 +385,10 @@ def restore_fidelity(
 #: Halvings of a vertex's move in :func:`uncross_image` before it is put back whole.
 UNCROSS_HALVINGS = 4
 
+#: Rings of cells around the input's own crossings whose pairs :func:`uncross_image`
+#: leaves alone.
+UNCROSS_RINGS = 2
+
 
 def uncross_image(
     image: np.ndarray,
@@ -402,8 +407,10 @@ def uncross_image(
     vertices along the surface can make a cell of one pass through a cell of
     the other.  The vertices of the cells of such new pairs (found by
     :func:`qcfem.geometry.intersections.self_intersections`; a pair the input has
-    too is left as it is) have their moves from the input halved, and projected
-    onto the input, up to :data:`UNCROSS_HALVINGS` times, then undone; a cell whose
+    too, or of a cell within :data:`UNCROSS_RINGS` rings of the input's own
+    crossings, whose line moves with the vertices, is left as it is) have their
+    moves from the input halved, and projected onto the input, up to
+    :data:`UNCROSS_HALVINGS` times, then undone; a cell whose
     vertices are all back spreads to their neighbours, ring by ring.  This goes on
     until no new pair is left, no cell is folded or sharper than both the image's
     sharpest and itself in the input, and, with ``limit``, the input is within
@@ -418,7 +425,8 @@ def uncross_image(
 
     Returns:
         The image, the number of vertices it moved (back towards the input) and the
-        number of pairs of cells that still cross (each one the input's too; all ranks).
+        number of pairs of cells that still cross (each one the input's or next to one;
+        all ranks).
     """
     out = image.copy()
     ids = np.arange(cells.shape[0]) if halo is None else halo.cell_ids
@@ -428,36 +436,23 @@ def uncross_image(
     if onto_input and tree is None:
         tree = centroid_tree(source, triangulate(cells))
     scale = np.int64(cells.shape[0] if halo is None else halo.num_cells)
-    known = np.empty(0, dtype=np.int64)  # the input's pairs, of the cells checked
-    checked = np.zeros(cells.shape[0], dtype=bool)
-    sharpest = np.degrees(interior_angles(image, cells)).min(axis=1, initial=180.0)
-    floor = sharpest.min(initial=180.0)
-    floor = floor if halo is None else halo.min(floor)
-    smallest = np.minimum(floor, np.degrees(interior_angles(source, cells)).min(axis=1))
+    known = crossing_pairs(halo, source, cells)  # the input's own pairs
+    near = _near_crossings(halo, ids, cells, known)
+    known = known[:, 0] * scale + known[:, 1]
+    smallest = _angle_floor(halo, image, source, cells)
     level = np.zeros(source.shape[0], dtype=np.int64)  # halvings so far
     jump = np.zeros_like(movable) if whole is None else whole
+    step = partial(
+        _step_back, image=image, source=source, cells=cells, movable=movable, level=level
+    )
     while True:
-        need = np.isin(ids, pairs) & ~checked  # whether the input has these pairs too
-        if anywhere(halo, need.any()):
-            more = crossing_pairs(halo, source, cells, among=need)
-            known = np.union1d(known, more[:, 0] * scale + more[:, 1])
-            checked |= need
-        bad = np.isin(ids, pairs[~np.isin(pairs[:, 0] * scale + pairs[:, 1], known)])
+        fresh = ~np.isin(pairs[:, 0] * scale + pairs[:, 1], known)
+        fresh &= ~np.isin(pairs, near).any(axis=1)
+        bad = np.isin(ids, pairs[fresh])
         bad |= np.degrees(interior_angles(out, cells)).min(axis=1) < smallest
         bad[folds(source, out, cells)] = True
         if anywhere(halo, bad.any()):
-            out, new = _step_back(
-                out,
-                image,
-                source,
-                cells,
-                movable,
-                bad,
-                level,
-                jump,
-                tree if onto_input else None,
-                halo,
-            )
+            out, new = step(out, bad=bad, jump=jump, tree=tree if onto_input else None, halo=halo)
         elif limit is not None:
             before = out
             free = movable & (level <= UNCROSS_HALVINGS)
@@ -473,6 +468,36 @@ def uncross_image(
         # may be another rank's: its new position comes with it)
         again = np.any(new[cells], axis=1) | np.isin(ids, pairs)
         pairs = crossing_pairs(halo, out, cells, among=again)
+
+
+def _angle_floor(
+    halo: Halo | None, image: np.ndarray, source: np.ndarray, cells: np.ndarray
+) -> np.ndarray:
+    """Per cell, how sharp :func:`uncross_image` lets it be (degrees): the smaller of the
+    image's sharpest angle (every rank's) and the cell's own in the input."""
+    sharpest = float(np.degrees(interior_angles(image, cells)).min(initial=180.0))
+    floor = sharpest if halo is None else halo.min(sharpest)
+    return np.minimum(floor, np.degrees(interior_angles(source, cells)).min(axis=1))
+
+
+def _near_crossings(
+    halo: Halo | None, ids: np.ndarray, cells: np.ndarray, known: np.ndarray
+) -> np.ndarray:
+    """The global indices of the cells within :data:`UNCROSS_RINGS` rings of a cell of the
+    input's crossing pairs ``known``, on every rank (collective): where the input crosses
+    itself, the line along which it does moves with the vertices, and the pairs of
+    cells that straddle it change without a new crossing."""
+    if not anywhere(halo, known.size > 0):
+        return np.empty(0, dtype=np.int64)
+    near = np.isin(ids, known)
+    for _ in range(UNCROSS_RINGS):
+        touched = np.zeros(int(cells.max(initial=-1)) + 1, dtype=bool)
+        touched[cells[near].ravel()] = True
+        near = np.any(update(halo, touched)[cells], axis=1)
+    if halo is None:
+        return ids[near]
+    mine = ids[near & halo.owned_cells]
+    return np.unique(np.concatenate(halo.comm.allgather(mine)))
 
 
 def _step_back(

@@ -286,3 +286,33 @@ def test_crossings_and_their_undoing_over_the_parts_equal_one_process(torus):
     assert moved > 0 and (split_moved, split_left) == (moved, left)
     assert all(WORLD.allgather(np.array_equal(split, out[halo.vertices])))
     assert self_intersections(out, whole.cells).shape[0] == left == 0
+
+
+def test_uncrossing_next_to_the_input_s_own_crossings_over_the_parts_equals_one_process():
+    """Two grids crossing in the input, both slid within their planes (the line where
+    they cross moves) and a flat vertex pushed through the standing grid far from it:
+    over 2 or 3 ranks the pass leaves the line's pairs and undoes the new one exactly
+    as one process does, bit for bit (the input's pairs and the cells next to them are
+    found over the ranks)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "geometry"))
+    from test_intersections import _standing_sheet
+
+    pa, ca = shapes.rectangle(9, 8, perturb=0.3, seed=5)
+    pb = _standing_sheet(0.0)
+    cb = shapes.rectangle(5, 6)[1]
+    source = np.concatenate([pa, pb])
+    cells = np.concatenate([ca, cb + pa.shape[0]])
+    surface = create_surface_mesh(source, cells, WORLD)
+    whole = RemeshInput.broadcast(surface, RemeshOptions())
+    part = RemeshInput.distribute(surface, RemeshOptions())
+    halo = part.halo
+    image = whole.points.copy()
+    flat = whole.points[:, 2] == 0.0
+    image[flat, 0] += 0.6 / 8
+    image[~flat, 2] += 0.12
+    far = int(np.argmin(np.abs(image[:, 0] - 0.17) + np.abs(image[:, 1] - 0.5) + ~flat))
+    image[far] = [0.45, image[far, 1], 0.65]
+    out, moved, left = passes.uncross(whole, image)
+    split, split_moved, split_left = passes.uncross(part, image[halo.vertices])
+    assert moved > 0 and left > 0 and (split_moved, split_left) == (moved, left)
+    assert all(WORLD.allgather(np.array_equal(split, out[halo.vertices])))

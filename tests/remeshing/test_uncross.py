@@ -59,31 +59,59 @@ def test_a_move_through_another_sheet_is_taken_back() -> None:
     assert closest_points(out[changed], source, cells)[1].max() < 1e-12
 
 
-def test_the_input_s_own_crossings_are_left_and_no_angle_gets_sharper() -> None:
-    """Two sheets crossing in the input, and an image moved within the flat one (no
-    new pair): nothing is put back.  Then one of its vertices is pushed through the
-    standing sheet as well: only the new pairs go, the input's stay, and no cell
-    ends sharper than both the image's sharpest and itself in the input."""
+def _crossing_sheets() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A perturbed grid in z = 0 crossed by a grid standing across it (rows of cells
+    0.2 high from z = -0.3 to 0.7): the points, cells, the flat grid's points and
+    which vertices may move (the flat grid's)."""
     pa, ca = shapes.rectangle(9, 8, perturb=0.3, seed=5)
     pb = _standing_sheet(0.0)
     cb = shapes.rectangle(5, 6)[1]
     source = np.concatenate([pa, pb])
     cells = np.concatenate([ca, cb + pa.shape[0]])
-    known = self_intersections(source, cells)
-    assert known.shape[0] > 10
     movable = np.zeros(source.shape[0], dtype=bool)
     movable[: pa.shape[0]] = True
+    return source, cells, pa, movable
+
+
+def test_where_the_input_crosses_itself_the_line_may_move() -> None:
+    """Both grids slid within their planes, the flat one by 0.6 of a cell along x, the
+    standing one by 0.6 of its rows up: other cells now straddle the line where they
+    cross (pairs the input does not have, some of two cells in none of its pairs), but
+    next to the input's own crossings that is the line moving, not a new crossing:
+    nothing is taken back."""
+    source, cells, pa, movable = _crossing_sheets()
+    movable[:] = True
+    known = self_intersections(source, cells)
+    assert known.shape[0] > 10
+    rng = np.random.default_rng(3)
     image = source.copy()
-    out, shrunk, left = uncross_image(image, source, cells, movable)
-    assert shrunk == 0 and left == known.shape[0] and np.array_equal(out, image)
-    # a flat vertex far from the standing sheet, pushed up through it
+    flat = np.arange(source.shape[0]) < pa.shape[0]
+    image[flat, 0] += 0.6 / 8 + rng.uniform(-1, 1, np.count_nonzero(flat)) * 0.01
+    image[~flat, 2] += 0.6 * 0.2 + rng.uniform(-1, 1, np.count_nonzero(~flat)) * 0.01
+    moved_pairs = self_intersections(image, cells)
+    outside = ~np.isin(moved_pairs, known).any(axis=1)
+    assert outside.any()  # pairs of two cells of no pair of the input's
+    out, moved, left = uncross_image(image, source, cells, movable)
+    assert moved == 0 and np.array_equal(out, image)
+    assert left == moved_pairs.shape[0]
+
+
+def test_a_new_crossing_away_from_the_input_s_goes_and_no_angle_gets_sharper() -> None:
+    """A flat vertex far from the standing sheet pushed up through the sheet's top row,
+    three rows from the input's crossings: only the new pairs go, the input's stay, and
+    no cell ends sharper than both the image's sharpest and itself in the input."""
+    source, cells, pa, movable = _crossing_sheets()
+    known = self_intersections(source, cells)
+    out, moved, left = uncross_image(source.copy(), source, cells, movable)
+    assert moved == 0 and left == known.shape[0]
+    image = source.copy()
     far = int(np.argmin(np.abs(pa[:, 0] - 0.1) + np.abs(pa[:, 1] - 0.5)))
-    image[far] = [0.7, image[far, 1], 0.2]
+    image[far] = [0.45, image[far, 1], 0.65]
     assert self_intersections(image, cells).shape[0] > known.shape[0]
     sharpest = np.degrees(interior_angles(image, cells)).min()
-    out, shrunk, left = uncross_image(image, source, cells, movable)
+    out, moved, left = uncross_image(image, source, cells, movable)
     assert np.array_equal(self_intersections(out, cells), known)
-    assert left == known.shape[0] and shrunk >= 1
+    assert left == known.shape[0] and moved >= 1
     own = np.degrees(interior_angles(source, cells)).min(axis=1)
     after = np.degrees(interior_angles(out, cells)).min(axis=1)
     assert (after >= np.minimum(sharpest, own)).all()
