@@ -151,8 +151,8 @@ def crossing_note(pairs: np.ndarray, shown: int = 5) -> list[str]:
     count = "1 pair" if pairs.shape[0] == 1 else f"{pairs.shape[0]} pairs"
     return [
         f"the surface crosses itself: {count} of cells intersect (cells {listed}{more}); "
-        "a map does not mind, but near there a remesh may put a vertex on the other "
-        "sheet, differently on another number of processes (docs/remeshing.md)"
+        "a map does not mind; a remesh searches closest points exactly near there and "
+        "adds no crossing elsewhere (docs/remeshing.md)"
     ]
 
 

@@ -160,6 +160,9 @@ class CentroidTree(cKDTree):
             distances).
         classes: The triangles by radius (:func:`_radius_classes`): per class its
             triangles, the k-d tree of their centroids and their largest radius.
+        settles: ``(m,)`` bool, the triangles on which a walk may settle a point
+            (:func:`_walk`); ``None``: every one.  A remesh leaves out those next to
+            where its input crosses itself, whose points then get the exact search.
     """
 
     def __init__(self, surf_points: np.ndarray, triangles: np.ndarray) -> None:
@@ -173,6 +176,7 @@ class CentroidTree(cKDTree):
         self.geometry = np.concatenate([corners[:, 0], ab, ac, _gram(ab, ac)], axis=1)
         self._triangles = triangles
         self._adjacency: np.ndarray | None = None
+        self.settles: np.ndarray | None = None
 
     @property
     def adjacency(self) -> np.ndarray:
@@ -403,6 +407,8 @@ def _walk(
         if bounds is not None:
             bounds[todo] = d
         good = (margin > 2.0 * d) | (d <= near_enough[todo])
+        if tree.settles is not None:
+            good &= tree.settles[current[todo]]
         settled.append((todo[good], np.compress(good, q, axis=0), d[good], current[todo[good]]))
         todo = todo[~good]
     for _ in range(WALK_STEPS):
@@ -421,6 +427,8 @@ def _walk(
         if bounds is not None:
             bounds[todo] = np.minimum(bounds[todo], nearest)
         good = (margin[flat] > 2.0 * nearest) | (nearest <= near_enough[todo])
+        if tree.settles is not None:
+            good &= tree.settles[chosen]
         settled.append((todo[good], q[flat[good]], nearest[good], chosen[good]))
         on = ~good & (chosen != current[todo])  # walk on; stuck ones go to the tree
         current[todo[on]] = chosen[on]

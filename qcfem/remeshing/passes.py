@@ -29,9 +29,9 @@ the whole input.  Under MPI (:meth:`RemeshInput.prepare`) it is each rank's part
 and their other vertices as ghosts.  Each rank computes its owned rows from their
 complete stars, ghosts follow their owners, closest points are searched over
 every rank's part (:mod:`qcfem.geometry.parallel_search`), and decisions use
-reductions; no rank holds an array of the input's length.  On a surface that
-does not meet itself (where it does, a walk's answer depends on the partition:
-``docs/remeshing.md``, "Under MPI") the owned rows are
+reductions; no rank holds an array of the input's length.  The owned rows (on a
+surface that crosses itself, with no walk settling a point next to its crossings,
+:data:`SETTLE_RINGS`; ``docs/remeshing.md``, "Under MPI") are
 those one process computes from the same map, bit for bit, with three
 exceptions, all round-off: the input's size (:func:`qcfem.remeshing.halo.extent`,
 a centroid summed over the ranks), so the deviation limit and the reported
@@ -44,7 +44,7 @@ here needs dolfinx.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import partial
 from typing import TYPE_CHECKING
 
@@ -61,7 +61,12 @@ from qcfem.geometry.metrics import (
     triangulate,
 )
 from qcfem.geometry.parallel_search import DistributedSurface
-from qcfem.geometry.projection import centroid_tree, closest_points, vertex_triangles
+from qcfem.geometry.projection import (
+    CentroidTree,
+    centroid_tree,
+    closest_points,
+    vertex_triangles,
+)
 from qcfem.geometry.smooth import PhongSurface, feature_vertices, vertex_normals
 from qcfem.mesh.validate import validate_surface
 from qcfem.options import RemeshOptions
@@ -92,6 +97,7 @@ __all__ = [
     "RemeshInput",
     "acceptable",
     "finish",
+    "input_crossings",
     "lift",
     "lifts",
     "measure",
@@ -141,6 +147,13 @@ class RemeshInput:
         angles: The input's own angle figures.
         halo: This rank's part (:mod:`qcfem.remeshing.halo`): the arrays above are
             then of the local vertices and cells; ``None``: of the whole input.
+        crossings: ``(k, 2)`` the input's pairs of crossing cells (global indices,
+            those with a cell of this rank; :func:`input_crossings`).
+        near_crossing_cells: Global indices of the cells next to them, on every rank.
+            No walk over the input's neighbouring triangles settles a point on one
+            of their triangles (:attr:`qcfem.geometry.projection.CentroidTree.settles`
+            of :attr:`tree`): near another sheet the walk's answer depends on the
+            partition; the exact search's does not.
     """
 
     points: np.ndarray
@@ -159,6 +172,8 @@ class RemeshInput:
     comm: MPI.Comm
     angles: AngleFigures
     halo: Halo | None = None
+    crossings: np.ndarray = field(default_factory=lambda: np.empty((0, 2), dtype=np.int64))
+    near_crossing_cells: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
 
     @classmethod
     def prepare(cls, surface: SurfaceMesh, options: RemeshOptions) -> RemeshInput:
@@ -191,6 +206,7 @@ class RemeshInput:
         halo.surface = DistributedSurface(surface.comm, points, triangles, halo.triangle_ids, tree)
         used = np.ones(n, dtype=bool)
         sizes, components = component_sizes(halo, points, cells, used)
+        crossings, near_cells = input_crossings(halo, points, cells, tree)
         return cls(
             points=points,
             cells=cells,
@@ -208,6 +224,8 @@ class RemeshInput:
             comm=surface.comm,
             angles=AngleFigures.from_dict(angle_statistics(halo, points, cells)),
             halo=halo,
+            crossings=crossings,
+            near_crossing_cells=near_cells,
         )
 
     @classmethod
@@ -233,6 +251,8 @@ class RemeshInput:
         curves = BoundaryCurves(points, boundary_edges) if options.slide_boundary else None
         finishes = options.finish and options.constraint == "normal" and options.project
         sizes, components = component_sizes(None, points, cells, used)
+        tree = centroid_tree(points, triangulate(cells))
+        crossings, near_cells = input_crossings(None, points, cells, tree)
         return cls(
             points=points,
             cells=cells,
@@ -240,7 +260,7 @@ class RemeshInput:
             boundary_vertices=boundary_vertices,
             boundary_edges=boundary_edges,
             movable=used & ~boundary_vertices,
-            tree=centroid_tree(points, triangulate(cells)),
+            tree=tree,
             sizes=sizes,
             components=components,
             limit=options.max_deviation * sizes,
@@ -249,6 +269,8 @@ class RemeshInput:
             finishes=finishes,
             comm=comm,
             angles=AngleFigures.from_dict(angle_statistics(None, points, cells)),
+            crossings=crossings,
+            near_crossing_cells=near_cells,
         )
 
 
@@ -389,6 +411,13 @@ UNCROSS_HALVINGS = 4
 #: leaves alone.
 UNCROSS_RINGS = 2
 
+#: Rings of cells around the input's own crossings on whose triangles no walk settles a
+#: point (:func:`input_crossings`): there another sheet can be nearer than the walk's
+#: answer, which then depends on the partition.  Measured on Bohemian domes (crossing
+#: at a shallow angle along a curve) on 2 and 3 processes: 2 rings were enough for
+#: pyvista's 50 x 50 grid, a 40 x 40 one needed 6.
+SETTLE_RINGS = 8
+
 
 def uncross_image(
     image: np.ndarray,
@@ -400,33 +429,33 @@ def uncross_image(
     halo: Halo | None = None,
     whole: np.ndarray | None = None,
     onto_input: bool = True,
+    crossings: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, int, int]:
     """Take moves back where the output crosses itself and the input does not.
 
-    Where two sheets of the surface come closer than a cell's size, moving the
-    vertices along the surface can make a cell of one pass through a cell of
-    the other.  The vertices of the cells of such new pairs (found by
-    :func:`qcfem.geometry.intersections.self_intersections`; a pair the input has
-    too, or of a cell within :data:`UNCROSS_RINGS` rings of the input's own
-    crossings, whose line moves with the vertices, is left as it is) have their
-    moves from the input halved, and projected onto the input, up to
-    :data:`UNCROSS_HALVINGS` times, then undone; a cell whose
-    vertices are all back spreads to their neighbours, ring by ring.  This goes on
-    until no new pair is left, no cell is folded or sharper than both the image's
-    sharpest and itself in the input, and, with ``limit``, the input is within
-    ``limit`` of the output (:func:`restore_fidelity`).  Moves only shrink, so the
-    loop ends (at worst with the input).  ``tree``: the input's
-    :func:`qcfem.geometry.projection.centroid_tree`; ``halo``: the arrays are this
-    rank's part (:mod:`qcfem.remeshing.halo`; collective), pairs are found across
-    the ranks.  ``whole``: vertices whose moves are undone at once, not halved (the
-    sliding boundary vertices, whose halved move would leave their loop);
-    ``onto_input``: whether a halved move is projected onto the input's triangles
-    (a remesh that keeps its vertices on the input surface) or left where it is.
+    Where two sheets come closer than a cell's size, a move along one can take a cell
+    through the other.  The vertices of the cells of such new pairs
+    (:func:`qcfem.geometry.intersections.self_intersections`; not a pair of the
+    input's, nor of a cell within :data:`UNCROSS_RINGS` rings of one, where the
+    input's line of crossings moves with the vertices) have their moves halved and
+    projected onto the input, up to :data:`UNCROSS_HALVINGS` times, then undone,
+    ring by ring, until no new pair is left, no cell is folded or sharper than both
+    the image's sharpest and itself in the input, and, with ``limit``, the input is
+    within ``limit`` of the output (:func:`restore_fidelity`).  Moves only shrink,
+    so the loop ends (at worst with the input).
+
+    Args:
+        tree: The input's :func:`qcfem.geometry.projection.centroid_tree`.
+        halo: The arrays are this rank's part (:mod:`qcfem.remeshing.halo`;
+            collective); pairs are found across the ranks.
+        whole: Vertices whose moves are undone at once (sliding boundary vertices).
+        onto_input: Whether a halved move is projected onto the input's triangles.
+        crossings: The input's pairs and the cells next to them
+            (:func:`input_crossings`; found here when not given).
 
     Returns:
-        The image, the number of vertices it moved (back towards the input) and the
-        number of pairs of cells that still cross (each one the input's or next to one;
-        all ranks).
+        The image, the number of vertices moved back and the pairs of cells that
+        still cross (the input's or next to them; all ranks).
     """
     out = image.copy()
     ids = np.arange(cells.shape[0]) if halo is None else halo.cell_ids
@@ -436,8 +465,9 @@ def uncross_image(
     if onto_input and tree is None:
         tree = centroid_tree(source, triangulate(cells))
     scale = np.int64(cells.shape[0] if halo is None else halo.num_cells)
-    known = crossing_pairs(halo, source, cells)  # the input's own pairs
-    near = _near_crossings(halo, ids, cells, known)
+    if crossings is None:
+        crossings = input_crossings(halo, source, cells)
+    known, near = crossings  # the input's own pairs, and the cells next to them
     known = known[:, 0] * scale + known[:, 1]
     smallest = _angle_floor(halo, image, source, cells)
     level = np.zeros(source.shape[0], dtype=np.int64)  # halvings so far
@@ -481,23 +511,44 @@ def _angle_floor(
 
 
 def _near_crossings(
-    halo: Halo | None, ids: np.ndarray, cells: np.ndarray, known: np.ndarray
-) -> np.ndarray:
-    """The global indices of the cells within :data:`UNCROSS_RINGS` rings of a cell of the
-    input's crossing pairs ``known``, on every rank (collective): where the input crosses
-    itself, the line along which it does moves with the vertices, and the pairs of
-    cells that straddle it change without a new crossing."""
-    if not anywhere(halo, known.size > 0):
-        return np.empty(0, dtype=np.int64)
+    halo: Halo | None, ids: np.ndarray, cells: np.ndarray, known: np.ndarray, n: int, rings: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The cells within ``rings`` rings of a cell of the input's crossing pairs ``known``
+    (``n`` local vertices; collective): their global indices, on every rank, and which
+    of this rank's cells they are."""
     near = np.isin(ids, known)
-    for _ in range(UNCROSS_RINGS):
-        touched = np.zeros(int(cells.max(initial=-1)) + 1, dtype=bool)
+    if not anywhere(halo, known.size > 0):
+        return np.empty(0, dtype=np.int64), near
+    for _ in range(rings):
+        touched = np.zeros(n, dtype=bool)
         touched[cells[near].ravel()] = True
         near = np.any(update(halo, touched)[cells], axis=1)
     if halo is None:
-        return ids[near]
+        return ids[near], near
     mine = ids[near & halo.owned_cells]
-    return np.unique(np.concatenate(halo.comm.allgather(mine)))
+    return np.unique(np.concatenate(halo.comm.allgather(mine))), near
+
+
+def input_crossings(
+    halo: Halo | None, points: np.ndarray, cells: np.ndarray, tree: CentroidTree | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where the input crosses itself (collective): its crossing pairs (global cell
+    indices, those with a cell of this rank) and the global indices of the cells within
+    :data:`UNCROSS_RINGS` rings of them (on every rank; where the input crosses itself,
+    the line along which it does moves with the vertices, and the pairs of cells that
+    straddle it change without a new crossing).  ``tree``: the input's
+    :class:`~qcfem.geometry.projection.CentroidTree` (of ``triangulate(cells)``), whose
+    walks then settle no point on the triangles of the cells within
+    :data:`SETTLE_RINGS` rings."""
+    ids = np.arange(cells.shape[0]) if halo is None else halo.cell_ids
+    known = crossing_pairs(halo, points, cells)
+    n = points.shape[0]
+    near_ids = _near_crossings(halo, ids, cells, known, n, UNCROSS_RINGS)[0]
+    if tree is not None:
+        settle = _near_crossings(halo, ids, cells, known, n, SETTLE_RINGS)[1]
+        if settle.any():
+            tree.settles = ~np.tile(settle, tree.n // max(cells.shape[0], 1))
+    return known, near_ids
 
 
 def _step_back(
@@ -706,8 +757,9 @@ def uncross(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int, int]:
     limit = src.limit if src.options.constraint == "normal" else None
     sliding = None if src.curves is None else src.curves.sliding
     onto = src.options.project and src.options.constraint == "normal"
+    crossings = (src.crossings, src.near_crossing_cells)
     return uncross_image(
-        image, src.points, src.cells, movable, limit, src.tree, src.halo, sliding, onto
+        image, src.points, src.cells, movable, limit, src.tree, src.halo, sliding, onto, crossings
     )
 
 

@@ -105,3 +105,39 @@ def test_sliding_remesh_of_a_distributed_mesh():
     assert par.report["output_min_angle_deg"] == pytest.approx(
         ser.report["output_min_angle_deg"], rel=1e-8
     )  # measured: 32.84 (3.3 with the boundary fixed)
+
+
+def bohemian_dome(n: int = 50) -> tuple[np.ndarray, np.ndarray]:
+    """VTK's Bohemian dome (``x = a cos u``, ``y = b cos v + a sin u``, ``z = c sin v``,
+    a 0.5, b 1.5, c 1), an ``n`` by ``n`` periodic grid: a closed surface that crosses
+    itself along a curve."""
+    u, v = np.meshgrid(np.arange(n) * 2 * np.pi / n, np.arange(n) * 2 * np.pi / n, indexing="ij")
+    points = np.stack(
+        [0.5 * np.cos(u), 1.5 * np.cos(v) + 0.5 * np.sin(u), np.sin(v)], axis=-1
+    ).reshape(-1, 3)
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    a, b = i * n + j, ((i + 1) % n) * n + j
+    c, d = ((i + 1) % n) * n + (j + 1) % n, i * n + (j + 1) % n
+    cells = np.concatenate([np.stack([a, b, c], -1), np.stack([a, c, d], -1)]).reshape(-1, 3)
+    return points, cells
+
+
+def test_a_surface_that_crosses_itself_remeshes_as_in_one_process():
+    """Pyvista's Bohemian dome crosses itself along a curve; near another sheet a walk
+    over neighbouring triangles settles points differently on each partition (2 vertices
+    3e-4 of the size apart before the walks left the cells next to the crossings to the
+    exact search).  Now 2 and 3 processes give the serial mesh, and the crossing pass
+    leaves the moving line of crossings alone."""
+    from qcfem.geometry.intersections import self_intersections
+
+    points, cells = bohemian_dome(50)
+    assert self_intersections(points, cells).shape[0] > 100
+    par = remesh(points, cells, comm=WORLD)
+    ser = remesh(points, cells, comm=MPI.COMM_SELF)
+    for key in ("structure", "iterations", "folds", "finish_vertices_uncrossed"):
+        assert par.report[key] == ser.report[key], key
+    assert ser.report["finish_vertices_uncrossed"] == 0
+    assert ser.report["output_min_angle_deg"] > ser.report["input_min_angle_deg"]
+    if WORLD.rank == 0:
+        err = np.abs(par.points - ser.points).max() / np.abs(ser.points).max()
+        assert err < 1e-8
