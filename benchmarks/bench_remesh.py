@@ -199,7 +199,7 @@ def main() -> None:
         else:
             image, row["smoother"] = smoothed(src.points, src.cells, movable)
             row["smoother"]["self_intersections"] = crossings(image, src.cells)
-        # not timed: where the surface crosses itself (no pass guards it, docs/remeshing.md)
+        # not timed: where the surface crosses itself (docs/remeshing.md, pass 8)
         row["input"]["self_intersections"] = crossings(src.points, src.cells)
         row["qcfem"]["self_intersections"] = crossings(result.points, src.cells)
         row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

@@ -511,21 +511,27 @@ def _angle_floor(
 
 
 def _near_crossings(
-    halo: Halo | None, ids: np.ndarray, cells: np.ndarray, known: np.ndarray, n: int, rings: int
+    halo: Halo | None, ids: np.ndarray, cells: np.ndarray, known: np.ndarray, n: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The cells within ``rings`` rings of a cell of the input's crossing pairs ``known``
-    (``n`` local vertices; collective): their global indices, on every rank, and which
-    of this rank's cells they are."""
+    """The cells near the input's crossing pairs ``known`` (``n`` local vertices;
+    collective): the global indices of those within :data:`UNCROSS_RINGS` rings, on every
+    rank, and which of this rank's cells are within :data:`SETTLE_RINGS` rings (one
+    growth, ring by ring)."""
     near = np.isin(ids, known)
     if not anywhere(halo, known.size > 0):
         return np.empty(0, dtype=np.int64), near
-    for _ in range(rings):
+    close = near
+    for ring in range(max(UNCROSS_RINGS, SETTLE_RINGS)):
+        if ring == UNCROSS_RINGS:
+            close = near
         touched = np.zeros(n, dtype=bool)
         touched[cells[near].ravel()] = True
         near = np.any(update(halo, touched)[cells], axis=1)
+    if UNCROSS_RINGS >= SETTLE_RINGS:
+        close = near
     if halo is None:
-        return ids[near], near
-    mine = ids[near & halo.owned_cells]
+        return ids[close], near
+    mine = ids[close & halo.owned_cells]
     return np.unique(np.concatenate(halo.comm.allgather(mine))), near
 
 
@@ -542,12 +548,9 @@ def input_crossings(
     :data:`SETTLE_RINGS` rings."""
     ids = np.arange(cells.shape[0]) if halo is None else halo.cell_ids
     known = crossing_pairs(halo, points, cells)
-    n = points.shape[0]
-    near_ids = _near_crossings(halo, ids, cells, known, n, UNCROSS_RINGS)[0]
-    if tree is not None:
-        settle = _near_crossings(halo, ids, cells, known, n, SETTLE_RINGS)[1]
-        if settle.any():
-            tree.settles = ~np.tile(settle, tree.n // max(cells.shape[0], 1))
+    near_ids, settle = _near_crossings(halo, ids, cells, known, points.shape[0])
+    if tree is not None and settle.any():
+        tree.settles = ~np.tile(settle, tree.n // max(cells.shape[0], 1))
     return known, near_ids
 
 
@@ -593,10 +596,7 @@ def _pair_count(halo: Halo | None, ids: np.ndarray, pairs: np.ndarray) -> int:
     """The number of ``pairs`` over the ranks: each counted by its lower cell's owner."""
     if halo is None:
         return int(pairs.shape[0])
-    lower = np.minimum(np.searchsorted(ids, pairs[:, 0]), max(ids.size - 1, 0))
-    mine = np.isin(pairs[:, 0], ids)
-    mine[mine] &= halo.owned_cells[lower[mine]]
-    return halo.sum(int(np.count_nonzero(mine)))
+    return halo.sum(int(np.count_nonzero(np.isin(pairs[:, 0], ids[halo.owned_cells]))))
 
 
 def unslide_folds(
