@@ -313,6 +313,7 @@ def repair_folds(
     relax: int = 3,
     tree: cKDTree | None = None,
     halo: Halo | None = None,
+    keep_stuck: bool = False,
 ) -> tuple[np.ndarray, int]:
     """Remove the folds of a remeshed image, locally.
 
@@ -321,11 +322,18 @@ def repair_folds(
     projected onto the source surface (a local Laplacian relaxation, which
     usually untangles a fold and keeps the cells good); what is still folded
     then gets its input positions back, ring by ring.  The input is
-    fold-free, so the loop ends.
+    fold-free, so the loop ends: at the latest when the region stops growing
+    (every movable vertex it reaches is back), and a fold left then is made
+    by vertices that are not ``movable`` (sliding boundary vertices).
 
     ``tree`` is the source's :func:`qcfem.geometry.projection.centroid_tree` (built here
     when not given); ``halo``: the arrays are this rank's part
     (:mod:`qcfem.remeshing.halo`; collective).
+
+    Args:
+        keep_stuck: Return such folds as they are (for :func:`unslide_folds` to
+            put their sliding vertices back) instead of putting every movable
+            vertex back.
 
     Returns:
         The repaired image and the number of vertices moved by the repair (all ranks).
@@ -344,9 +352,14 @@ def repair_folds(
         grow[cells[bad].ravel()] = True
         grow = update(halo, grow)
         grow[cells[np.any(grow[cells], axis=1)].ravel()] = True  # and their neighbours
-        region |= update(halo, grow) & movable
-        if not anywhere(halo, region.any()):
+        grow = update(halo, grow) & movable
+        if not anywhere(halo, region.any() or grow.any()):
             break
+        if attempt > relax and not anywhere(halo, (grow & ~region).any()):
+            if keep_stuck:  # stuck: every movable vertex near the folds is back
+                return out, count_owned(halo, touched)
+            break
+        region |= grow
         if attempt < relax:
             rows = region & owned
             target = neighbour_mean(out, cells)[rows]
@@ -607,12 +620,14 @@ def unslide_folds(
     movable: np.ndarray,
     tree: cKDTree,
     halo: Halo | None = None,
+    relax: int = 3,
 ) -> tuple[np.ndarray, int]:
     """Give sliding boundary vertices of still-folded cells their input positions back.
 
     :func:`repair_folds` moves interior vertices only; a fold that a sliding
-    vertex causes is undone here, ring by ring, then repaired again.  ``halo``:
-    the arrays are this rank's part (collective).
+    vertex causes is undone here, ring by ring, then repaired again (the
+    interior kept where it does not fold: ``keep_stuck``).  ``halo``: the
+    arrays are this rank's part (collective).
 
     Returns:
         The image and the number of sliding vertices put back (all ranks).
@@ -627,13 +642,16 @@ def unslide_folds(
         near = update(halo, near)
         near[cells[np.any(near[cells], axis=1)].ravel()] = True
         new = update(halo, near) & curves.sliding & ~back
+        last = False
         if not anywhere(halo, new.any()):
-            new = curves.sliding & ~back  # the last resort: every sliding vertex
+            new, last = curves.sliding & ~back, True  # the last resort: every sliding vertex
             if not anywhere(halo, new.any()):
                 return out, count_owned(halo, back)
         out[new] = source[new]
         back |= new
-        out, _ = repair_folds(out, source, cells, movable, tree=tree, halo=halo)
+        out, _ = repair_folds(
+            out, source, cells, movable, relax, tree=tree, halo=halo, keep_stuck=not last
+        )
 
 
 def project(src: RemeshInput, image: np.ndarray) -> np.ndarray:
@@ -654,10 +672,17 @@ def repair(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
     Returns:
         The image and the number of vertices put back.
     """
-    pts, tri, movable = src.points, src.cells, src.movable
-    image, reverted = repair_folds(image, pts, tri, movable, tree=src.tree, halo=src.halo)
+    return _repair(src, image, relax=3)
+
+
+def _repair(src: RemeshInput, image: np.ndarray, relax: int) -> tuple[np.ndarray, int]:
+    """:func:`repair` with ``relax`` relaxation passes."""
+    pts, tri, movable, sliding = src.points, src.cells, src.movable, src.curves is not None
+    image, reverted = repair_folds(
+        image, pts, tri, movable, relax=relax, tree=src.tree, halo=src.halo, keep_stuck=sliding
+    )
     if src.curves is not None:
-        image, back = unslide_folds(image, pts, tri, src.curves, movable, src.tree, src.halo)
+        image, back = unslide_folds(image, pts, tri, src.curves, movable, src.tree, src.halo, relax)
         reverted += back
     return image, reverted
 
@@ -677,9 +702,7 @@ def restore(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
     for round in range(RESTORE_ROUNDS):  # the repair's relaxation may move the surface again
         image, kept = restore_fidelity(image, pts, tri, either, src.limit, halo=src.halo)
         relax = 3 if round < RESTORE_ROUNDS - 1 else 0  # the last only puts vertices back
-        image, again = repair_folds(
-            image, pts, tri, movable, relax=relax, tree=src.tree, halo=src.halo
-        )
+        image, again = _repair(src, image, relax)
         total += kept + again
         if again == 0:
             break

@@ -21,6 +21,7 @@ from qcfem.examples import shapes
 from qcfem.geometry import metrics
 from qcfem.geometry.metrics import angle_statistics
 from qcfem.options import REMESH_ITERATION, RemeshOptions
+from qcfem.remeshing import passes
 from qcfem.remeshing.driver import remesh
 from qcfem.remeshing.passes import repair_folds
 
@@ -96,6 +97,34 @@ def test_repair_folds_puts_back_only_what_is_needed():
     assert 1 <= back < 0.15 * (~boundary).sum()  # a neighbourhood, not the mesh
     moved = np.any(repaired != points, axis=1)
     assert moved.sum() > 0.5 * (~boundary).sum()  # the harmless shift stays
+
+
+def test_repair_folds_stops_when_stuck(monkeypatch):
+    """A fold made by a vertex the repair may not move (a sliding boundary vertex
+    pushed inwards): the repair stops once the region no longer grows (before: one
+    pass per vertex of the mesh, 62 s of a 5000-cell remesh with sliding), and with
+    ``keep_stuck`` leaves the interior away from the fold as it was."""
+    points, cells = shapes.rectangle(20, 20, perturb=0.2, seed=2)
+    boundary = qcfem.create_surface_mesh(points, cells).boundary_vertices
+    image = points.copy()
+    image[~boundary] += [0.01, 0.0, 0.0]  # a harmless shift ...
+    b = np.flatnonzero(boundary & (points[:, 1] == points[:, 1].min()))[5]
+    image[b] += [0.0, 0.3, 0.0]  # ... and a bottom boundary vertex pushed far inwards
+    assert metrics.folds(points, image, cells).size > 0
+    calls = []
+    real = passes.folds
+    monkeypatch.setattr(passes, "folds", lambda *a: calls.append(1) or real(*a))
+    kept, back = repair_folds(image, points, cells, ~boundary, keep_stuck=True)
+    assert 0 < len(calls) < 30  # relax passes and a few rings, not one per vertex
+    assert metrics.folds(points, kept, cells).size > 0  # left for unslide_folds
+    assert 1 <= back < 0.5 * (~boundary).sum()
+    far = ~boundary & (np.linalg.norm(points - points[b], axis=1) > 0.6)
+    assert np.array_equal(kept[far], image[far])
+    calls.clear()
+    reverted, back = repair_folds(image, points, cells, ~boundary)
+    assert 0 < len(calls) < 30
+    assert np.array_equal(reverted[~boundary], points[~boundary])  # everything movable back
+    assert back == (~boundary).sum()
 
 
 def test_remesh_cli_report_and_pictures(tmp_path):
