@@ -53,6 +53,24 @@ def area_variation(
     return scale * ell * ufl.inner(ufl.grad(x), ufl.grad(v)) * dx
 
 
+def boundary_slip(
+    u: ufl.core.expr.Expr,
+    phi: ufl.core.expr.Expr,
+    nu: ufl.core.expr.Expr,
+    ds: ufl.Measure,
+    scale: Scale = 1.0,
+) -> ufl.Form:
+    """``scale * int <u, nu> <phi, nu> ds``: a penalty on motion across the boundary.
+
+    ``nu`` is the surface's outward conormal at the boundary vertices (a P1
+    field); with the vertex quadrature rule on ``ds`` the integral is
+    ``sum_i w_i <u_i, nu_i> <phi_i, nu_i>`` (``w_i`` half the length of the
+    boundary edges at vertex ``i``), so each free boundary vertex is held on the
+    tangent line of the boundary through it and nothing else is coupled.
+    """
+    return scale * ufl.dot(u, nu) * ufl.dot(phi, nu) * ds
+
+
 def normal_residual(v: ufl.core.expr.Expr, dx: ufl.Measure) -> tuple[ufl.Form, ufl.Form]:
     """``(int <v, N>^2 dS, int |v|^2 dS)``: how far ``v`` leaves the tangent planes."""
     domain = ufl.domain.extract_unique_domain(v)

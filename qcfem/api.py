@@ -244,8 +244,10 @@ def map_problem(
     fixed: np.ndarray | None,
     target: np.ndarray | None,
     solver: SolverOptions | None,
+    slide: bool = False,
 ) -> LSQCProblem:
-    """The LSQC problem of the numpy API: rank-0 ``fixed`` and ``target`` arrays.
+    """The LSQC problem of the numpy API: rank-0 ``fixed`` and ``target`` arrays
+    (``slide``: see :class:`qcfem.lsqc.problem.LSQCProblem`).
 
     A surface without input on rank 0 (read in parallel, a dolfinx mesh) keeps its
     boundary vertices where they are (:class:`qcfem.fenicsx.FunctionBoundary`);
@@ -264,7 +266,9 @@ def map_problem(
                 "qcfem.fenicsx.lsqc_map_functions or teichmuller_map_functions"
             )
         boundary = FunctionBoundary()
-    return LSQCProblem(surface, structure, constraint=constraint, boundary=boundary, solver=solver)
+    return LSQCProblem(
+        surface, structure, constraint=constraint, boundary=boundary, solver=solver, slide=slide
+    )
 
 
 def local_mu(surface: SurfaceMesh, mu: np.ndarray | None) -> np.ndarray | None:

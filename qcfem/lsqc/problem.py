@@ -115,6 +115,15 @@ def mean_cell_area(surface: SurfaceMesh, dx: ufl.Measure) -> float:
     return float(area) / mesh.topology.index_map(mesh.topology.dim).size_global
 
 
+#: The penalty of :class:`LSQCProblem`'s ``slide`` relative to the QC block: a free
+#: boundary vertex leaves the tangent line of the boundary by about its inverse
+#: times its move along it.
+SLIDE_PENALTY = 1e4
+
+#: Integrate at the vertices: the ``slide`` penalty couples each vertex with itself only.
+_VERTEX_RULE = {"quadrature_rule": "vertex", "quadrature_degree": 1}
+
+
 class _SystemSettings(TypedDict):
     """The keyword arguments of :class:`LinearSystem` that every constraint's system shares."""
 
@@ -147,6 +156,12 @@ class LSQCProblem(Destroyable):
             map does not depend on the units of the input; smaller keeps the
             image closer to the tangent planes of the source.
         petsc_options_prefix: PETSc options prefix for the solver.
+        slide: Hold every boundary vertex that is not prescribed on the tangent
+            line of the boundary through it: a penalty ``SLIDE_PENALTY`` times
+            the QC block's scale on its displacement along the surface's outward
+            conormal (:func:`qcfem.forms.constraints.boundary_slip`), so that a
+            free boundary slides along itself instead of bulging out or in
+            (``qcfem remesh --slide-boundary``).
 
     Attributes:
         boundary: The boundary data strategy.
@@ -176,8 +191,10 @@ class LSQCProblem(Destroyable):
         boundary: BoundaryData | None = None,
         solver: SolverOptions | None = None,
         petsc_options_prefix: str | None = None,
+        slide: bool = False,
     ) -> None:
         t0 = time.perf_counter()
+        self.slide = bool(slide)
         if constraint not in CONSTRAINTS:
             raise InputError(
                 f"constraint must be one of {', '.join(CONSTRAINTS)}, got {constraint!r}"
@@ -259,6 +276,13 @@ class LSQCProblem(Destroyable):
         u, phi = ufl.TrialFunction(self.V), ufl.TestFunction(self.V)
         a = qcforms.qc_bilinear(u, phi, self.mu, self.kinv, dx)
         L = ufl.inner(dolfinx.fem.Constant(mesh, np.zeros(3)), phi) * dx
+        if self.slide:
+            nu = self._boundary_conormal()
+            # K is dimensionless, the lumped boundary mass a length: divide by one
+            ds = ufl.Measure("ds", domain=mesh, metadata=_VERTEX_RULE)
+            penalty = dolfinx.fem.Constant(mesh, SLIDE_PENALTY / np.sqrt(self.cell_area))
+            a = a + cforms.boundary_slip(u, phi, nu, ds, penalty)
+            L = L + cforms.boundary_slip(self.x, phi, nu, ds, penalty)
         common: _SystemSettings = {
             "constant_rhs": True,
             "solver": self.solver_options,
@@ -300,6 +324,23 @@ class LSQCProblem(Destroyable):
             symmetric=True,
             **common,
         )
+
+    def _boundary_conormal(self) -> dolfinx.fem.Function:
+        """The unit outward conormal of the boundary at its vertices (a P1 field, 0
+        inside): the sum of the adjacent boundary edges' ``int phi_i n ds``, normalised
+        (collective)."""
+        phi = ufl.TestFunction(self.V)
+        n = ufl.FacetNormal(self.surface.mesh)
+        b = dolfinx.fem.assemble_vector(dolfinx.fem.form(ufl.inner(n, phi) * ufl.ds))
+        b.scatter_reverse(dolfinx.la.InsertMode.add)
+        values = b.array.reshape(-1, 3)
+        length = np.linalg.norm(values, axis=1, keepdims=True)
+        nu = dolfinx.fem.Function(self.V, name="conormal")
+        nu.x.array[:] = np.divide(
+            values, length, out=np.zeros_like(values), where=length > 0
+        ).ravel()
+        nu.x.scatter_forward()
+        return nu
 
     def _create_bcs(self) -> list[dolfinx.fem.DirichletBC]:
         """One Dirichlet condition per coordinate of the map ``f``."""

@@ -326,13 +326,20 @@ class MapPass:
                 constraint=options.constraint,
                 boundary=boundary,
                 solver=options.solver,
+                slide=True,
             )
         else:
             fixed = None
             if curves is not None and self.src.comm.rank == 0:
                 fixed = curves.fixed_input(surface.num_input_vertices)
             problem = map_problem(
-                surface, structure, options.constraint, fixed, None, options.solver
+                surface,
+                structure,
+                options.constraint,
+                fixed,
+                None,
+                options.solver,
+                curves is not None,
             )
         self._shared["problem"] = problem
         return problem

@@ -86,7 +86,7 @@ from qcfem.remeshing.halo import (
 )
 from qcfem.remeshing.polish import best_smoothing, neighbour_mean, polish_angles
 from qcfem.remeshing.quads import best_quad_smoothing, polish_quad_angles
-from qcfem.remeshing.sliding import BoundaryCurves, PartCurves
+from qcfem.remeshing.sliding import BoundaryCurves, PartCurves, single_cell_vertices
 from qcfem.reports import AngleFigures, FinishFigures, MeshFigures, RemeshRun, betters
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -218,7 +218,11 @@ class RemeshInput:
             sizes=sizes,
             components=components,
             limit=options.max_deviation * sizes,
-            curves=PartCurves(halo, points, boundary_edges) if options.slide_boundary else None,
+            curves=(
+                PartCurves(halo, points, boundary_edges, single_cell_vertices(cells, n))
+                if options.slide_boundary
+                else None
+            ),
             options=options,
             finishes=options.finish and options.constraint == "normal" and options.project,
             comm=surface.comm,
@@ -248,7 +252,10 @@ class RemeshInput:
             fields = comm.bcast(fields, root=0)
         assert fields is not None  # broadcast, or gathered here
         points, cells, used, boundary_vertices, boundary_edges = fields
-        curves = BoundaryCurves(points, boundary_edges) if options.slide_boundary else None
+        curves = None
+        if options.slide_boundary:
+            pinned = single_cell_vertices(cells, points.shape[0])
+            curves = BoundaryCurves(points, boundary_edges, pinned=pinned)
         finishes = options.finish and options.constraint == "normal" and options.project
         sizes, components = component_sizes(None, points, cells, used)
         tree = centroid_tree(points, triangulate(cells))

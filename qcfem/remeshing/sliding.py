@@ -17,6 +17,7 @@ part of the mesh (:mod:`qcfem.remeshing.halo`).
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
@@ -28,7 +29,7 @@ from scipy.spatial import cKDTree
 if TYPE_CHECKING:  # pragma: no cover
     from qcfem.remeshing.halo import Halo
 
-__all__ = ["CORNER_ANGLE", "BoundaryCurves", "PartCurves"]
+__all__ = ["CORNER_ANGLE", "BoundaryCurves", "PartCurves", "single_cell_vertices"]
 
 #: A boundary vertex where the boundary turns by more than this (degrees) is a corner.
 CORNER_ANGLE = 30.0
@@ -41,10 +42,18 @@ class BoundaryCurves:
         points: ``(n, 3)`` input positions.
         boundary_edges: ``(b, 2)`` vertex pairs of the boundary edges.
         corner_angle: Turning angle (degrees) above which a vertex is a corner.
+        pinned: ``(n,)`` bool, boundary vertices fixed whatever their turning:
+            those of a single cell (:func:`single_cell_vertices`), whose two
+            boundary edges are that cell's, so that sliding either way can only
+            flatten it (``gpp-face.obj``: 165 -> 179.8 degrees).
     """
 
     def __init__(
-        self, points: np.ndarray, boundary_edges: np.ndarray, corner_angle: float = CORNER_ANGLE
+        self,
+        points: np.ndarray,
+        boundary_edges: np.ndarray,
+        corner_angle: float = CORNER_ANGLE,
+        pinned: np.ndarray | None = None,
     ) -> None:
         n = points.shape[0]
         e = np.asarray(boundary_edges, dtype=np.int64).reshape(-1, 2)
@@ -67,6 +76,8 @@ class BoundaryCurves:
         turn = np.degrees(np.arccos(cos_turn))
         degree = np.bincount(e.ravel(), minlength=n)
         fixed = on & ((turn > corner_angle) | (degree != 2))
+        if pinned is not None:
+            fixed |= on & pinned
         for label in np.unique(self.loop[on]):
             members = np.flatnonzero(self.loop == label)
             if np.count_nonzero(fixed[members]) < 2:
@@ -74,7 +85,7 @@ class BoundaryCurves:
                 fixed[members[len(members) // 2]] = True
         self.fixed = fixed
         self.sliding = on & ~fixed
-        self._mid = cKDTree(0.5 * (points[e[:, 0]] + points[e[:, 1]]))
+        self._classes = _edge_classes(points, e)
 
     @property
     def num_fixed(self) -> int:
@@ -111,28 +122,62 @@ class BoundaryCurves:
 
         return marked
 
-    def project(self, image: np.ndarray, k: int = 8) -> np.ndarray:
-        """``image`` with every sliding vertex at its closest point on its input loop."""
+    def project(self, image: np.ndarray) -> np.ndarray:
+        """``image`` with every sliding vertex at its closest point on its input loop.
+
+        Exact: the candidates are the edges of the loop whose midpoints are within
+        the vertex's distance from its input position (on the loop) plus half their
+        length (a ball search per class of edge length, since edges of a graded
+        boundary differ by orders of magnitude and the nearest midpoints can all be
+        on another side).
+        """
         out = image.copy()
         v = np.flatnonzero(self.sliding)
         if v.size == 0:
             return out
-        k = min(k, len(self.edges))
-        _, near = self._mid.query(image[v], k=k)
-        near = near.reshape(v.size, k)
-        a = self.points[self.edges[near, 0]]
-        b = self.points[self.edges[near, 1]]
-        q = image[v][:, None, :]
+        q = image[v]
+        bound = np.linalg.norm(q - self.points[v], axis=1) * (1 + 1e-12)
+        rows, near = [], []
+        for tree, ids, half in self._classes:
+            lists = tree.query_ball_point(q, bound + half)
+            counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
+            rows.append(np.repeat(np.arange(v.size), counts))
+            near.append(ids[np.fromiter(itertools.chain.from_iterable(lists), np.int64)])
+        row, edge = np.concatenate(rows), np.concatenate(near)
+        keep = self.edge_loop[edge] == self.loop[v][row]  # stay on the own loop
+        row, edge = row[keep], edge[keep]
+        a, b = self.points[self.edges[edge, 0]], self.points[self.edges[edge, 1]]
         ab = b - a
-        s = np.clip(((q - a) * ab).sum(axis=2) / np.maximum((ab * ab).sum(axis=2), 1e-300), 0, 1)
-        c = a + s[..., None] * ab
-        d = ((c - q) ** 2).sum(axis=2)
-        d[self.edge_loop[near] != self.loop[v][:, None]] = np.inf  # stay on the own loop
-        best = np.argmin(d, axis=1)
-        found = np.isfinite(d[np.arange(v.size), best])
-        out[v[found]] = c[np.arange(v.size), best][found]
-        out[v[~found]] = self.points[v[~found]]
+        t = ((q[row] - a) * ab).sum(axis=1) / np.maximum((ab * ab).sum(axis=1), 1e-300)
+        c = a + np.clip(t, 0.0, 1.0)[:, None] * ab
+        d = ((c - q[row]) ** 2).sum(axis=1)
+        order = np.lexsort((d, row))  # by row, nearest first
+        first = order[np.r_[True, row[order][1:] != row[order][:-1]]] if order.size else order
+        out[v] = self.points[v]  # no candidate: back to the input (only if at the input)
+        out[v[row[first]]] = c[first]
         return out
+
+
+def single_cell_vertices(cells: np.ndarray, n: int) -> np.ndarray:
+    """``(n,)`` bool: the vertices of exactly one of ``cells`` (the ``pinned`` of
+    :class:`BoundaryCurves`)."""
+    return np.bincount(np.asarray(cells).ravel(), minlength=n) == 1
+
+
+def _edge_classes(points: np.ndarray, edges: np.ndarray) -> list[tuple[cKDTree, np.ndarray, float]]:
+    """The boundary edges by half-length, in classes a factor 2 apart: a tree of their
+    midpoints, their indices and the class's largest half-length."""
+    if edges.size == 0:
+        return []
+    a, b = points[edges[:, 0]], points[edges[:, 1]]
+    half = 0.5 * np.linalg.norm(b - a, axis=1)
+    smallest = max(float(half.min()), 1e-300)
+    label = np.floor(np.log2(np.maximum(half, smallest) / smallest)).astype(np.int64)
+    classes = []
+    for c in np.unique(label):
+        ids = np.flatnonzero(label == c)
+        classes.append((cKDTree(0.5 * (a[ids] + b[ids])), ids, float(half[ids].max())))
+    return classes
 
 
 class PartCurves:
@@ -149,6 +194,8 @@ class PartCurves:
         points: ``(n_local, 3)`` the local vertices' input positions.
         boundary_edges: ``(b_local, 2)`` the local boundary edges (local indices),
             each in its cell's direction; together, the ranks' hold every one.
+        pinned: ``(n_local,)`` bool, as :class:`BoundaryCurves`' (right on the owned
+            vertices, whose stars are complete).
 
     Attributes:
         fixed, sliding: ``(n_local,)`` bool, as :class:`BoundaryCurves`'.
@@ -156,18 +203,26 @@ class PartCurves:
         vertices: The boundary vertices' input indices, increasing (every rank).
     """
 
-    def __init__(self, halo: Halo, points: np.ndarray, boundary_edges: np.ndarray) -> None:
+    def __init__(
+        self,
+        halo: Halo,
+        points: np.ndarray,
+        boundary_edges: np.ndarray,
+        pinned: np.ndarray | None = None,
+    ) -> None:
         comm = halo.comm
+        pinned = np.zeros(points.shape[0], dtype=bool) if pinned is None else pinned
         mine = halo.vertices[boundary_edges]  # input indices
         edges = np.unique(np.concatenate(comm.allgather(mine)).reshape(-1, 2), axis=0)
         own = np.flatnonzero(halo.owned)
         on = own[np.isin(halo.vertices[own], edges)]
-        pairs = comm.allgather((halo.vertices[on], points[on]))
-        ids = np.concatenate([i for i, _ in pairs])
+        triples = comm.allgather((halo.vertices[on], points[on], pinned[on]))
+        ids = np.concatenate([i for i, _, _ in triples])
         order = np.argsort(ids)
         self.vertices = ids[order]
-        compact = np.concatenate([p for _, p in pairs])[order]
-        self.curves = BoundaryCurves(compact, np.searchsorted(self.vertices, edges))
+        compact = np.concatenate([p for _, p, _ in triples])[order]
+        pins = np.concatenate([q for _, _, q in triples])[order]
+        self.curves = BoundaryCurves(compact, np.searchsorted(self.vertices, edges), pinned=pins)
         self.halo = halo
         self.num_fixed = int(self.curves.fixed.sum())
         self.num_sliding = int(self.curves.sliding.sum())

@@ -124,6 +124,42 @@ def test_identity_with_sliding_boundary(constraint):
     assert np.abs(result.points - points).max() < 1e-10 * bbox_diagonal(points)
 
 
+@pytest.mark.parametrize("constraint", ["normal", "area"])
+def test_slide_keeps_free_boundary_vertices_on_the_boundary(constraint):
+    """A square with only its corners prescribed, mapped with a constant coefficient:
+    with ``slide`` each free boundary vertex stays on the tangent line of its side to
+    ``1 / SLIDE_PENALTY`` of its move along it (measured: 5e-5 and 4e-5; without, the
+    sides bulge by 1.3 and 0.64 of the moves); mu = 0 gives the identity, so the
+    penalty's right-hand side matches its matrix."""
+    from qcfem.lsqc.problem import SLIDE_PENALTY
+
+    points, cells = shapes.rectangle(16, 16, perturb=0.2, seed=3)
+    surface = qcfem.create_surface_mesh(points, cells)
+    boundary = surface.boundary_vertices
+    corner = np.isin(points[:, 0], [0.0, 1.0]) & np.isin(points[:, 1], [0.0, 1.0])
+    fixed = np.zeros(points.shape, dtype=bool)
+    fixed[corner] = True
+    across = {}
+    for slide in (False, True):
+        problem = LSQCProblem(
+            surface, constraint=constraint, boundary=PrescribedBoundary(fixed), slide=slide
+        )
+        with problem:
+            problem.set_mu(np.zeros(surface.num_owned_cells))
+            problem.solve()
+            assert np.abs(problem.image() - points).max() < 1e-10
+            problem.set_mu(np.full(surface.num_owned_cells, 0.3 + 0.2j))
+            problem.solve()
+            image = problem.image()
+        move = image - points
+        vertical = boundary & ~corner & np.isin(points[:, 0], [0.0, 1.0])
+        horizontal = boundary & ~corner & np.isin(points[:, 1], [0.0, 1.0])
+        off = np.concatenate([np.abs(move[vertical, 0]), np.abs(move[horizontal, 1])])
+        along = np.concatenate([np.abs(move[vertical, 1]), np.abs(move[horizontal, 0])])
+        across[slide] = off.max() / along.max()
+    assert across[True] < 10 / SLIDE_PENALTY < 0.1 < across[False]
+
+
 @pytest.mark.parametrize("constraint", CONSTRAINTS)
 def test_identity_on_torus_with_boundary(shared_meshes, constraint):
     """torus-with-boundary.off with its boundary loop prescribed, mu = 0: identity."""

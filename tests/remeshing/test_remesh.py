@@ -297,6 +297,74 @@ def test_slide_boundary():
     assert np.abs(out[curves.sliding] - points[curves.sliding]).max() > 0.02  # they did slide
 
 
+def test_slide_boundary_of_a_strongly_graded_square():
+    """``bench_downstream``'s square under ``(x, y) -> (x^3, y^3)``, smaller: the nearest
+    edge midpoints of a vertex sliding near a corner are all on the other side there
+    (they took it across, 476 folds, 2502 of 2601 vertices put back), and the map's
+    free boundary bulged; with the exact closest point and the slide penalty the map
+    comes near the uniform grid: 0.01 -> 37.6 degrees (before: 1422 vertices put back
+    and 0.01; bench_downstream's grid, the other diagonals: 40.9, before 18.6 at weight
+    0.5)."""
+    points, cells = shapes.rectangle(50, 50)
+    points[:, :2] **= 3.0
+    result = remesh(points, cells, slide_boundary=True)
+    r, out = result.report, result.points
+    assert r["input_min_angle_deg"] < 0.1
+    assert r["weight"] == 1.0 and r["vertices_put_back"] == 0 and r["folds"] == 0
+    assert r["output_min_angle_deg"] > 35.0  # measured: 37.6
+    side = np.min(np.abs(np.stack([out[:, 0], out[:, 0] - 1, out[:, 1], out[:, 1] - 1])), axis=0)
+    boundary = qcfem.create_surface_mesh(points, cells).boundary_vertices
+    assert side[boundary].max() < 1e-12
+
+
+def test_slide_boundary_keeps_vertices_of_one_cell():
+    """A boundary vertex of a single cell has that cell's two edges as its boundary:
+    sliding either way flattens the cell, so it stays (it turns by less than a
+    corner's 30 degrees on ``gpp-face.obj``).  The face's valence map with sliding:
+    smallest angle 0.59 degrees before, 2.9 now (the input's: 4.6)."""
+    from qcfem.examples import data_mesh
+    from qcfem.mesh.validate import validate_surface
+    from qcfem.remeshing.sliding import BoundaryCurves, single_cell_vertices
+
+    data = qcfem.read_surface(data_mesh("gpp-face.obj"))
+    points, cells = data.points, data.cells
+    valid = validate_surface(points, cells)
+    edges = valid.boundary_edges
+    ears = single_cell_vertices(cells, points.shape[0]) & valid.boundary_vertices
+    assert ears.sum() >= 1
+    assert np.all(BoundaryCurves(points, edges).sliding[ears].any())  # they would slide
+    curves = BoundaryCurves(points, edges, pinned=ears)
+    assert curves.fixed[ears].all() and not curves.sliding[ears].any()
+    result = remesh(points, cells, structure="valence", finish=False, slide_boundary=True)
+    assert np.array_equal(result.points[ears], points[ears])
+    assert result.report["output_min_angle_deg"] > 2.0  # measured: 2.94 (0.59 before)
+
+
+def test_sliding_projection_is_the_closest_point_on_the_loop():
+    """Against every edge of the loop, brute force: points near a strongly graded
+    boundary (edges 1e-5 to 0.06 long) and far from it."""
+    from qcfem.mesh.validate import validate_surface
+    from qcfem.remeshing.sliding import BoundaryCurves
+
+    points, cells = shapes.rectangle(30, 30)
+    points[:, :2] **= 3.0
+    edges = validate_surface(points, cells).boundary_edges
+    curves = BoundaryCurves(points, edges)
+    rng = np.random.default_rng(4)
+    image = points.copy()
+    v = np.flatnonzero(curves.sliding)
+    image[v, :2] += rng.normal(scale=0.05, size=(v.size, 2))
+    out = curves.project(image)
+    a, b = points[edges[:, 0]], points[edges[:, 1]]
+    ab = b - a
+    q = image[v][:, None, :]
+    t = np.clip(((q - a) * ab).sum(axis=2) / (ab * ab).sum(axis=1), 0, 1)
+    best = np.sqrt((((a + t[..., None] * ab) - q) ** 2).sum(axis=2)).min(axis=1)
+    got = np.linalg.norm(out[v] - image[v], axis=1)
+    assert np.abs(got - best).max() < 1e-12
+    assert np.array_equal(out[~curves.sliding], image[~curves.sliding])
+
+
 def test_smooth_boundary_loop_keeps_two_vertices():
     """A circle has no corner: two of its vertices stay, so it cannot turn."""
     from qcfem.remeshing.sliding import BoundaryCurves
