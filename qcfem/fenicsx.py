@@ -62,6 +62,7 @@ from qcfem.mesh.surface import (
     coordinate_element,
     global_indices,
 )
+from qcfem.mesh.validate import DEGENERATE_RATIO, LENGTH_RANGE, cell_quality, cell_sizes
 from qcfem.options import IterationOptions, SolverOptions, with_overrides
 from qcfem.post.output import dilatation, stretch_vectors
 from qcfem.post.report import map_report
@@ -322,12 +323,20 @@ def _check_surface(mesh: dolfinx.mesh.Mesh, name: str, file_numbering: bool = Fa
         "cells are not consistently oriented (two cells traverse a shared edge in the same "
         "direction); reorient them, e.g. with gmsh.model.mesh.reverse on the offending surfaces",
     )
-    x = mesh.geometry.x[mesh.geometry.dofmaps[0]]
-    if k == 3:
-        area2 = np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
-    else:  # the diagonals a -> d and b -> c of the tensor order (a, b, d, c)
-        area2 = np.linalg.norm(np.cross(x[:, 3] - x[:, 0], x[:, 2] - x[:, 1]), axis=1)
-    fail_everywhere(np.flatnonzero(area2[:num_owned] <= 0), "degenerate (zero-area) cells")
+    x = mesh.geometry.x[mesh.geometry.dofmaps[0]][:num_owned]
+    corners = x if k == 3 else x[:, [0, 1, 3, 2]]  # cyclic from the tensor order
+    low, high = LENGTH_RANGE
+    size = cell_sizes(corners)
+    fail_everywhere(
+        np.flatnonzero((size > 0) & ~((size >= low) & (size <= high))),
+        f"cells of a size outside {low:g} to {high:g}, whose squared areas underflow or "
+        "overflow double precision; scale the mesh",
+    )
+    fail_everywhere(
+        np.flatnonzero(~(cell_quality(corners) >= DEGENERATE_RATIO)),
+        f"zero-area or needle-thin (degenerate) cells, area / longest edge^2 < "
+        f"{DEGENERATE_RATIO:g}, too thin for the surface finite elements",
+    )
 
     closed = comm.allreduce(np.count_nonzero(global_count[owned_edges] == 1), op=MPI.SUM) == 0
     return closed

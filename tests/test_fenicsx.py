@@ -133,6 +133,15 @@ def test_meshes_qcfem_cannot_use():
     flipped[0] = flipped[0, ::-1]
     with pytest.raises(qcfem.InputError, match=r"not consistently oriented.*\(cells \d"):
         fenicsx.surface_from_mesh(_mesh(points, flipped, "shared_facet"))
+    # a needle (area / longest edge^2 = 1e-9: NaN in UFL's sqrt(det(J^T J))) and a
+    # mesh too large for double precision
+    needle = points.copy()
+    a, b, c = cells[5]
+    needle[c] = needle[a] + 0.4 * (needle[b] - needle[a]) + [0.0, 0.0, 1e-9]
+    with pytest.raises(qcfem.InputError, match=r"needle-thin.*\(cells \d"):
+        fenicsx.surface_from_mesh(_mesh(needle, cells, "shared_facet"))
+    with pytest.raises(qcfem.InputError, match="scale the mesh"):
+        fenicsx.surface_from_mesh(_mesh(points * 1e100, cells, "shared_facet"))
 
 
 def test_quadrilateral_orientation():

@@ -10,7 +10,8 @@ The checks, in order:
 1. shapes and types, vertex indices in range;
 2. finite coordinates of the vertices that cells use;
 3. no cell repeats a vertex;
-4. no zero-area cells (:data:`DEGENERATE_RATIO`);
+4. cell sizes double precision holds (:data:`LENGTH_RANGE`), and no zero-area or
+   needle-thin cells (:data:`DEGENERATE_RATIO`);
 5. no cell occurs twice (same vertex set);
 6. every edge is used by at most two cells;
 7. the cells around every vertex form a single fan;
@@ -31,14 +32,33 @@ from scipy.sparse.csgraph import connected_components
 
 from qcfem.errors import MeshError
 
-__all__ = ["DEGENERATE_RATIO", "ValidSurface", "graph_components", "validate_surface"]
+__all__ = [
+    "DEGENERATE_RATIO",
+    "LENGTH_RANGE",
+    "ValidSurface",
+    "cell_quality",
+    "cell_sizes",
+    "graph_components",
+    "validate_surface",
+]
 
-DEGENERATE_RATIO = 1e-12
+DEGENERATE_RATIO = 1e-7
 """A cell is degenerate when its area divided by the square of its longest edge is
-below this (for quadrilaterals: either triangle (0, 1, 2) or (0, 2, 3)). An
-equilateral triangle has 0.433; the thinnest cells of the real meshes in
+below this (for quadrilaterals: either triangle (0, 1, 2) or (0, 2, 3)): zero-area,
+or so thin (a smallest angle below about 1e-5 degrees) that the surface finite
+elements cannot measure it.  UFL computes the area element of a manifold cell as
+``sqrt(det(J^T J))``, whose determinant cancels to a relative error of about
+``1e-16 / (2 ratio^2)``: 0.6% at 1e-7, every digit (NaN in the matrix) near 1e-8.
+An equilateral triangle has 0.433; the thinnest cells of the real meshes in
 ``shared/meshes`` have 1.8e-3 (kitten-18-holes.off) and 4.8e-3 (igl-camelhead.off),
-while rounding errors of a truly flat cell are about 1e-16."""
+a marching-cubes sphere 4e-5, while rounding errors of a truly flat cell are
+about 1e-16."""
+
+LENGTH_RANGE = (2e-77, 1e76)
+"""The sizes of a cell (its largest coordinate difference, in any unit) that double
+precision holds: the finite elements form fourth powers of lengths (``det(J^T J)``),
+which must stay normal doubles (``(2e-77)^4 = 1.6e-307``, ``(1e76)^4 = 1e304``).
+Spheres scaled by 1e-75 and 1e75 (cells of 7e-77 and 7e73) remesh as at scale 1."""
 
 _MAX_LISTED = 10  # error messages and notes list at most this many indices
 
@@ -136,6 +156,7 @@ def validate_surface(
     used = np.bincount(cls.ravel(), minlength=pts.shape[0]) > 0
     _check_finite(pts, used, name)
     _check_repeated_vertices(cls, name)
+    _check_scale(pts, cls, name)
     _check_degenerate(pts, cls, name)
     _check_duplicate_cells(cls, name)
     edges = _build_edges(cls, pts.shape[0])
@@ -268,38 +289,54 @@ def _check_repeated_vertices(cells: np.ndarray, name: str) -> None:
         raise MeshError(f"{name}: a vertex occurs twice in {_named('cell', bad)}")
 
 
-def _triangle_quality(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """Area divided by the square of the longest edge, per triangle."""
-    a, b, c = (points[triangles[:, i]] for i in range(3))
+def _triangle_quality(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Area divided by the square of the longest edge, per triangle ``(a, b, c)``."""
     area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
     longest = np.max([np.sum((b - a) ** 2, 1), np.sum((c - b) ** 2, 1), np.sum((a - c) ** 2, 1)], 0)
     with np.errstate(invalid="ignore", divide="ignore"):
         return area / longest
 
 
-def _cell_quality(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
-    """Area over squared longest edge of each cell (quadrilaterals: the worse half).
+def cell_quality(corners: np.ndarray) -> np.ndarray:
+    """Area over squared longest edge of each cell (quadrilaterals: the worse of the
+    triangles (0, 1, 2) and (0, 2, 3)); a cell is degenerate below
+    :data:`DEGENERATE_RATIO`.
 
     Args:
-        points: ``(n, 3)`` coordinates.
-        cells: ``(m, 3)`` or ``(m, 4)`` vertex indices without repeated vertices.
-
-    Returns:
-        ``(m,)`` ratios; a cell is degenerate when its ratio is below
-        :data:`DEGENERATE_RATIO`.
+        corners: ``(m, 3, 3)`` or ``(m, 4, 3)`` the cells' corners, in cyclic order.
     """
-    if cells.shape[1] == 3:
-        return _triangle_quality(points, cells)
-    first = _triangle_quality(points, cells[:, [0, 1, 2]])
-    return np.minimum(first, _triangle_quality(points, cells[:, [0, 2, 3]]))
+    p = [corners[:, i] for i in range(corners.shape[1])]
+    if len(p) == 3:
+        return _triangle_quality(*p)
+    return np.minimum(_triangle_quality(p[0], p[1], p[2]), _triangle_quality(p[0], p[2], p[3]))
+
+
+def cell_sizes(corners: np.ndarray) -> np.ndarray:
+    """The largest coordinate difference within each cell (no squares, so no overflow):
+    the size :data:`LENGTH_RANGE` bounds."""
+    return np.abs(corners - corners[:, :1]).max(axis=(1, 2))
+
+
+def _check_scale(points: np.ndarray, cells: np.ndarray, name: str) -> None:
+    size = cell_sizes(points[cells])
+    low, high = LENGTH_RANGE
+    bad = np.flatnonzero((size > 0) & ~((size >= low) & (size <= high)))
+    if bad.size:
+        raise MeshError(
+            f"{name}: {_named('cell', bad)} of size {size[bad].min():.3g} to "
+            f"{size[bad].max():.3g}, outside {low:g} to {high:g}: their squared areas "
+            "underflow or overflow double precision; scale the mesh (the maps and remeshes "
+            "do not depend on its units)"
+        )
 
 
 def _check_degenerate(points: np.ndarray, cells: np.ndarray, name: str) -> None:
-    bad = np.flatnonzero(~(_cell_quality(points, cells) >= DEGENERATE_RATIO))
+    bad = np.flatnonzero(~(cell_quality(points[cells]) >= DEGENERATE_RATIO))
     if bad.size:
         raise MeshError(
-            f"{name}: zero-area (degenerate) {_named('cell', bad)}: area / longest edge^2 "
-            f"< {DEGENERATE_RATIO:g}"
+            f"{name}: zero-area or needle-thin (degenerate) {_named('cell', bad)}: "
+            f"area / longest edge^2 < {DEGENERATE_RATIO:g}, a smallest angle below about "
+            "1e-5 degrees, too thin for the surface finite elements"
         )
 
 

@@ -199,10 +199,41 @@ def test_two_dimensional_points_get_zero_z() -> None:
 
 
 def test_thin_but_valid_cells_pass() -> None:
-    points = np.array([[0, 0, 0], [1, 0, 0], [0.5, 1e-9, 0]])
+    points = np.array([[0, 0, 0], [1, 0, 0], [0.5, 1e-6, 0]])  # ratio 5e-7
     validate_surface(points, np.array([[0, 1, 2]]))
-    points[2, 1] = 0.5 * DEGENERATE_RATIO
+    points[2, 1] = 1.9 * DEGENERATE_RATIO  # ratio 0.95 DEGENERATE_RATIO
     assert "degenerate) cell 0" in mesh_error(points, np.array([[0, 1, 2]]))
+
+
+def test_needle_that_the_finite_elements_cannot_measure_is_named() -> None:
+    """A cell of area / longest edge^2 = 1e-9 passed the old 1e-12 check, and UFL's
+    ``sqrt(det(J^T J))`` of it was NaN in the LSQC matrix (a PETSc traceback: "Absolute
+    tolerance nan"); now the cell is named."""
+    import qcfem
+
+    points, cells = square(10, 10)
+    a, b, c = points[cells[55]]
+    points[cells[55][2]] = (
+        a
+        + 0.37 * (b - a)
+        + 2e-9 * np.linalg.norm(b - a) * np.cross([0, 0, 1], (b - a) / np.linalg.norm(b - a))
+    )
+    message = mesh_error(points, cells)
+    assert "needle-thin (degenerate) cell" in message and "55" in message
+    with pytest.raises(MeshError, match="needle-thin"):
+        qcfem.lsqc_map(points, cells, constraint="normal")
+
+
+@pytest.mark.parametrize("scale", [1e-100, 1e100])
+def test_sizes_beyond_double_precision_are_named(scale: float) -> None:
+    """Cells whose fourth powers of lengths leave the normal doubles: a size error (at
+    1e-100 the area check underflowed and called every cell zero-area, at 1e100 the
+    matrix overflowed to NaN); 1e-75 and 1e75 pass."""
+    points, cells = square(4, 4)
+    message = mesh_error(points * scale, cells)
+    assert "of size" in message and "scale the mesh" in message and "cells 0, 1" in message
+    for ok in (1e-75, 1e75):
+        validate_surface(points * ok, cells)
 
 
 # ----------------------------------------------------------------------------------------
@@ -278,7 +309,7 @@ def test_degenerate_triangle_is_named() -> None:
     points, cells = square(4, 4)
     cells = np.concatenate([cells, [[0, 4, 8]]])  # (0, 0), (1/3, 0), (2/3, 0): collinear
     message = mesh_error(points, cells)
-    assert f"zero-area (degenerate) cell {len(cells) - 1}:" in message
+    assert f"zero-area or needle-thin (degenerate) cell {len(cells) - 1}:" in message
 
 
 def test_degenerate_quadrilateral_half_is_named() -> None:
@@ -286,7 +317,7 @@ def test_degenerate_quadrilateral_half_is_named() -> None:
     points[3] = 0.5 * (points[0] + points[4])  # cell 0 = (0, 3, 4, 1): half (0, 3, 4) flat
     points[5] = 0.5 * (points[4] + points[8])  # cell 3 = (4, 7, 8, 5): half (4, 8, 5) flat
     message = mesh_error(points, cells)
-    assert "zero-area (degenerate) cells 0, 3:" in message
+    assert "zero-area or needle-thin (degenerate) cells 0, 3:" in message
 
 
 def test_duplicate_cells_name_both_cells() -> None:
