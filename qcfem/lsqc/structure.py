@@ -573,18 +573,24 @@ class BlendedStructure(ReferenceStructure):
         the ideal quadrilateral.  Blending corners keeps the corners at ``z0`` and
         ``z1`` convex (their conditions are linear in ``w``) but not always those
         at ``z2`` and ``z3``; a cell whose blend is not convex takes the tangential
-        quadrilateral of the blended angles instead, which always exists (a blend
-        of angles in ``(0, pi)`` summing to ``2 pi`` is such a set).
+        quadrilateral of the blended angles instead, which exists when the cell
+        itself is convex (a blend of angles in ``(0, pi)`` summing to ``2 pi`` is
+        such a set).  A cell that is not convex itself (a warped quadrilateral
+        whose projection folds) has no native quadrilateral, and takes the ideal
+        one at every weight.
         """
         native = NativeStructure().local_quadrilaterals(surface)
-        if self.weight == 0.0:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            folded = nonconvex(polygon_angles(native))
+        if self.weight == 0.0 and folded.size == 0:
             return native
         ideal = self.ideal.local_quadrilaterals(surface)
         blend = (1.0 - self.weight) * native + self.weight * ideal
         with np.errstate(invalid="ignore", divide="ignore"):
             bad = nonconvex(polygon_angles(blend))
-        if bad.size:
-            angles = (1.0 - self.weight) * polygon_angles(native[bad])
-            angles += self.weight * polygon_angles(ideal[bad])
-            blend[bad] = tangential_quadrilateral(angles)
+            if bad.size:
+                angles = (1.0 - self.weight) * polygon_angles(native[bad])
+                angles += self.weight * polygon_angles(ideal[bad])
+                blend[bad] = tangential_quadrilateral(angles)
+        blend[folded] = ideal[folded]
         return blend

@@ -185,3 +185,25 @@ def test_remesh_finishes_a_jittered_quad_grid():
     # measured: input 39.38, the map 88.37, finished 89.99 degrees (128 sweeps)
     assert report["output_min_angle_deg"] > report["map_min_angle_deg"] + 1.0
     assert report["output_min_angle_deg"] > 89.0
+
+
+@pytest.mark.parametrize("constraint", ["normal", "area"])
+def test_remesh_of_a_non_convex_quad(constraint):
+    """A grid with one dart (a corner of 300 degrees): that cell has no native reference
+    quadrilateral, so every blend takes the ideal one there.  Before, ``auto`` stopped
+    with "reference quadrilaterals of cells 28 are not convex": under the area
+    constraint at the input's own weight (the figures of the output), and on warped
+    quads already at weight 0.5."""
+    from qcfem.lsqc.structure import BlendedStructure, ValenceStructure
+    from qcfem.mesh.surface import create_surface_mesh
+    from qcfem.remeshing.driver import remesh
+
+    points, cells, _ = _grid(8)
+    dart = 28  # interior; its corner 2 pulled past its diagonal
+    points[cells[dart, 2], :2] -= 0.6 / 8
+    surface = create_surface_mesh(points, cells)
+    for weight in (0.0, 0.5):
+        BlendedStructure(ValenceStructure(), weight).frames(surface)  # no error
+    result = remesh(points, cells, constraint=constraint)
+    assert result.report["folds"] == 0
+    assert np.isfinite(result.mu).all()  # against the ideal reference on the dart
