@@ -7,14 +7,18 @@ output file is left behind.  Every subcommand's ``check(args, comm)`` checks
 its options and output paths before anything is read or computed (and before
 dolfinx and PETSc are loaded); ``run(args, comm, checked)`` then does the work.
 Ctrl-C prints ``interrupted: nothing written`` and exits with status 130 (under
-``mpiexec`` too: the run is aborted on every rank), and ``qcfem --help`` and
-``qcfem --version`` load neither dolfinx nor PETSc.
+``mpiexec`` too: the run is aborted on every rank); SIGTERM the same with
+``terminated`` and 143 (PETSc's own signal handler, which would abort at once and
+leave a half-written temporary file, is turned off: ``-no_signal_handler``).
+``qcfem --help`` and ``qcfem --version`` load neither dolfinx nor PETSc.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
+import signal
 import sys
 import time
 from typing import Any
@@ -58,15 +62,30 @@ def main(argv: list[str] | None = None) -> int:
         130 after Ctrl-C (nothing written).
     """
     args = build_parser().parse_args(argv)  # --help and --version end here: no MPI, no dolfinx
+    options = os.environ.get("PETSC_OPTIONS", "")
+    if "-no_signal_handler" not in options.split():  # read when PETSc starts
+        os.environ["PETSC_OPTIONS"] = f"{options} -no_signal_handler".strip()
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
-        from mpi4py import MPI
-    except KeyboardInterrupt:
-        return _interrupted(None)
-    comm = MPI.COMM_WORLD
-    try:
-        return _run(args, comm)
-    except KeyboardInterrupt:
-        return _interrupted(comm)
+        try:
+            from mpi4py import MPI
+        except KeyboardInterrupt as stop:
+            return _interrupted(None, stop)
+        comm = MPI.COMM_WORLD
+        try:
+            return _run(args, comm)
+        except KeyboardInterrupt as stop:
+            return _interrupted(comm, stop)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, handled as Ctrl-C is: the outputs written so far are removed."""
+
+
+def _terminate(signum: int, frame: Any) -> None:
+    raise Terminated()
 
 
 def _run(args: argparse.Namespace, comm: Any) -> int:
@@ -93,14 +112,15 @@ def _run(args: argparse.Namespace, comm: Any) -> int:
     return 0
 
 
-def _interrupted(comm: Any) -> int:
-    """Ctrl-C: one line, status 130.  The outputs are written atomically and removed
-    again when the interrupt comes between them, so nothing is left behind.  Under
-    ``mpiexec`` the ranks may be inside different MPI calls: the run is aborted."""
+def _interrupted(comm: Any, stop: KeyboardInterrupt) -> int:
+    """Ctrl-C: one line, status 130 (SIGTERM: 143).  The outputs are written atomically
+    and removed again when the interrupt comes between them, so nothing is left behind.
+    Under ``mpiexec`` the ranks may be inside different MPI calls: the run is aborted."""
+    what, status = ("terminated", 143) if isinstance(stop, Terminated) else ("interrupted", 130)
     if comm is None or comm.rank == 0:
-        print("qcfem: interrupted: nothing written", file=sys.stderr, flush=True)
+        print(f"qcfem: {what}: nothing written", file=sys.stderr, flush=True)
     if comm is not None and comm.size > 1:
         if comm.rank != 0:
             time.sleep(0.5)  # let rank 0 print its line first
-        comm.Abort(130)
-    return 130
+        comm.Abort(status)
+    return status

@@ -280,21 +280,35 @@ def write_outputs(
     from qcfem.parallel import run_on_root
 
     comm = mesh.comm
-    files = result.save(args.output)
-    image = None
-    if comm.rank == 0 and (args.picture or args.histogram):
-        assert source is not None and result.points is not None and result.mu is not None
-        image = Mapped(result.points, np.asarray(result.mu))
+    files: list[Path] = []
+    before = _outputs_of(args.output) if comm.rank == 0 else set()
     try:
+        files = result.save(args.output)
+        image = None
+        if comm.rank == 0 and (args.picture or args.histogram):
+            assert source is not None and result.points is not None and result.mu is not None
+            image = Mapped(result.points, np.asarray(result.mu))
         run_on_root(comm, _report_and_pictures, args, source, image, report, source_mu)
-    except BaseException:
+    except BaseException:  # also between save's last rename and its return
         if comm.rank == 0:
-            for path in files:
+            for path in set(files) | (_outputs_of(args.output) - before):
                 if path.is_dir():
                     shutil.rmtree(path, ignore_errors=True)
                 else:
                     path.unlink(missing_ok=True)
         raise
+
+
+def _outputs_of(output: str | os.PathLike[str]) -> set[Path]:
+    """The entries of ``output``'s directory that writing it can create: its name, its
+    sidecars and its temporary files (names starting with its stem, or a dot and it)."""
+    path = Path(output)
+    stem = path.name.split(".")[0]
+    parent = path.parent if str(path.parent) else Path(".")
+    try:
+        return {p for p in parent.iterdir() if p.name.startswith((stem, "." + stem))}
+    except OSError:
+        return set()
 
 
 def _report_and_pictures(
@@ -313,7 +327,11 @@ def _report_and_pictures(
             written.append(Path(args.report))
         if pictures:
             assert source is not None and image is not None  # gathered for them
-            _pictures(args, source, image, source_mu)
+            try:
+                _pictures(args, source, image, source_mu)
+            except OSError as exc:  # a full disk, a directory that went away
+                what = " or ".join(str(p) for p in pictures)
+                raise InputError(f"could not write {what}: {exc.strerror or exc}") from exc
     except BaseException:
         for path in written:
             path.unlink(missing_ok=True)

@@ -94,8 +94,50 @@ def test_interrupt_in_process(tmp_path, capsys, monkeypatch, square):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.vtu", "t.vtu"]
 
 
-def test_ctrl_c_console(tmp_path):
-    """SIGINT during the QC Iteration of the installed command: exit 130, one line."""
+def test_interrupt_after_the_mesh_is_in_place(tmp_path, capsys, monkeypatch, square):
+    """Ctrl-C after the output's last rename but before its writer returned the list
+    of what it wrote (the sweep's 6 of 6 tries left the mesh): removed all the same."""
+    src, tgt = square
+    import qcfem.api
+
+    real = qcfem.api.write_result
+
+    def written_then_interrupted(*args, **kwargs):
+        real(*args, **kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(qcfem.api, "write_result", written_then_interrupted)
+    out = tmp_path / "o.obj"  # with its .npz sidecar
+    argv = ["map", str(src), "--target", str(tgt), "-o", str(out), "--quiet"]
+    assert main([*argv, "--method", "lsqc"]) == 130
+    assert capsys.readouterr().err.endswith("interrupted: nothing written\n")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.vtu", "t.vtu"]
+
+
+def test_picture_on_a_full_disk(tmp_path, capsys, square):
+    """ENOSPC while the picture is written: one line, status 2, nothing left (was a
+    PIL traceback)."""
+    src, tgt = square
+    (tmp_path / "full.png").symlink_to("/dev/full")
+    out = tmp_path / "o.vtu"
+    argv = ["map", str(src), "--target", str(tgt), "-o", str(out), "--quiet", "--method"]
+    argv += ["lsqc", "--report", str(tmp_path / "r.json"), "--histogram"]
+    assert main([*argv, str(tmp_path / "full.png")]) == 2
+    err = capsys.readouterr().err
+    assert "could not write" in err and "No space left on device" in err
+    assert "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["full.png", "s.vtu", "t.vtu"]
+
+
+@pytest.mark.parametrize(
+    ("signum", "status", "what"),
+    [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")],
+    ids=["SIGINT", "SIGTERM"],
+)
+def test_signal_console(tmp_path, signum, status, what):
+    """SIGINT or SIGTERM during the QC Iteration of the installed command: one line, its
+    status, no file (on SIGTERM PETSc's own handler used to abort at once and leave a
+    half-written temporary file)."""
     points, cells = shapes.rectangle(40, 40, perturb=0.2, seed=1)
     qcfem.write_surface(tmp_path / "s.vtu", points, cells)
     bent = affine(points)
@@ -111,10 +153,10 @@ def test_ctrl_c_console(tmp_path):
         if "QC iteration" in line:
             break
     time.sleep(0.3)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(signum)
     rest = proc.stderr.read()
-    assert proc.wait(timeout=60) == 130, rest
-    assert "Traceback" not in rest and rest.strip().endswith("interrupted: nothing written")
+    assert proc.wait(timeout=60) == status, rest
+    assert "Traceback" not in rest and rest.strip().endswith(f"{what}: nothing written")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.vtu", "t.vtu"]
 
 
