@@ -188,6 +188,8 @@ def run(args: argparse.Namespace, comm: MPI.Comm, options: RemeshOptions) -> Non
     inputs = run_on_root(comm, read) or {}
     data = inputs.get("data")
     mesh = read_distributed(args.source, comm) if distributed else surface(args, data, comm)
+    for note in mesh.summary.get("notes", []):  # reoriented cells, overlaps, ... (as map)
+        log.info(note)
     structure = AngleStructure(inputs.get("angles"), name="angles") if args.angles else None
     progress = Progress(options.iteration.max_iter, enabled=comm.rank == 0 and not args.quiet)
     pictures = bool(args.picture or args.histogram)

@@ -35,9 +35,12 @@ from qcfem.parallel import exchange
 
 __all__ = ["crossing_note", "distributed_self_intersections", "self_intersections"]
 
-#: Triangles whose candidate pairs are found and tested at once (memory: about
-#: 15 pairs of 1 kB each per triangle).
+#: Triangles whose candidate pairs are found at once (about 15 pairs per triangle on
+#: a mesh of well-shaped cells, hundreds on one of needles).
 CHUNK = 50_000
+
+#: Candidate pairs tested at once (about 1 kB each).
+TESTED = 200_000
 
 
 def self_intersections(
@@ -67,10 +70,14 @@ def self_intersections(
     same = np.unique(points, axis=0, return_inverse=True)[1].reshape(-1)
     corners = same[cells]
     chosen = None if among is None else np.asarray(among, dtype=bool)[owner]
+    at = points[triangles]
+    boxes = (at.min(axis=1), at.max(axis=1))
     found = [np.empty((0, 2), dtype=np.int64)]
-    for a, b in _candidates(tree, corners, owner, chosen):
-        hit = _crossing(points, triangles[a], triangles[b])
-        found.append(np.stack([owner[a[hit]], owner[b[hit]]], axis=1))
+    for a, b in _candidates(tree, corners, owner, chosen, boxes):
+        for start in range(0, a.size, TESTED):  # bounded memory, however many
+            rows = slice(start, start + TESTED)
+            hit = _crossing(points, triangles[a[rows]], triangles[b[rows]])
+            found.append(np.stack([owner[a[rows][hit]], owner[b[rows][hit]]], axis=1))
     pairs = np.sort(np.concatenate(found), axis=1)
     return np.unique(pairs, axis=0) if pairs.size else np.empty((0, 2), dtype=np.int64)
 
@@ -157,17 +164,24 @@ def crossing_note(pairs: np.ndarray, shown: int = 5) -> list[str]:
 
 
 def _candidates(
-    tree: CentroidTree, cells: np.ndarray, owner: np.ndarray, chosen: np.ndarray | None = None
+    tree: CentroidTree,
+    cells: np.ndarray,
+    owner: np.ndarray,
+    chosen: np.ndarray | None,
+    boxes: tuple[np.ndarray, np.ndarray],
 ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-    """The pairs of triangles whose bounding spheres overlap and whose cells (``owner``;
-    ``cells``: their vertices) share no vertex, each once, in batches of up to
-    :data:`CHUNK` triangles: ``i < j``, or with ``chosen`` (only pairs with a chosen
-    triangle) ``i`` chosen and ``j`` not, or chosen and above ``i``.
+    """The pairs of triangles whose bounding spheres and boxes overlap and whose cells
+    (``owner``; ``cells``: their vertices) share no vertex, each once, in batches of
+    up to :data:`CHUNK` triangles: ``i < j``, or with ``chosen`` (only pairs with a
+    chosen triangle) ``i`` chosen and ``j`` not, or chosen and above ``i``.
 
     Class by class of radius (:class:`qcfem.geometry.projection.CentroidTree`), the
     centroids of a batch of one class within the two classes' largest radii of
     another's (SciPy's ``sparse_distance_matrix``, arrays throughout), then each pair's
-    own radii."""
+    own radii and axis-aligned boxes ``(lo, hi)`` (``boxes``: the spheres of needles
+    reach hundreds of neighbours, their boxes few: a cylinder of 9600 cells of aspect
+    100 took 12 s and 2.5 GB)."""
+    lo, hi = boxes
     centroids, radii = tree.data, tree.radii
     classes = tree.classes
     for i, (ids, _, radius) in enumerate(classes):
@@ -188,8 +202,10 @@ def _candidates(
                     keep &= (first < second) | (j > i)
                 else:
                     keep &= ~(chosen[second] & (second < first))
-                firsts.append(first[keep])
-                seconds.append(second[keep])
+                first, second = first[keep], second[keep]
+                touch = np.all((lo[first] <= hi[second]) & (lo[second] <= hi[first]), axis=1)
+                firsts.append(first[touch])
+                seconds.append(second[touch])
             first, second = np.concatenate(firsts), np.concatenate(seconds)
             a, b = cells[owner[first]], cells[owner[second]]
             shared = (a[:, :, None] == b[:, None, :]).any(axis=(1, 2))

@@ -179,7 +179,9 @@ def validate_surface(
         num_components=num_components,
         euler_characteristic=int(used.sum()) - edges.vertices.shape[0] + cls.shape[0],
         num_boundary_loops=_count_loops(boundary, boundary_vertices),
-        notes=_notes(flipped, used) + _coincident_note(pts, used),
+        notes=_notes(flipped, used)
+        + _coincident_note(pts, used)
+        + _folded_back_note(pts, oriented, edges),
     )
 
 
@@ -506,6 +508,38 @@ def _coincident_note(points: np.ndarray, used: np.ndarray) -> tuple[str, ...]:
     return (
         f"{_plural(found.size, 'vertex')} at the same position as another ({_listing(found)}): "
         "the mesh is cut there (duplicated seam vertices?)",
+    )
+
+
+FOLDED_BACK_DEG = 175.0
+"""Two cells whose normals are more than this apart across their shared edge fold back
+onto each other (a flat mesh with a cell turned over, an overlap): a note."""
+
+
+def _folded_back_note(points: np.ndarray, cells: np.ndarray, edges: _Edges) -> tuple[str, ...]:
+    k = cells.shape[1]
+    corners = points[cells]
+    if k == 3:
+        normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    else:
+        normals = np.cross(corners[:, 2] - corners[:, 0], corners[:, 3] - corners[:, 1])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    shared = np.flatnonzero(edges.count == 2)
+    a = edges.order[edges.start[shared]] // k
+    b = edges.order[edges.start[shared] + 1] // k
+    back = np.einsum("ij,ij->i", normals[a], normals[b]) < np.cos(np.radians(FOLDED_BACK_DEG))
+    if not back.any():
+        return ()
+    # name the cells turned over: those folding back across most of their shared edges
+    m = cells.shape[0]
+    folds = np.bincount(np.concatenate([a[back], b[back]]), minlength=m)
+    turned = np.flatnonzero(2 * folds > np.bincount(np.concatenate([a, b]), minlength=m))
+    found = turned if turned.size else np.flatnonzero(folds)
+    return (
+        f"{_plural(found.size, 'cell')} turned over onto {'its' if found.size == 1 else 'their'} "
+        f"neighbours ({_listing(found)}: normals more than {FOLDED_BACK_DEG:g} degrees apart "
+        "across an edge): the surface overlaps itself there, and the maps and remeshes keep "
+        "that",
     )
 
 

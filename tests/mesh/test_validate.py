@@ -484,6 +484,13 @@ def test_real_mesh_topology_matches_sources(name: str, data_meshes: Path) -> Non
     # gpp-eight.open is the eight cut open: its cut's vertices are duplicated
     seams = 96 if name == "gpp-eight.open.off" else 0
     expected = (f"{seams} vertices at the same position as another",) if seams else ()
+    # cells turned over (normals 176-179 degrees from each neighbour's), next to
+    # these meshes' own self-crossings
+    turned = {"moai.off": 1, "fertility-femus.off": 1, "kitten-18-holes.off": 4}.get(name)
+    if turned == 1:
+        expected += ("1 cell turned over onto its neighbours",)
+    elif turned:
+        expected += (f"{turned} cells turned over onto their neighbours",)
     assert tuple(note.split(" (")[0] for note in surface.notes) == expected
 
 
@@ -520,3 +527,23 @@ def test_every_shared_mesh_validates(shared_meshes: Path) -> None:
         data = read_surface(path)
         surface = validate_surface(data.points, data.cells, name=path.name)
         assert surface.used.all(), path.name
+
+
+def test_cells_turned_over_are_noted() -> None:
+    """A flat grid whose centre vertex is pushed 1.5 cells sideways: the cells it drags
+    across their neighbours are listed consistently oriented, but overlap (normals
+    -z among +z); the remesh said "0 folds" and kept them silently.  Only the turned
+    cells are named (each folds back across most of its edges), not their neighbours."""
+    points, cells = square(7, 7)
+    centre = 24  # (3, 3) of the 7 x 7 vertices
+    points[centre, 0] += 1.5 / 6
+    surface = validate_surface(points, cells)
+    normals = np.cross(
+        points[cells[:, 1]] - points[cells[:, 0]], points[cells[:, 2]] - points[cells[:, 0]]
+    )
+    turned = np.flatnonzero(normals[:, 2] < 0)
+    assert turned.size >= 1
+    note = [n for n in surface.notes if "turned over" in n]
+    assert len(note) == 1 and note[0].startswith(f"{turned.size} cell")
+    assert all(str(c) in note[0] for c in turned)
+    assert not any("turned over" in n for n in validate_surface(*square(7, 7)).notes)
