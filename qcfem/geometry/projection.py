@@ -158,6 +158,9 @@ class CentroidTree(cKDTree):
         geometry: ``(m, 12)`` each triangle's first corner, its edge vectors
             to the other two and their :func:`_gram` products (for measuring
             distances).
+        box: ``(m, 6)`` each triangle's axis-aligned box (lowest, then highest
+            corner): a point is at least its distance from the box away, which for
+            a needle is far more than its centroid's distance minus its radius.
         classes: The triangles by radius (:func:`_radius_classes`): per class its
             triangles, the k-d tree of their centroids and their largest radius.
         settles: ``(m,)`` bool, the triangles on which a walk may settle a point
@@ -170,6 +173,7 @@ class CentroidTree(cKDTree):
         centroids = corners.mean(axis=1)
         super().__init__(centroids)
         self.radii = np.linalg.norm(corners - centroids[:, None], axis=2).max(axis=1)
+        self.box = np.concatenate([corners.min(axis=1), corners.max(axis=1)], axis=1)
         self.classes = _radius_classes(centroids, self.radii)
         ab, ac = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
         # one row per triangle, gathered at once: corner, ab, ac, gram
@@ -462,6 +466,10 @@ def _tree_search(
             maybe = np.ones((n, k - 1), dtype=bool)  # a plain k-d tree: measure all
             if isinstance(tree, CentroidTree):
                 maybe = d_centroid[:, 1:] - tree.radii[near[:, 1:]] <= d[:, :1]
+                rows, cols = np.nonzero(maybe)
+                box = _box_distance(chunk[rows], tree.box[near[rows, cols + 1]])
+                far = box > _slack(d[rows, 0])
+                maybe[rows[far], cols[far]] = False
             rows, cols = np.nonzero(maybe)
             cols += 1
             q[rows, cols] = _measure(chunk[rows], near[rows, cols], surf_points, triangles, tree)[0]
@@ -560,6 +568,8 @@ def _ball_search(
     )
     keep = lower <= bound[rows]
     rows, candidates, p = rows[keep], candidates[keep], p[keep]
+    keep = _box_distance(p, tree.box[candidates]) <= _slack(bound[rows])
+    rows, candidates, p = rows[keep], candidates[keep], p[keep]
     closest = np.full(points.shape, np.nan)
     dist = np.full(points.shape[0], np.inf)
     feet = np.full(points.shape[0], -1, dtype=np.int64)
@@ -574,6 +584,19 @@ def _ball_search(
             candidates[first],
         )
     return closest, dist, feet
+
+
+def _box_distance(points: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """The distance of each point from its box (``(k, 6)``: lowest, highest corner), a
+    lower bound of its distance from the box's triangle."""
+    outside = np.maximum(np.maximum(box[:, :3] - points, points - box[:, 3:]), 0.0)
+    return np.sqrt(np.einsum("ij,ij->i", outside, outside))
+
+
+def _slack(bound: np.ndarray) -> np.ndarray:
+    """``bound`` and a little more: a triangle whose box is farther than this cannot be
+    nearer than ``bound`` (nor tie with it in round-off), so it need not be measured."""
+    return bound * (1.0 + 1e-9)
 
 
 def _measure(

@@ -195,15 +195,8 @@ def test_needles_are_tested_against_few_neighbours(monkeypatch) -> None:
     a needle pushed through the wall is still found."""
     import qcfem.geometry.intersections as intersections
 
-    n, rows, height = 400, 3, 0.1 * 100 * 2 * np.pi / 400
-    t = np.arange(n) * 2 * np.pi / n
-    points = np.concatenate(
-        [np.stack([np.cos(t), np.sin(t), np.full(n, z)], 1) for z in np.arange(rows + 1) * height]
-    )
-    i, j = np.meshgrid(np.arange(n), np.arange(rows), indexing="ij")
-    a, b = j * n + i, j * n + (i + 1) % n
-    c, d = b + n, a + n
-    cells = np.concatenate([np.stack([a, b, c], -1), np.stack([a, c, d], -1)]).reshape(-1, 3)
+    n = 400
+    points, cells = shapes.cylinder(n, 3, length=3 * 100 * 2 * np.pi / n)  # aspect 100
     tested = []
     real = intersections._crossing
     monkeypatch.setattr(

@@ -210,3 +210,30 @@ def test_graded_mesh_searched_by_radius_class(k, ball_k, monkeypatch):
     query = np.concatenate([near_corner, anywhere])
     d = closest_points(query, points, cells, k=k, tree=tree)[1]
     assert np.abs(d - brute_force(query, points, cells)).max() <= 1e-12
+
+
+def test_needles_are_measured_only_where_their_boxes_reach(monkeypatch):
+    """An open cylinder of needles (aspect 100): a triangle whose box is farther than the
+    best distance so far is not measured (its bounding sphere reaches hundreds of
+    points around the circle); the closest points are exactly those found without
+    the boxes, and the brute-force ones, with far fewer triangles measured (7 thousand
+    instead of 338 thousand; an equiangular remesh of 9600 such cells: 74 -> 34 s)."""
+    n = 400
+    points, cells = shapes.cylinder(n, 3, length=3 * 100 * 2 * np.pi / n)
+    triangles = triangulate(cells)
+    rng = np.random.default_rng(5)
+    query = points + 1e-3 * rng.normal(size=points.shape)
+    measured = []
+    real = projection._measure
+    monkeypatch.setattr(
+        projection, "_measure", lambda p, *a: measured.append(len(p)) or real(p, *a)
+    )
+    tree = centroid_tree(points, triangles)
+    boxed = closest_points(query, points, triangles, tree=tree)
+    with_boxes = sum(measured)
+    measured.clear()
+    monkeypatch.setattr(projection, "_box_distance", lambda p, box: np.zeros(len(p)))
+    spheres = closest_points(query, points, triangles, tree=tree)
+    assert np.array_equal(boxed[0], spheres[0]) and np.array_equal(boxed[1], spheres[1])
+    assert np.abs(boxed[1] - brute_force(query, points, triangles)).max() == 0.0
+    assert with_boxes < 0.25 * sum(measured)
