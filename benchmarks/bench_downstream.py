@@ -6,7 +6,10 @@ the input, the output of :func:`qcfem.remeshing.driver.remesh` with its
 defaults (``qcfem``: ``projection="auto"``, the moved vertices on the Phong
 surface through the input's vertices, :mod:`qcfem.geometry.smooth`) and with
 ``projection="flat"`` (``qcfem_flat``: on the input's triangles, the default
-before 24 Dec 2026), and the tangential Laplacian smoother users
+before 24 Dec 2026), on the squares also with ``slide_boundary=True``
+(``qcfem_slide``: the boundary vertices slide along the sides; shown beside
+the others, not part of the goal, since the smoother's boundary stays fixed),
+and the tangential Laplacian smoother users
 would otherwise run (:func:`qcfem.remeshing.polish.tangential_smoothing`, with
 the rule of ``bench_remesh.smoothed``: sweeps ``1, 2, 4, ..., 256``, the
 best fold-free count, largest min angle then smallest share below 30 degrees,
@@ -81,10 +84,12 @@ from qcfem.remeshing.driver import remesh
 
 #: Exact nonzero Laplace-Beltrami eigenvalues of the unit sphere, l = 1, 2, 3.
 SPHERE_EIGENVALUES = np.repeat([2.0, 6.0, 12.0], [3, 5, 7])
-METHODS = ("input", "qcfem", "qcfem_flat", "smoother")
+METHODS = ("input", "qcfem", "qcfem_flat", "qcfem_slide", "smoother")
 
-#: The qcfem runs: ``qcfem remesh`` with its defaults, and with ``--projection flat``.
-QCFEM = {"qcfem": "auto", "qcfem_flat": "flat"}
+#: The qcfem runs: ``qcfem remesh`` with its defaults, with ``--projection flat``, and
+#: with ``--slide-boundary`` (squares only: the boundary vertices slide along the
+#: sides, which the smoother's stay fixed on; not part of the goal).
+QCFEM = {"qcfem": ("auto", False), "qcfem_flat": ("flat", False), "qcfem_slide": ("auto", True)}
 QUADRATURE = {"quadrature_degree": 6}
 
 
@@ -189,10 +194,13 @@ CASES: dict[str, Callable[[], Case]] = {
 }
 
 
-def run_qcfem(points: np.ndarray, cells: np.ndarray, projection: str) -> tuple[np.ndarray, dict]:
-    """``remesh(points, cells, projection=projection)``, the other options their defaults."""
+def run_qcfem(
+    points: np.ndarray, cells: np.ndarray, projection: str, slide: bool = False
+) -> tuple[np.ndarray, dict]:
+    """``remesh(points, cells, projection=projection, slide_boundary=slide)``, the other
+    options their defaults."""
     t0 = time.perf_counter()
-    result = remesh(points, cells, projection=projection)
+    result = remesh(points, cells, projection=projection, slide_boundary=slide)
     seconds = time.perf_counter() - t0
     assert result.points is not None
     q = result.report
@@ -351,9 +359,11 @@ def run_case(case: Case) -> dict:
     row |= {"cells": int(cells.shape[0]), "vertices": int(case.points.shape[0])}
     positions = {"input": case.points}
     row["input"] = {**figures(case.points, case.points, cells), "seconds": 0.0}
-    for method, projection in QCFEM.items():
+    for method, (projection, slide) in QCFEM.items():
+        if slide and case.kind != "square":
+            continue  # closed: nothing slides
         try:
-            positions[method], row[method] = run_qcfem(case.points, cells, projection)
+            positions[method], row[method] = run_qcfem(case.points, cells, projection, slide)
         except Exception as exc:  # noqa: BLE001  (reported, the other methods still run)
             row[method] = {"error": "".join(traceback.format_exception_only(exc)).strip()}
             print(f"{case.name}: qcfem remesh failed:\n{traceback.format_exc()}", flush=True)
@@ -362,7 +372,7 @@ def run_case(case: Case) -> dict:
         t0 = time.perf_counter()
         row[method] |= fe_figures(case, x)
         row[method]["seconds_fe"] = time.perf_counter() - t0
-    row["goal"] = {method: goal(row, method) for method in QCFEM}
+    row["goal"] = {method: goal(row, method) for method in QCFEM if method in row}
     return row
 
 
@@ -401,7 +411,7 @@ def markdown(rows: list[dict]) -> str:
     heads += ["L2", "H1", "cond", "cond Jacobi", "CG its"]
     lines = ["| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
     for row in rows:
-        for method in METHODS:
+        for method in (m for m in METHODS if m in row):
             r = row[method]
             if "error" in r:
                 lines.append(f"| {row['case']} | {method} | failed: {r['error']} |")
@@ -418,7 +428,7 @@ def markdown(rows: list[dict]) -> str:
 
 def ratio_to_input(row: dict, method: str, key: str) -> float:
     """``row[method][key]`` over the input's (NaN when the method failed)."""
-    r = row[method]
+    r = row.get(method, {"error": "not run"})
     return float("nan") if "error" in r else r[key] / row["input"][key]
 
 
@@ -438,7 +448,10 @@ def plot(rows: list[dict], path: Path) -> None:
         for j, method in enumerate(methods):
             ratio = [ratio_to_input(r, method, primary(r) if panel == 0 else "cond") for r in rows]
             offset = (j - (len(methods) - 1) / 2) * width
-            label = {"qcfem": "qcfem", "qcfem_flat": "qcfem --projection flat"}.get(method, method)
+            label = {
+                "qcfem_flat": "qcfem --projection flat",
+                "qcfem_slide": "qcfem --slide-boundary",
+            }.get(method, method)
             bars = ax.bar(x + offset, ratio, width, label=label)
             ax.bar_label(bars, fmt="%.3g", fontsize=7)
         ax.axhline(1.0, color="k", lw=0.8)
@@ -455,6 +468,7 @@ def plot(rows: list[dict], path: Path) -> None:
 
 def summary(rows: list[dict], method: str = "qcfem") -> dict:
     """The issue's goal over the cases run, for the qcfem run ``method``."""
+    rows = [r for r in rows if method in r["goal"]]
     accurate = sum(r["goal"][method]["as_accurate"] for r in rows)
     ahead = sum(r["goal"][method]["as_accurate"] and r["goal"][method]["ahead_5pct"] for r in rows)
     met = accurate == len(rows) and 2 * ahead >= len(rows)
@@ -516,7 +530,8 @@ def main() -> None:
     print(markdown(data["rows"]))
     for method in QCFEM:
         for row in data["rows"]:
-            print(goal_line(row, method))
+            if method in row["goal"]:
+                print(goal_line(row, method))
     plot(data["rows"], args.plot or args.out.with_suffix(".png"))
     for method, g in data["goal"].items():
         print(
