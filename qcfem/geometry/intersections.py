@@ -136,13 +136,10 @@ def distributed_self_intersections(
     ids = np.concatenate([cell_ids, their_ids])
     local = np.concatenate([np.ones(cells.shape[0], bool), np.zeros(their_ids.size, bool)])
     wanted = np.concatenate([chosen, their_among])
-    # the pairs of a cell of this rank: one of this rank's cells among them, or one of
-    # this rank's and one of the wanted received cells
-    first = self_intersections(all_points, all_cells, among=local & wanted)
-    pairs = first
-    if among is not None:
-        second = self_intersections(all_points, all_cells, among=~local & wanted)
-        pairs = np.concatenate([first, second])
+    # the pairs of a cell of this rank: without ``among``, those with one of this rank's
+    # cells; with it, those with a wanted cell (of this rank's, or one received that
+    # crosses one of this rank's), then kept if a cell is this rank's (one search)
+    pairs = self_intersections(all_points, all_cells, among=local if among is None else wanted)
     pairs = pairs[local[pairs[:, 0]] | local[pairs[:, 1]]]
     out = np.sort(ids[pairs], axis=1)
     return np.unique(out, axis=0) if out.size else np.empty((0, 2), dtype=np.int64)
