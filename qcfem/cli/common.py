@@ -186,7 +186,8 @@ def check_outputs(args: argparse.Namespace) -> None:
     Raises:
         InputError: ``-o`` without a mesh suffix, a picture without an image
             suffix, an output that is an existing folder, two outputs of one
-            name, or a folder that does not exist or is not writable.
+            name, an output that is one of the inputs (which it would replace),
+            or a folder that does not exist or is not writable.
     """
     from qcfem.mesh.io import SUPPORTED_SUFFIXES, holds_data
 
@@ -203,6 +204,12 @@ def check_outputs(args: argparse.Namespace) -> None:
         other = seen.setdefault(os.path.abspath(path), option)
         if other != option:
             raise InputError(f"{other} and {option} both name {path}; give two file names")
+        for name, given in _input_paths(args):
+            if os.path.exists(given) and os.path.realpath(given) == os.path.realpath(path):
+                raise InputError(
+                    f"{option} {path} is the {name}, which writing it would replace; give "
+                    "another name"
+                )
         folder = os.path.dirname(os.path.abspath(path))
         if not os.path.isdir(folder):
             raise InputError(f"{option} {path}: the folder {folder} does not exist")
@@ -216,6 +223,13 @@ def check_outputs(args: argparse.Namespace) -> None:
             Path(args.output).suffix[1:].upper(),
             sidecar_path(args.output),
         )
+
+
+def _input_paths(args: argparse.Namespace) -> list[tuple[str, str]]:
+    """The input files of a subcommand: ``(what, path)``."""
+    names = {"source": "input mesh", "target": "--target mesh", "mu": "--mu file"}
+    names |= {"fixed": "--fixed file", "angles": "--angles file"}
+    return [(what, str(getattr(args, a))) for a, what in names.items() if getattr(args, a, None)]
 
 
 def write_json(path: str, data: dict[str, Any]) -> None:

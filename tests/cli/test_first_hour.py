@@ -75,6 +75,23 @@ def test_remesh_options_checked_before_dolfinx():
     assert "normal constraint" in run.stderr
 
 
+@pytest.mark.parametrize("command", ["map", "remesh"])
+def test_an_output_that_is_an_input(tmp_path, capsys, monkeypatch, square, command):
+    """``-o`` naming the input (also through a symlink), or ``--report`` naming the
+    target: one line, status 2, the inputs untouched (the input was replaced)."""
+    src, tgt = square
+    monkeypatch.chdir(tmp_path)
+    before = (src.read_bytes(), tgt.read_bytes())
+    extra = ["--target", tgt, "--method", "lsqc"] if command == "map" else []
+    _error(capsys, [command, src, *extra, "-o", src], f"-o {src} is the input mesh")
+    (tmp_path / "link.vtu").symlink_to(src)
+    _error(capsys, [command, src, *extra, "-o", "link.vtu"], "is the input mesh")
+    if command == "map":
+        argv = [command, src, *extra, "-o", "o.vtu", "--report", tgt]
+        _error(capsys, argv, "is the --target mesh")
+    assert (src.read_bytes(), tgt.read_bytes()) == before
+
+
 # -- item 3: Ctrl-C ---------------------------------------------------------------------------
 def test_interrupt_in_process(tmp_path, capsys, monkeypatch, square):
     """KeyboardInterrupt anywhere: one line, status 130, no file (also between outputs)."""
