@@ -62,7 +62,12 @@ from qcfem.mesh.surface import (
     coordinate_element,
     global_indices,
 )
-from qcfem.mesh.validate import DEGENERATE_RATIO, LENGTH_RANGE, cell_quality, cell_sizes
+from qcfem.mesh.validate import (
+    DEGENERATE_RATIO,
+    LENGTH_RANGE,
+    degenerate_cells,
+    out_of_range_cells,
+)
 from qcfem.options import IterationOptions, SolverOptions, with_overrides
 from qcfem.post.output import dilatation, stretch_vectors
 from qcfem.post.report import map_report
@@ -326,14 +331,13 @@ def _check_surface(mesh: dolfinx.mesh.Mesh, name: str, file_numbering: bool = Fa
     x = mesh.geometry.x[mesh.geometry.dofmaps[0]][:num_owned]
     corners = x if k == 3 else x[:, [0, 1, 3, 2]]  # cyclic from the tensor order
     low, high = LENGTH_RANGE
-    size = cell_sizes(corners)
     fail_everywhere(
-        np.flatnonzero((size > 0) & ~((size >= low) & (size <= high))),
+        out_of_range_cells(corners),
         f"cells of a size outside {low:g} to {high:g}, whose squared areas underflow or "
         "overflow double precision; scale the mesh",
     )
     fail_everywhere(
-        np.flatnonzero(~(cell_quality(corners) >= DEGENERATE_RATIO)),
+        degenerate_cells(corners),
         f"zero-area or needle-thin (degenerate) cells, area / longest edge^2 < "
         f"{DEGENERATE_RATIO:g}, too thin for the surface finite elements",
     )

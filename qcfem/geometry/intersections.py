@@ -70,8 +70,7 @@ def self_intersections(
     same = np.unique(points, axis=0, return_inverse=True)[1].reshape(-1)
     corners = same[cells]
     chosen = None if among is None else np.asarray(among, dtype=bool)[owner]
-    at = points[triangles]
-    boxes = (at.min(axis=1), at.max(axis=1))
+    boxes = (tree.box[:, :3], tree.box[:, 3:])
     found = [np.empty((0, 2), dtype=np.int64)]
     for a, b in _candidates(tree, corners, owner, chosen, boxes):
         for start in range(0, a.size, TESTED):  # bounded memory, however many

@@ -38,7 +38,9 @@ __all__ = [
     "ValidSurface",
     "cell_quality",
     "cell_sizes",
+    "degenerate_cells",
     "graph_components",
+    "out_of_range_cells",
     "validate_surface",
 ]
 
@@ -319,21 +321,34 @@ def cell_sizes(corners: np.ndarray) -> np.ndarray:
     return np.abs(corners - corners[:, :1]).max(axis=(1, 2))
 
 
-def _check_scale(points: np.ndarray, cells: np.ndarray, name: str) -> None:
-    size = cell_sizes(points[cells])
+def out_of_range_cells(corners: np.ndarray) -> np.ndarray:
+    """The cells (of ``(m, k, 3)`` cyclic corners) whose size is outside
+    :data:`LENGTH_RANGE` (a cell of size 0 is left to :func:`degenerate_cells`)."""
+    size = cell_sizes(corners)
     low, high = LENGTH_RANGE
-    bad = np.flatnonzero((size > 0) & ~((size >= low) & (size <= high)))
+    return np.flatnonzero((size > 0) & ~((size >= low) & (size <= high)))
+
+
+def degenerate_cells(corners: np.ndarray) -> np.ndarray:
+    """The cells (of ``(m, k, 3)`` cyclic corners) below :data:`DEGENERATE_RATIO`."""
+    return np.flatnonzero(~(cell_quality(corners) >= DEGENERATE_RATIO))
+
+
+def _check_scale(points: np.ndarray, cells: np.ndarray, name: str) -> None:
+    low, high = LENGTH_RANGE
+    bad = out_of_range_cells(points[cells])
     if bad.size:
+        size = cell_sizes(points[cells[bad]])
         raise MeshError(
-            f"{name}: {_named('cell', bad)} of size {size[bad].min():.3g} to "
-            f"{size[bad].max():.3g}, outside {low:g} to {high:g}: their squared areas "
+            f"{name}: {_named('cell', bad)} of size {size.min():.3g} to "
+            f"{size.max():.3g}, outside {low:g} to {high:g}: their squared areas "
             "underflow or overflow double precision; scale the mesh (the maps and remeshes "
             "do not depend on its units)"
         )
 
 
 def _check_degenerate(points: np.ndarray, cells: np.ndarray, name: str) -> None:
-    bad = np.flatnonzero(~(cell_quality(points[cells]) >= DEGENERATE_RATIO))
+    bad = degenerate_cells(points[cells])
     if bad.size:
         raise MeshError(
             f"{name}: zero-area or needle-thin (degenerate) {_named('cell', bad)}: "
