@@ -256,7 +256,8 @@ class IterationOptions:
             0 drops the stage.
         patience: Stop (``"no_progress"``), or go on to the next stage from the
             best iterate, when the best iterate was not bettered in this many
-            iterations; ``None``: ``4 window``, or 0 (never) with ``"edge"``.
+            iterations, or is fold-free and a quarter of this many iterates since
+            all folded; ``None``: ``4 window``, or 0 (never) with ``"edge"``.
         step: ``"line"`` (the line search of Section 5.4) or ``"full"`` (the
             full smoothing step ``t = 1`` of Lui et al., capped for ``|mu| <
             mu_bound``); ``None``: ``"full"``, or ``"line"`` with ``"edge"``

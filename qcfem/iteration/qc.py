@@ -63,7 +63,8 @@ Departures from the paper, each to make the result trustworthy:
 * The iteration stops when it has converged (:class:`qcfem.iteration.stopping.StopRule`),
   not at ``QC <= tol``, which a multiply connected problem never reaches, or
   (``"no_progress"``) when its best iterate was not bettered for ``patience``
-  iterations.
+  iterations, or is fold-free and a quarter of ``patience`` iterates since all
+  folded (:meth:`qcfem.iteration.stopping.BestIterate.stale`).
 
 Everything reuses the problem's compiled forms, PETSc matrix (same nonzero
 pattern, so MUMPS keeps its symbolic analysis) and solver.

@@ -28,7 +28,8 @@ REASONS = {
     "exact": "the map solves the Beltrami equation of mu to round-off and smoothing keeps mu",
     "stalled": "the line search made no step: the next solve would repeat this one",
     "max_iter": "the iteration limit was reached",
-    "no_progress": "the returned (best) iterate was not bettered for `patience` iterations",
+    "no_progress": "the returned (best) iterate was not bettered for `patience` iterations, "
+    "or it is fold-free and every iterate since, a quarter of `patience` of them, folded",
 }
 
 
@@ -130,6 +131,14 @@ class BestIterate:
     Iterates with the fewest folded cells come first.  Among them, those whose
     ``|mu|`` max is within ``band`` (relative) of the lowest ``|mu|`` max seen
     count as equally good, and the one with the lowest ``QC_{mu_k}(f_k)`` wins.
+    A fold-free best iterate can only be bettered by a fold-free one.  When every
+    iterate after it folds, :meth:`stale` stops waiting after a quarter of the
+    patience: the iteration has left the fold-free maps and does not come back
+    (``igl-camelhead``'s remesh at a quarter blend: fold-free up to iteration 2,
+    then 1-2 folded cells at every one of the 17 iterates to ``max_iter``; of the
+    18 shipped meshes' runs none folds for 4 iterates after a fold-free best and
+    is fold-free again).
+
     The line search makes QC non-increasing along the iteration
     (``QC_{mu_{k+1}}(f_{k+1}) <= QC_{mu_{k+1}}(f_k) <= QC_{mu_k}(f_k)``), so that
     is the latest of them: in a run whose ``|mu|`` max settles, the converged
@@ -150,6 +159,7 @@ class BestIterate:
         iteration: Index of the best iterate (``None`` before the first).
         folds, mu_max, qc: Its figures.
         lowest_max: The lowest ``|mu|`` max among the iterates with ``folds`` folds.
+        folded_since: The folded iterates in a row since a fold-free best one.
     """
 
     band: float = 0.05
@@ -158,9 +168,11 @@ class BestIterate:
     mu_max: float = np.inf
     qc: float = np.inf
     lowest_max: float = np.inf
+    folded_since: int = 0
 
     def offer(self, iteration: int, folds: int, mu_max: float, qc: float) -> bool:
         """``True`` (and remember it) when the iterate is the new best."""
+        self.folded_since = self.folded_since + 1 if folds > 0 and self.folds == 0 else 0
         if self.iteration is not None and folds > self.folds:
             return False
         if self.iteration is None or folds < self.folds:
@@ -175,9 +187,13 @@ class BestIterate:
 
     def stale(self, iteration: int, patience: int) -> bool:
         """The best iterate was not bettered in the ``patience`` iterations up to
-        ``iteration`` (never when ``patience`` is 0): the ``"no_progress"`` stop."""
+        ``iteration``, or it is fold-free and the last ``patience // 4`` (at least 1)
+        iterates all folded (never when ``patience`` is 0): the ``"no_progress"`` stop."""
         best = self.iteration
-        return patience > 0 and best is not None and iteration - best >= patience
+        if patience <= 0 or best is None:
+            return False
+        folded = self.folds == 0 and self.folded_since >= max(1, patience // 4)
+        return folded or iteration - best >= patience
 
     def as_dict(self) -> dict:
         """The order's figures, JSON-ready."""

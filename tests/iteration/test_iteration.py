@@ -520,6 +520,26 @@ def test_best_iterate_order():
     assert best.iteration == 4
 
 
+def test_best_iterate_stale_when_folding():
+    """No progress: ``patience`` iterates without a better one, or, after a fold-free
+    best iterate, ``patience // 4`` folded ones in a row (a fold-free iterate between
+    them starts the count again; a folded best never stops early)."""
+    from qcfem.iteration.stopping import BestIterate
+
+    best = BestIterate()
+    for k, folds in enumerate([3, 0, 1, 2, 0, 1, 1, 1]):
+        best.offer(k, folds=folds, mu_max=0.5 + 0.1 * k, qc=1.0)
+        assert best.stale(k, patience=12) == (k == 7), k  # 3 folded after iterate 4
+        assert best.stale(k, patience=8) == (k in (3, 6, 7)), k  # 2 in a row
+        assert not best.stale(k, patience=16)  # waits for 4 in a row
+        assert not best.stale(k, patience=0)  # never
+    assert best.iteration == 1 and best.folded_since == 3
+    folded = BestIterate()
+    for k in range(12):
+        folded.offer(k, folds=2, mu_max=0.9, qc=1.0 + k)  # never fold-free: plain patience
+        assert folded.stale(k, patience=8) == (k >= 8)
+
+
 def test_clip_and_start_checks():
     """clip=True keeps every step in [0, 1]; unclipped steps exceed 1 on the cylinder; a
     start with |mu| >= 1 is refused."""
