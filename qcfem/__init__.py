@@ -37,6 +37,7 @@ _EXPORTS: dict[str, str] = {
     "QcfemError": "qcfem.errors",
     "SolverError": "qcfem.errors",
     "read_surface": "qcfem.mesh.io",
+    "merge_coincident_vertices": "qcfem.mesh.io",
     "self_intersections": "qcfem.geometry.intersections",
     "write_surface": "qcfem.mesh.io",
     "QCIteration": "qcfem.iteration.qc",
@@ -88,6 +89,7 @@ __all__ = [
     "create_surface_mesh",
     "load",
     "lsqc_map",
+    "merge_coincident_vertices",
     "qc_distortion",
     "read_surface",
     "remesh",
@@ -117,7 +119,7 @@ if TYPE_CHECKING:  # pragma: no cover
         ReferenceStructure,
         ValenceStructure,
     )
-    from qcfem.mesh.io import read_surface, write_surface
+    from qcfem.mesh.io import merge_coincident_vertices, read_surface, write_surface
     from qcfem.mesh.surface import SurfaceMesh, create_surface_mesh, load
     from qcfem.options import IterationOptions, RemeshOptions, ReusePolicy, SolverOptions
     from qcfem.remeshing.driver import RemeshResult, remesh

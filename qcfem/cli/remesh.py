@@ -29,6 +29,7 @@ from qcfem.cli.common import (
     surface,
     write_outputs,
 )
+from qcfem.errors import InputError
 from qcfem.options import (
     REMESH_CONSTRAINTS,
     REMESH_ITERATION,
@@ -124,6 +125,12 @@ def add_parser(sub: Any) -> None:
         help="remeshed mesh (same vertices, cells); .bp (ADIOS2 VTX), and .xdmf of an HDF5 "
         "input, are written from every rank",
     )
+    r.add_argument(
+        "--merge-vertices",
+        action="store_true",
+        help="join the vertices at exactly the same position first (a triangle soup, "
+        "duplicated seam vertices; .stl always is): the output has the joined numbering",
+    )
     _add_remesh_options(r)
     add_krylov_rtol(r, REMESH_SOLVER.reuse, "remeshing, whose result is measured in degrees")
     add_petsc_option(r, "PETSc option for the linear solver (repeatable), as for map")
@@ -161,8 +168,23 @@ def check(args: argparse.Namespace, comm: MPI.Comm) -> RemeshOptions:
     from qcfem.parallel import run_on_root
 
     options = check_options(args)
+    if args.merge_vertices and _read_on_every_rank(args.source):
+        raise InputError(
+            f"--merge-vertices: {args.source} is read on every rank (XDMF with HDF5 data); "
+            "join its vertices before (qcfem.merge_coincident_vertices)"
+        )
     run_on_root(comm, check_outputs, args)
     return options
+
+
+def _read_on_every_rank(path: str) -> bool:
+    """Whether ``path`` is an XDMF file with HDF5 data (read without importing dolfinx
+    for any other file)."""
+    if not path.lower().endswith(".xdmf"):
+        return False
+    from qcfem.mesh.parallel_io import is_parallel_file
+
+    return is_parallel_file(path)
 
 
 def run(args: argparse.Namespace, comm: MPI.Comm, options: RemeshOptions) -> None:
@@ -174,19 +196,26 @@ def run(args: argparse.Namespace, comm: MPI.Comm, options: RemeshOptions) -> Non
         InputError: Inputs a user can correct.
     """
     from qcfem.lsqc.structure import AngleStructure
-    from qcfem.mesh.io import read_surface
+    from qcfem.mesh.io import SurfaceData, merge_coincident_vertices, read_surface
     from qcfem.mesh.parallel_io import is_parallel_file, read_distributed
     from qcfem.parallel import run_on_root
     from qcfem.remeshing.driver import remesh
 
     def read() -> dict[str, Any]:
         data = None if distributed else read_surface(args.source)
+        merged = 0
+        if data is not None and args.merge_vertices:
+            points, cells, _ = merge_coincident_vertices(data.points, data.cells)
+            merged = data.points.shape[0] - points.shape[0]
+            data = SurfaceData(points, cells, data.cell_type)
         angles = load_npy(args.angles, "--angles") if args.angles else None
-        return {"data": data, "angles": angles}
+        return {"data": data, "angles": angles, "merged": merged}
 
     distributed = is_parallel_file(args.source)  # XDMF/HDF5: read on every rank
     inputs = run_on_root(comm, read) or {}
     data = inputs.get("data")
+    if args.merge_vertices:
+        log.info("joined %d vertices at the same position as another", inputs.get("merged", 0))
     mesh = read_distributed(args.source, comm) if distributed else surface(args, data, comm)
     for note in mesh.summary.get("notes", []):  # reoriented cells, overlaps, ... (as map)
         log.info(note)
@@ -201,6 +230,8 @@ def run(args: argparse.Namespace, comm: MPI.Comm, options: RemeshOptions) -> Non
     finally:
         progress.close()
     report = dict(result.report.as_dict(), source=args.source, output=args.output)
+    if args.merge_vertices:
+        report["merged_vertices"] = inputs.get("merged", 0)
     source = input_arrays(mesh, data) if pictures else None
     write_outputs(args, mesh, source, result, report, result.input_mu)
     log.info(result.report.summary(args.source, args.output))

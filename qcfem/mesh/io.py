@@ -34,6 +34,7 @@ __all__ = [
     "SurfaceData",
     "atomic_write",
     "holds_data",
+    "merge_coincident_vertices",
     "mesh_suffix",
     "read_surface",
     "write_surface",
@@ -165,6 +166,40 @@ def read_surface(path: str | os.PathLike) -> SurfaceData:
             f"could not read {path} as {kind}: {_describe(err)}{_foreign_hint(path, suffix)}"
         ) from err
     return _surface_data(points, cells, cell_type, str(path))
+
+
+def merge_coincident_vertices(
+    points: np.ndarray, cells: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Join the vertices at exactly the same position (a triangle soup, or seams whose
+    vertices are duplicated): each is replaced in the cells by the lowest-numbered
+    vertex at its position and removed; the others keep their order.  Vertices with a
+    non-finite coordinate are left alone (the validation names them).
+
+    Example::
+
+        points, cells, index = qcfem.merge_coincident_vertices(points, cells)
+        values = values_per_old_vertex[np.unique(index, return_index=True)[1]]
+
+    Args:
+        points: ``(n, 3)`` vertex positions.
+        cells: ``(m, k)`` vertex indices.
+
+    Returns:
+        The kept points, the cells in their numbering, and ``(n,)`` the new index of
+        each old vertex.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    cells = np.asarray(cells, dtype=np.int64)
+    n = points.shape[0]
+    rows = np.flatnonzero(np.all(np.isfinite(points), axis=1))
+    keeper = np.arange(n)
+    if rows.size:
+        _, first, inverse = np.unique(points[rows], axis=0, return_index=True, return_inverse=True)
+        keeper[rows] = rows[first][inverse.reshape(-1)]  # the first row of each position
+    kept = keeper == np.arange(n)
+    index = (np.cumsum(kept) - 1)[keeper]
+    return points[kept], index[cells], index
 
 
 def _foreign_hint(path: Path, suffix: str) -> str:
@@ -706,11 +741,9 @@ def _cells_from_blocks(blocks: list[tuple[str, np.ndarray]], name: str) -> tuple
 def _merge_stl_points(points: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Merge coincident STL corners; vertices are numbered by first appearance."""
     corners = points[cells].reshape(-1, 3)
-    _, first, inverse = np.unique(corners, axis=0, return_index=True, return_inverse=True)
-    order = np.argsort(first)
-    rank = np.empty_like(order)
-    rank[order] = np.arange(order.size)
-    return corners[first[order]], rank[inverse.reshape(-1)].reshape(cells.shape)
+    numbered = np.arange(corners.shape[0]).reshape(cells.shape)
+    merged, merged_cells, _ = merge_coincident_vertices(corners, numbered)
+    return merged, merged_cells
 
 
 def _meshio_writer(file_format: str, **options: object) -> _Writer:

@@ -522,7 +522,8 @@ def _coincident_note(points: np.ndarray, used: np.ndarray) -> tuple[str, ...]:
     found = index[twins]
     return (
         f"{_plural(found.size, 'vertex')} at the same position as another ({_listing(found)}): "
-        "the mesh is cut there (duplicated seam vertices?)",
+        "the mesh is cut there (duplicated seam vertices? qcfem remesh --merge-vertices, "
+        "or qcfem.merge_coincident_vertices, joins them)",
     )
 
 

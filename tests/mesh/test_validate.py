@@ -8,7 +8,7 @@ import pytest
 
 from qcfem.errors import MeshError
 from qcfem.examples import shapes
-from qcfem.mesh.io import read_surface
+from qcfem.mesh.io import merge_coincident_vertices, read_surface
 from qcfem.mesh.validate import DEGENERATE_RATIO, ValidSurface, validate_surface
 
 # ----------------------------------------------------------------------------------------
@@ -509,9 +509,18 @@ def test_coincident_vertices_are_noted() -> None:
     twins = np.sort(np.concatenate([seam, copies]))
     assert surface.notes == (
         f"{twins.size} vertices at the same position as another "
-        f"({', '.join(map(str, twins))}): the mesh is cut there (duplicated seam vertices?)",
+        f"({', '.join(map(str, twins))}): the mesh is cut there (duplicated seam vertices? "
+        "qcfem remesh --merge-vertices, or qcfem.merge_coincident_vertices, joins them)",
     )
     assert validate_surface(points, cells).notes == ()
+    # joined again: the grid itself (the copies were numbered last)
+    joined, joined_cells, index = merge_coincident_vertices(np.vstack([points, points[seam]]), cut)
+    assert np.array_equal(joined, points) and np.array_equal(joined_cells, cells)
+    assert np.array_equal(index[copies], seam)
+    # a vertex with a NaN coordinate is left alone, and -0.0 is the position 0.0
+    odd = np.array([[0.0, 0.0, 0.0], [np.nan, 0, 0], [-0.0, 0.0, 0.0], [np.nan, 0, 0]])
+    kept, _, index = merge_coincident_vertices(odd, np.array([[0, 1, 2]]))
+    assert kept.shape == (3, 3) and index.tolist() == [0, 1, 0, 2]
 
 
 def test_every_data_mesh_has_its_topology_listed(data_meshes: Path) -> None:

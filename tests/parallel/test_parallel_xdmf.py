@@ -157,6 +157,9 @@ def test_cli_xdmf_in_and_out(face, folder):
     assert main(["remesh", str(path), "-o", str(out.with_suffix(".bp")), "--quiet"]) == 0
     code = main(["map", str(path), "--target", str(path), "-o", str(folder / "t.vtu"), "--quiet"])
     assert code == 2
+    merged = folder / f"merged-np{WORLD.size}.vtu"
+    assert main(["remesh", str(path), "-o", str(merged), "--merge-vertices", "--quiet"]) == 2
+    assert not merged.exists()
     if WORLD.rank == 0:
         import json
 

@@ -202,6 +202,31 @@ def test_remesh_cli_off_output_has_its_sidecar(tmp_path):
     assert sidecar["mu"].shape == (len(cells),) and np.abs(sidecar["mu"]).max() < 1
 
 
+def test_remesh_cli_merges_a_triangle_soup(tmp_path):
+    """A .vtu soup (every cell its own three vertices) cannot move a vertex: the output is
+    the input.  With --merge-vertices it is the jittered torus again, remeshed: the
+    distinct positions in first-index order, fewer angles below 30 degrees, the count
+    in the report."""
+    points, cells = jittered_torus(seed=3)
+    soup = points[cells].reshape(-1, 3)
+    qcfem.write_surface(tmp_path / "soup.vtu", soup, np.arange(soup.shape[0]).reshape(-1, 3))
+    plain, joined = tmp_path / "plain.vtu", tmp_path / "joined.vtu"
+    args = ["remesh", str(tmp_path / "soup.vtu"), "--quiet", "--report"]
+    assert main([*args, str(tmp_path / "p.json"), "-o", str(plain)]) == 0
+    assert main([*args, str(tmp_path / "j.json"), "-o", str(joined), "--merge-vertices"]) == 0
+    assert json.loads((tmp_path / "p.json").read_text())["output_equals_input"]
+    report = json.loads((tmp_path / "j.json").read_text())
+    out = qcfem.read_surface(joined)
+    first = np.unique(cells.ravel(), return_index=True)[1]  # where each vertex first appears
+    order = cells.ravel()[np.sort(first)]
+    assert out.points.shape == points.shape and report["merged_vertices"] == len(soup) - len(points)
+    renumber = np.empty(len(points), dtype=np.int64)
+    renumber[order] = np.arange(len(points))
+    assert np.array_equal(out.cells, renumber[cells])
+    assert report["folds"] == 0
+    assert report["output_share_below_30_deg"] < report["input_share_below_30_deg"]
+
+
 def test_two_components():
     """Two separate tori: remeshed together under the normal constraint; the area
     constraint cannot share the area between them and says so."""
