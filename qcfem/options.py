@@ -430,7 +430,8 @@ class RemeshOptions:
         finish: Under the normal constraint, finish the map's result by
             tangential smoothing and local angle polishing.
         slide_boundary: Let boundary vertices slide along their boundary loop
-            (normal constraint only).
+            (normal constraint only); a blend weight at which no sliding run is
+            acceptable runs with the boundary fixed before a lower one is tried.
         projection: Where the vertices that moved end: ``"flat"``, on the
             input's triangles, or ``"smooth"``, on the smooth surface through the
             input's vertices (:class:`qcfem.geometry.smooth.PhongSurface`; flat at

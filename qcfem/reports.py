@@ -441,6 +441,9 @@ class RemeshRun:
         vertices_put_back: Vertices the repairs after the map put back.
         finish: The finishing passes.
         output: The result's figures.
+        boundary: With ``slide_boundary``: ``"sliding"``, or ``"fixed"`` for a run
+            with the boundary kept fixed because no sliding run of its weight was
+            acceptable; ``None`` (no key) without ``slide_boundary``.
     """
 
     start: str
@@ -451,6 +454,7 @@ class RemeshRun:
     vertices_put_back: int
     finish: FinishFigures
     output: MeshFigures
+    boundary: str | None = None
 
     @property
     def mapped(self) -> bool:
@@ -471,7 +475,10 @@ class RemeshRun:
             out.update(solver=solver, vertices_put_back=self.vertices_put_back)
         else:
             out.update(vertices_put_back=self.vertices_put_back, solver=solver)
-        return {**out, **self.finish.as_dict()}
+        out.update(self.finish.as_dict())
+        if self.boundary is not None:
+            out["boundary"] = self.boundary
+        return out
 
     def as_dict(self) -> dict[str, Any]:
         """The run's keys and its output figures (the cell counts last)."""
@@ -656,9 +663,16 @@ class RemeshReport(Report):
             f"below 30 deg {100 * before.share_below_30_deg:.1f}% -> "
             f"{100 * out.angles.share_below_30_deg:.1f}%, {self.verdict()}, "
             f"{self._cell_counts()}{out.folds:d} folds, deviation {deviation:.2e} of "
-            f"{self._size_of()}, {self._lifted()}{self._crossings()}{self.seconds:.1f} s "
-            f"-> {output}"
+            f"{self._size_of()}, {self._lifted()}{self._crossings()}{self._kept_fixed()}"
+            f"{self.seconds:.1f} s -> {output}"
         )
+
+    def _kept_fixed(self) -> str:
+        """``"boundary kept fixed (no sliding run was acceptable at this weight), "`` when
+        ``slide_boundary`` was asked for and the run taken kept its boundary."""
+        if self.accepted.boundary != "fixed":
+            return ""
+        return "boundary kept fixed (no sliding run was acceptable at this weight), "
 
     def _crossings(self) -> str:
         """``"12 vertices put back where the output crossed itself, "`` and ``"3 pairs of

@@ -82,7 +82,7 @@ def _add_remesh_options(r: argparse.ArgumentParser) -> None:
         RemeshOptions,
         "slide_boundary",
         help="let boundary vertices slide along their boundary loop (corners stay; normal "
-        "constraint)",
+        "constraint); kept fixed at a blend where sliding is not acceptable",
     )
     add_option(
         r,

@@ -261,7 +261,9 @@ class MapPass:
 
     The runs share one problem (its forms, matrices and solver,
     :meth:`qcfem.lsqc.problem.LSQCProblem.set_structure`), whose factor is freed
-    after each run; :meth:`close` destroys it, before the finishing passes.
+    after each run; :meth:`close` destroys it, before the finishing passes.  With a
+    sliding boundary, the runs with the boundary kept fixed (``fixed``) share a second
+    one.
 
     Attributes:
         surface: The distributed input.
@@ -275,19 +277,23 @@ class MapPass:
     callback: Callable[[IterationRecord], None] | None
     _shared: dict[str, LSQCProblem] = field(default_factory=dict)
 
-    def __call__(self, structure: ReferenceStructure, start: str, probe: bool = False) -> Candidate:
+    def __call__(
+        self, structure: ReferenceStructure, start: str, probe: bool = False, fixed: bool = False
+    ) -> Candidate:
         """Map from ``start`` (``"zero"``: ``mu = 0``; ``"input"``: the input's own
         coefficient, ``f_0`` the identity), then project, repair and restore
         (:mod:`qcfem.remeshing.passes`).  With ``probe``, the run stops after
         :data:`PROBE` iterations if its map then is not acceptable (stop reason
-        ``"probe"``); an acceptable one goes on undisturbed."""
+        ``"probe"``); an acceptable one goes on undisturbed.  ``fixed``: with a
+        sliding boundary, keep it fixed in this run."""
         src, options = self.src, self.src.options
         mu0 = self._input_mu(structure) if start == "input" else None
-        self._begin(f"{structure.name}, from {'mu = 0' if start == 'zero' else 'the input'}")
+        label = f"{structure.name}, from {'mu = 0' if start == 'zero' else 'the input'}"
+        self._begin(label + (", boundary fixed" if fixed else ""))
         t_map = time.perf_counter()
-        problem = self._problem(structure)
+        problem = self._problem(structure, fixed)
         try:
-            callback = self._probe(problem, start, t_map) if probe else self.callback
+            callback = self._probe(problem, start, t_map, fixed) if probe else self.callback
             try:
                 outcome = run_iteration(problem, mu0, options.iteration, callback=callback)
             except _Rejected as rejected:
@@ -307,17 +313,21 @@ class MapPass:
             report["solver"],
             result.history,
             time.perf_counter() - t_map,
+            fixed,
         )
 
-    def _problem(self, structure: ReferenceStructure) -> LSQCProblem:
+    def _problem(self, structure: ReferenceStructure, fixed: bool = False) -> LSQCProblem:
         """The map's problem, the previous run's with ``structure``'s frames if there is
-        one: with a sliding boundary, only its fixed vertices are prescribed (rank 0's
-        array; for a distributed input, marked by position)."""
-        shared = self._shared.get("problem")
+        one: with a sliding boundary (and not ``fixed``), only its fixed vertices are
+        prescribed (rank 0's array; for a distributed input, marked by position)."""
+        key = "fixed" if fixed else "problem"
+        shared = self._shared.get(key)
         if shared is not None:
             shared.set_structure(structure)
             return shared
         curves, surface, options = self.src.curves, self.surface, self.src.options
+        if fixed:
+            curves = None  # every boundary vertex where it is
         if curves is not None and not surface.has_input:
             boundary = FunctionBoundary(fixed=curves.marker())
             problem = LSQCProblem(
@@ -329,30 +339,31 @@ class MapPass:
                 slide=True,
             )
         else:
-            fixed = None
+            corners = None  # the fixed vertices of a sliding boundary
             if curves is not None and self.src.comm.rank == 0:
-                fixed = curves.fixed_input(surface.num_input_vertices)
+                corners = curves.fixed_input(surface.num_input_vertices)
             problem = map_problem(
                 surface,
                 structure,
                 options.constraint,
-                fixed,
+                corners,
                 None,
                 options.solver,
                 curves is not None,
             )
-        self._shared["problem"] = problem
+        self._shared[key] = problem
         return problem
 
     def close(self) -> None:
-        """Destroy the runs' problem (collective; idempotent): its matrices go before
+        """Destroy the runs' problems (collective; idempotent): their matrices go before
         the finishing passes."""
-        problem = self._shared.pop("problem", None)
-        if problem is not None:
-            problem.destroy()
+        for key in ("problem", "fixed"):
+            problem = self._shared.pop(key, None)
+            if problem is not None:
+                problem.destroy()
 
     def _probe(
-        self, problem: LSQCProblem, start: str, t_map: float
+        self, problem: LSQCProblem, start: str, t_map: float, fixed: bool = False
     ) -> Callable[[IterationRecord], None]:
         """The callback of a probing run: after :data:`PROBE` iterations (of more), the
         current map is projected, repaired, restored and measured, and the run is
@@ -370,7 +381,7 @@ class MapPass:
             seconds = time.perf_counter() - t_map
             stats = problem.timings.solver.as_dict()
             points = problem.image() if src.halo is None else problem.local_image()
-            candidate = self._candidate(points, start, figures, stats, history, seconds)
+            candidate = self._candidate(points, start, figures, stats, history, seconds, fixed)
             if not passes.acceptable(candidate.run, src.angles, src.options.max_deviation):
                 raise _Rejected(candidate)
 
@@ -390,10 +401,11 @@ class MapPass:
         solver: dict[str, Any] | None,
         history: list[IterationRecord],
         seconds_map: float,
+        fixed: bool = False,
     ) -> Candidate:
         """A map's positions (rank 0; with a halo, of this rank's geometry nodes)
         projected, repaired and restored, measured; ``figures``: its iterations, stop
-        reason and best iteration."""
+        reason and best iteration; ``fixed``: a run with a sliding boundary kept fixed."""
         src, comm = self.src, self.src.comm
         if src.halo is not None:
             assert points is not None  # every rank's nodes
@@ -417,6 +429,7 @@ class MapPass:
             vertices_put_back=reverted + kept,
             finish=FinishFigures(angles.angles.min_angle_deg, angles.angles.share_below_30_deg),
             output=angles,
+            boundary=None if src.curves is None else ("fixed" if fixed else "sliding"),
         )
         return Candidate(run, list(history), image, Seconds(seconds_map, 0.0))
 
@@ -496,8 +509,11 @@ def blend(
     (fold-free, and the iteration keeps its best iterate fold-free).  Under
     ``auto`` (several weights) each start first runs :data:`PROBE` iterations;
     an acceptable probe then runs the rest of the iterations from its result,
-    which is taken if it is acceptable too.  The runs are judged before the
-    finishing passes, which never make a result worse: the acceptable runs
+    which is taken if it is acceptable too.  With a sliding boundary
+    (``slide_boundary``) and no acceptable run, the same starts run again with the
+    boundary kept fixed (``gpp-eight.open.off``: sliding at weight 1 gives a smallest
+    angle of 19.34 degrees, below the input's 21.42; fixed, 24.26).  The runs are
+    judged before the finishing passes, which never make a result worse: the acceptable runs
     (:func:`qcfem.remeshing.passes.acceptable`) are preferred, then the fewest
     folds, then the largest smallest angle; the run taken, and only it, is
     finished (:func:`finished`) and kept from crossing itself where the input
@@ -510,13 +526,19 @@ def blend(
     src = mapper.src
     probe = len(weights) > 1  # auto: a blend whose probe is not acceptable is given up
     candidates: list[Candidate] = []
-    for start in ("zero", "input"):
-        candidates.append(mapper(structure, start, probe=probe))
-        if candidates[-1].run.output.folds == 0:
+    good: list[Candidate] = []
+    # a sliding boundary that makes no run acceptable is kept fixed at the same weight:
+    # never worse than without --slide-boundary there
+    for fixed in (False, True) if src.curves is not None else (False,):
+        for start in ("zero", "input"):
+            candidates.append(mapper(structure, start, probe=probe, fixed=fixed))
+            if candidates[-1].run.output.folds == 0:
+                break
+        good = [
+            c for c in candidates if passes.acceptable(c.run, src.angles, src.options.max_deviation)
+        ]
+        if good:
             break
-    good = [
-        c for c in candidates if passes.acceptable(c.run, src.angles, src.options.max_deviation)
-    ]
     chosen = max(
         good or candidates,
         key=lambda c: (-c.run.output.folds, c.run.output.angles.min_angle_deg),

@@ -346,7 +346,8 @@ def test_slide_boundary_keeps_vertices_of_one_cell():
     """A boundary vertex of a single cell has that cell's two edges as its boundary:
     sliding either way flattens the cell, so it stays (it turns by less than a
     corner's 30 degrees on ``gpp-face.obj``).  The face's valence map with sliding:
-    smallest angle 0.59 degrees before, 2.9 now (the input's: 4.6)."""
+    smallest angle 0.59 degrees before, 2.9 now; below the input's 4.6, so the run
+    taken keeps the boundary fixed."""
     from qcfem.examples import data_mesh
     from qcfem.mesh.validate import validate_surface
     from qcfem.remeshing.sliding import BoundaryCurves, single_cell_vertices
@@ -361,8 +362,33 @@ def test_slide_boundary_keeps_vertices_of_one_cell():
     curves = BoundaryCurves(points, edges, pinned=ears)
     assert curves.fixed[ears].all() and not curves.sliding[ears].any()
     result = remesh(points, cells, structure="valence", finish=False, slide_boundary=True)
+    sliding = result.report["tried"][0]
+    assert sliding["boundary"] == "sliding" and sliding["output_min_angle_deg"] > 2.0  # 2.94
+    assert result.report["boundary"] == "fixed"
+    assert result.report["output_min_angle_deg"] >= result.report["input_min_angle_deg"]
     assert np.array_equal(result.points[ears], points[ears])
-    assert result.report["output_min_angle_deg"] > 2.0  # measured: 2.94 (0.59 before)
+
+
+def test_slide_boundary_never_worse_than_fixed():
+    """``gpp-eight.open.off``: sliding at weight 1 lowers the smallest angle below the
+    input's (19.34 against 21.42 degrees), which before sent ``auto`` to weight 0.5
+    (21.42 degrees, 2.65% below 30).  Now the same weight runs with the boundary kept
+    fixed, and the result is the remesh without --slide-boundary (24.26 degrees), which
+    the summary says."""
+    from qcfem.examples import data_mesh
+
+    path = data_mesh("gpp-eight.open.off")
+    fixed = remesh(path)
+    result = remesh(path, slide_boundary=True)
+    r = result.report
+    assert [(t["weight"], t["boundary"]) for t in r["tried"]] == [(1.0, "sliding"), (1.0, "fixed")]
+    assert r["tried"][0]["stop_reason"] == "probe"
+    assert r["tried"][0]["output_min_angle_deg"] < r["input_min_angle_deg"]
+    assert r["boundary"] == "fixed" and "boundary" not in fixed.report
+    size = np.ptp(fixed.points, axis=0).max()
+    assert np.abs(result.points - fixed.points).max() < 1e-9 * size
+    assert r["output_min_angle_deg"] == pytest.approx(fixed.report["output_min_angle_deg"])
+    assert "boundary kept fixed" in r.summary("in.off", "out.vtu")
 
 
 def test_sliding_projection_is_the_closest_point_on_the_loop():
