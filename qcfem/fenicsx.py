@@ -351,8 +351,15 @@ def surface_from_mesh(
 ) -> SurfaceMesh:
     """Check a distributed dolfinx mesh and wrap it as a :class:`SurfaceMesh` (collective).
 
-    The surface has no rank-0 input copy: its "input" numbering is dolfinx's
-    global numbering of cells and geometry nodes (see :class:`SurfaceMesh`).
+    The surface has no rank-0 input copy.  Its "input" numbering is the one the
+    mesh was made from (``mesh.geometry.input_global_indices`` and
+    ``mesh.topology.original_cell_index``, when they number every node and cell
+    once: a mesh made by ``dolfinx.mesh.create_mesh`` or read from a file), else
+    dolfinx's global numbering of cells and geometry nodes (see
+    :class:`SurfaceMesh`).  The first does not depend on the partition, so neither
+    does a remesh's order of moves (before, on 1 and 2 ranks a dolfinx mesh of
+    ``gpp-eight.open.off`` remeshed to 24.21 and 23.67 degrees; now both 24.26, as
+    its arrays do).
 
     Args:
         mesh: Triangle or quadrilateral mesh, gdim 3, geometry of degree 1,
@@ -369,6 +376,8 @@ def surface_from_mesh(
             dimension, no ghost cells across shared edges, non-manifold or
             inconsistently oriented edges, degenerate cells).
     """
+    if numbering is None:
+        numbering = _input_numbering(mesh)
     closed = _check_surface(mesh, name, file_numbering=numbering is not None)
     cells_imap = mesh.topology.index_map(2)
     cell_name = _CELLS[mesh.topology.cell_type][0]
@@ -385,6 +394,48 @@ def surface_from_mesh(
         summary={"closed": closed},
         file_numbering=numbering is not None,
     )
+
+
+def _input_numbering(mesh: dolfinx.mesh.Mesh) -> tuple[int, int] | None:
+    """``(nodes, cells)`` when the owned entries of ``mesh.geometry.input_global_indices``
+    and ``mesh.topology.original_cell_index`` each number every node and cell once
+    (collective), else ``None``."""
+    nodes = mesh.geometry.index_map()
+    cells = mesh.topology.index_map(2)
+    node_index = np.asarray(mesh.geometry.input_global_indices, dtype=np.int64)
+    cell_index = np.asarray(mesh.topology.original_cell_index, dtype=np.int64)
+    if node_index.size < nodes.size_local or cell_index.size < cells.size_local:
+        return None
+    comm = mesh.comm
+    n, m = int(nodes.size_global), int(cells.size_global)
+    if _numbers_once(comm, node_index[: nodes.size_local], n) and _numbers_once(
+        comm, cell_index[: cells.size_local], m
+    ):
+        return n, m
+    return None
+
+
+def _numbers_once(comm: MPI.Comm, values: np.ndarray, n: int) -> bool:
+    """Whether the ranks' ``values`` together are ``0 .. n - 1``, each once (collective;
+    each value is checked on the rank of its block of ``n / size``, no rank gathers
+    them all)."""
+    inside = values.size == 0 or (int(values.min()) >= 0 and int(values.max()) < n)
+    if not comm.allreduce(bool(inside), op=MPI.LAND):
+        return False
+    if comm.allreduce(int(values.size), op=MPI.SUM) != n:
+        return False
+    block = max(-(-n // comm.size), 1)
+    dest = values // block
+    order = np.argsort(dest, kind="stable")
+    send_counts = np.bincount(dest, minlength=comm.size).astype(np.int64)
+    recv_counts = np.empty(comm.size, dtype=np.int64)
+    comm.Alltoall(send_counts, recv_counts)
+    received = np.empty(int(recv_counts.sum()), dtype=np.int64)
+    comm.Alltoallv(
+        [np.ascontiguousarray(values[order]), send_counts.tolist()],
+        [received, recv_counts.tolist()],
+    )
+    return bool(comm.allreduce(np.unique(received).size == received.size, op=MPI.LAND))
 
 
 def boundary_edges(mesh: dolfinx.mesh.Mesh) -> np.ndarray:

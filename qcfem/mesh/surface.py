@@ -48,8 +48,10 @@ class SurfaceMesh:
     * from a distributed dolfinx mesh (:func:`qcfem.fenicsx.surface_from_mesh`):
       there is no input copy on rank 0 (:attr:`has_input` is false, and
       ``source``, ``flipped``, ``boundary_vertices`` and ``used_vertices`` are
-      ``None``); the "input" numbering is dolfinx's global numbering of cells
-      and geometry nodes, and no cell is reoriented;
+      ``None``); the "input" numbering is the one the mesh was made from
+      (``input_global_indices``, ``original_cell_index``: ``file_numbering``)
+      when it numbers every node and cell once, else dolfinx's global numbering
+      of cells and geometry nodes, and no cell is reoriented;
     * read in parallel from a file (:func:`qcfem.mesh.parallel_io.read_distributed`):
       as from a dolfinx mesh, but numbered as the file (``file_numbering``:
       ``mesh.geometry.input_global_indices``, ``mesh.topology.original_cell_index``).
@@ -71,7 +73,8 @@ class SurfaceMesh:
         name: A name for messages (the file name, or ``"mesh"``).
         summary: Topology of the input (components, genus, notes, ...).
         file_numbering: Without input on rank 0: number vertices and cells as
-            the file the mesh was read from, not by dolfinx's global indices.
+            the file or arrays the mesh was made from, not by dolfinx's global
+            indices.
         reversed_cells: Without input on rank 0: which local cells were reversed
             (as ``flipped``) when the mesh was read (a planar file's cells made
             counterclockwise); ``None``: none.

@@ -415,6 +415,12 @@ class MapPass:
             if comm.rank == 0:
                 image[:] = points
             comm.Bcast(image, root=0)
+        # the vertices that may not move are the input's, bit for bit: a map's fixed
+        # boundary values carry solver round-off (1e-16 from a dolfinx mesh's), which
+        # parts the two copies of a vertex on a seam that was cut open, and the crossing
+        # check then saw cells touching there as crossing and put every vertex back
+        moving = src.movable if src.curves is None else src.movable | src.curves.sliding
+        image = np.where(moving[:, None], image, src.points)
         image = passes.project(src, image)
         image, reverted = passes.repair(src, image)
         image, kept = passes.restore(src, image)

@@ -107,6 +107,41 @@ def test_sliding_remesh_of_a_distributed_mesh():
     )  # measured: 32.84 (3.3 with the boundary fixed)
 
 
+def test_sliding_kept_fixed_equals_serial():
+    """``gpp-eight.open.off`` with --slide-boundary: no sliding run of weight 1 is
+    acceptable, so it runs again with the boundary fixed, on the distributed mesh as
+    in one process (the second problem keeps every boundary vertex where it is).  A
+    dolfinx mesh of it, numbered as its arrays (``input_global_indices``), remeshes
+    as they do: before, its moves were ordered by dolfinx's global numbering, which
+    depends on the partition (24.21 and 23.67 degrees on 1 and 2 ranks), and its
+    fixed vertices carried round-off that parted its cut-open seams (21.42 degrees,
+    the input, with the boundary fixed)."""
+    from qcfem.examples import data_mesh
+    from qcfem.mesh.surface import create_surface_mesh
+
+    path = data_mesh("gpp-eight.open.off")
+    ser = remesh(path, comm=MPI.COMM_SELF, slide_boundary=True)
+    par = remesh(path, comm=WORLD, slide_boundary=True)
+    data = qcfem_read(path)
+    mesh = create_surface_mesh(data.points, data.cells, WORLD).mesh
+    distributed = remesh(mesh, slide_boundary=True)
+    for r in (par.report, distributed.report):
+        assert [t["boundary"] for t in r["tried"]] == ["sliding", "fixed"]
+        assert r["boundary"] == "fixed" and r["folds"] == 0
+        assert r["output_min_angle_deg"] == pytest.approx(
+            ser.report["output_min_angle_deg"], rel=1e-8
+        )  # measured: 24.26 (21.42 at weight 0.5 before)
+    if WORLD.rank == 0:
+        assert np.abs(par.points - ser.points).max() < 1e-9 * np.ptp(ser.points, axis=0).max()
+
+
+def qcfem_read(path):
+    """The mesh file ``path`` (:func:`qcfem.read_surface`)."""
+    from qcfem.mesh.io import read_surface
+
+    return read_surface(path)
+
+
 def bohemian_dome(n: int = 50) -> tuple[np.ndarray, np.ndarray]:
     """VTK's Bohemian dome (``x = a cos u``, ``y = b cos v + a sin u``, ``z = c sin v``,
     a 0.5, b 1.5, c 1), an ``n`` by ``n`` periodic grid: a closed surface that crosses

@@ -227,6 +227,25 @@ def test_remesh_cli_merges_a_triangle_soup(tmp_path):
     assert report["output_share_below_30_deg"] < report["input_share_below_30_deg"]
 
 
+def test_remesh_of_a_dolfinx_mesh_with_a_seam_cut_open():
+    """``gpp-eight.open.off`` has 48 seams cut open (two vertices at one position).  On a
+    dolfinx mesh the map's fixed boundary values came back with 1e-16 of round-off,
+    which parted the copies: the crossing check saw the cells that meet there as 61
+    crossing pairs and put all 718 moved vertices back (output = input, 21.42 degrees).
+    Fixed vertices are now the input's bit for bit."""
+    from mpi4py import MPI
+
+    from qcfem.examples import data_mesh
+    from qcfem.mesh.surface import create_surface_mesh
+
+    data = qcfem.read_surface(data_mesh("gpp-eight.open.off"))
+    mesh = create_surface_mesh(data.points, data.cells, MPI.COMM_SELF).mesh
+    r = remesh(mesh).report
+    assert r["finish_vertices_uncrossed"] == 0 and r["output_crossing_pairs"] == 0
+    assert not r["output_equals_input"] and r["folds"] == 0
+    assert r["output_min_angle_deg"] > 24.0  # measured: 24.21 (the input's order: 24.26)
+
+
 def test_two_components():
     """Two separate tori: remeshed together under the normal constraint; the area
     constraint cannot share the area between them and says so."""
