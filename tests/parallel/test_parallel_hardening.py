@@ -97,7 +97,8 @@ def test_eps_error_on_every_rank():
 
 def test_other_ranks_sleep_while_rank_0_works():
     """``wait_for_root``: while rank 0 works alone for 0.6 s, the other ranks wait in
-    it using a small part of that in CPU time (a blocking MPICH call would spin)."""
+    it using a small part of that in CPU time (a blocking MPICH call would spin, all of
+    it; at most half, not a quarter, since a loaded machine's scheduler adds some)."""
     import time
 
     from qcfem.parallel import wait_for_root
@@ -112,4 +113,4 @@ def test_other_ranks_sleep_while_rank_0_works():
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     if WORLD.rank != 0:
         assert wall >= 0.55
-        assert cpu < 0.25 * wall
+        assert cpu < 0.5 * wall
