@@ -66,6 +66,7 @@ from qcfem.mesh.validate import (
     DEGENERATE_RATIO,
     LENGTH_RANGE,
     degenerate_cells,
+    graph_components,
     out_of_range_cells,
 )
 from qcfem.options import IterationOptions, SolverOptions, with_overrides
@@ -346,6 +347,66 @@ def _check_surface(mesh: dolfinx.mesh.Mesh, name: str, file_numbering: bool = Fa
     return closed
 
 
+def _topology(mesh: dolfinx.mesh.Mesh) -> dict[str, int | None]:
+    """Components, Euler characteristic, boundary loops and genus of a distributed
+    surface mesh (collective), as :func:`qcfem.mesh.validate.validate_surface` gives
+    them for arrays: the QC Iteration's smoothing has its edge stage on a surface
+    that is not a disk (before, a dolfinx mesh's summary had none of these, and a
+    torus remeshed as a disk would).
+
+    Components: each rank's own (cells joined across local edges), joined across the
+    ranks by the ghost cells, whose pairs of labels go to every rank (the partition
+    interfaces, not the mesh).  Boundary loops: the boundary edges, by global vertex
+    index, on every rank (the boundary, not the mesh).
+    """
+    comm, topology = mesh.comm, mesh.topology
+    cells_imap = topology.index_map(2)
+    num_local = cells_imap.size_local + cells_imap.num_ghosts
+    topology.create_connectivity(1, 2)
+    f2c = topology.connectivity(1, 2)
+    links = np.diff(f2c.offsets)
+    inner = np.flatnonzero(links == 2)
+    pairs = f2c.array[f2c.offsets[inner][:, None] + np.arange(2)].astype(np.int64)
+    _, labels = graph_components(pairs[:, 0], pairs[:, 1], num_local)
+    ids = global_indices(cells_imap)
+    first = np.full(int(labels.max(initial=-1)) + 1, np.iinfo(np.int64).max)
+    np.minimum.at(first, labels, ids)  # a local component's name: its lowest cell id
+    name = dolfinx.la.vector(cells_imap, dtype=np.float64)
+    name.array[:] = first[labels].astype(np.float64)  # exact below 2^53 cells
+    name.scatter_forward()  # each ghost gets its owner's name
+    owner_name = np.rint(name.array).astype(np.int64)
+    here = first[labels]
+    ghost = np.arange(cells_imap.size_local, num_local)
+    joins = np.concatenate(comm.allgather(np.stack([here[ghost], owner_name[ghost]], axis=1)))
+    names = np.unique(np.concatenate(comm.allgather(np.unique(first))))
+    index = np.searchsorted(names, joins)
+    components = graph_components(index[:, 0], index[:, 1], names.size)[0]
+    chi = (
+        topology.index_map(0).size_global
+        - topology.index_map(1).size_global
+        + cells_imap.size_global
+    )
+    boundary = boundary_edges(mesh)
+    topology.create_connectivity(1, 0)
+    e2v = topology.connectivity(1, 0)
+    vertex_ids = global_indices(topology.index_map(0))
+    mine = boundary[boundary < topology.index_map(1).size_local]  # each edge once
+    ends = vertex_ids[e2v.array[e2v.offsets[mine][:, None] + np.arange(2)]]
+    every = np.concatenate(comm.allgather(ends.reshape(-1, 2)))
+    loops = 0
+    if every.size:
+        used, local = np.unique(every, return_inverse=True)
+        local = local.reshape(-1, 2)
+        loops = graph_components(local[:, 0], local[:, 1], used.size)[0]
+    genus = (2 - chi - loops) // 2 if components == 1 else None
+    return {
+        "components": int(components),
+        "euler_characteristic": int(chi),
+        "boundary_loops": int(loops),
+        "genus": genus,
+    }
+
+
 def surface_from_mesh(
     mesh: dolfinx.mesh.Mesh, name: str = "mesh", numbering: tuple[int, int] | None = None
 ) -> SurfaceMesh:
@@ -391,7 +452,7 @@ def surface_from_mesh(
         cell_type=cell_name,
         is_closed=closed,
         name=name,
-        summary={"closed": closed},
+        summary={"closed": closed, **_topology(mesh)},
         file_numbering=numbering is not None,
     )
 

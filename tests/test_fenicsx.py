@@ -116,6 +116,25 @@ def test_closed_surface_with_normal_constraint():
     assert np.abs(r.mu_abs.x.array).max() < 1e-6
 
 
+def test_topology_of_a_dolfinx_mesh():
+    """The summary of a dolfinx mesh has the topology its arrays have: a gmsh sphere
+    (one component, genus 0, no boundary), a torus and a sphere apart (two components:
+    no genus), a rectangle (one boundary loop, a disk)."""
+    sphere = fenicsx.surface_from_mesh(gmsh_shapes.dolfinx_mesh("sphere", 0.3, MPI.COMM_WORLD))
+    assert sphere.summary["components"] == 1 and sphere.summary["genus"] == 0
+    assert sphere.summary["boundary_loops"] == 0 and sphere.summary["euler_characteristic"] == 2
+    torus_points, torus_cells = shapes.torus(16, 8)
+    ball_points, ball_cells = shapes.icosphere(1)[:2]
+    points = np.vstack([torus_points, ball_points + [4.0, 0.0, 0.0]])
+    cells = np.vstack([torus_cells, ball_cells + len(torus_points)])
+    both = fenicsx.surface_from_mesh(_mesh(points, cells, "shared_facet")).summary
+    assert both["components"] == 2 and both["euler_characteristic"] == 2
+    assert both["genus"] is None and both["boundary_loops"] == 0
+    points, cells = shapes.rectangle(4, 3)
+    disk = fenicsx.surface_from_mesh(_mesh(points, cells, "shared_facet")).summary
+    assert (disk["components"], disk["boundary_loops"], disk["genus"]) == (1, 1, 0)
+
+
 def test_meshes_qcfem_cannot_use():
     """Planar (gdim 2), unghosted (in parallel) and inconsistently oriented meshes: one
     clear InputError on every rank."""

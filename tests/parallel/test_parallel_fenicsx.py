@@ -90,3 +90,29 @@ def test_unghosted_mesh_gets_functions_on_it():
     image = gathered_map(r)
     if WORLD.rank == 0:
         assert np.abs(image - reference.points).max() < 1e-9
+
+
+@pytest.mark.parametrize("name", ["kitten-femus.off", "gpp-eight.open.off"])
+def test_dolfinx_mesh_has_the_topology_and_remesh_of_its_arrays(name):
+    """A dolfinx mesh's components, Euler characteristic, boundary loops and genus,
+    measured over the ranks, are those of its arrays (before it had none of them, so
+    a torus got a disk's smoothing stages: ``kitten-femus`` remeshed to 6.00 degrees
+    and 0.57% below 30 against its arrays' 5.96 and 0.43%), and its remesh is theirs."""
+    import qcfem
+    from qcfem.examples import data_mesh
+    from qcfem.mesh.surface import create_surface_mesh
+
+    data = qcfem.read_surface(data_mesh(name))
+    arrays = create_surface_mesh(data.points, data.cells, MPI.COMM_SELF)
+    mesh = create_surface_mesh(
+        data.points if WORLD.rank == 0 else None, data.cells if WORLD.rank == 0 else None, WORLD
+    ).mesh
+    summary = fenicsx.surface_from_mesh(mesh).summary
+    for key in ("components", "euler_characteristic", "boundary_loops", "genus"):
+        assert summary[key] == arrays.summary[key], key
+    ser = qcfem.remesh(data.points, data.cells, comm=MPI.COMM_SELF).report
+    par = qcfem.remesh(mesh).report
+    for key in ("output_min_angle_deg", "output_share_below_30_deg"):
+        assert par[key] == pytest.approx(ser[key], rel=1e-8), key
+    assert par["iterations"] == ser["iterations"]
+    assert par["best_iteration"] == ser["best_iteration"]
