@@ -86,6 +86,11 @@ class BoundaryCurves:
         self.fixed = fixed
         self.sliding = on & ~fixed
         self._classes = _edge_classes(points, e)
+        # a vertex at a fixed one's position (the other side of a seam cut open) is
+        # fixed too, as the map of a distributed mesh marks them (marker)
+        twins = self.sliding & self.marker()(points.T)
+        self.fixed = fixed | twins
+        self.sliding &= ~twins
 
     @property
     def num_fixed(self) -> int:

@@ -388,6 +388,26 @@ def test_slide_boundary_keeps_vertices_of_one_cell():
     assert np.array_equal(result.points[ears], points[ears])
 
 
+def test_sliding_copies_of_fixed_vertices_are_fixed():
+    """``gpp-eight.open.off`` is cut open along seams (two vertices at one position).
+    Its four loops are smooth, so each gets two fixed vertices; their copies on the
+    other side of a seam are fixed too (16 fixed, 80 sliding; before 8 and 88).  The
+    map of a distributed mesh marks fixed vertices by position, and fixed them
+    already: its sliding run differed from the arrays' (18.89 against 19.34 degrees)."""
+    from qcfem.examples import data_mesh
+    from qcfem.mesh.validate import validate_surface
+    from qcfem.remeshing.sliding import BoundaryCurves
+
+    data = qcfem.read_surface(data_mesh("gpp-eight.open.off"))
+    valid = validate_surface(data.points, data.cells)
+    curves = BoundaryCurves(data.points, valid.boundary_edges)
+    assert (curves.num_fixed, curves.num_sliding) == (16, 80)
+    rows = np.ascontiguousarray(data.points).view([("", float)] * 3).ravel()
+    at_fixed = np.isin(rows, rows[curves.fixed]) & (curves.fixed | curves.sliding)
+    assert np.array_equal(at_fixed, curves.fixed)
+    assert np.array_equal(curves.marker()(data.points.T), curves.fixed)
+
+
 def test_slide_boundary_never_worse_than_fixed():
     """``gpp-eight.open.off``: sliding at weight 1 lowers the smallest angle below the
     input's (19.34 against 21.42 degrees), which before sent ``auto`` to weight 0.5
