@@ -518,7 +518,7 @@ def blend(
     which is taken if it is acceptable too.  With a sliding boundary
     (``slide_boundary``) and no acceptable run, the same starts run again with the
     boundary kept fixed (``gpp-eight.open.off``: sliding at weight 1 gives a smallest
-    angle of 19.34 degrees, below the input's 21.42; fixed, 24.26).  The runs are
+    angle of 18.89 degrees, below the input's 21.42; fixed, 24.26).  The runs are
     judged before the finishing passes, which never make a result worse: the acceptable runs
     (:func:`qcfem.remeshing.passes.acceptable`) are preferred, then the fewest
     folds, then the largest smallest angle; the run taken, and only it, is

@@ -410,7 +410,7 @@ def test_sliding_copies_of_fixed_vertices_are_fixed():
 
 def test_slide_boundary_never_worse_than_fixed():
     """``gpp-eight.open.off``: sliding at weight 1 lowers the smallest angle below the
-    input's (19.34 against 21.42 degrees), which before sent ``auto`` to weight 0.5
+    input's (18.89 against 21.42 degrees), which before sent ``auto`` to weight 0.5
     (21.42 degrees, 2.65% below 30).  Now the same weight runs with the boundary kept
     fixed, and the result is the remesh without --slide-boundary (24.26 degrees), which
     the summary says."""
