@@ -181,7 +181,7 @@ def validate_surface(
         num_components=num_components,
         euler_characteristic=int(used.sum()) - edges.vertices.shape[0] + cls.shape[0],
         num_boundary_loops=_count_loops(boundary, boundary_vertices),
-        notes=_notes(flipped, used)
+        notes=_notes(flipped, used, pts)
         + _coincident_note(pts, used)
         + _folded_back_note(pts, oriented, edges),
     )
@@ -559,15 +559,19 @@ def _folded_back_note(points: np.ndarray, cells: np.ndarray, edges: _Edges) -> t
     )
 
 
-def _notes(flipped: np.ndarray, used: np.ndarray) -> tuple[str, ...]:
+def _notes(flipped: np.ndarray, used: np.ndarray, points: np.ndarray) -> tuple[str, ...]:
     notes = []
     if flipped.any():
         cells = np.flatnonzero(flipped)
         notes.append(f"reoriented {_plural(cells.size, 'cell')} ({_listing(cells)})")
     if not used.all():
         unused = np.flatnonzero(~used)
+        odd = unused[~np.all(np.isfinite(points[unused]), axis=1)]
+        extra = ""
+        if odd.size:  # copied to the outputs: say so rather than let a NaN surprise
+            extra = f"; {_listing(odd)} with non-finite coordinates, copied as they are"
         notes.append(
-            f"{_plural(unused.size, 'vertex')} not used by any cell ({_listing(unused)}) "
+            f"{_plural(unused.size, 'vertex')} not used by any cell ({_listing(unused)}{extra}) "
             "kept but ignored"
         )
     return tuple(notes)

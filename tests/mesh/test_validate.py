@@ -189,6 +189,10 @@ def test_unused_vertices_are_kept_and_ignored() -> None:
     assert np.array_equal(surface.used, np.arange(11) < 9)
     assert surface.euler_characteristic == 1
     assert any("2 vertices not used" in note and "9, 10" in note for note in surface.notes)
+    # both have a non-finite coordinate, copied to the output as they are: the note says so
+    assert any("9, 10 with non-finite coordinates" in note for note in surface.notes)
+    tame = np.concatenate([square(3, 3)[0], [[2.0, 0.0, 0.0]]])
+    assert not any("non-finite" in note for note in validate_surface(tame, cells).notes)
 
 
 def test_two_dimensional_points_get_zero_z() -> None:
