@@ -276,8 +276,9 @@ def _cells_of_edges(mesh: dolfinx.mesh.Mesh, edges: np.ndarray) -> np.ndarray:
     return np.unique(links[starts + within])
 
 
-def _check_surface(mesh: dolfinx.mesh.Mesh, name: str, file_numbering: bool = False) -> bool:
-    """The checks of :func:`surface_from_mesh` (collective); whether the surface is closed.
+def _check_surface(mesh: dolfinx.mesh.Mesh, name: str, file_numbering: bool = False) -> np.ndarray:
+    """The checks of :func:`surface_from_mesh` (collective); the number of cells of the
+    whole mesh at each local edge (:func:`_global_edge_counts`).
 
     A failed check is an InputError on every rank naming the first cells at fault,
     numbered as the file (``file_numbering``) or by dolfinx's global indices.
@@ -342,17 +343,16 @@ def _check_surface(mesh: dolfinx.mesh.Mesh, name: str, file_numbering: bool = Fa
         f"zero-area or needle-thin (degenerate) cells, area / longest edge^2 < "
         f"{DEGENERATE_RATIO:g}, too thin for the surface finite elements",
     )
-
-    closed = comm.allreduce(np.count_nonzero(global_count[owned_edges] == 1), op=MPI.SUM) == 0
-    return closed
+    return global_count
 
 
-def _topology(mesh: dolfinx.mesh.Mesh) -> dict[str, int | None]:
+def _topology(mesh: dolfinx.mesh.Mesh, edge_counts: np.ndarray) -> dict[str, int | None]:
     """Components, Euler characteristic, boundary loops and genus of a distributed
     surface mesh (collective), as :func:`qcfem.mesh.validate.validate_surface` gives
     them for arrays: the QC Iteration's smoothing has its edge stage on a surface
     that is not a disk (before, a dolfinx mesh's summary had none of these, and a
-    torus remeshed as a disk would).
+    torus remeshed as a disk would).  ``edge_counts``: the cells of the whole mesh at
+    each local edge (:func:`_check_surface`'s).
 
     Components: each rank's own (cells joined across local edges), joined across the
     ranks by the ghost cells, whose pairs of labels go to every rank (the partition
@@ -371,11 +371,11 @@ def _topology(mesh: dolfinx.mesh.Mesh) -> dict[str, int | None]:
     ids = global_indices(cells_imap)
     first = np.full(int(labels.max(initial=-1)) + 1, np.iinfo(np.int64).max)
     np.minimum.at(first, labels, ids)  # a local component's name: its lowest cell id
+    here = first[labels]
     name = dolfinx.la.vector(cells_imap, dtype=np.float64)
-    name.array[:] = first[labels].astype(np.float64)  # exact below 2^53 cells
+    name.array[:] = here.astype(np.float64)  # exact below 2^53 cells
     name.scatter_forward()  # each ghost gets its owner's name
     owner_name = np.rint(name.array).astype(np.int64)
-    here = first[labels]
     ghost = np.arange(cells_imap.size_local, num_local)
     joins = np.concatenate(comm.allgather(np.stack([here[ghost], owner_name[ghost]], axis=1)))
     names = np.unique(np.concatenate(comm.allgather(np.unique(first))))
@@ -386,7 +386,7 @@ def _topology(mesh: dolfinx.mesh.Mesh) -> dict[str, int | None]:
         - topology.index_map(1).size_global
         + cells_imap.size_global
     )
-    boundary = boundary_edges(mesh)
+    boundary = np.flatnonzero(edge_counts == 1)
     topology.create_connectivity(1, 0)
     e2v = topology.connectivity(1, 0)
     vertex_ids = global_indices(topology.index_map(0))
@@ -439,7 +439,9 @@ def surface_from_mesh(
     """
     if numbering is None:
         numbering = _input_numbering(mesh)
-    closed = _check_surface(mesh, name, file_numbering=numbering is not None)
+    edge_counts = _check_surface(mesh, name, file_numbering=numbering is not None)
+    topology = _topology(mesh, edge_counts)
+    closed = topology["boundary_loops"] == 0
     cells_imap = mesh.topology.index_map(2)
     cell_name = _CELLS[mesh.topology.cell_type][0]
     vertices, cells = (mesh.geometry.index_map().size_global, cells_imap.size_global)
@@ -452,7 +454,7 @@ def surface_from_mesh(
         cell_type=cell_name,
         is_closed=closed,
         name=name,
-        summary={"closed": closed, **_topology(mesh)},
+        summary={"closed": closed, **topology},
         file_numbering=numbering is not None,
     )
 
