@@ -196,3 +196,33 @@ def test_far_from_the_origin_conformal_is_exact(offset):
     assert res.report["conformal"] is False and res.report["mu_abs_max"] > 0.05
     assert res.report["stop_reason"] != "exact"
     assert "conformal" not in res.report.summary("cap", "out")
+
+
+def _graded_square(n: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """A fold-free unit square grid graded towards ``x = 0`` (``x -> x^2``)."""
+    u = np.linspace(0.0, 1.0, n + 1)
+    x, y = np.meshgrid(u**2, u)
+    points = np.column_stack([x.ravel(), y.ravel(), np.zeros(x.size)])
+    k = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b, c, d = k[:-1, :-1].ravel(), k[:-1, 1:].ravel(), k[1:, 1:].ravel(), k[1:, :-1].ravel()
+    return points, np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
+
+
+@pytest.mark.parametrize(("offset", "tolerance"), [(1e4, 1e-9), (1e8, 1e-6)])
+def test_sliding_boundary_remesh_does_not_depend_on_the_position(offset, tolerance):
+    """``remesh(..., slide_boundary=True)`` of a unit square moved ``offset`` away.
+
+    The slip penalty's right-hand side holds the positions times the penalty (1e4):
+    in absolute coordinates the Krylov method's round-off floor ``100 eps |b|`` grew
+    with the offset, and the output moved by 1.8e-6 of the size at 1e4 and by 3.4e-2
+    at 1e8 (measured before the problem solved for ``f`` relative to the centre of
+    the source's bounding box, :attr:`qcfem.lsqc.problem.LSQCProblem.centre`).  Now
+    only the round-off of the shift is left (``eps * 1e8 = 2e-8``).
+    """
+    points, cells = _graded_square()
+    reference = qcfem.remesh(points, cells, slide_boundary=True)
+    assert reference.report["weight"] > 0 and not reference.report.unchanged
+    o = offset * np.array([1.0, -0.6, 0.3])
+    moved = qcfem.remesh(points + o, cells, slide_boundary=True)
+    assert moved.report["structure"] == reference.report["structure"]
+    assert np.abs((moved.points - o) - reference.points).max() < tolerance

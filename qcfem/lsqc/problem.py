@@ -115,6 +115,15 @@ def mean_cell_area(surface: SurfaceMesh, dx: ufl.Measure) -> float:
     return float(area) / mesh.topology.index_map(mesh.topology.dim).size_global
 
 
+def _bounding_box_centre(comm: MPI.Comm, points: np.ndarray) -> np.ndarray:
+    """The centre of the bounding box of every rank's ``points`` (collective)."""
+    lo, hi = points.min(axis=0, initial=np.inf), points.max(axis=0, initial=-np.inf)
+    comm.Allreduce(MPI.IN_PLACE, lo, op=MPI.MIN)
+    comm.Allreduce(MPI.IN_PLACE, hi, op=MPI.MAX)
+    centre = 0.5 * (lo + hi)
+    return np.where(np.isfinite(centre), centre, 0.0)
+
+
 #: The penalty of :class:`LSQCProblem`'s ``slide`` relative to the QC block: a free
 #: boundary vertex leaves the tangent line of the boundary by about its inverse
 #: times its move along it.
@@ -172,6 +181,14 @@ class LSQCProblem(Destroyable):
         cell_area: Mean cell area ``h2`` of the source surface.
         eps_absolute: ``eps * cell_area``, the regularisation in the units of
             the input.
+        centre: The centre of the source's bounding box.  The linear system's
+            unknown is ``f - centre`` (its prescribed values and right-hand sides
+            alike), so that its round-off floor (``100 eps |b|``,
+            :mod:`qcfem.lsqc.linear`) is that of the shape, not of its distance
+            from the origin: with ``slide`` the right-hand side holds the
+            positions times the penalty, and a unit square 1e8 away remeshed
+            3.4e-2 of its size apart.  :attr:`f` is absolute, its prescribed
+            coordinates the given values bit for bit.
         multiplier: The multiplier unknown (``None`` without a constraint), in
             the scaled units of the assembled system: ``rho = multiplier / h2``
             (normal) and ``lambda = multiplier / sqrt(h2)`` (area).
@@ -219,6 +236,11 @@ class LSQCProblem(Destroyable):
         self.mu = dolfinx.fem.Function(self.W, name="mu")
         self.x = dolfinx.fem.Function(self.V, name="x")
         self.x.interpolate(lambda X: X)
+        # the linear system's unknown is f - centre (see _centred)
+        self.centre = _bounding_box_centre(surface.comm, self.x.x.array.reshape(-1, 3))
+        self._x_centred = dolfinx.fem.Function(self.V, name="x_centred")
+        self._x_centred.x.array[:] = (self.x.x.array.reshape(-1, 3) - self.centre).ravel()
+        self._f_centred = dolfinx.fem.Function(self.V, name="f_centred")
         self.v = dolfinx.fem.Function(self.V, name="v")
         self.f = dolfinx.fem.Function(self.V, name="f")
         self.dof_input = surface.dof_input_index(self.V)
@@ -282,14 +304,14 @@ class LSQCProblem(Destroyable):
             ds = ufl.Measure("ds", domain=mesh, metadata=_VERTEX_RULE)
             penalty = dolfinx.fem.Constant(mesh, SLIDE_PENALTY / np.sqrt(self.cell_area))
             a = a + cforms.boundary_slip(u, phi, nu, ds, penalty)
-            L = L + cforms.boundary_slip(self.x, phi, nu, ds, penalty)
+            L = L + cforms.boundary_slip(self._x_centred, phi, nu, ds, penalty)
         common: _SystemSettings = {
             "constant_rhs": True,
             "solver": self.solver_options,
             "petsc_options_prefix": prefix,
         }
         if self.constraint == "none":
-            return LinearSystem(a, L, self.f, bcs, reference=self.x, **common)
+            return LinearSystem(a, L, self._f_centred, bcs, reference=self._x_centred, **common)
         if self.constraint == "normal":
             Q = self.surface.p1_space()
             # Dimensionless blocks (module docstring, "Units").
@@ -299,7 +321,7 @@ class LSQCProblem(Destroyable):
             a01 = cforms.normal_coupling(phi, rho, dx2, scale)
             a10 = cforms.normal_coupling(u, psi, dx2, scale)
             a11 = cforms.normal_regularisation(rho, psi, eps_scaled, dx2)
-            L1 = cforms.normal_coupling(self.x, psi, dx2, scale)
+            L1 = cforms.normal_coupling(self._x_centred, psi, dx2, scale)
             self.multiplier = dolfinx.fem.Function(Q, name="rho")
         else:
             R = dolfinx.fem.functionspace(
@@ -310,16 +332,16 @@ class LSQCProblem(Destroyable):
             a01 = cforms.area_variation(phi, lam, dx, scale)
             a10 = cforms.area_variation(u, psi, dx, scale)
             a11 = None
-            L1 = cforms.area_variation(self.x, psi, dx, scale)
+            L1 = cforms.area_variation(self._x_centred, psi, dx, scale)
             self.multiplier = dolfinx.fem.Function(R, name="lambda")
         return LinearSystem(
             [[a, a01], [a10, a11]],
             [L, L1],
-            [self.f, self.multiplier],
+            [self._f_centred, self.multiplier],
             bcs,
             kind="mpi",
             # the identity map: its residual is translation invariant
-            reference=[self.x, dolfinx.fem.Function(self.multiplier.function_space)],
+            reference=[self._x_centred, dolfinx.fem.Function(self.multiplier.function_space)],
             varying_blocks=[(0, 0)],  # the constraint blocks do not depend on mu
             symmetric=True,
             **common,
@@ -358,13 +380,16 @@ class LSQCProblem(Destroyable):
             bcs.append(dolfinx.fem.dirichletbc(g, dofs, self.V.sub(i)))  # type: ignore[arg-type]
             gs.append((g, blocks))
         self._bc_values = gs
+        self._prescribed = local_fixed.ravel()
         self._set_local_bc_values(local)
         return bcs
 
     def _set_local_bc_values(self, local: np.ndarray) -> None:
-        """Boundary values from ``(num_local_dofs, 3)`` values per local block dof."""
+        """Boundary values from ``(num_local_dofs, 3)`` values per local block dof (the
+        system's are relative to :attr:`centre`; the map gets them as they are)."""
+        self._prescribed_values = np.asarray(local, dtype=np.float64).ravel()[self._prescribed]
         for i, (g, blocks) in enumerate(self._bc_values):
-            g.x.array[:] = local[blocks, i]
+            g.x.array[:] = local[blocks, i] - self.centre[i]
 
     def set_target(self, target: np.ndarray | None) -> None:
         """New prescribed positions (rank 0) for the same prescribed coordinates.
@@ -441,15 +466,23 @@ class LSQCProblem(Destroyable):
         t1 = time.perf_counter()
         self.system.solve()
         t2 = time.perf_counter()
-        self.v.x.array[:] = self.f.x.array - self.x.x.array
+        self._uncentre()
         self.timings.assemble += t1 - t0
         self.timings.solve += t2 - t1
         return self.f
 
+    def _uncentre(self) -> None:
+        """``f`` from the system's ``f - centre``, the prescribed coordinates exactly
+        (bit for bit, not to the round-off of the centring), and ``v = f - x``."""
+        f = self.f.x.array
+        f.reshape(-1, 3)[:] = self._f_centred.x.array.reshape(-1, 3) + self.centre
+        f[self._prescribed] = self._prescribed_values
+        self.v.x.array[:] = f - self.x.x.array
+
     def data_magnitude(self) -> float:
         """The largest coordinate magnitude of the source and of the prescribed
         values, over all ranks: the ``X`` of :func:`qcfem.geometry.metrics.round_off_mu`."""
-        values = [self.x.x.array] + [g.x.array for g, _ in self._bc_values]
+        values = [self.x.x.array, self._prescribed_values]
         local = max(float(np.abs(v).max(initial=0.0)) for v in values)
         return float(self.surface.comm.allreduce(local, op=MPI.MAX))
 
