@@ -5,9 +5,10 @@ Each rank holds a part of the surface (its triangles, numbered globally by
 rank's own part, exactly (:func:`qcfem.geometry.projection.searched_closest_points`);
 a point the k-d tree search answered at distance ``d`` is then sent to every
 other rank with a box of its part within ``d``, which searches its own part
-exactly, and the nearest answer wins (the lower global triangle index on a
-tie).  So the answer is the closest point on the whole surface, as in one
-process: the same triangle, unless two are exactly as near, and the same bits.
+exactly, and the nearest answer wins (the lower global triangle index of those as
+near to round-off, :func:`qcfem.geometry.projection.tie_tolerance`).  So the answer is
+the closest point on the whole surface, as in one process: the same triangle and the
+same bits.
 A point the walk from a ``start`` triangle settled is taken as the walk found
 it, as in one process.
 
@@ -29,6 +30,7 @@ from qcfem.geometry.projection import (
     _tree_search,
     _walk,
     centroid_tree,
+    nearest_lowest,
     searched_closest_points,
     walk_from_nearest,
 )
@@ -170,12 +172,19 @@ class DistributedSurface:
         where = asked[order]
         if where.size == 0:
             return
-        # of several answers for a point: the nearest, then the lowest triangle index
-        best = np.lexsort((t_back, d_back, where))
-        first = best[np.concatenate([[True], where[best][1:] != where[best][:-1]])]
-        w, d, t = where[first], d_back[first], t_back[first]
-        nearer = (d < dist[w]) | ((d == dist[w]) & (t >= 0) & (t < gid[w]))
-        w, first = w[nearer], first[nearer]
+        # of a point's answers and its own: the lowest triangle index of the nearest
+        # (as near within round-off, tie_tolerance)
+        found = np.flatnonzero(np.isfinite(d_back))
+        own = np.unique(where)
+        own = own[np.isfinite(dist[own])]
+        rows = np.concatenate([own, where[found]])
+        d_all = np.concatenate([dist[own], d_back[found]])
+        t_all = np.concatenate([gid[own], t_back[found]])
+        t_key = np.where(t_all >= 0, t_all, np.iinfo(np.int64).max)
+        chosen = nearest_lowest(rows, d_all, t_key, points) - own.size
+        chosen = chosen[chosen >= 0]  # another rank's answer
+        first = found[chosen]
+        w = where[first]
         closest[w], dist[w], feet[w], gid[w] = q_back[first], d_back[first], -1, t_back[first]
         rank[w] = dest[order][first]
 

@@ -55,9 +55,40 @@ CHUNK = 32768
 #: Steps of the walk from the ``start`` triangles of :func:`closest_points`.
 WALK_STEPS = 3
 
+#: Two triangles whose distances from a point differ by at most ``TIE`` times the
+#: distance (and :data:`ROUND` times the point's coordinates) are as near: the
+#: lower-numbered one is taken (:func:`tie_tolerance`).  Where a point is as near to
+#: two sheets (a smoothed vertex on the bisector of a crease, ``intersection.off``),
+#: the round-off of the two distances chose before, and with it the partition.
+TIE = 1e-12
+
+#: The round-off of a distance, as a share of the coordinates (:data:`TIE`).
+ROUND = 64.0 * float(np.finfo(np.float64).eps)
+
 #: Centroids per point a search beyond the nearest ones gets as arrays; a point with
 #: more within its reach gets the rest from SciPy's ball search (Python lists).
 BALL_K = 8
+
+
+def tie_tolerance(points: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Per point, how much farther than ``dist`` (its nearest triangle's distance) another
+    triangle may be and still be as near (:data:`TIE`, :data:`ROUND`)."""
+    return TIE * dist + ROUND * np.abs(points).max(axis=1, initial=0.0)
+
+
+def nearest_lowest(
+    rows: np.ndarray, dist: np.ndarray, ids: np.ndarray, points: np.ndarray
+) -> np.ndarray:
+    """Of candidates ``(rows, dist, ids)`` (a row of ``points``, a distance, a triangle),
+    the index of each point's answer, in increasing point order: of the candidates as
+    near as the point's nearest (:func:`tie_tolerance`), the lowest triangle index."""
+    order = np.lexsort((dist, rows))
+    r = rows[order]
+    head = np.concatenate([[True], r[1:] != r[:-1]]) if r.size else np.empty(0, dtype=bool)
+    nearest = dist[order][np.flatnonzero(head)][np.cumsum(head) - 1]
+    tied = dist[order] <= nearest + tie_tolerance(np.take(points, r, axis=0), nearest)
+    chosen = order[np.lexsort((ids[order], ~tied, r))]
+    return chosen[head]  # the groups keep their sizes and order
 
 
 def closest_point_on_triangles(
@@ -474,7 +505,9 @@ def _tree_search(
             cols += 1
             q[rows, cols] = _measure(chunk[rows], near[rows, cols], surf_points, triangles, tree)[0]
             d[rows, cols] = np.linalg.norm(q[rows, cols] - chunk[rows], axis=1)
-        best = d.argmin(axis=1)
+        tol = tie_tolerance(chunk, d.min(axis=1))
+        tied = d <= (d.min(axis=1) + tol)[:, None]  # the lowest-numbered of the nearest
+        best = np.where(tied, near, np.iinfo(np.int64).max).argmin(axis=1)
         index = np.arange(n)
         q_best, d_best, t_best = q[index, best], d[index, best], near[index, best]
         if isinstance(tree, CentroidTree) and k < triangles.shape[0]:
@@ -491,7 +524,8 @@ def _tree_search(
                     q_u, d_u, t_u = _ball_search(
                         chunk[part], d_best[part], radius, where, ids, surf_points, triangles, tree
                     )
-                    nearer = d_u < d_best[part]
+                    gap, tie = d_u - d_best[part], tol[part]
+                    nearer = (gap < -tie) | ((gap <= tie) & (t_u < t_best[part]))
                     hit = part[nearer]
                     q_best[hit], d_best[hit], t_best[hit] = q_u[nearer], d_u[nearer], t_u[nearer]
         closest[start : start + CHUNK] = q_best
@@ -576,8 +610,7 @@ def _ball_search(
     if rows.size:
         q = _measure(p, candidates, surf_points, triangles, tree)[0]
         d = np.linalg.norm(q - p, axis=1)
-        order = np.lexsort((d, rows))  # by point, nearest first
-        first = order[np.concatenate([[True], rows[order][1:] != rows[order][:-1]])]
+        first = nearest_lowest(rows, d, candidates, points)
         closest[rows[first]], dist[rows[first]], feet[rows[first]] = (
             q[first],
             d[first],

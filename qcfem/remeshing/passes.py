@@ -35,8 +35,9 @@ surface that crosses itself, with no walk settling a point next to its crossings
 those one process computes from the same map, bit for bit, with three
 exceptions, all round-off: the input's size (:func:`qcfem.remeshing.halo.extent`,
 a centroid summed over the ranks), so the deviation limit and the reported
-deviations; the spread of the angles; and a closest point exactly as near on two
-triangles, taken on the lower-numbered one.  A sliding boundary's loops are held whole on every rank
+deviations; the spread of the angles; and a closest point as near on two triangles
+(to round-off, :func:`qcfem.geometry.projection.tie_tolerance`), taken on the
+lower-numbered one.  A sliding boundary's loops are held whole on every rank
 (:class:`qcfem.remeshing.sliding.PartCurves`): the boundary, not the input.  Nothing
 here needs dolfinx.
 """

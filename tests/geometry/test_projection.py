@@ -151,7 +151,9 @@ def test_distances_within_a_bound_are_exact_beyond_it(kitten):
     assert 0.3 < far.mean() < 0.7
     assert np.array_equal(got > bound, far)
     assert np.array_equal(got[far], exact[far])
-    assert np.all(got[~far] >= exact[~far]) and np.all(got[~far] <= bound)
+    # the exact search takes the lowest-numbered of triangles as near within round-off
+    slack = projection.tie_tolerance(moved[~far], exact[~far])
+    assert np.all(got[~far] >= exact[~far] - slack) and np.all(got[~far] <= bound)
     assert np.any(got[~far] > exact[~far])  # some are bounds, not distances: less work
 
 
@@ -237,3 +239,54 @@ def test_needles_are_measured_only_where_their_boxes_reach(monkeypatch):
     assert np.array_equal(boxed[0], spheres[0]) and np.array_equal(boxed[1], spheres[1])
     assert np.abs(boxed[1] - brute_force(query, points, triangles)).max() == 0.0
     assert with_boxes < 0.25 * sum(measured)
+
+
+def _valley(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A right-angled valley ``z = |x|`` of 32 triangles, turned and moved at random, and
+    points above its floor: each as near to the two slopes (a tie that round-off alone
+    would decide)."""
+    x, y = np.meshgrid([-1.0, 0.0, 1.0], np.linspace(0.0, 4.0, 9), indexing="ij")
+    grid = np.stack([x.ravel(), y.ravel(), np.abs(x.ravel())], axis=1)
+    idx = np.arange(27).reshape(3, 9)
+    a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+    cells = np.concatenate([np.stack([a, b, c], -1), np.stack([a, c, d], -1)]).reshape(-1, 3)
+    ys, hs = rng.uniform(0.5, 3.5, 40), rng.uniform(0.05, 0.3, 40)
+    queries = np.stack([np.zeros(40), ys, hs], axis=1)
+    turn, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    shift = rng.normal(size=3) * 10.0
+    return grid @ turn.T + shift, cells, queries @ turn.T + shift
+
+
+@pytest.mark.parametrize("walk", [False, True])
+def test_a_point_as_near_to_two_triangles_gets_the_lower_numbered_one(walk):
+    """On the floor's bisector both slopes are as near to round-off; the search takes the
+    lower-numbered triangle in either numbering of the triangles (before, the round-off of
+    the two distances chose: another partition chose the other, and a smoothed crease
+    vertex of ``intersection.off`` ended 1.8e-4 of its size away under ``mpiexec -n 2``)."""
+    rng = np.random.default_rng(3)
+    surf, cells, queries = _valley(rng)
+    for triangles in (cells, cells[::-1].copy()):
+        corners = surf[triangles]
+        d = np.stack(
+            [
+                np.linalg.norm(
+                    closest_point_on_triangles(
+                        queries, *(np.broadcast_to(c, queries.shape) for c in corner)
+                    )
+                    - queries,
+                    axis=1,
+                )
+                for corner in corners
+            ],
+            axis=1,
+        )
+        tied = d <= d.min(axis=1, keepdims=True) * (1 + 1e-10)
+        assert np.all(tied.sum(axis=1) == 2)  # the two slopes, nothing else
+        lowest = tied.argmax(axis=1)
+        tree = centroid_tree(surf, triangles)
+        start = np.full(len(queries), len(triangles) - 1) if walk else None
+        _, dist, feet = closest_points(
+            queries, surf, triangles, tree=tree, start=start, return_triangles=True
+        )
+        assert np.array_equal(feet, lowest)
+        assert np.allclose(dist, d.min(axis=1), rtol=1e-12)

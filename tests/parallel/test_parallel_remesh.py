@@ -176,3 +176,19 @@ def test_a_surface_that_crosses_itself_remeshes_as_in_one_process():
     if WORLD.rank == 0:
         err = np.abs(par.points - ser.points).max() / np.abs(ser.points).max()
         assert err < 1e-8
+
+
+def test_a_surface_with_creases_remeshes_as_in_one_process(data_meshes):
+    """``intersection.off`` (a CSG solid, its creases symmetric): a smoothed crease vertex
+    is as near to both sheets to round-off, and the search takes the lower-numbered
+    triangle on every partition (before, round-off chose, and 197 vertices ended up to
+    2.5e-4 of the size from the serial mesh under ``mpiexec -n 2``)."""
+    path = data_meshes / "intersection.off"
+    par = remesh(path, comm=WORLD)
+    ser = remesh(path, comm=MPI.COMM_SELF)
+    for key in ("structure", "finish_sweeps", "finish_vertices_polished"):
+        assert par.report[key] == ser.report[key], key
+    assert ser.report["finish_vertices_polished"] > 0  # the passes that depended on it ran
+    if WORLD.rank == 0:
+        err = np.abs(par.points - ser.points).max() / np.abs(ser.points).max()
+        assert err < 1e-10
