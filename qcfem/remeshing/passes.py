@@ -313,6 +313,48 @@ def project_to_surface(
     return update(halo, out)
 
 
+def _cell_vertices(halo: Halo | None, cells: np.ndarray, which: np.ndarray, n: int) -> np.ndarray:
+    """``(n,)`` bool, the vertices of the cells ``which`` (indices; collective)."""
+    out = np.zeros(n, dtype=bool)
+    out[cells[which].ravel()] = True
+    return update(halo, out)
+
+
+def _ring_around(halo: Halo | None, cells: np.ndarray, marked: np.ndarray) -> np.ndarray:
+    """The ``marked`` vertices (of some cell) and their neighbours: the vertices of every
+    cell with a marked one (collective)."""
+    out = marked.copy()
+    out[cells[np.any(marked[cells], axis=1)].ravel()] = True
+    return update(halo, out)
+
+
+def _next_ring(
+    halo: Halo | None,
+    cells: np.ndarray,
+    marked: np.ndarray,
+    allowed: np.ndarray,
+    rings: tuple[int, ...] = (0, 1),
+) -> tuple[np.ndarray, bool]:
+    """The vertices a ring-by-ring pass takes next (:func:`restore_fidelity`,
+    :func:`unslide_folds`, :func:`uncross_image`; :func:`repair_folds` grows its region
+    by :func:`_ring_around` alone): the ``allowed`` ones among ``marked`` grown by each
+    count of ``rings`` in turn, the first count that gives some on some rank; with none,
+    every allowed vertex, the last resort (collective).
+
+    Returns:
+        The vertices, and whether they are the last resort.
+    """
+    grown, done = marked, 0
+    for count in rings:
+        for _ in range(count - done):
+            grown = _ring_around(halo, cells, grown)
+        done = count
+        new = grown & allowed
+        if anywhere(halo, new.any()):
+            return new, False
+    return allowed.copy(), True
+
+
 def repair_folds(
     image: np.ndarray,
     source: np.ndarray,
@@ -356,11 +398,7 @@ def repair_folds(
         bad = folds(source, out, cells)
         if not anywhere(halo, bad.size > 0):
             return out, count_owned(halo, touched)
-        grow = np.zeros_like(touched)
-        grow[cells[bad].ravel()] = True
-        grow = update(halo, grow)
-        grow[cells[np.any(grow[cells], axis=1)].ravel()] = True  # and their neighbours
-        grow = update(halo, grow) & movable
+        grow = _ring_around(halo, cells, _cell_vertices(halo, cells, bad, touched.size)) & movable
         if not anywhere(halo, region.any() or grow.any()):
             break
         if attempt > relax and not anywhere(halo, (grow & ~region).any()):
@@ -414,13 +452,10 @@ def restore_fidelity(
         far = distances_to_image(halo, source, out, cells, limit) > limit
         if not anywhere(halo, far.any()):
             return out, count_owned(halo, back)
-        new = far & movable & ~back
-        if not anywhere(halo, new.any()):  # grow by one ring around what is still far
-            new[cells[np.any(far[cells], axis=1)].ravel()] = True
-            new = update(halo, new) & movable & ~back
-            if not anywhere(halo, new.any()):
-                out[movable] = source_back[movable]
-                return out, count_owned(halo, movable)
+        new, last = _next_ring(halo, cells, far, movable & ~back)  # or one ring around
+        if last:
+            out[movable] = source_back[movable]
+            return out, count_owned(halo, movable)
         out[new] = source_back[new]
         back |= new
 
@@ -592,14 +627,8 @@ def _step_back(
     (``level``, in place), projected onto the input (with its ``tree``; none: not
     projected), or their input position (at once for the ``jump`` vertices)."""
     last = UNCROSS_HALVINGS + 1  # the move undone
-    near = np.zeros_like(movable)
-    near[cells[bad].ravel()] = True
-    new = update(halo, near) & movable & (level < last)
-    if not anywhere(halo, new.any()):  # grow by one ring around what is still bad
-        near[cells[np.any(near[cells], axis=1)].ravel()] = True
-        new = update(halo, near) & movable & (level < last)
-        if not anywhere(halo, new.any()):
-            new = movable & (level < last)  # the last resort: the input itself
+    near = _cell_vertices(halo, cells, bad, movable.size)
+    new, _ = _next_ring(halo, cells, near, movable & (level < last))  # last: the input
     level[new] += 1
     level[new & jump] = last
     half = new & (level < last)
@@ -645,16 +674,10 @@ def unslide_folds(
         bad = folds(source, out, cells)
         if not anywhere(halo, bad.size > 0):
             return out, count_owned(halo, back)
-        near = np.zeros_like(back)
-        near[cells[bad].ravel()] = True
-        near = update(halo, near)
-        near[cells[np.any(near[cells], axis=1)].ravel()] = True
-        new = update(halo, near) & curves.sliding & ~back
-        last = False
-        if not anywhere(halo, new.any()):
-            new, last = curves.sliding & ~back, True  # the last resort: every sliding vertex
-            if not anywhere(halo, new.any()):
-                return out, count_owned(halo, back)
+        near = _cell_vertices(halo, cells, bad, back.size)
+        new, last = _next_ring(halo, cells, near, curves.sliding & ~back, rings=(1,))
+        if last and not anywhere(halo, new.any()):  # every sliding vertex is back
+            return out, count_owned(halo, back)
         out[new] = source[new]
         back |= new
         out, _ = repair_folds(
