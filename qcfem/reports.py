@@ -75,8 +75,11 @@ class Report:
         return len(self.keys())
 
 
-#: A Teichmüller gap above this is "far from Teichmüller form" in the summary line:
-#: ``|mu|`` max 10% above its mean, where a Teichmüller map has ``|mu|`` constant.
+#: A Teichmüller gap above this is spelled out in the summary line ("|mu| max 13%
+#: above its mean"): a Teichmüller map has ``|mu|`` constant.  It need not be 0 on a
+#: mesh: the quick start's cylinder converges to 0.134 at 1536 cells, 0.104, 0.095 and
+#: 0.091 at 3k, 12k and 47k (its largest ``|mu|`` in a few cells), so it is a figure,
+#: not a verdict.
 FAR_FROM_TEICHMULLER = 0.1
 
 #: A map that turns some cell's tangent plane by more than this (degrees) says so in
@@ -242,7 +245,7 @@ class MapReport(Report):
 
         The iterations and the stop reason (plainly ``stopped at max_iter, not
         converged`` at the limit), the returned iterate when it is not the last
-        one, and the Teichmüller gap, ``far from Teichmüller form`` above
+        one, and the Teichmüller gap, spelled out above
         :data:`FAR_FROM_TEICHMULLER` (a :attr:`conformal` map is "conformal"
         instead: its gap is a ratio of round-off); e.g. "25 iterations,
         converged, returned iterate 14, Teichmüller gap 0.0204, ".
@@ -258,7 +261,7 @@ class MapReport(Report):
         elif self.teichmuller_gap is not None:
             text += f", Teichmüller gap {self.teichmuller_gap:.4f}"
             if self.teichmuller_gap > FAR_FROM_TEICHMULLER:
-                text += " (far from Teichmüller form)"
+                text += f" (|mu| max {100 * self.teichmuller_gap:.0f}% above its mean)"
         return text + ", "
 
 

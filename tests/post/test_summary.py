@@ -1,6 +1,6 @@
 """The one-line summary of a map says how the QC Iteration ended (issue 24): the stop
 reason (plainly at ``max_iter``), the returned iterate when it is not the last one and
-the Teichmüller gap, "far from Teichmüller form" above 0.1."""
+the Teichmüller gap, spelled out above 0.1 ("|mu| max 37% above its mean")."""
 
 import dataclasses
 
@@ -31,20 +31,20 @@ def test_summary_at_max_iter(report):
         assert "returned iterate" not in line
 
 
-def test_summary_names_the_returned_iterate_and_a_gap_far_from_form(report):
+def test_summary_names_the_returned_iterate_and_spells_out_a_large_gap(report):
     far = dataclasses.replace(
         report, stop_reason="no_progress", best_iteration=1, teichmuller_gap=0.37
     )
     line = far.summary("in.off", "out.off", 1.0)
     assert (
         "3 iterations, no progress, returned iterate 1, Teichmüller gap 0.3700 "
-        "(far from Teichmüller form), 1.0 s" in line
+        "(|mu| max 37% above its mean), 1.0 s" in line
     )
     done = dataclasses.replace(report, stop_reason="converged", best_iteration=2)
     done = dataclasses.replace(done, teichmuller_gap=0.002)
     line = done.summary("in.off", "out.off", 1.0)
     assert "3 iterations, converged, Teichmüller gap 0.0020, 1.0 s" in line
-    assert "far" not in line and "returned" not in line
+    assert "above its mean" not in line and "returned" not in line
 
 
 def test_lsqc_summary_has_no_iteration():
@@ -57,14 +57,14 @@ def test_lsqc_summary_has_no_iteration():
 
 def test_a_conformal_map_is_called_conformal_not_far_from_form():
     """The identity of a sphere cap (|mu| of round-off): its gap, a ratio of round-off,
-    came out as 4-27 and was flagged "far from Teichmüller form"."""
+    came out as 4-27 and was flagged as far from Teichmüller form."""
     points, cells = examples.shapes.icosphere(2)
     keep = cells[(points[cells][:, :, 2] > 0.3).all(axis=1)]
     report = qcfem.teichmuller_map(points, keep, max_iter=3).report
     assert report["mu_abs_max"] < 1e-8
     line = report.summary("cap.off", "out.off", 1.0)
     assert f", conformal (|mu| max {report['mu_abs_max']:.1e}), 1.0 s" in line
-    assert "Teichmüller gap" not in line and "far" not in line
+    assert "Teichmüller gap" not in line and "above its mean" not in line
 
 
 def test_a_map_that_turns_the_tangent_planes_says_so():
