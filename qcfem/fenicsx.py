@@ -521,10 +521,17 @@ class FunctionBoundary(BoundaryData):
         fixed: Which coordinates are prescribed: ``x -> (N,)`` bool (all three
             coordinates of the marked vertices) or ``(3, N)``; default all
             coordinates of the vertices on the surface's boundary.
+        also: ``x -> (N,)`` bool, vertices prescribed besides those of ``fixed`` (or
+            of the boundary): a remesh's crease vertices (:mod:`qcfem.geometry.creases`).
     """
 
-    def __init__(self, positions: Boundary | None = None, fixed: Marker | None = None) -> None:
-        self.positions, self.marker = positions, fixed
+    def __init__(
+        self,
+        positions: Boundary | None = None,
+        fixed: Marker | None = None,
+        also: Marker | None = None,
+    ) -> None:
+        self.positions, self.marker, self.also = positions, fixed, also
         self._pin: np.ndarray | None = None
         self._edges: np.ndarray | None = None
 
@@ -562,6 +569,8 @@ class FunctionBoundary(BoundaryData):
         else:
             assert self._edges is not None  # prepare() found them: there is no marker
             fixed[dolfinx.fem.locate_dofs_topological(V, 1, self._edges)] = True
+        if self.also is not None:
+            fixed[np.asarray(self.also(coords.T), dtype=bool)] = True
         if self._pin is not None:
             fixed[np.all(coords == self._pin, axis=1)] = True
         return fixed

@@ -443,6 +443,11 @@ class RemeshOptions:
             constraint, or ``project`` off).  A vertex stays on the triangles
             where the lift would make a cell worse or take it farther than
             ``max_deviation`` from them (:func:`qcfem.remeshing.passes.lift`).
+        crease_angle: The vertices of the input's sharp creases stay where they
+            are, in the map and the passes after it: connected edges whose two
+            cells' normals are more than this many degrees apart (both cells'
+            smallest angle at least 20 degrees), at least 6 of them and 0.3 of the
+            surface's size long (:mod:`qcfem.geometry.creases`); 180 keeps none.
         iteration: The QC Iteration (default :data:`REMESH_ITERATION`, 20
             iterations).
         solver: The linear solves (default :data:`REMESH_SOLVER`, Krylov
@@ -467,6 +472,10 @@ class RemeshOptions:
     projection: str = field(
         default="auto", metadata=_help("the surface the moved vertices are projected onto")
     )
+    crease_angle: float = field(
+        default=60.0,
+        metadata=_help("dihedral angle (degrees) above which an edge is a crease kept in place"),
+    )
     iteration: IterationOptions = field(default_factory=lambda: REMESH_ITERATION)
     solver: SolverOptions = field(default_factory=lambda: REMESH_SOLVER)
 
@@ -488,6 +497,13 @@ class RemeshOptions:
         if deviation <= 0.0:
             raise InputError(f"max_deviation must be positive, got {self.max_deviation!r}")
         object.__setattr__(self, "max_deviation", deviation)
+        crease = _number(self.crease_angle, "crease_angle")
+        if not 0.0 < crease <= 180.0:
+            raise InputError(
+                f"crease_angle must be in (0, 180] degrees (180: no crease), got "
+                f"{self.crease_angle!r}"
+            )
+        object.__setattr__(self, "crease_angle", crease)
         for name in ("project", "finish", "slide_boundary"):
             object.__setattr__(self, name, bool(getattr(self, name)))
         if not isinstance(self.iteration, IterationOptions):

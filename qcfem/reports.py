@@ -540,6 +540,9 @@ class RemeshReport(Report):
         movable_vertices: The vertices a remesh may move: interior ones, and the
             sliding boundary vertices (``None``: not recorded).  With none, the
             output is the input and no map is run.
+        crease_vertices: The vertices of the input's sharp creases, kept where they
+            are (:attr:`qcfem.options.RemeshOptions.crease_angle`; ``None``: not
+            recorded).
         structure: Name of the reference structure used.
         weight: Its blend weight of the ideal structure.
         input_angles: The input's angles (``input_*`` keys).
@@ -583,6 +586,7 @@ class RemeshReport(Report):
     max_deviation: float | None = None
     unchanged: bool | None = None
     movable_vertices: int | None = None
+    crease_vertices: int | None = None
 
     @property
     def output_equals_input(self) -> bool:
@@ -638,6 +642,7 @@ class RemeshReport(Report):
             "output_equals_input": self.output_equals_input,
             "worse_than_input": self.worse_than_input,
             "movable_vertices": self.movable_vertices,  # added later: last
+            "crease_vertices": self.crease_vertices,
         }
 
     def keys(self) -> list[str]:
@@ -666,7 +671,8 @@ class RemeshReport(Report):
             f"below 30 deg {100 * before.share_below_30_deg:.1f}% -> "
             f"{100 * out.angles.share_below_30_deg:.1f}%, {self.verdict()}, "
             f"{self._cell_counts()}{out.folds:d} folds, deviation {deviation:.2e} of "
-            f"{self._size_of()}, {self._lifted()}{self._crossings()}{self._kept_fixed()}"
+            f"{self._size_of()}, {self._lifted()}{self._creases()}{self._crossings()}"
+            f"{self._kept_fixed()}"
             f"{self.seconds:.1f} s -> {output}"
         )
 
@@ -698,6 +704,12 @@ class RemeshReport(Report):
         lifted, as on a planar mesh: nothing)."""
         lifted = self.accepted.finish.finish_vertices_lifted
         return "" if not lifted else f"{lifted:d} vertices on the smooth surface, "
+
+    def _creases(self) -> str:
+        """``"92 vertices on creases kept, "`` when the input has sharp creases
+        (:mod:`qcfem.geometry.creases`; none: nothing)."""
+        n = self.crease_vertices
+        return "" if not n else f"{n:d} vertices on creases kept, "
 
     def verdict(self) -> str:
         """What the remesh did to the two figures, for :meth:`summary`.
@@ -736,6 +748,11 @@ class RemeshReport(Report):
     def unchanged_reason(self) -> str:
         """Why the output is the input: what became of the maps tried (each was
         rejected, :meth:`rejection`), e.g. ``"every blend tried folded"``."""
+        if self.movable_vertices == 0 and self.crease_vertices:
+            return (
+                "no vertex can move: every vertex is on a boundary or a sharp crease "
+                "(--crease-angle 180 lets crease vertices move)"
+            )
         if self.movable_vertices == 0:
             why = "no vertex can move: every vertex is on a boundary"
             if not self.slide_boundary:

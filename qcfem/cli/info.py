@@ -43,16 +43,28 @@ def run(args: argparse.Namespace, comm: MPI.Comm, checked: None = None) -> None:
         InputError: The mesh cannot be read.
         MeshError: The mesh is not a valid surface.
     """
+    from qcfem.geometry.creases import CREASE_ANGLE, crease_vertex_ids
     from qcfem.geometry.intersections import crossing_note, self_intersections
     from qcfem.geometry.metrics import angle_statistics
     from qcfem.mesh.io import read_surface
     from qcfem.mesh.validate import validate_surface
     from qcfem.parallel import run_on_root
+    from qcfem.remeshing.halo import component_sizes
 
     def info() -> None:
         data = read_surface(args.source)
         s = validate_surface(data.points, data.cells, name=os.path.basename(args.source))
         crossings = self_intersections(s.points, s.cells)
+        sizes, _ = component_sizes(None, s.points, s.cells, s.used)
+        creases = int(crease_vertex_ids(s.points, s.cells, sizes).size)
+        crease_note = (
+            [
+                f"{creases} vertices on sharp creases (cells meeting at more than "
+                f"{CREASE_ANGLE:g} degrees): qcfem remesh keeps them (--crease-angle)"
+            ]
+            if creases
+            else []
+        )
         print(
             json.dumps(
                 {
@@ -65,7 +77,8 @@ def run(args: argparse.Namespace, comm: MPI.Comm, checked: None = None) -> None:
                     "genus": s.genus,
                     "angles": angle_statistics(s.points, s.cells),
                     "self_intersections": int(crossings.shape[0]),
-                    "notes": list(s.notes) + crossing_note(crossings),
+                    "crease_vertices": creases,
+                    "notes": list(s.notes) + crossing_note(crossings) + crease_note,
                 },
                 indent=2,
             )

@@ -97,6 +97,15 @@ def _add_remesh_options(r: argparse.ArgumentParser) -> None:
     add_option(
         r,
         RemeshOptions,
+        "crease_angle",
+        metavar="DEG",
+        help="keep the vertices of sharp creases where they are: connected edges whose cells' "
+        "normals are more than DEG degrees apart, at least 6 of them and 0.3 of the surface's "
+        "size long (default {default}; 180: none)",
+    )
+    add_option(
+        r,
+        RemeshOptions,
         "finish",
         flag="--no-finish",
         help="return the map's result without the finishing passes (tangential smoothing and "
@@ -110,7 +119,8 @@ def add_parser(sub: Any) -> None:
         "remesh",
         help="better cells, same connectivity: a quasiconformal map of a surface onto itself",
         description="Move the vertices of INPUT along its surface so that the cells approach "
-        "an ideal shape (paper Section 6.2); connectivity and boundary vertices are kept.",
+        "an ideal shape (paper Section 6.2); connectivity, boundary vertices and sharp creases "
+        "are kept.",
     )
     r.add_argument(
         "source",

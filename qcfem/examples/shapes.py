@@ -161,3 +161,28 @@ def icosphere(subdivisions: int = 3, radius: float = 1.0) -> tuple[np.ndarray, n
         points, cells = midpoint_subdivision(points, cells)
     points = radius * points / np.linalg.norm(points, axis=1, keepdims=True)
     return points, cells
+
+
+def box(
+    n: int = 8, size: tuple[float, float, float] = (1.0, 1.0, 1.0)
+) -> tuple[np.ndarray, np.ndarray]:
+    """The closed surface of the box ``[0, size]``, each face an ``n`` by ``n`` grid of
+    split squares, normals outward: a CAD-like mesh with 12 sharp edges (creases,
+    :mod:`qcfem.geometry.creases`) and 8 corners."""
+    lattice = np.stack(np.meshgrid(*(np.arange(n + 1),) * 3, indexing="ij"), axis=-1)
+    on = np.any((lattice == 0) | (lattice == n), axis=-1)
+    index = np.full(on.shape, -1, dtype=np.int64)
+    index[on] = np.arange(int(on.sum()))
+    points = lattice[on].astype(np.float64) / n * np.asarray(size, dtype=np.float64)
+    faces = []
+    grid = _grid_cells(n, n)
+    for axis in range(3):
+        u, v = (axis + 1) % 3, (axis + 2) % 3  # u x v = +e_axis
+        for side in (0, n):
+            ij = np.stack(np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="xy"), -1)
+            at = np.zeros((n + 1, n + 1, 3), dtype=np.int64)
+            at[..., u], at[..., v], at[..., axis] = ij[..., 0], ij[..., 1], side
+            ids = index[at[..., 0], at[..., 1], at[..., 2]].ravel()
+            cells = ids[grid]
+            faces.append(cells if side == n else cells[:, ::-1])
+    return points, np.concatenate(faces)

@@ -67,6 +67,7 @@ from typing import Any
 import dolfinx.la
 import numpy as np
 from mpi4py import MPI
+from scipy.spatial import cKDTree
 
 from qcfem.api import (
     Surface,
@@ -328,20 +329,31 @@ class MapPass:
         curves, surface, options = self.src.curves, self.surface, self.src.options
         if fixed:
             curves = None  # every boundary vertex where it is
-        if curves is not None and not surface.has_input:
-            boundary = FunctionBoundary(fixed=curves.marker())
+        creases = self.src.creases  # prescribed too, where they are
+        if not surface.has_input and (curves is not None or creases.size):
+            boundary = FunctionBoundary(
+                fixed=None if curves is None else curves.marker(),
+                also=_crease_marker(self.src) if creases.size else None,
+            )
             problem = LSQCProblem(
                 surface,
                 structure,
                 constraint=options.constraint,
                 boundary=boundary,
                 solver=options.solver,
-                slide=True,
+                slide=curves is not None,
             )
         else:
-            corners = None  # the fixed vertices of a sliding boundary
-            if curves is not None and self.src.comm.rank == 0:
-                corners = curves.fixed_input(surface.num_input_vertices)
+            corners = None  # the fixed vertices: of a sliding boundary, creases
+            if self.src.comm.rank == 0:
+                n = surface.num_input_vertices
+                if curves is not None:
+                    corners = curves.fixed_input(n).copy()
+                if creases.size:
+                    assert surface.source is not None  # the input is on rank 0
+                    if corners is None:
+                        corners = surface.source.boundary_vertices.copy()
+                    corners[creases] = True
             problem = map_problem(
                 surface,
                 structure,
@@ -454,6 +466,25 @@ class MapPass:
             modulus = np.abs(mu0)
             mu0 = np.where(modulus > bound, mu0 * bound / modulus, mu0)
         return mu0
+
+
+def _crease_marker(src: RemeshInput) -> Callable[[np.ndarray], np.ndarray]:
+    """``x -> (N,)`` bool: the points ``x`` (``(3, N)``, dof coordinates) at one of this
+    rank's crease vertices (:attr:`RemeshInput.creases`), to a millionth of the shortest
+    edge there (the dof coordinates are the input positions, through the geometry)."""
+    rows = src.crease_rows
+    at = src.points[rows]
+    edges = src.cells[np.any(rows[src.cells], axis=1)]
+    lengths = np.linalg.norm(src.points[edges] - src.points[np.roll(edges, 1, axis=1)], axis=2)
+    tol = 1e-6 * float(lengths.min(initial=np.inf))
+    tree = cKDTree(at) if at.shape[0] else None
+
+    def marked(x: np.ndarray) -> np.ndarray:
+        if tree is None:
+            return np.zeros(np.asarray(x).shape[1], dtype=bool)
+        return np.asarray(tree.query(np.asarray(x).T, k=1)[0] <= tol)
+
+    return marked
 
 
 def native(src: RemeshInput) -> Candidate:
@@ -617,6 +648,7 @@ def _report(
         max_deviation=src.options.max_deviation,
         unchanged=False,  # set by _result (collective)
         movable_vertices=movable,
+        crease_vertices=int(src.creases.size),
     )
 
 

@@ -53,6 +53,7 @@ import numpy as np
 from mpi4py import MPI
 from scipy.spatial import cKDTree
 
+from qcfem.geometry.creases import crease_vertex_ids
 from qcfem.geometry.metrics import (
     BAD_ANGLE_DEG,
     distance_to_surface,
@@ -131,7 +132,8 @@ class RemeshInput:
         used: ``(n,)`` bool, the vertices of some cell.
         boundary_vertices: ``(n,)`` bool, the boundary vertices.
         boundary_edges: ``(k, 2)`` boundary edges.
-        movable: ``(n,)`` bool, the vertices the passes may move (used, interior).
+        movable: ``(n,)`` bool, the vertices the passes may move (used, interior,
+            on no crease).
         tree: The input's :func:`qcfem.geometry.projection.centroid_tree`.
         sizes: ``(n,)`` per vertex, the size of its connected component
             (:func:`qcfem.remeshing.halo.component_sizes`; of the input, when it
@@ -150,6 +152,9 @@ class RemeshInput:
             then of the local vertices and cells; ``None``: of the whole input.
         crossings: ``(k, 2)`` the input's pairs of crossing cells (global indices,
             those with a cell of this rank; :func:`input_crossings`).
+        creases: Input indices of the vertices of the input's sharp creases
+            (:func:`qcfem.geometry.creases.crease_vertex_ids` at
+            ``options.crease_angle``), on every rank: fixed in the map and the passes.
         near_crossing_cells: Global indices of the cells next to them, on every rank.
             No walk over the input's neighbouring triangles settles a point on one
             of their triangles (:attr:`qcfem.geometry.projection.CentroidTree.settles`
@@ -175,6 +180,13 @@ class RemeshInput:
     halo: Halo | None = None
     crossings: np.ndarray = field(default_factory=lambda: np.empty((0, 2), dtype=np.int64))
     near_crossing_cells: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
+    creases: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
+
+    @property
+    def crease_rows(self) -> np.ndarray:
+        """``(n,)`` bool, the rows of :attr:`creases` (local ones with a halo)."""
+        rows = np.arange(self.points.shape[0]) if self.halo is None else self.halo.vertices
+        return np.isin(rows, self.creases)
 
     @classmethod
     def prepare(cls, surface: SurfaceMesh, options: RemeshOptions) -> RemeshInput:
@@ -201,12 +213,16 @@ class RemeshInput:
         boundary = np.zeros(n, dtype=bool)
         boundary[boundary_edges.ravel()] = True
         boundary = halo.update(boundary)
+        used = np.ones(n, dtype=bool)
+        sizes, components = component_sizes(halo, points, cells, used)
+        creases = crease_vertex_ids(
+            points, cells, sizes, options.crease_angle, vertex_ids=halo.vertices, comm=surface.comm
+        )
+        on_crease = np.isin(halo.vertices, creases)
         triangles = triangulate(cells)
         tree = centroid_tree(points, triangles)
         assert halo.triangle_ids is not None
         halo.surface = DistributedSurface(surface.comm, points, triangles, halo.triangle_ids, tree)
-        used = np.ones(n, dtype=bool)
-        sizes, components = component_sizes(halo, points, cells, used)
         crossings, near_cells = input_crossings(halo, points, cells, tree)
         return cls(
             points=points,
@@ -214,13 +230,13 @@ class RemeshInput:
             used=used,
             boundary_vertices=boundary,
             boundary_edges=boundary_edges,
-            movable=~boundary,
+            movable=~boundary & ~on_crease,
             tree=tree,
             sizes=sizes,
             components=components,
             limit=options.max_deviation * sizes,
             curves=(
-                PartCurves(halo, points, boundary_edges, single_cell_vertices(cells, n))
+                PartCurves(halo, points, boundary_edges, single_cell_vertices(cells, n) | on_crease)
                 if options.slide_boundary
                 else None
             ),
@@ -231,6 +247,7 @@ class RemeshInput:
             halo=halo,
             crossings=crossings,
             near_crossing_cells=near_cells,
+            creases=creases,
         )
 
     @classmethod
@@ -253,12 +270,15 @@ class RemeshInput:
             fields = comm.bcast(fields, root=0)
         assert fields is not None  # broadcast, or gathered here
         points, cells, used, boundary_vertices, boundary_edges = fields
+        sizes, components = component_sizes(None, points, cells, used)
+        creases = crease_vertex_ids(points, cells, sizes, options.crease_angle)
+        on_crease = np.zeros(points.shape[0], dtype=bool)
+        on_crease[creases] = True
         curves = None
         if options.slide_boundary:
-            pinned = single_cell_vertices(cells, points.shape[0])
+            pinned = single_cell_vertices(cells, points.shape[0]) | on_crease
             curves = BoundaryCurves(points, boundary_edges, pinned=pinned)
         finishes = options.finish and options.constraint == "normal" and options.project
-        sizes, components = component_sizes(None, points, cells, used)
         tree = centroid_tree(points, triangulate(cells))
         crossings, near_cells = input_crossings(None, points, cells, tree)
         return cls(
@@ -267,7 +287,7 @@ class RemeshInput:
             used=used,
             boundary_vertices=boundary_vertices,
             boundary_edges=boundary_edges,
-            movable=used & ~boundary_vertices,
+            movable=used & ~boundary_vertices & ~on_crease,
             tree=tree,
             sizes=sizes,
             components=components,
@@ -279,6 +299,7 @@ class RemeshInput:
             angles=AngleFigures.from_dict(angle_statistics(None, points, cells)),
             crossings=crossings,
             near_crossing_cells=near_cells,
+            creases=creases,
         )
 
 

@@ -254,6 +254,19 @@ def test_info(tmp_path, capsys):
     )
     assert info["angles"]["min_angle_deg"] == pytest.approx(smallest, rel=1e-12)
     assert info["self_intersections"] == 0 and info["notes"] == []
+    assert info["crease_vertices"] == 0
+
+
+def test_info_counts_the_creases_a_remesh_keeps(tmp_path, capsys):
+    import meshio
+
+    points, cells = shapes.box(6)
+    src = tmp_path / "box.off"
+    meshio.write(src, meshio.Mesh(points, [("triangle", cells)]))
+    assert main(["info", str(src)]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["crease_vertices"] == 12 * 5 + 8
+    assert any("68 vertices on sharp creases" in note for note in info["notes"])
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

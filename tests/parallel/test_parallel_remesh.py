@@ -192,3 +192,29 @@ def test_a_surface_with_creases_remeshes_as_in_one_process(data_meshes):
     if WORLD.rank == 0:
         err = np.abs(par.points - ser.points).max() / np.abs(ser.points).max()
         assert err < 1e-10
+
+
+def test_a_box_keeps_its_creases_as_in_one_process():
+    """The jittered box's 92 edge vertices are found on the ranks' parts and fixed in
+    the map: from arrays (rank 0's prescribed vertices) and from a distributed dolfinx
+    mesh (by position, FunctionBoundary ``also``) the remesh is the serial one."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "geometry"))
+    from test_creases import box_edge_vertices, jittered_box
+
+    from qcfem.mesh.surface import create_surface_mesh
+
+    points, cells = jittered_box(8, seed=5)
+    ser = remesh(points, cells, comm=MPI.COMM_SELF)
+    par = remesh(points, cells, comm=WORLD)
+    mesh = create_surface_mesh(points, cells, WORLD).mesh
+    dist = remesh(mesh, gather=True)
+    for other in (par, dist):
+        for key in ("structure", "iterations", "folds", "crease_vertices"):
+            assert other.report[key] == ser.report[key], key
+    assert ser.report["crease_vertices"] == 92
+    if WORLD.rank == 0:
+        edges = box_edge_vertices(points)
+        for other in (par, dist):
+            err = np.abs(other.points - ser.points).max() / np.abs(ser.points).max()
+            assert err < 1e-8
+            assert np.array_equal(other.points[edges], points[edges])
