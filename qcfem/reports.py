@@ -543,6 +543,10 @@ class RemeshReport(Report):
         crease_vertices: The vertices of the input's sharp creases, kept where they
             are (:attr:`qcfem.options.RemeshOptions.crease_angle`; ``None``: not
             recorded).
+        fixed_min_angle_deg: The smallest angle (degrees) of the input's cells none of
+            whose vertices may move (on a fixed boundary or a crease): no remesh raises
+            an angle below it (``None``: every cell has a vertex that may move, or not
+            recorded).
         structure: Name of the reference structure used.
         weight: Its blend weight of the ideal structure.
         input_angles: The input's angles (``input_*`` keys).
@@ -587,6 +591,7 @@ class RemeshReport(Report):
     unchanged: bool | None = None
     movable_vertices: int | None = None
     crease_vertices: int | None = None
+    fixed_min_angle_deg: float | None = None
 
     @property
     def output_equals_input(self) -> bool:
@@ -643,6 +648,7 @@ class RemeshReport(Report):
             "worse_than_input": self.worse_than_input,
             "movable_vertices": self.movable_vertices,  # added later: last
             "crease_vertices": self.crease_vertices,
+            "fixed_min_angle_deg": self.fixed_min_angle_deg,
         }
 
     def keys(self) -> list[str]:
@@ -672,7 +678,7 @@ class RemeshReport(Report):
             f"{100 * out.angles.share_below_30_deg:.1f}%, {self.verdict()}, "
             f"{self._cell_counts()}{out.folds:d} folds, deviation {deviation:.2e} of "
             f"{self._size_of()}, {self._lifted()}{self._creases()}{self._crossings()}"
-            f"{self._kept_fixed()}"
+            f"{self._kept_fixed()}{self._fixed_cells()}"
             f"{self.seconds:.1f} s -> {output}"
         )
 
@@ -682,6 +688,22 @@ class RemeshReport(Report):
         if self.accepted.boundary != "fixed":
             return ""
         return "boundary kept fixed (no sliding run was acceptable at this weight), "
+
+    def _fixed_cells(self) -> str:
+        """``"the smallest angle is in a cell with no vertex free to move (--slide-boundary
+        lets boundary vertices slide), "`` when the input's smallest angle is that of
+        such a cell (:attr:`fixed_min_angle_deg`) and the output's is no larger: nothing
+        could raise it."""
+        low = self.fixed_min_angle_deg
+        before = self.input_angles.min_angle_deg
+        if low is None or low > before or self.accepted.output.angles.min_angle_deg > low:
+            return ""
+        hint = ""
+        if not self.slide_boundary and (self.boundary_loops or 0) > 0:
+            hint = " (--slide-boundary lets boundary vertices slide)"
+        elif self.crease_vertices:
+            hint = " (--crease-angle 180 lets crease vertices move)"
+        return f"the smallest angle is in a cell with no vertex free to move{hint}, "
 
     def _crossings(self) -> str:
         """``"12 vertices put back where the output crossed itself, "`` and ``"3 pairs of

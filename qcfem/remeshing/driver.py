@@ -709,12 +709,14 @@ def _result(
     if comm.rank == 0 and figures:
         report = replace(_report(surface, src, blends, *figures, movable), unchanged=same)
     report = comm.bcast(report, root=0)
+    fixed_low = passes.fixed_min_angle(src)  # collective
     seconds = sum((c.seconds for b in blends for c in b.candidates), Seconds())
     report = replace(
         report,
         seconds=time.perf_counter() - t0,
         seconds_map=seconds.map,
         seconds_finish=comm.bcast(seconds.finish, root=0),
+        fixed_min_angle_deg=fixed_low,
     )
     source = surface.source
     cells = input_cells(source.cells, source.flipped) if source is not None else input_cells_

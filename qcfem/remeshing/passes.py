@@ -310,6 +310,20 @@ def movable_count(src: RemeshInput) -> int:
     return count_owned(src.halo, src.movable) + sliding
 
 
+def fixed_min_angle(src: RemeshInput) -> float | None:
+    """The smallest angle (degrees) of the input's cells none of whose vertices may
+    move (every vertex on a fixed boundary or a crease; collective): no remesh raises
+    an angle below it.  ``None`` when every cell has a vertex that may move."""
+    free = src.movable if src.curves is None else src.movable | src.curves.sliding
+    fixed = ~np.any(free[src.cells], axis=1)
+    if src.halo is not None:
+        fixed &= src.halo.owned_cells
+    angles = interior_angles(src.points, src.cells[fixed])
+    low = float(np.degrees(angles.min(initial=np.inf)))
+    low = low if src.halo is None else src.halo.min(low)
+    return low if np.isfinite(low) else None
+
+
 def project_to_surface(
     image: np.ndarray,
     source: np.ndarray,

@@ -11,7 +11,7 @@ from qcfem.options import REMESH_ITERATION, RemeshOptions
 from qcfem.remeshing.driver import remesh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "remeshing"))
-from test_remesh import far_apart_tori, jittered_torus  # noqa: E402
+from test_remesh import diagonal_grid, far_apart_tori, jittered_torus  # noqa: E402
 
 pytestmark = pytest.mark.parallel
 WORLD = MPI.COMM_WORLD
@@ -218,3 +218,18 @@ def test_a_box_keeps_its_creases_as_in_one_process():
             err = np.abs(other.points - ser.points).max() / np.abs(ser.points).max()
             assert err < 1e-8
             assert np.array_equal(other.points[edges], points[edges])
+
+
+def test_the_fixed_cells_smallest_angle_is_the_serial_one():
+    """The graded grid's smallest angle is that of a corner cell of three fixed boundary
+    vertices: on the ranks' parts (a distributed dolfinx mesh) as in one process, and
+    the summary says so."""
+    from qcfem.mesh.surface import create_surface_mesh
+
+    points, cells = diagonal_grid(20)
+    points[:, :2] **= 3.0
+    ser = remesh(points, cells, comm=MPI.COMM_SELF).report
+    dist = remesh(create_surface_mesh(points, cells, WORLD).mesh, gather=True).report
+    assert ser["fixed_min_angle_deg"] == pytest.approx(ser["input_min_angle_deg"], rel=1e-12)
+    assert dist["fixed_min_angle_deg"] == pytest.approx(ser["fixed_min_angle_deg"], rel=1e-12)
+    assert "no vertex free to move" in dist.summary("graded", "out")

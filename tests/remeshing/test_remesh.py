@@ -501,7 +501,7 @@ def test_remesh_report_is_typed_and_gives_the_report_dict():
     counts = ["output_cells_below_10_deg", "output_cells_below_30_deg"]  # added later: last
     tail += ["input_cells_below_10_deg", "input_cells_below_30_deg", *counts]
     tail += ["max_deviation", "output_equals_input", "worse_than_input", "movable_vertices"]
-    tail += ["crease_vertices"]
+    tail += ["crease_vertices", "fixed_min_angle_deg"]
     assert list(figures) == head + run + output + mu + tail
     assert list(figures["tried"][0]) == ["weight", *run, *output, *counts]
     assert report["folds"] == report.accepted.output.folds == figures["folds"]
@@ -523,6 +523,21 @@ def test_remesh_report_is_typed_and_gives_the_report_dict():
         remesh(points, cells, max_iter=3)
 
 
+def diagonal_grid(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The unit square's ``n x n`` grid with every diagonal from lower left to upper
+    right, as ``bench_downstream``'s: two corners' triangles have three boundary
+    vertices."""
+    t = np.linspace(0.0, 1.0, n + 1)
+    x, y = np.meshgrid(t, t, indexing="xy")
+    points = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="xy")
+    v0 = (j * (n + 1) + i).ravel()
+    cells = np.concatenate(
+        [np.stack([v0, v0 + 1, v0 + n + 2], 1), np.stack([v0, v0 + n + 2, v0 + n + 1], 1)]
+    )
+    return points, cells
+
+
 def test_a_graded_square_gives_the_input_back_and_says_so():
     """A grid graded towards a corner (``(x, y) -> (x^3, y^3)``): its smallest angle is a
     cell of three boundary vertices and every map raises the share below 30 degrees,
@@ -531,15 +546,8 @@ def test_a_graded_square_gives_the_input_back_and_says_so():
     the same two figures), and the output is the input bit for bit.  The grid's
     diagonals run as ``bench_downstream``'s, not as ``shapes.rectangle``'s: graded that
     way, the polishing lowers the share below 30 degrees (25.2% -> 24.9%)."""
-    n = 20
-    t = np.linspace(0.0, 1.0, n + 1) ** 3
-    x, y = np.meshgrid(t, t, indexing="xy")
-    points = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
-    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="xy")
-    v0 = (j * (n + 1) + i).ravel()
-    cells = np.concatenate(
-        [np.stack([v0, v0 + 1, v0 + n + 2], 1), np.stack([v0, v0 + n + 2, v0 + n + 1], 1)]
-    )
+    points, cells = diagonal_grid(20)
+    points[:, :2] **= 3.0
     result = remesh(points, cells)
     report = result.report
     assert np.array_equal(result.points, points)
@@ -547,6 +555,35 @@ def test_a_graded_square_gives_the_input_back_and_says_so():
     assert report.accepted.finish.finish_vertices_polished == 0
     line = report.summary("graded.off", "out.vtu")
     assert "no improvement: output = input (" in line and "smooth surface" not in line
+    # and why the smallest angle cannot rise: its cell has three fixed boundary vertices
+    on_boundary = np.isin(points[:, :2], (0.0, 1.0)).any(axis=1)
+    fixed = on_boundary[cells].all(axis=1)
+    expected = np.degrees(metrics.interior_angles(points, cells[fixed])).min()
+    assert report["fixed_min_angle_deg"] == pytest.approx(expected, rel=1e-12)
+    assert report["fixed_min_angle_deg"] == pytest.approx(report["input_min_angle_deg"])
+    hint = "the smallest angle is in a cell with no vertex free to move (--slide-boundary"
+    assert hint in line
+    # sliding, the corner cell's other boundary vertices move: no such cell is left
+    sliding = remesh(points, cells, slide_boundary=True).report
+    assert sliding["fixed_min_angle_deg"] is None
+    assert "no vertex free to move" not in sliding.summary("graded.off", "out.vtu")
+
+
+def test_no_fixed_cell_hint_where_the_smallest_angle_can_rise():
+    """A closed surface has no fixed cell (``fixed_min_angle_deg`` is ``None``); a square
+    whose worst cell has an interior vertex has fixed cells (its corners' triangles) but
+    the summary does not blame them."""
+    closed = remesh(*jittered_torus()).report
+    assert closed["fixed_min_angle_deg"] is None
+    assert "no vertex free to move" not in closed.summary("torus.off", "out.vtu")
+    points, cells = diagonal_grid(12)
+    rng = np.random.default_rng(4)
+    inner = ~np.isin(points[:, :2], (0.0, 1.0)).any(axis=1)
+    points[inner, :2] += rng.uniform(-0.3, 0.3, (inner.sum(), 2)) / 12
+    report = remesh(points, cells).report
+    assert report["fixed_min_angle_deg"] == pytest.approx(45.0, rel=1e-12)  # the corners'
+    assert report["fixed_min_angle_deg"] > report["input_min_angle_deg"]
+    assert "no vertex free to move" not in report.summary("square.off", "out.vtu")
 
 
 def test_polishing_is_not_held_by_input_positions_near_the_output_elsewhere(data_meshes):
