@@ -13,7 +13,14 @@ An edge is *sharp* when the normals of its two cells are more than
 and a scanned surface's slivers meet at any angle); a *crease* is a connected
 set of at least :data:`CREASE_EDGES` sharp edges, together at least
 :data:`CREASE_LENGTH` of the surface's size long (a bump of a scan, or a short
-sharp line, is not a feature line).  On the 23 shared meshes this finds the CSG
+sharp line, is not a feature line) that runs along curves: at no more than
+:data:`CREASE_ZIGZAG` of its vertices of two sharp edges does it turn by more
+than :data:`CREASE_TURN` (a CAD mesh's crease edges follow its curve: on the
+shapes named below no turn reaches 45 degrees; the sharp edges of a noisy scan
+form a zigzagging network: an icosphere of 20480 cells with radial noise of 0.6 of
+its edge length has sharp sets of 200-250 edges, 4-5 sizes long, that turn by
+more than 60 degrees at 37-50% of their vertices, and would otherwise pin 5553
+of its 10242 vertices).  On the 23 shared meshes this finds the CSG
 intersection curve of ``intersection.off`` and ``intersection-quads.off``
 (108 edges, 2.0 sizes long) and nothing else: the longest other sets are
 ``double-torus-quads.off``'s (8 edges of its coarse quads, 0.28 sizes) and
@@ -38,6 +45,8 @@ __all__ = [
     "CREASE_CELL_ANGLE",
     "CREASE_EDGES",
     "CREASE_LENGTH",
+    "CREASE_TURN",
+    "CREASE_ZIGZAG",
     "crease_vertex_ids",
     "sharp_edges",
 ]
@@ -54,6 +63,13 @@ CREASE_EDGES = 6
 #: A crease is at least this long, as a share of its surface's size
 #: (:func:`qcfem.geometry.metrics.extent`, of its connected component).
 CREASE_LENGTH = 0.3
+
+#: A crease's edges turn by more than this (degrees) from one to the next ...
+CREASE_TURN = 60.0
+
+#: ... at no more than this share of its vertices of two sharp edges: it runs along
+#: curves, not zigzag (:func:`_long_chains`).
+CREASE_ZIGZAG = 0.2
 
 
 def sharp_edges(
@@ -87,23 +103,49 @@ def sharp_edges(
     return edges[pair[sharp]]
 
 
-def _long_chains(edges: np.ndarray, lengths: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+def _turns(local: np.ndarray, ends: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """The vertices (of ``count``) with exactly two of the edges ``local`` (vertex pairs,
+    ``ends``: their ``(k, 2, 3)`` end positions) and the angle (degrees) each turns by
+    from one edge to the other: 0 where the edges continue straight on."""
+    half = np.concatenate([local, local[:, ::-1]])  # (vertex, neighbour), every edge twice
+    at = np.concatenate([ends, ends[:, ::-1]])
+    order = np.argsort(half[:, 0], kind="stable")
+    half, at = half[order], at[order]
+    degree = np.bincount(half[:, 0], minlength=count)
+    first = np.searchsorted(half[:, 0], np.arange(count))
+    two = np.flatnonzero(degree == 2)
+    here = at[first[two], 0]
+    incoming = here - at[first[two], 1]
+    outgoing = at[first[two] + 1, 1] - here
+    norms = np.linalg.norm(incoming, axis=1) * np.linalg.norm(outgoing, axis=1)
+    cosine = np.einsum("ij,ij->i", incoming, outgoing) / np.where(norms > 0, norms, 1.0)
+    return two, np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0)))
+
+
+def _long_chains(edges: np.ndarray, ends: np.ndarray, sizes: np.ndarray) -> np.ndarray:
     """The vertices (increasing) of the connected sets of ``edges`` (vertex pairs, with
-    their ``lengths`` and the ``sizes`` of their surfaces) of at least
-    :data:`CREASE_EDGES` edges and :data:`CREASE_LENGTH` sizes, computed on the edges'
-    own vertices only."""
+    their ``(k, 2, 3)`` end positions and the ``sizes`` of their surfaces) of at least
+    :data:`CREASE_EDGES` edges and :data:`CREASE_LENGTH` sizes that turn by more than
+    :data:`CREASE_TURN` at no more than :data:`CREASE_ZIGZAG` of their vertices of two
+    edges, computed on the edges' own vertices only."""
     if edges.shape[0] == 0:
         return np.empty(0, dtype=np.int64)
     ids, local = np.unique(edges, return_inverse=True)
     local = local.reshape(-1, 2)
     graph = coo_matrix((np.ones(local.shape[0]), (local[:, 0], local[:, 1])), shape=(ids.size,) * 2)
     _, label = connected_components(graph, directed=False)
+    sets = label.max() + 1
     of = label[local[:, 0]]
-    count = np.bincount(of, minlength=label.max() + 1)
-    length = np.bincount(of, weights=lengths, minlength=label.max() + 1)
-    size = np.zeros(label.max() + 1)
+    count = np.bincount(of, minlength=sets)
+    lengths = np.linalg.norm(ends[:, 1] - ends[:, 0], axis=1)
+    length = np.bincount(of, weights=lengths, minlength=sets)
+    size = np.zeros(sets)
     np.maximum.at(size, of, sizes)
+    two, turn = _turns(local, ends, ids.size)
+    inner = np.bincount(label[two], minlength=sets)
+    zigzag = np.bincount(label[two], weights=turn > CREASE_TURN, minlength=sets)
     long = (count >= CREASE_EDGES) & (length >= CREASE_LENGTH * size)
+    long &= zigzag <= CREASE_ZIGZAG * inner
     return ids[long[label]]
 
 
@@ -135,14 +177,16 @@ def crease_vertex_ids(
         Global indices (``vertex_ids`` numbering) of the crease vertices.
     """
     edges = sharp_edges(points, cells, angle_deg)
-    lengths = np.linalg.norm(points[edges[:, 1]] - points[edges[:, 0]], axis=1)
+    ends = np.take(points, edges, axis=0)  # (k, 2, 3)
     size = np.broadcast_to(np.asarray(sizes, dtype=np.float64), (points.shape[0],))[edges[:, 0]]
-    if vertex_ids is not None:
-        edges = np.sort(np.asarray(vertex_ids, dtype=np.int64)[edges], axis=1)
+    if vertex_ids is not None:  # global pairs, lower index first
+        edges = np.asarray(vertex_ids, dtype=np.int64)[edges]
+        swap = edges[:, 0] > edges[:, 1]
+        edges[swap], ends[swap] = edges[swap, ::-1], ends[swap, ::-1]
     if comm is not None and comm.size > 1:
         edges = np.concatenate(comm.allgather(edges)).reshape(-1, 2)
-        lengths = np.concatenate(comm.allgather(lengths))
+        ends = np.concatenate(comm.allgather(ends)).reshape(-1, 2, 3)
         size = np.concatenate(comm.allgather(size))
         edges, first = np.unique(edges, axis=0, return_index=True)  # once per edge
-        lengths, size = lengths[first], size[first]
-    return _long_chains(edges, lengths, size)
+        ends, size = ends[first], size[first]
+    return _long_chains(edges, ends, size)

@@ -89,3 +89,24 @@ def test_a_fold_is_a_crease_when_it_is_long_enough(n, width, crease):
     else:
         assert found.size == 0
     assert crease_vertex_ids(points, cells, angle_deg=50.0).size == 0  # 45 < 50
+
+
+def test_the_sharp_edges_of_a_noisy_scan_are_no_crease():
+    """An icosphere with radial noise of 0.6 of its edge length: about 2000 of its 30720
+    edges are sharp, in connected sets long enough to be creases, but they zigzag
+    (turning by more than 60 degrees at a third to a half of their vertices): no crease
+    (at 20480 cells, before the zigzag rule: 5553 of 10242 vertices pinned)."""
+    points, cells = shapes.icosphere(4)
+    edge = np.linalg.norm(points[cells[:, 0]] - points[cells[:, 1]], axis=1).mean()
+    rng = np.random.default_rng(0)
+    points *= 1.0 + 0.6 * edge * rng.standard_normal(points.shape[0])[:, None]
+    assert sharp_edges(points, cells).shape[0] > 1500  # measured: 2043
+    assert crease_vertex_ids(points, cells).size == 0
+
+
+def test_a_coarse_box_keeps_its_edges():
+    """Two edges per side: the edges run straight through their midpoints."""
+    points, cells = jittered_box(2)
+    expected = box_edge_vertices(points)
+    assert expected.size == 12 + 8
+    assert np.array_equal(crease_vertex_ids(points, cells), expected)
