@@ -7,7 +7,10 @@ centroid of its neighbours within its tangent plane (the plane of its
 area-weighted vertex normal), then every vertex is projected back onto the
 input triangles; sweeps ``1, 2, 4, ..., 256``, keeping the best sweep count
 (largest min angle, then smallest share of angles below 30 degrees) among
-those that are fold-free and whose input lies within 0.5% of the output.
+those that are fold-free and whose input lies within 0.5% of the output.  On a
+mesh with sharp creases (:mod:`qcfem.geometry.creases`) the same smoother with the
+crease vertices fixed too (``smoother_creases_fixed``), as a user would run it on a
+CAD part.  ``--cad`` adds the gmsh CAD parts of ``cad_meshes.py``.
 
 Reported per mesh and method: min angle, share of angles below 30 degrees,
 angle std, folds, the pairs of cells that cross (``self_intersections``, not
@@ -26,11 +29,13 @@ import resource
 import time
 from pathlib import Path
 
+import cad_meshes
 import common
 import numpy as np
 
 import qcfem
 from qcfem.geometry import metrics
+from qcfem.geometry.creases import crease_vertex_ids
 from qcfem.geometry.metrics import angle_statistics
 from qcfem.lsqc.structure import BlendedStructure, ValenceStructure
 from qcfem.mesh.surface import SurfaceMesh, create_surface_mesh
@@ -143,10 +148,18 @@ def main() -> None:
         help="also time a remesh given the blend weight auto took (no probes of the "
         "others): what auto would take if it knew the weight in advance",
     )
+    p.add_argument(
+        "--cad",
+        action="store_true",
+        help="also the CAD parts of cad_meshes.py (gmsh; sharp creases), written to "
+        "benchmarks/results/cad",
+    )
     args = p.parse_args()
     files = args.meshes or sorted(
         f for f in SHARED.glob("*") if f.suffix in (".off", ".obj") and "quads" not in f.name
     )
+    if args.cad:
+        files = [*(files if args.meshes else []), *cad_meshes.write_all(common.RESULTS / "cad")]
     common.warm_up()
     earlier = {}
     if args.smoother_from is not None:
@@ -208,6 +221,17 @@ def main() -> None:
             q["min_angle_deg"] >= s["min_angle_deg"] - 1e-9
             and q["share_below_30_deg"] <= s["share_below_30_deg"] + 1e-12
         )
+        creases = crease_vertex_ids(src.points, src.cells, metrics.extent(src.points))
+        if creases.size:  # the smoother a user would run on a CAD part: creases fixed
+            held = movable.copy()
+            held[creases] = False
+            image, fixed = smoothed(src.points, src.cells, held)
+            fixed["self_intersections"] = crossings(image, src.cells)
+            row["smoother_creases_fixed"] = fixed
+            row["qcfem_at_least_as_good_as_creases_fixed"] = bool(
+                q["min_angle_deg"] >= fixed["min_angle_deg"] - 1e-9
+                and q["share_below_30_deg"] <= fixed["share_below_30_deg"] + 1e-12
+            )
         rows.append(row)
         print(
             f"{path.name:28s} {row['cells']:6d}  min angle {i['min_angle_deg']:6.2f} -> qcfem "
@@ -226,9 +250,22 @@ def main() -> None:
             ),
             flush=True,
         )
+        if creases.size:
+            f = row["smoother_creases_fixed"]
+            print(
+                f"{'':28s} {creases.size:6d} crease vertices; the smoother with them fixed: "
+                f"{f['min_angle_deg']:6.2f}, <30: {f['share_below_30_deg']:.3f}, "
+                f"{f['seconds']:.1f} s ({f['sweeps']} sweeps)",
+                flush=True,
+            )
         common.write_json(args.out, {"machine": common.machine_info(), "rows": rows})
     wins = sum(r["qcfem_at_least_as_good"] for r in rows)
     print(f"qcfem at least as good as the smoother (min angle and share < 30): {wins}/{len(rows)}")
+    held = [
+        r["qcfem_at_least_as_good_as_creases_fixed"] for r in rows if "smoother_creases_fixed" in r
+    ]
+    if held:
+        print(f"... as the smoother with the crease vertices fixed: {sum(held)}/{len(held)}")
 
 
 if __name__ == "__main__":

@@ -543,6 +543,8 @@ class RemeshReport(Report):
         crease_vertices: The vertices of the input's sharp creases, kept where they
             are (:attr:`qcfem.options.RemeshOptions.crease_angle`; ``None``: not
             recorded).
+        crease_vertices_slid: Of :attr:`crease_vertices`, those the finishing passes
+            slid along their crease (``None``: not recorded).
         fixed_min_angle_deg: The smallest angle (degrees) of the input's cells none of
             whose vertices may move (on a fixed boundary or a crease): no remesh raises
             an angle below it (``None``: every cell has a vertex that may move, or not
@@ -592,6 +594,7 @@ class RemeshReport(Report):
     movable_vertices: int | None = None
     crease_vertices: int | None = None
     fixed_min_angle_deg: float | None = None
+    crease_vertices_slid: int | None = None
 
     @property
     def output_equals_input(self) -> bool:
@@ -649,6 +652,7 @@ class RemeshReport(Report):
             "movable_vertices": self.movable_vertices,  # added later: last
             "crease_vertices": self.crease_vertices,
             "fixed_min_angle_deg": self.fixed_min_angle_deg,
+            "crease_vertices_slid": self.crease_vertices_slid,
         }
 
     def keys(self) -> list[str]:
@@ -729,9 +733,14 @@ class RemeshReport(Report):
 
     def _creases(self) -> str:
         """``"92 vertices on creases kept, "`` when the input has sharp creases
-        (:mod:`qcfem.geometry.creases`; none: nothing)."""
-        n = self.crease_vertices
-        return "" if not n else f"{n:d} vertices on creases kept, "
+        (:mod:`qcfem.geometry.creases`; none: nothing), ``"92 vertices on creases kept
+        on them (72 slid along), "`` when the finishing passes slid some along them."""
+        n, slid = self.crease_vertices, self.crease_vertices_slid
+        if not n:
+            return ""
+        if not slid:
+            return f"{n:d} vertices on creases kept, "
+        return f"{n:d} vertices on creases kept on them ({slid:d} slid along), "
 
     def verdict(self) -> str:
         """What the remesh did to the two figures, for :meth:`summary`.

@@ -47,6 +47,7 @@ __all__ = [
     "CREASE_LENGTH",
     "CREASE_TURN",
     "CREASE_ZIGZAG",
+    "crease_edges",
     "crease_vertex_ids",
     "sharp_edges",
 ]
@@ -123,13 +124,13 @@ def _turns(local: np.ndarray, ends: np.ndarray, count: int) -> tuple[np.ndarray,
 
 
 def _long_chains(edges: np.ndarray, ends: np.ndarray, sizes: np.ndarray) -> np.ndarray:
-    """The vertices (increasing) of the connected sets of ``edges`` (vertex pairs, with
+    """Per edge, whether it is in a crease: of the connected sets of ``edges`` (vertex pairs, with
     their ``(k, 2, 3)`` end positions and the ``sizes`` of their surfaces) of at least
     :data:`CREASE_EDGES` edges and :data:`CREASE_LENGTH` sizes that turn by more than
     :data:`CREASE_TURN` at no more than :data:`CREASE_ZIGZAG` of their vertices of two
     edges, computed on the edges' own vertices only."""
     if edges.shape[0] == 0:
-        return np.empty(0, dtype=np.int64)
+        return np.zeros(0, dtype=bool)
     ids, local = np.unique(edges, return_inverse=True)
     local = local.reshape(-1, 2)
     graph = coo_matrix((np.ones(local.shape[0]), (local[:, 0], local[:, 1])), shape=(ids.size,) * 2)
@@ -146,7 +147,7 @@ def _long_chains(edges: np.ndarray, ends: np.ndarray, sizes: np.ndarray) -> np.n
     zigzag = np.bincount(label[two], weights=turn > CREASE_TURN, minlength=sets)
     long = (count >= CREASE_EDGES) & (length >= CREASE_LENGTH * size)
     long &= zigzag <= CREASE_ZIGZAG * inner
-    return ids[long[label]]
+    return long[of]
 
 
 def crease_vertex_ids(
@@ -158,7 +159,23 @@ def crease_vertex_ids(
     vertex_ids: np.ndarray | None = None,
     comm: MPI.Comm | None = None,
 ) -> np.ndarray:
-    """The vertices of the mesh's creases (module docstring), increasing.
+    """The vertices of the mesh's creases (module docstring), increasing: those of
+    :func:`crease_edges` (the same arguments)."""
+    edges = crease_edges(points, cells, sizes, angle_deg, vertex_ids=vertex_ids, comm=comm)
+    return np.unique(edges)
+
+
+def crease_edges(
+    points: np.ndarray,
+    cells: np.ndarray,
+    sizes: np.ndarray,
+    angle_deg: float = CREASE_ANGLE,
+    *,
+    vertex_ids: np.ndarray | None = None,
+    comm: MPI.Comm | None = None,
+) -> np.ndarray:
+    """The edges of the mesh's creases (module docstring): ``(k, 2)`` vertex pairs,
+    lower index first, in increasing order.
 
     Args:
         points: ``(n, 3)`` positions.
@@ -174,7 +191,7 @@ def crease_vertex_ids(
             gets the same ids, those of one process.
 
     Returns:
-        Global indices (``vertex_ids`` numbering) of the crease vertices.
+        Global indices (``vertex_ids`` numbering) of the crease edges' vertices.
     """
     edges = sharp_edges(points, cells, angle_deg)
     ends = np.take(points, edges, axis=0)  # (k, 2, 3)
@@ -189,4 +206,7 @@ def crease_vertex_ids(
         size = np.concatenate(comm.allgather(size))
         edges, first = np.unique(edges, axis=0, return_index=True)  # once per edge
         ends, size = ends[first], size[first]
-    return _long_chains(edges, ends, size)
+    if comm is None or comm.size == 1:  # (gathered: unique already)
+        order = np.lexsort((edges[:, 1], edges[:, 0]))
+        edges, ends, size = edges[order], ends[order], size[order]
+    return edges[_long_chains(edges, ends, size)]

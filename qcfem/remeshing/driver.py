@@ -710,6 +710,7 @@ def _result(
         report = replace(_report(surface, src, blends, *figures, movable), unchanged=same)
     report = comm.bcast(report, root=0)
     fixed_low = passes.fixed_min_angle(src)  # collective
+    slid = passes.crease_vertices_slid(src, last.chosen.image)  # collective
     seconds = sum((c.seconds for b in blends for c in b.candidates), Seconds())
     report = replace(
         report,
@@ -717,6 +718,7 @@ def _result(
         seconds_map=seconds.map,
         seconds_finish=comm.bcast(seconds.finish, root=0),
         fixed_min_angle_deg=fixed_low,
+        crease_vertices_slid=slid,
     )
     source = surface.source
     cells = input_cells(source.cells, source.flipped) if source is not None else input_cells_

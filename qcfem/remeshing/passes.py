@@ -53,7 +53,7 @@ import numpy as np
 from mpi4py import MPI
 from scipy.spatial import cKDTree
 
-from qcfem.geometry.creases import crease_vertex_ids
+from qcfem.geometry.creases import crease_edges
 from qcfem.geometry.metrics import (
     BAD_ANGLE_DEG,
     distance_to_surface,
@@ -72,6 +72,7 @@ from qcfem.geometry.projection import (
 from qcfem.geometry.smooth import PhongSurface, feature_vertices, vertex_normals
 from qcfem.mesh.validate import validate_surface
 from qcfem.options import RemeshOptions
+from qcfem.remeshing.crease_sliding import polish_creases
 from qcfem.remeshing.halo import (
     Halo,
     angle_statistics,
@@ -155,6 +156,11 @@ class RemeshInput:
         creases: Input indices of the vertices of the input's sharp creases
             (:func:`qcfem.geometry.creases.crease_vertex_ids` at
             ``options.crease_angle``), on every rank: fixed in the map and the passes.
+        crease_curves: The creases as curves whose sliding vertices the finishing
+            passes move along them (:mod:`qcfem.remeshing.crease_sliding`; ``None``
+            without creases): their corners, branch and boundary vertices stay.
+        crease_edges: ``(k, 2)`` the crease edges (rows; of this rank's part with a
+            halo).
         near_crossing_cells: Global indices of the cells next to them, on every rank.
             No walk over the input's neighbouring triangles settles a point on one
             of their triangles (:attr:`qcfem.geometry.projection.CentroidTree.settles`
@@ -181,6 +187,18 @@ class RemeshInput:
     crossings: np.ndarray = field(default_factory=lambda: np.empty((0, 2), dtype=np.int64))
     near_crossing_cells: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
     creases: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
+    crease_curves: BoundaryCurves | PartCurves | None = None
+    crease_edges: np.ndarray = field(default_factory=lambda: np.empty((0, 2), dtype=np.int64))
+
+    @property
+    def sliding(self) -> np.ndarray:
+        """``(n,)`` bool, the vertices that move along a curve: sliding boundary
+        vertices and crease vertices (their rows)."""
+        out = np.zeros(self.points.shape[0], dtype=bool)
+        for curves in (self.curves, self.crease_curves):
+            if curves is not None:
+                out |= curves.sliding
+        return out
 
     @property
     def crease_rows(self) -> np.ndarray:
@@ -215,10 +233,15 @@ class RemeshInput:
         boundary = halo.update(boundary)
         used = np.ones(n, dtype=bool)
         sizes, components = component_sizes(halo, points, cells, used)
-        creases = crease_vertex_ids(
+        edges_found = crease_edges(
             points, cells, sizes, options.crease_angle, vertex_ids=halo.vertices, comm=surface.comm
         )
+        creases = np.unique(edges_found)
         on_crease = np.isin(halo.vertices, creases)
+        local_edges = _local_edges(halo.vertices, edges_found)
+        crease_curves = None
+        if creases.size:  # the same on every rank
+            crease_curves = PartCurves(halo, points, local_edges, boundary, pieces=True)
         triangles = triangulate(cells)
         tree = centroid_tree(points, triangles)
         assert halo.triangle_ids is not None
@@ -248,6 +271,8 @@ class RemeshInput:
             crossings=crossings,
             near_crossing_cells=near_cells,
             creases=creases,
+            crease_curves=crease_curves,
+            crease_edges=local_edges,
         )
 
     @classmethod
@@ -271,9 +296,15 @@ class RemeshInput:
         assert fields is not None  # broadcast, or gathered here
         points, cells, used, boundary_vertices, boundary_edges = fields
         sizes, components = component_sizes(None, points, cells, used)
-        creases = crease_vertex_ids(points, cells, sizes, options.crease_angle)
+        edges_found = crease_edges(points, cells, sizes, options.crease_angle)
+        creases = np.unique(edges_found)
         on_crease = np.zeros(points.shape[0], dtype=bool)
         on_crease[creases] = True
+        crease_curves = None
+        if creases.size:
+            crease_curves = BoundaryCurves(
+                points, edges_found, pinned=boundary_vertices, pieces=True
+            )
         curves = None
         if options.slide_boundary:
             pinned = single_cell_vertices(cells, points.shape[0]) | on_crease
@@ -300,7 +331,20 @@ class RemeshInput:
             crossings=crossings,
             near_crossing_cells=near_cells,
             creases=creases,
+            crease_curves=crease_curves,
+            crease_edges=edges_found,
         )
+
+
+def _local_edges(vertices: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """The ``edges`` (input indices) with both vertices among a part's ``vertices``,
+    in its local rows."""
+    if vertices.size == 0 or edges.size == 0:
+        return np.empty((0, 2), dtype=np.int64)
+    order = np.argsort(vertices)
+    where = np.minimum(np.searchsorted(vertices[order], edges), vertices.size - 1)
+    found = (vertices[order][where] == edges).all(axis=1)
+    return order[where[found]].reshape(-1, 2)
 
 
 def movable_count(src: RemeshInput) -> int:
@@ -310,11 +354,18 @@ def movable_count(src: RemeshInput) -> int:
     return count_owned(src.halo, src.movable) + sliding
 
 
+def crease_vertices_slid(src: RemeshInput, image: np.ndarray) -> int:
+    """The crease vertices ``image`` moved (along their creases; every rank's,
+    collective)."""
+    moved = src.crease_rows & np.any(image != src.points, axis=1)
+    return count_owned(src.halo, moved)
+
+
 def fixed_min_angle(src: RemeshInput) -> float | None:
     """The smallest angle (degrees) of the input's cells none of whose vertices may
     move (every vertex on a fixed boundary or a crease; collective): no remesh raises
     an angle below it.  ``None`` when every cell has a vertex that may move."""
-    free = src.movable if src.curves is None else src.movable | src.curves.sliding
+    free = src.movable | src.sliding
     fixed = ~np.any(free[src.cells], axis=1)
     if src.halo is not None:
         fixed &= src.halo.owned_cells
@@ -763,7 +814,7 @@ def restore(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int]:
     if src.options.constraint != "normal":
         return image, 0
     pts, tri, movable = src.points, src.cells, src.movable
-    either = movable if src.curves is None else movable | src.curves.sliding
+    either = movable | src.sliding
     total = 0
     for round in range(RESTORE_ROUNDS):  # the repair's relaxation may move the surface again
         image, kept = restore_fidelity(image, pts, tri, either, src.limit, halo=src.halo)
@@ -820,6 +871,22 @@ def finish(src: RemeshInput, image: np.ndarray) -> Finished:
         if smooth:
             trial, sweeps = smoothing(trial, pts, tri, movable, src.limit, tree=tree, halo=halo)
         trial, polished = polishing(trial, pts, tri, movable, tree=tree, limit=src.limit, halo=halo)
+        if src.crease_curves is not None:  # then along the creases, and around them again
+            trial, slid = polish_creases(
+                trial,
+                pts,
+                tri,
+                src.crease_curves,
+                src.crease_edges,
+                tree=tree,
+                limit=src.limit,
+                halo=halo,
+            )
+            if anywhere(halo, slid > 0):
+                trial, again = polishing(
+                    trial, pts, tri, movable, tree=tree, limit=src.limit, halo=halo
+                )
+                polished += slid + again
         trial, kept = restore(src, trial)
         after = angle_statistics(halo, trial, tri)
         low1, share1 = after["min_angle_deg"], after["share_below_30_deg"]
@@ -842,9 +909,9 @@ def uncross(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int, int]:
     Returns:
         The image, the vertices put back and the pairs of cells that still cross.
     """
-    movable = src.movable if src.curves is None else src.movable | src.curves.sliding
+    sliding = src.sliding
+    movable = src.movable | sliding
     limit = src.limit if src.options.constraint == "normal" else None
-    sliding = None if src.curves is None else src.curves.sliding
     onto = src.options.project and src.options.constraint == "normal"
     crossings = (src.crossings, src.near_crossing_cells)
     return uncross_image(

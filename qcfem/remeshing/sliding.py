@@ -46,6 +46,10 @@ class BoundaryCurves:
             those of a single cell (:func:`single_cell_vertices`), whose two
             boundary edges are that cell's, so that sliding either way can only
             flatten it (``gpp-face.obj``: 165 -> 179.8 degrees).
+        pieces: A sliding vertex stays on its own piece of curve, between fixed
+            vertices, not only on its own loop (for the creases of
+            :mod:`qcfem.geometry.creases`, whose networks branch: past a branch
+            vertex the nearest point can be on another branch).
     """
 
     def __init__(
@@ -54,6 +58,7 @@ class BoundaryCurves:
         boundary_edges: np.ndarray,
         corner_angle: float = CORNER_ANGLE,
         pinned: np.ndarray | None = None,
+        pieces: bool = False,
     ) -> None:
         n = points.shape[0]
         e = np.asarray(boundary_edges, dtype=np.int64).reshape(-1, 2)
@@ -91,6 +96,21 @@ class BoundaryCurves:
         twins = self.sliding & self.marker()(points.T)
         self.fixed = fixed | twins
         self.sliding &= ~twins
+        if pieces:
+            self._split_at_fixed()
+
+    def _split_at_fixed(self) -> None:
+        """:attr:`loop` and :attr:`edge_loop` by pieces: the sliding vertices joined by
+        edges between sliding vertices, with the edges from them to their fixed ends
+        (an edge of two fixed vertices is on none, -1)."""
+        e, s, n = self.edges, self.sliding, self.points.shape[0]
+        inner = s[e[:, 0]] & s[e[:, 1]]
+        graph = coo_matrix((np.ones(inner.sum()), (e[inner, 0], e[inner, 1])), shape=(n, n))
+        _, labels = connected_components(graph, directed=False)
+        self.loop = np.where(s, labels, -1)
+        self.edge_loop = np.where(
+            s[e[:, 0]], labels[e[:, 0]], np.where(s[e[:, 1]], labels[e[:, 1]], -1)
+        )
 
     @property
     def num_fixed(self) -> int:
@@ -201,6 +221,7 @@ class PartCurves:
             each in its cell's direction; together, the ranks' hold every one.
         pinned: ``(n_local,)`` bool, as :class:`BoundaryCurves`' (right on the owned
             vertices, whose stars are complete).
+        pieces: As :class:`BoundaryCurves`'.
 
     Attributes:
         fixed, sliding: ``(n_local,)`` bool, as :class:`BoundaryCurves`'.
@@ -214,6 +235,7 @@ class PartCurves:
         points: np.ndarray,
         boundary_edges: np.ndarray,
         pinned: np.ndarray | None = None,
+        pieces: bool = False,
     ) -> None:
         comm = halo.comm
         pinned = np.zeros(points.shape[0], dtype=bool) if pinned is None else pinned
@@ -227,7 +249,9 @@ class PartCurves:
         self.vertices = ids[order]
         compact = np.concatenate([p for _, p, _ in triples])[order]
         pins = np.concatenate([q for _, _, q in triples])[order]
-        self.curves = BoundaryCurves(compact, np.searchsorted(self.vertices, edges), pinned=pins)
+        self.curves = BoundaryCurves(
+            compact, np.searchsorted(self.vertices, edges), pinned=pins, pieces=pieces
+        )
         self.halo = halo
         self.num_fixed = int(self.curves.fixed.sum())
         self.num_sliding = int(self.curves.sliding.sum())

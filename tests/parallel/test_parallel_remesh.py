@@ -233,3 +233,30 @@ def test_the_fixed_cells_smallest_angle_is_the_serial_one():
     assert ser["fixed_min_angle_deg"] == pytest.approx(ser["input_min_angle_deg"], rel=1e-12)
     assert dist["fixed_min_angle_deg"] == pytest.approx(ser["fixed_min_angle_deg"], rel=1e-12)
     assert "no vertex free to move" in dist.summary("graded", "out")
+
+
+def test_a_graded_box_slides_along_its_creases_as_in_one_process():
+    """The crease vertices slide along the box's edges on the ranks' parts
+    (:class:`qcfem.remeshing.sliding.PartCurves` of the creases) as in one process:
+    from arrays and from a distributed dolfinx mesh."""
+    from qcfem.mesh.surface import create_surface_mesh
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "geometry"))
+    from test_creases import box_edge_vertices
+    from test_creases_kept import graded_box
+
+    points, cells = graded_box()
+    ser = remesh(points, cells, comm=MPI.COMM_SELF)
+    par = remesh(points, cells, comm=WORLD)
+    dist = remesh(create_surface_mesh(points, cells, WORLD).mesh, gather=True)
+    assert ser.report["crease_vertices_slid"] > 40
+    for other in (par, dist):
+        for key in ("structure", "iterations", "crease_vertices", "crease_vertices_slid"):
+            assert other.report[key] == ser.report[key], key
+    if WORLD.rank == 0:
+        edges = box_edge_vertices(points)
+        for other in (par, dist):
+            err = np.abs(other.points - ser.points).max() / np.abs(ser.points).max()
+            assert err < 1e-8
+            out = other.points[edges]
+            assert np.all(((out == 0.0) | (out == 1.0)).sum(axis=1) >= 2)

@@ -184,7 +184,7 @@ def test_new_keys_come_last_and_old_figures_still_load(unchanged: RemeshReport) 
     """The cell counts and the verdicts are appended to the report (and to each tried
     run); an angle dict from before the counts loads, and its summary has no counts."""
     figures = unchanged.as_dict()
-    assert list(figures)[-10:] == [
+    assert list(figures)[-11:] == [
         "input_cells_below_10_deg",
         "input_cells_below_30_deg",
         "output_cells_below_10_deg",
@@ -195,6 +195,7 @@ def test_new_keys_come_last_and_old_figures_still_load(unchanged: RemeshReport) 
         "movable_vertices",
         "crease_vertices",
         "fixed_min_angle_deg",
+        "crease_vertices_slid",
     ]
     assert list(figures["tried"][-1])[-2:] == [
         "output_cells_below_10_deg",

@@ -501,7 +501,7 @@ def test_remesh_report_is_typed_and_gives_the_report_dict():
     counts = ["output_cells_below_10_deg", "output_cells_below_30_deg"]  # added later: last
     tail += ["input_cells_below_10_deg", "input_cells_below_30_deg", *counts]
     tail += ["max_deviation", "output_equals_input", "worse_than_input", "movable_vertices"]
-    tail += ["crease_vertices", "fixed_min_angle_deg"]
+    tail += ["crease_vertices", "fixed_min_angle_deg", "crease_vertices_slid"]
     assert list(figures) == head + run + output + mu + tail
     assert list(figures["tried"][0]) == ["weight", *run, *output, *counts]
     assert report["folds"] == report.accepted.output.folds == figures["folds"]
