@@ -693,21 +693,32 @@ class RemeshReport(Report):
             return ""
         return "boundary kept fixed (no sliding run was acceptable at this weight), "
 
+    def _locked(self) -> bool:
+        """Whether the input's smallest angle is that of a cell with no vertex free to
+        move (:attr:`fixed_min_angle_deg`)."""
+        low = self.fixed_min_angle_deg
+        return low is not None and low <= self.input_angles.min_angle_deg * (1 + 1e-6)
+
     def _fixed_cells(self) -> str:
         """``"the smallest angle is in a cell with no vertex free to move (--slide-boundary
         lets boundary vertices slide), "`` when the input's smallest angle is that of
         such a cell (:attr:`fixed_min_angle_deg`) and the output's is no larger: nothing
         could raise it."""
         low = self.fixed_min_angle_deg
-        before = self.input_angles.min_angle_deg
-        if low is None or low > before or self.accepted.output.angles.min_angle_deg > low:
+        if low is None or not self._locked() or self.accepted.output.angles.min_angle_deg > low:
             return ""
-        hint = ""
+        if self.output_equals_input and not any(t.run.mapped for t in self.tried):
+            return ""  # the reason said it (unchanged_reason)
+        return f"the smallest angle is in a cell with no vertex free to move{self._free_hint()}, "
+
+    def _free_hint(self) -> str:
+        """``" (--slide-boundary lets boundary vertices slide)"`` with a fixed boundary,
+        else with creases the option that lets their vertices move, else nothing."""
         if not self.slide_boundary and (self.boundary_loops or 0) > 0:
-            hint = " (--slide-boundary lets boundary vertices slide)"
-        elif self.crease_vertices:
-            hint = " (--crease-angle 180 lets crease vertices move)"
-        return f"the smallest angle is in a cell with no vertex free to move{hint}, "
+            return " (--slide-boundary lets boundary vertices slide)"
+        if self.crease_vertices:
+            return " (--crease-angle 180 lets crease vertices move)"
+        return ""
 
     def _crossings(self) -> str:
         """``"12 vertices put back where the output crossed itself, "`` and ``"3 pairs of
@@ -794,6 +805,11 @@ class RemeshReport(Report):
                 )
             return why
         reasons = [self.rejection(t.run) for t in self.tried if t.run.mapped]
+        if not reasons and self._locked() and self.input_angles.share_below_30_deg == 0.0:
+            return (
+                "no angle is below 30 deg and the smallest is in a cell with no vertex "
+                f"free to move: no remesh betters either figure{self._free_hint()}"
+            )
         if not reasons:
             return "the native structure keeps the input, and the finishing passes moved nothing"
         counts = Counter(reasons)

@@ -164,11 +164,11 @@ def icosphere(subdivisions: int = 3, radius: float = 1.0) -> tuple[np.ndarray, n
 
 
 def box(
-    n: int = 8, size: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    n: int = 8, size: tuple[float, float, float] = (1.0, 1.0, 1.0), *, quads: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
     """The closed surface of the box ``[0, size]``, each face an ``n`` by ``n`` grid of
-    split squares, normals outward: a CAD-like mesh with 12 sharp edges (creases,
-    :mod:`qcfem.geometry.creases`) and 8 corners."""
+    split squares (``quads``: of squares), normals outward: a CAD-like mesh with 12
+    sharp edges (creases, :mod:`qcfem.geometry.creases`) and 8 corners."""
     lattice = np.stack(np.meshgrid(*(np.arange(n + 1),) * 3, indexing="ij"), axis=-1)
     on = np.any((lattice == 0) | (lattice == n), axis=-1)
     index = np.full(on.shape, -1, dtype=np.int64)
@@ -176,6 +176,10 @@ def box(
     points = lattice[on].astype(np.float64) / n * np.asarray(size, dtype=np.float64)
     faces = []
     grid = _grid_cells(n, n)
+    if quads:
+        i, j = (g.ravel() for g in np.meshgrid(np.arange(n), np.arange(n), indexing="xy"))
+        v0 = j * (n + 1) + i
+        grid = np.stack([v0, v0 + 1, v0 + n + 2, v0 + n + 1], axis=1)
     for axis in range(3):
         u, v = (axis + 1) % 3, (axis + 2) % 3  # u x v = +e_axis
         for side in (0, n):

@@ -796,8 +796,9 @@ def remesh(
     # the passes after each map: on each rank's part under MPI (qcfem.remeshing.halo)
     src = RemeshInput.prepare(s, options)
     movable = passes.movable_count(src)  # collective
-    if movable == 0:  # every vertex fixed: the input, without a map
-        weights = (0.0,)
+    before = src.angles
+    if movable == 0 or passes.cannot_better(src, before.min_angle_deg, before.share_below_30_deg):
+        weights = (0.0,)  # every vertex fixed, or no figure to better: the input, without a map
     mapper = MapPass(s, src, callback)
     blends: list[Blend] = []
     try:

@@ -361,6 +361,17 @@ def crease_vertices_slid(src: RemeshInput, image: np.ndarray) -> int:
     return count_owned(src.halo, moved)
 
 
+def cannot_better(src: RemeshInput, low: float, share: float) -> bool:
+    """Whether no move can better a mesh of smallest angle ``low`` and share ``share``
+    of angles below 30 degrees (:func:`qcfem.reports.betters`): none is below 30 and
+    the smallest is that of a cell with no vertex free to move (:func:`fixed_min_angle`;
+    collective)."""
+    if share > 0.0:
+        return False
+    locked = fixed_min_angle(src)
+    return locked is not None and locked <= low * (1 + 1e-6)
+
+
 def fixed_min_angle(src: RemeshInput) -> float | None:
     """The smallest angle (degrees) of the input's cells none of whose vertices may
     move (every vertex on a fixed boundary or a crease; collective): no remesh raises
@@ -857,7 +868,7 @@ def finish(src: RemeshInput, image: np.ndarray) -> Finished:
     halo = src.halo
     angles = angle_statistics(halo, image, src.cells)
     low, share = angles["min_angle_deg"], angles["share_below_30_deg"]
-    if not src.finishes:
+    if not src.finishes or cannot_better(src, low, share):
         return Finished(image, FinishFigures(low, share), 0.0)
     t0 = time.perf_counter()
     pts, tri, movable, tree = src.points, src.cells, src.movable, src.tree

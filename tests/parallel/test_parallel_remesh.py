@@ -260,3 +260,19 @@ def test_a_graded_box_slides_along_its_creases_as_in_one_process():
             assert err < 1e-8
             out = other.points[edges]
             assert np.all(((out == 0.0) | (out == 1.0)).sum(axis=1) >= 2)
+
+
+def test_a_mesh_no_remesh_can_better_comes_back_at_once_in_parallel():
+    """The grid of right isosceles triangles (smallest angle at its fixed corner cells,
+    none below 30 degrees): no map on the ranks' parts either."""
+    from qcfem.mesh.surface import create_surface_mesh
+
+    points, cells = diagonal_grid(12)
+    for result in (
+        remesh(points, cells, comm=WORLD),
+        remesh(create_surface_mesh(points, cells, WORLD).mesh, gather=True),
+    ):
+        assert [t.run.stop_reason for t in result.report.tried] == ["native"]
+        assert result.report.output_equals_input
+        if WORLD.rank == 0:
+            assert np.array_equal(result.points, points)

@@ -121,9 +121,14 @@ def test_why_the_output_is_the_input(unchanged: RemeshReport) -> None:
         "1 made the smallest angle worse"
     )
     assert "output = input (of the 3 maps tried, 1 folded, " in mixed.summary("a", "b")
-    none = dataclasses.replace(base, tried=(TriedRun(0.0, native),))
+    none = dataclasses.replace(base, tried=(TriedRun(0.0, native),), fixed_min_angle_deg=None)
     assert none.unchanged_reason() == (
         "the native structure keeps the input, and the finishing passes moved nothing"
+    )
+    # the fixture's smallest angle is a corner cell's, of fixed vertices only
+    locked = dataclasses.replace(none, fixed_min_angle_deg=low)
+    assert locked.unchanged_reason().startswith(
+        "no angle is below 30 deg and the smallest is in a cell with no vertex free to move"
     )
     # without max_deviation, a map better on both figures was refused for its deviation
     better = dataclasses.replace(native.output.angles, min_angle_deg=low + 1.0)

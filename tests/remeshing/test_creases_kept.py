@@ -128,3 +128,24 @@ def test_the_cli_flag_reaches_the_remesh(tmp_path):
         args = ["remesh", str(src), "-o", str(out), "--crease-angle", angle]
         assert main([*args, "--report", str(report)]) == 0
         assert json.loads(report.read_text())["crease_vertices"] == expected
+
+
+def test_a_quad_box_slides_its_jittered_edge_vertices_along_its_edges():
+    """A box of quadrilaterals whose edge vertices are moved along the edges by up to 0.3
+    of the spacing: the corner angles at the edges go back towards 90 degrees, the edge
+    vertices sliding (64.33 -> 85.31 degrees, measured; with them fixed 81.99), every one
+    exactly on its edge."""
+    points, cells = shapes.box(8, quads=True)
+    on = (points == 0.0) | (points == 1.0)
+    edge = on.sum(axis=1) == 2
+    rng = np.random.default_rng(3)
+    step = 0.3 / 8 * rng.uniform(-1, 1, (edge.sum(), 3))
+    points[edge] += np.where(on[edge], 0.0, step)
+    result = qcfem.remesh(points, cells)
+    report = result.report
+    edges = box_edge_vertices(points)
+    out = result.points[edges]
+    assert np.all(((out == 0.0) | (out == 1.0)).sum(axis=1) >= 2)
+    assert report["crease_vertices"] == 92 and report["crease_vertices_slid"] > 30  # 51
+    assert report["input_min_angle_deg"] < 65.0 and report["output_min_angle_deg"] > 84.0
+    assert report["folds"] == 0

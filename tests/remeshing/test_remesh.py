@@ -569,6 +569,26 @@ def test_a_graded_square_gives_the_input_back_and_says_so():
     assert "no vertex free to move" not in sliding.summary("graded.off", "out.vtu")
 
 
+def test_a_mesh_no_remesh_can_better_comes_back_at_once():
+    """A grid of right isosceles triangles: no angle below 30 degrees, and its smallest
+    (45) is at the corner cells, whose vertices are all fixed boundary vertices; no map
+    is run (before, the three blends were probed and rejected, 0.36 s).  In any position,
+    orientation and size.  With a sliding boundary the corner cells have free vertices
+    and the maps run."""
+    points, cells = diagonal_grid(12)
+    rng = np.random.default_rng(2)
+    turn, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    for p in (points, 1e3 * points @ turn.T + [5e4, -2e4, 1e4]):
+        result = remesh(p, cells)
+        report = result.report
+        assert np.array_equal(result.points, p) and report.output_equals_input
+        assert [t.run.stop_reason for t in report.tried] == ["native"]
+        line = report.summary("grid.off", "out.vtu")
+        assert "no angle is below 30 deg and the smallest is in a cell with no vertex" in line
+    sliding = remesh(points, cells, slide_boundary=True).report
+    assert any(t.run.mapped for t in sliding.tried)
+
+
 def test_no_fixed_cell_hint_where_the_smallest_angle_can_rise():
     """A closed surface has no fixed cell (``fixed_min_angle_deg`` is ``None``); a square
     whose worst cell has an interior vertex has fixed cells (its corners' triangles) but
