@@ -77,12 +77,6 @@ MARGIN = 10.0
 #: :data:`MIN_GAIN` and removed at most this share of the angles below 30 degrees.
 SETTLED = 0.005
 
-#: A proposal of :func:`polish_angles` that the walk from its vertex's input triangle
-#: finds a surface point for within this share of the deviation limit is projected
-#: there (:func:`qcfem.geometry.projection.closest_points`' ``within``): in a sliver
-#: the closest point is seldom certified, and the tree search took half the time.
-SLACK = 1e-3
-
 #: A polishing move may leave an input position this share of the deviation limit
 #: farther than allowed (:class:`_StarFidelity`): more than round-off, so that the
 #: same moves are taken in serial and under MPI.
@@ -536,8 +530,13 @@ class _Polish:
 
     def _proposals(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Each :data:`STEPS` step of ``idx`` towards the mean of its neighbours, each
-        projected onto the input from the vertex's triangle: ``(steps, len(idx), 3)``
-        positions and ``(steps, len(idx))`` input triangles."""
+        projected onto the input (its closest point, the walk starting from the vertex's
+        triangle): ``(steps, len(idx), 3)`` positions and ``(steps, len(idx))`` input
+        triangles.  (Until 25 Dec 2026 a walk's point within 1e-3 of the deviation
+        limit was taken, closest or not: the position then depended on the start
+        triangle, and so on the partition, by up to that much, 6.5e-6 of the size on a
+        graded open box on 2 ranks; a remesh's figures are the same to round-off on
+        the 18 shared meshes, in about the same time.)"""
         here = self.out[idx]
         target = self.mean[idx] @ self.out  # the neighbours' mean (idx are cell vertices)
         steps = np.asarray(STEPS)[:, None, None]
@@ -548,7 +547,6 @@ class _Polish:
             self.cells,
             self.tree,
             start=np.tile(self.feet[idx], len(STEPS)),
-            within=None if self.limit is None else SLACK * np.tile(self.limit[idx], len(STEPS)),
         )
         return projected.reshape(len(STEPS), idx.size, 3), landed.reshape(len(STEPS), idx.size)
 

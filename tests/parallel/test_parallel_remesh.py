@@ -276,3 +276,24 @@ def test_a_mesh_no_remesh_can_better_comes_back_at_once_in_parallel():
         assert result.report.output_equals_input
         if WORLD.rank == 0:
             assert np.array_equal(result.points, points)
+
+
+def test_an_open_graded_box_polishes_as_in_one_process():
+    """A box without its top, graded along its edges: the polishing around the crease
+    vertices after they slid once took a proposal's walk point within 1e-3 of the limit
+    for its closest, which depended on the walk's start, and so on the partition: 28
+    vertices 6.5e-6 of the size from the serial mesh on 2 and 3 ranks.  Now within
+    round-off."""
+    from qcfem.examples import shapes
+
+    points, cells = shapes.box(8)
+    cells = cells[~np.all(points[cells][:, :, 2] == 1.0, axis=1)]  # no top
+    used = np.unique(cells)
+    points, cells = points[used], np.searchsorted(used, cells)
+    points = points + 0.4 * np.sin(2 * np.pi * points) / (2 * np.pi)
+    ser = remesh(points, cells, comm=MPI.COMM_SELF)
+    par = remesh(points, cells, comm=WORLD)
+    assert ser.report["crease_vertices_slid"] > 0
+    assert par.report["finish_vertices_polished"] == ser.report["finish_vertices_polished"]
+    if WORLD.rank == 0:
+        assert np.abs(par.points - ser.points).max() < 1e-12 * np.ptp(points)
