@@ -99,9 +99,9 @@ def _add_remesh_options(r: argparse.ArgumentParser) -> None:
         RemeshOptions,
         "crease_angle",
         metavar="DEG",
-        help="keep the vertices of sharp creases where they are: connected edges whose cells' "
-        "normals are more than DEG degrees apart, at least 6 of them and 0.3 of the surface's "
-        "size long (default {default}; 180: none)",
+        help="keep the vertices of sharp creases on them (fixed in the map, then slid along "
+        "them): connected edges whose cells' normals are more than DEG degrees apart, at "
+        "least 6 of them and 0.3 of the surface's size long (default {default}; 180: none)",
     )
     add_option(
         r,
