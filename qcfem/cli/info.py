@@ -60,7 +60,8 @@ def run(args: argparse.Namespace, comm: MPI.Comm, checked: None = None) -> None:
         crease_note = (
             [
                 f"{creases} vertices on sharp creases (cells meeting at more than "
-                f"{CREASE_ANGLE:g} degrees): qcfem remesh keeps them (--crease-angle)"
+                f"{CREASE_ANGLE:g} degrees): qcfem remesh keeps them on their creases, "
+                "sliding along them (--crease-angle)"
             ]
             if creases
             else []
