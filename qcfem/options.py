@@ -443,11 +443,13 @@ class RemeshOptions:
             constraint, or ``project`` off).  A vertex stays on the triangles
             where the lift would make a cell worse or take it farther than
             ``max_deviation`` from them (:func:`qcfem.remeshing.passes.lift`).
-        crease_angle: The vertices of the input's sharp creases stay where they
-            are, in the map and the passes after it: connected edges whose two
-            cells' normals are more than this many degrees apart (both cells'
-            smallest angle at least 20 degrees), at least 6 of them and 0.3 of the
-            surface's size long (:mod:`qcfem.geometry.creases`); 180 keeps none.
+        crease_angle: The vertices of the input's sharp creases stay on them:
+            fixed in the map, then slid along them by the finishing passes
+            (:mod:`qcfem.remeshing.crease_sliding`); a crease is a set of connected
+            edges whose two cells' normals are more than this many degrees apart
+            (both cells' smallest angle at least 20 degrees), at least 6 of them and
+            0.3 of the surface's size long, running along curves
+            (:mod:`qcfem.geometry.creases`); 180 keeps none.
         iteration: The QC Iteration (default :data:`REMESH_ITERATION`, 20
             iterations).
         solver: The linear solves (default :data:`REMESH_SOLVER`, Krylov
@@ -474,7 +476,7 @@ class RemeshOptions:
     )
     crease_angle: float = field(
         default=60.0,
-        metadata=_help("dihedral angle (degrees) above which an edge is a crease kept in place"),
+        metadata=_help("dihedral angle (degrees) above which an edge is on a kept crease"),
     )
     iteration: IterationOptions = field(default_factory=lambda: REMESH_ITERATION)
     solver: SolverOptions = field(default_factory=lambda: REMESH_SOLVER)

@@ -68,11 +68,11 @@ class _Sliding:
         ``(2 len(SLIDES), len(idx), 3)`` positions and their (unchanged) input
         triangles."""
         here = self.out[idx]
+        trial = self.out.copy()  # the others where they are; only idx's rows are read
         tries = []
         for side in (0, 1):
             towards = self.out[self.neighbours[idx, side]]
             for step in SLIDES:
-                trial = self.out.copy()
                 trial[idx] = here + step * (towards - here)
                 tries.append(self.curves.project(trial)[idx])
         feet = np.tile(self.feet[idx], (len(tries), 1))

@@ -67,7 +67,6 @@ from typing import Any
 import dolfinx.la
 import numpy as np
 from mpi4py import MPI
-from scipy.spatial import cKDTree
 
 from qcfem.api import (
     Surface,
@@ -99,6 +98,7 @@ from qcfem.post.report import distributed_mu_statistics
 from qcfem.remeshing import passes
 from qcfem.remeshing.halo import Halo
 from qcfem.remeshing.passes import RemeshInput
+from qcfem.remeshing.sliding import position_marker
 from qcfem.reports import (
     FinishFigures,
     MuFigures,
@@ -473,18 +473,9 @@ def _crease_marker(src: RemeshInput) -> Callable[[np.ndarray], np.ndarray]:
     rank's crease vertices (:attr:`RemeshInput.creases`), to a millionth of the shortest
     edge there (the dof coordinates are the input positions, through the geometry)."""
     rows = src.crease_rows
-    at = src.points[rows]
     edges = src.cells[np.any(rows[src.cells], axis=1)]
     lengths = np.linalg.norm(src.points[edges] - src.points[np.roll(edges, 1, axis=1)], axis=2)
-    tol = 1e-6 * float(lengths.min(initial=np.inf))
-    tree = cKDTree(at) if at.shape[0] else None
-
-    def marked(x: np.ndarray) -> np.ndarray:
-        if tree is None:
-            return np.zeros(np.asarray(x).shape[1], dtype=bool)
-        return np.asarray(tree.query(np.asarray(x).T, k=1)[0] <= tol)
-
-    return marked
+    return position_marker(src.points[rows], float(lengths.min(initial=np.inf)))
 
 
 def native(src: RemeshInput) -> Candidate:

@@ -155,7 +155,9 @@ class RemeshInput:
             those with a cell of this rank; :func:`input_crossings`).
         creases: Input indices of the vertices of the input's sharp creases
             (:func:`qcfem.geometry.creases.crease_vertex_ids` at
-            ``options.crease_angle``), on every rank: fixed in the map and the passes.
+            ``options.crease_angle``), on every rank: fixed in the map, left out of
+            :attr:`movable`; the finishing passes slide them along their creases
+            (:attr:`crease_curves`).
         crease_curves: The creases as curves whose sliding vertices the finishing
             passes move along them (:mod:`qcfem.remeshing.crease_sliding`; ``None``
             without creases): their corners, branch and boundary vertices stay.

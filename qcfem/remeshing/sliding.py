@@ -29,7 +29,13 @@ from scipy.spatial import cKDTree
 if TYPE_CHECKING:  # pragma: no cover
     from qcfem.remeshing.halo import Halo
 
-__all__ = ["CORNER_ANGLE", "BoundaryCurves", "PartCurves", "single_cell_vertices"]
+__all__ = [
+    "CORNER_ANGLE",
+    "BoundaryCurves",
+    "PartCurves",
+    "position_marker",
+    "single_cell_vertices",
+]
 
 #: A boundary vertex where the boundary turns by more than this (degrees) is a corner.
 CORNER_ANGLE = 30.0
@@ -132,20 +138,10 @@ class BoundaryCurves:
         """``x -> (N,)`` bool: the points ``x`` (``(3, N)``, dof coordinates) at a fixed
         boundary vertex's input position, to a millionth of the shortest boundary edge
         (for a map of a distributed mesh, :class:`qcfem.fenicsx.FunctionBoundary`)."""
-        fixed = cKDTree(self.points[self.fixed])
         lengths = np.linalg.norm(
             self.points[self.edges[:, 1]] - self.points[self.edges[:, 0]], axis=1
         )
-        # dof coordinates come through the geometry map (round-off); vertices are an
-        # edge apart
-        tol = 1e-6 * float(lengths.min(initial=np.inf))
-
-        def marked(x: np.ndarray) -> np.ndarray:
-            if fixed.n == 0:
-                return np.zeros(x.shape[1], dtype=bool)
-            return np.asarray(fixed.query(np.asarray(x).T, k=1)[0] <= tol)
-
-        return marked
+        return position_marker(self.points[self.fixed], float(lengths.min(initial=np.inf)))
 
     def project(self, image: np.ndarray) -> np.ndarray:
         """``image`` with every sliding vertex at its closest point on its input loop.
@@ -181,6 +177,23 @@ class BoundaryCurves:
         out[v] = self.points[v]  # no candidate: back to the input (only if at the input)
         out[v[row[first]]] = c[first]
         return out
+
+
+def position_marker(positions: np.ndarray, edge: float) -> Callable[[np.ndarray], np.ndarray]:
+    """``x -> (N,)`` bool: the points ``x`` (``(3, N)``, dof coordinates) at one of
+    ``positions`` (``(k, 3)``), to a millionth of ``edge`` (the shortest edge there):
+    dof coordinates come through the geometry map (round-off), vertices are an edge
+    apart (the boundary condition of a map of a distributed mesh,
+    :class:`qcfem.fenicsx.FunctionBoundary`)."""
+    tree = cKDTree(positions)
+    tol = 1e-6 * edge
+
+    def marked(x: np.ndarray) -> np.ndarray:
+        if tree.n == 0:
+            return np.zeros(np.asarray(x).shape[1], dtype=bool)
+        return np.asarray(tree.query(np.asarray(x).T, k=1)[0] <= tol)
+
+    return marked
 
 
 def single_cell_vertices(cells: np.ndarray, n: int) -> np.ndarray:
