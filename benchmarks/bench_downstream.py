@@ -80,17 +80,38 @@ from petsc4py import PETSc
 from slepc4py import SLEPc
 
 from qcfem.mesh.validate import validate_surface
+from qcfem.options import STRAIGHT_ANGLE
 from qcfem.remeshing.driver import remesh
+from qcfem.remeshing.sliding import BoundaryCurves, single_cell_vertices
 
 #: Exact nonzero Laplace-Beltrami eigenvalues of the unit sphere, l = 1, 2, 3.
 SPHERE_EIGENVALUES = np.repeat([2.0, 6.0, 12.0], [3, 5, 7])
-METHODS = ("input", "qcfem", "qcfem_flat", "qcfem_slide", "smoother")
+METHODS = (
+    "input",
+    "qcfem",
+    "qcfem_flat",
+    "qcfem_fixed",
+    "qcfem_slide",
+    "smoother",
+    "smoother_slide",
+)
 
-#: The qcfem runs: ``qcfem remesh`` with its defaults, with ``--projection flat``, and
-#: with ``--slide-boundary`` (squares only: the boundary vertices slide along the
-#: sides, which the smoother's stay fixed on; not part of the goal).
-QCFEM = {"qcfem": ("auto", False), "qcfem_flat": ("flat", False), "qcfem_slide": ("auto", True)}
+#: The qcfem runs: ``qcfem remesh`` with its defaults (the boundary vertices of
+#: straight sides slide along them), with ``--projection flat``, and on the squares
+#: with ``--slide-boundary none`` (every boundary vertex fixed, as the smoother's:
+#: the default before 25 Dec 2026) and ``--slide-boundary all`` (the same as the
+#: default on a square, whose sides are straight).
+QCFEM = {
+    "qcfem": ("auto", "straight"),
+    "qcfem_flat": ("flat", "straight"),
+    "qcfem_fixed": ("auto", "none"),
+    "qcfem_slide": ("auto", "all"),
+}
 QUADRATURE = {"quadrature_degree": 6}
+
+#: The goals reported: each qcfem run against the smoother, and on the squares qcfem's
+#: defaults against the smoother that slides the sides too (``smoother_slide``).
+GOALS = (*QCFEM, "qcfem_vs_smoother_slide")
 
 
 @dataclass
@@ -195,7 +216,7 @@ CASES: dict[str, Callable[[], Case]] = {
 
 
 def run_qcfem(
-    points: np.ndarray, cells: np.ndarray, projection: str, slide: bool = False
+    points: np.ndarray, cells: np.ndarray, projection: str, slide: str = "straight"
 ) -> tuple[np.ndarray, dict]:
     """``remesh(points, cells, projection=projection, slide_boundary=slide)``, the other
     options their defaults."""
@@ -360,7 +381,7 @@ def run_case(case: Case) -> dict:
     positions = {"input": case.points}
     row["input"] = {**figures(case.points, case.points, cells), "seconds": 0.0}
     for method, (projection, slide) in QCFEM.items():
-        if slide and case.kind != "square":
+        if slide != "straight" and case.kind != "square":
             continue  # closed: nothing slides
         try:
             positions[method], row[method] = run_qcfem(case.points, cells, projection, slide)
@@ -368,11 +389,21 @@ def run_case(case: Case) -> dict:
             row[method] = {"error": "".join(traceback.format_exception_only(exc)).strip()}
             print(f"{case.name}: qcfem remesh failed:\n{traceback.format_exc()}", flush=True)
     positions["smoother"], row["smoother"] = smoothed(case.points, cells, movable)
+    if case.kind == "square":  # the smoother given qcfem's sliding of the straight sides
+        pinned = single_cell_vertices(cells, case.points.shape[0])
+        curves = BoundaryCurves(
+            case.points, surface.boundary_edges, corner_angle=STRAIGHT_ANGLE, pinned=pinned
+        )
+        positions["smoother_slide"], row["smoother_slide"] = smoothed(
+            case.points, cells, movable, curves
+        )
     for method, x in positions.items():
         t0 = time.perf_counter()
         row[method] |= fe_figures(case, x)
         row[method]["seconds_fe"] = time.perf_counter() - t0
     row["goal"] = {method: goal(row, method) for method in QCFEM if method in row}
+    if "smoother_slide" in row:  # qcfem's default against the smoother that slides too
+        row["goal"]["qcfem_vs_smoother_slide"] = goal(row, "qcfem", "smoother_slide")
     return row
 
 
@@ -381,13 +412,13 @@ def primary(row: dict) -> str:
     return "eig_max_rel_error" if row["kind"] == "sphere" else "l2"
 
 
-def goal(row: dict, method: str = "qcfem") -> dict:
-    """qcfem (``method``) at least as accurate as the smoother, and ahead by 5% on error
-    or condition.
+def goal(row: dict, method: str = "qcfem", against: str = "smoother") -> dict:
+    """qcfem (``method``) at least as accurate as the smoother (``against``), and ahead by
+    5% on error or condition.
 
     Strict comparisons; the ratios qcfem / smoother are kept to show near ties.
     """
-    q, s, key = row[method], row["smoother"], primary(row)
+    q, s, key = row[method], row[against], primary(row)
     if "error" in q:
         return {"as_accurate": False, "ahead_5pct": False, "l2_as_accurate": False}
     return {
@@ -443,14 +474,16 @@ def plot(rows: list[dict], path: Path) -> None:
     x = np.arange(len(rows))
     titles = ("error / input's (eigenvalue error on spheres, L2 on squares)", "cond / input's")
     for panel, (ax, title) in enumerate(zip(axes, titles, strict=True)):
-        methods = (*QCFEM, "smoother")
+        methods = (*QCFEM, "smoother", "smoother_slide")
         width = 0.8 / len(methods)
         for j, method in enumerate(methods):
             ratio = [ratio_to_input(r, method, primary(r) if panel == 0 else "cond") for r in rows]
             offset = (j - (len(methods) - 1) / 2) * width
             label = {
+                "smoother_slide": "smoother, sides sliding",
                 "qcfem_flat": "qcfem --projection flat",
-                "qcfem_slide": "qcfem --slide-boundary",
+                "qcfem_fixed": "qcfem --slide-boundary none",
+                "qcfem_slide": "qcfem --slide-boundary all",
             }.get(method, method)
             bars = ax.bar(x + offset, ratio, width, label=label)
             ax.bar_label(bars, fmt="%.3g", fontsize=7)
@@ -480,8 +513,9 @@ def goal_line(row: dict, method: str = "qcfem") -> str:
     g = row["goal"][method]
     if "error_ratio" not in g:
         return f"{row['case']}: {method} failed"
+    name = "qcfem/smoother_slide" if method == "qcfem_vs_smoother_slide" else f"{method}/smoother"
     return (
-        f"{row['case']}: {method}/smoother {primary(row)} {g['error_ratio']:.4f}, cond "
+        f"{row['case']}: {name} {primary(row)} {g['error_ratio']:.4f}, cond "
         f"{g['cond_ratio']:.4f}, L2 {g['l2_ratio']:.4f}; as accurate {g['as_accurate']}, "
         f"ahead by 5% {g['ahead_5pct']}"
     )
@@ -523,12 +557,12 @@ def main() -> None:
         row = run_case(CASES[name]())
         data["rows"].append(row)
         print("\n".join(markdown([row]).splitlines()[2:]), flush=True)
-        goals = {method: summary(data["rows"], method) for method in QCFEM}
+        goals = {method: summary(data["rows"], method) for method in GOALS}
         data |= {"goal": goals, "seconds": time.perf_counter() - t0}
         data["machine"] = common.machine_info() | {"qcfem_tree_sha1": source_tree_sha1()}
         common.write_json(args.out, data)
     print(markdown(data["rows"]))
-    for method in QCFEM:
+    for method in GOALS:
         for row in data["rows"]:
             if method in row["goal"]:
                 print(goal_line(row, method))

@@ -42,6 +42,7 @@ from qcfem.mesh.surface import SurfaceMesh, create_surface_mesh
 from qcfem.options import REMESH_SOLVER, RemeshOptions
 from qcfem.remeshing.driver import RemeshResult, remesh
 from qcfem.remeshing.polish import tangential_smoothing
+from qcfem.remeshing.sliding import BoundaryCurves
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "meshes"
 
@@ -64,14 +65,22 @@ def figures(source: np.ndarray, image: np.ndarray, cells: np.ndarray) -> dict:
 SWEEPS = (1, 2, 4, 8, 16, 32, 64, 128, 256)
 
 
-def smoothed(points: np.ndarray, cells: np.ndarray, movable: np.ndarray) -> tuple[np.ndarray, dict]:
+def smoothed(
+    points: np.ndarray, cells: np.ndarray, movable: np.ndarray, curves: BoundaryCurves | None = None
+) -> tuple[np.ndarray, dict]:
     """The tangential smoother at its best admissible sweep count: its positions and
-    figures (the input itself, 0 sweeps, when no count is admissible)."""
+    figures (the input itself, 0 sweeps, when no count is admissible).  With ``curves``,
+    their sliding vertices move too, each sweep then putting them back onto their
+    boundary polyline (as qcfem's ``--slide-boundary``)."""
     t0 = time.perf_counter()
     best: tuple[tuple[float, float], np.ndarray, dict] | None = None
     image, done = points.copy(), 0
+    moving = movable if curves is None else movable | curves.sliding
     for sweeps in SWEEPS:  # continue from the previous count
-        image = tangential_smoothing(image, cells, movable, sweeps - done, reference=points)
+        if curves is None:
+            image = tangential_smoothing(image, cells, movable, sweeps - done, reference=points)
+        for _ in range(sweeps - done if curves is not None else 0):
+            image = curves.project(tangential_smoothing(image, cells, moving, 1, reference=points))
         done = sweeps
         f = figures(points, image, cells)
         ok = f["folds"] == 0 and f["deviation_input_to_output"] <= 5e-3

@@ -33,14 +33,17 @@ from qcfem.errors import InputError
 
 __all__ = [
     "CONSTRAINTS",
+    "CORNER_ANGLE",
     "DEFAULT_EPS",
     "MU_BOUND",
     "REMESH_CONSTRAINTS",
     "REMESH_STRUCTURES",
     "REMESH_PROJECTIONS",
+    "REMESH_SLIDES",
     "SMOOTHINGS",
     "SOLVER_METHODS",
     "STEPS",
+    "STRAIGHT_ANGLE",
     "IterationOptions",
     "RemeshOptions",
     "ReusePolicy",
@@ -62,6 +65,22 @@ REMESH_STRUCTURES = ("auto", "valence", "equiangular", "native")
 #: Where a remesh puts the vertices it moved (:attr:`RemeshOptions.projection`); the
 #: first is the default.
 REMESH_PROJECTIONS = ("auto", "flat", "smooth")
+
+#: Which boundary vertices of a remesh slide along the boundary
+#: (:attr:`RemeshOptions.slide_boundary`, :mod:`qcfem.remeshing.sliding`); the first
+#: is the default.
+REMESH_SLIDES = ("straight", "all", "none")
+
+#: A boundary vertex where the boundary turns by more than this (degrees) is a
+#: corner, fixed under ``slide_boundary="all"``.
+CORNER_ANGLE = 30.0
+
+#: A boundary vertex where the boundary turns by at most this (degrees) is on a
+#: straight run, which slides under ``slide_boundary="straight"``.  Above round-off
+#: and the digits of a text mesh file (6 decimals on edges of 1e-3 of the size turn
+#: a straight side by up to 0.06 degrees); a circle meshed this straight has 3600
+#: boundary edges.
+STRAIGHT_ANGLE = 0.1
 
 #: The phase smoothings of the QC Iteration (:mod:`qcfem.iteration.phase`): the
 #: first is the default.
@@ -429,9 +448,18 @@ class RemeshOptions:
             this much of its own size).
         finish: Under the normal constraint, finish the map's result by
             tangential smoothing and local angle polishing.
-        slide_boundary: Let boundary vertices slide along their boundary loop
-            (normal constraint only); a blend weight at which no sliding run is
-            acceptable runs with the boundary fixed before a lower one is tried.
+        slide_boundary: Which boundary vertices slide along the boundary, free in
+            the map and then put back onto the input's boundary polyline
+            (:mod:`qcfem.remeshing.sliding`; normal constraint only).
+            ``"straight"`` (the default): those where the boundary is straight
+            (it turns by at most :data:`STRAIGHT_ANGLE` degrees
+            there), so the outline is unchanged: the sides of a planar
+            domain; under the area constraint none.  ``"all"``: every one but the
+            corners (:data:`CORNER_ANGLE`); a blend weight
+            at which no sliding run is acceptable then runs with the boundary
+            fixed before a lower one is tried.  ``"none"``: every boundary vertex
+            stays where it is.  ``True`` and ``False`` mean ``"all"`` and
+            ``"none"``.
         projection: Where the vertices that moved end: ``"flat"``, on the
             input's triangles, or ``"smooth"``, on the smooth surface through the
             input's vertices (:class:`qcfem.geometry.smooth.PhongSurface`; flat at
@@ -468,8 +496,8 @@ class RemeshOptions:
     finish: bool = field(
         default=True, metadata=_help("tangential smoothing and angle polishing after the map")
     )
-    slide_boundary: bool = field(
-        default=False, metadata=_help("let boundary vertices slide along the boundary")
+    slide_boundary: str = field(
+        default="straight", metadata=_help("which boundary vertices slide along the boundary")
     )
     projection: str = field(
         default="auto", metadata=_help("the surface the moved vertices are projected onto")
@@ -484,11 +512,15 @@ class RemeshOptions:
     def __post_init__(self) -> None:
         _one_of(self.structure, REMESH_STRUCTURES, "structure")
         _one_of(self.projection, REMESH_PROJECTIONS, "projection")
+        slide = self.slide_boundary
+        if not isinstance(slide, str) and slide in (True, False):  # the switch it was before
+            object.__setattr__(self, "slide_boundary", "all" if slide else "none")
+        _one_of(self.slide_boundary, REMESH_SLIDES, "slide_boundary")
         if self.constraint not in REMESH_CONSTRAINTS:
             raise InputError(
                 f"remeshing needs the normal or area constraint, got {self.constraint!r}"
             )
-        if self.slide_boundary and self.constraint != "normal":
+        if self.slide_boundary == "all" and self.constraint != "normal":
             raise InputError("sliding boundary vertices need the normal constraint")
         if self.projection == "smooth" and (self.constraint != "normal" or not self.project):
             raise InputError(
@@ -506,7 +538,7 @@ class RemeshOptions:
                 f"{self.crease_angle!r}"
             )
         object.__setattr__(self, "crease_angle", crease)
-        for name in ("project", "finish", "slide_boundary"):
+        for name in ("project", "finish"):
             object.__setattr__(self, name, bool(getattr(self, name)))
         if not isinstance(self.iteration, IterationOptions):
             raise InputError("iteration must be an IterationOptions")

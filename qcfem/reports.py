@@ -444,9 +444,10 @@ class RemeshRun:
         vertices_put_back: Vertices the repairs after the map put back.
         finish: The finishing passes.
         output: The result's figures.
-        boundary: With ``slide_boundary``: ``"sliding"``, or ``"fixed"`` for a run
-            with the boundary kept fixed because no sliding run of its weight was
-            acceptable; ``None`` (no key) without ``slide_boundary``.
+        boundary: With sliding boundary vertices: ``"sliding"``, or ``"fixed"`` for a
+            run with the boundary kept fixed because no sliding run of its weight was
+            acceptable (``slide_boundary="all"``); ``None`` (no key) when no boundary
+            vertex slides.
     """
 
     start: str
@@ -532,7 +533,10 @@ class RemeshReport(Report):
         cells: Input cells.
         constraint: ``"normal"`` or ``"area"``.
         components: Connected components of the input.
-        slide_boundary: Whether boundary vertices could slide.
+        slide_boundary: Which boundary vertices could slide: ``"straight"`` (those
+            on straight runs of the boundary), ``"all"`` (all but corners) or
+            ``"none"`` (:attr:`qcfem.options.RemeshOptions.slide_boundary`; ``"none"``
+            too when no boundary vertex is on a straight run).
         boundary_vertices_fixed: Boundary vertices kept fixed when sliding
             (``None`` when not sliding).
         boundary_vertices_sliding: Boundary vertices that could slide.
@@ -574,7 +578,7 @@ class RemeshReport(Report):
     cells: int
     constraint: str
     components: int | None
-    slide_boundary: bool
+    slide_boundary: str
     boundary_vertices_fixed: int | None
     boundary_vertices_sliding: int | None
     boundary_loops: int | None
@@ -688,7 +692,7 @@ class RemeshReport(Report):
 
     def _kept_fixed(self) -> str:
         """``"boundary kept fixed (no sliding run was acceptable at this weight), "`` when
-        ``slide_boundary`` was asked for and the run taken kept its boundary."""
+        ``slide_boundary="all"`` was asked for and the run taken kept its boundary."""
         if self.accepted.boundary != "fixed":
             return ""
         return "boundary kept fixed (no sliding run was acceptable at this weight), "
@@ -701,7 +705,7 @@ class RemeshReport(Report):
 
     def _fixed_cells(self) -> str:
         """``"the smallest angle is in a cell with no vertex free to move (--slide-boundary
-        lets boundary vertices slide), "`` when the input's smallest angle is that of
+        all lets boundary vertices slide), "`` when the input's smallest angle is that of
         such a cell (:attr:`fixed_min_angle_deg`) and the output's is no larger: nothing
         could raise it."""
         low = self.fixed_min_angle_deg
@@ -712,10 +716,11 @@ class RemeshReport(Report):
         return f"the smallest angle is in a cell with no vertex free to move{self._free_hint()}, "
 
     def _free_hint(self) -> str:
-        """``" (--slide-boundary lets boundary vertices slide)"`` with a fixed boundary,
-        else with creases the option that lets their vertices move, else nothing."""
-        if not self.slide_boundary and (self.boundary_loops or 0) > 0:
-            return " (--slide-boundary lets boundary vertices slide)"
+        """``" (--slide-boundary all lets boundary vertices slide)"`` with a boundary not
+        sliding along its curves, else with creases the option that lets their vertices
+        move, else nothing."""
+        if self.slide_boundary != "all" and (self.boundary_loops or 0) > 0:
+            return " (--slide-boundary all lets boundary vertices slide)"
         if self.crease_vertices:
             return " (--crease-angle 180 lets crease vertices move)"
         return ""
@@ -797,8 +802,8 @@ class RemeshReport(Report):
             )
         if self.movable_vertices == 0:
             why = "no vertex can move: every vertex is on a boundary"
-            if not self.slide_boundary:
-                why += " and fixed; --slide-boundary lets them slide"
+            if self.slide_boundary != "all":
+                why += " and fixed; --slide-boundary all lets them slide"
             if self.components is not None and self.components > 1:
                 why += (
                     f"; {self.components} components: cells whose shared vertices are duplicated?"

@@ -31,11 +31,14 @@ from qcfem.cli.common import (
 )
 from qcfem.errors import InputError
 from qcfem.options import (
+    CORNER_ANGLE,
     REMESH_CONSTRAINTS,
     REMESH_ITERATION,
     REMESH_PROJECTIONS,
+    REMESH_SLIDES,
     REMESH_SOLVER,
     REMESH_STRUCTURES,
+    STRAIGHT_ANGLE,
     RemeshOptions,
 )
 
@@ -81,8 +84,15 @@ def _add_remesh_options(r: argparse.ArgumentParser) -> None:
         r,
         RemeshOptions,
         "slide_boundary",
-        help="let boundary vertices slide along their boundary loop (corners stay; normal "
-        "constraint); kept fixed at a blend where sliding is not acceptable",
+        choices=REMESH_SLIDES,
+        nargs="?",
+        const="all",
+        metavar="WHICH",
+        help="which boundary vertices slide along the boundary (normal constraint): "
+        "'{default}' (default), those where it is straight (turning by at most "
+        f"{STRAIGHT_ANGLE:g} degrees), so the outline stays the input's; 'all' (the flag "
+        f"alone), all but the corners (turning by more than {CORNER_ANGLE:g} degrees), "
+        "kept fixed at a blend where sliding is not acceptable; 'none'",
     )
     add_option(
         r,

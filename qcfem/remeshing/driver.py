@@ -332,7 +332,7 @@ class MapPass:
         creases = self.src.creases  # prescribed too, where they are
         if not surface.has_input and (curves is not None or creases.size):
             boundary = FunctionBoundary(
-                fixed=None if curves is None else curves.marker(),
+                fixed=None if curves is None else _boundary_marker(self.src),
                 also=_crease_marker(self.src) if creases.size else None,
             )
             problem = LSQCProblem(
@@ -427,6 +427,7 @@ class MapPass:
             if comm.rank == 0:
                 image[:] = points
             comm.Bcast(image, root=0)
+        image -= src.centre  # the passes' positions (RemeshInput.centre)
         # the vertices that may not move are the input's, bit for bit: a map's fixed
         # boundary values carry solver round-off (1e-16 from a dolfinx mesh's), which
         # parts the two copies of a vertex on a seam that was cut open, and the crossing
@@ -459,7 +460,7 @@ class MapPass:
         if src.halo is not None:
             mu0 = local_beltrami(surface, None, structure, nodes=surface.mesh.geometry.x)
         else:
-            image = src.points if src.comm.rank == 0 else None
+            image = src.absolute(src.points) if src.comm.rank == 0 else None
             mu0 = local_mu(surface, beltrami_coefficient(surface, image=image, structure=structure))
         if mu0 is not None:
             bound = src.options.iteration.mu_bound
@@ -475,7 +476,15 @@ def _crease_marker(src: RemeshInput) -> Callable[[np.ndarray], np.ndarray]:
     rows = src.crease_rows
     edges = src.cells[np.any(rows[src.cells], axis=1)]
     lengths = np.linalg.norm(src.points[edges] - src.points[np.roll(edges, 1, axis=1)], axis=2)
-    return position_marker(src.points[rows], float(lengths.min(initial=np.inf)))
+    return position_marker(src.absolute(src.points)[rows], float(lengths.min(initial=np.inf)))
+
+
+def _boundary_marker(src: RemeshInput) -> Callable[[np.ndarray], np.ndarray]:
+    """The fixed boundary vertices' marker (:meth:`BoundaryCurves.marker`, of positions
+    relative to :attr:`RemeshInput.centre`) for dof coordinates as given."""
+    assert src.curves is not None  # a sliding boundary
+    marker, centre = src.curves.marker(), src.centre[:, None]
+    return lambda x: marker(np.asarray(x) - centre)
 
 
 def native(src: RemeshInput) -> Candidate:
@@ -498,7 +507,7 @@ def finished(src: RemeshInput, candidate: Candidate) -> Candidate:
     """``candidate`` after the finishing passes (:func:`qcfem.remeshing.passes.finish`)
     and the lift onto the smooth surface (:func:`qcfem.remeshing.passes.lift`),
     measured again; only the run a remesh takes is finished."""
-    done = passes.finish(src, candidate.image)
+    done = passes.finish(src, candidate.image, slide=candidate.run.boundary != "fixed")
     image, lifted = passes.lift(src, done.image)
     if done.seconds == 0.0 and lifted == 0:  # the passes did not run
         return candidate
@@ -537,10 +546,12 @@ def blend(
     (fold-free, and the iteration keeps its best iterate fold-free).  Under
     ``auto`` (several weights) each start first runs :data:`PROBE` iterations;
     an acceptable probe then runs the rest of the iterations from its result,
-    which is taken if it is acceptable too.  With a sliding boundary
-    (``slide_boundary``) and no acceptable run, the same starts run again with the
-    boundary kept fixed (``gpp-eight.open.off``: sliding at weight 1 gives a smallest
-    angle of 18.89 degrees, below the input's 21.42; fixed, 24.26).  The runs are
+    which is taken if it is acceptable too.  With a boundary sliding along its
+    curves (``slide_boundary="all"``) and no acceptable run, the same starts run again
+    with the boundary kept fixed (``gpp-eight.open.off``: sliding at weight 1 gives a
+    smallest angle of 18.89 degrees, below the input's 21.42; fixed, 24.26); along
+    straight runs only (``"straight"``, the tangent line of the map's penalty being
+    the boundary itself) the sliding runs are the only ones.  The runs are
     judged before the finishing passes, which never make a result worse: the acceptable runs
     (:func:`qcfem.remeshing.passes.acceptable`) are preferred, then the fewest
     folds, then the largest smallest angle; the run taken, and only it, is
@@ -555,9 +566,10 @@ def blend(
     probe = len(weights) > 1  # auto: a blend whose probe is not acceptable is given up
     candidates: list[Candidate] = []
     good: list[Candidate] = []
-    # a sliding boundary that makes no run acceptable is kept fixed at the same weight:
-    # never worse than without --slide-boundary there
-    for fixed in (False, True) if src.curves is not None else (False,):
+    # a boundary sliding along curves that makes no run acceptable is kept fixed at the
+    # same weight: never worse than without --slide-boundary all there
+    fallback = src.curves is not None and src.options.slide_boundary == "all"
+    for fixed in (False, True) if fallback else (False,):
         for start in ("zero", "input"):
             candidates.append(mapper(structure, start, probe=probe, fixed=fixed))
             if candidates[-1].run.output.folds == 0:
@@ -624,7 +636,7 @@ def _report(
         cells=int(surface.num_input_cells),
         constraint=src.options.constraint,
         components=surface.summary.get("components"),
-        slide_boundary=bool(src.options.slide_boundary),
+        slide_boundary=src.options.slide_boundary if curves is not None else "none",
         boundary_vertices_fixed=None if curves is None else curves.num_fixed,
         boundary_vertices_sliding=None if curves is None else curves.num_sliding,
         boundary_loops=surface.summary.get("boundary_loops"),
@@ -661,8 +673,9 @@ def _result(
     own cells and nodes always) and the report (every rank)."""
     comm, last, halo = src.comm, blends[-1], src.halo
     same = unchanged(src, last.chosen.image)  # collective
+    output = src.absolute(last.chosen.image)  # the positions as given
     if halo is not None:
-        local_points = _to_nodes(halo, surface, last.chosen.image)
+        local_points = _to_nodes(halo, surface, output)
         local_mu = local_beltrami(surface, None, last.structure, nodes=local_points)
         geometry_x = np.asarray(surface.mesh.geometry.x, dtype=np.float64)
         local_input_mu = local_beltrami(surface, None, last.structure, nodes=geometry_x)
@@ -678,10 +691,10 @@ def _result(
             elif source is not None:  # rank 0
                 source_points = source.points
     else:
-        image = last.chosen.image if comm.rank == 0 else None  # as the map's points: rank 0
-        source_points = src.points if comm.rank == 0 else None
+        image = output if comm.rank == 0 else None  # as the map's points: rank 0
+        source_points = src.absolute(src.points) if comm.rank == 0 else None
         input_cells_ = None
-        local_points = last.chosen.image[surface.node_input_index]
+        local_points = output[surface.node_input_index]
         local_mu = local_beltrami(surface, image, last.structure)
         local_input_mu = local_beltrami(surface, source_points, last.structure)
     mu = input_mu = None

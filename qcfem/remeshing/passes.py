@@ -45,6 +45,7 @@ here needs dolfinx.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
 from typing import TYPE_CHECKING
@@ -72,7 +73,7 @@ from qcfem.geometry.projection import (
 from qcfem.geometry.smooth import PhongSurface, feature_vertices, vertex_normals
 from qcfem.mesh.validate import validate_surface
 from qcfem.options import RemeshOptions
-from qcfem.remeshing.crease_sliding import polish_creases
+from qcfem.remeshing.crease_sliding import crease_neighbours, polish_creases
 from qcfem.remeshing.halo import (
     Halo,
     angle_statistics,
@@ -87,9 +88,14 @@ from qcfem.remeshing.halo import (
     largest_distance_to_image,
     update,
 )
-from qcfem.remeshing.polish import best_smoothing, neighbour_mean, polish_angles
+from qcfem.remeshing.polish import Slides, best_smoothing, neighbour_mean, polish_angles
 from qcfem.remeshing.quads import best_quad_smoothing, polish_quad_angles
-from qcfem.remeshing.sliding import BoundaryCurves, PartCurves, single_cell_vertices
+from qcfem.remeshing.sliding import (
+    BoundaryCurves,
+    PartCurves,
+    single_cell_vertices,
+    slide_corner_angle,
+)
 from qcfem.reports import AngleFigures, FinishFigures, MeshFigures, RemeshRun, betters
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -127,8 +133,14 @@ RESTORE_ROUNDS = 4
 class RemeshInput:
     """The input of a remesh and what every pass needs of it, the same on every rank.
 
+    Every position here is relative to :attr:`centre`, the centre of the input's
+    bounding box: the passes' moves are then rounded to the size's digits, not the
+    position's (a unit square 1e8 from the origin, remeshed sliding its sides, came out
+    1.8e-3 of its size from the same square at the origin: the round-off of 2e-8 in its
+    smoothed positions changed which polishing moves were taken).
+
     Attributes:
-        points: ``(n, 3)`` input positions.
+        points: ``(n, 3)`` input positions (relative to :attr:`centre`).
         cells: ``(m, 3)`` or ``(m, 4)`` cells.
         used: ``(n,)`` bool, the vertices of some cell.
         boundary_vertices: ``(n,)`` bool, the boundary vertices.
@@ -143,7 +155,8 @@ class RemeshInput:
         limit: ``(n,)`` ``options.max_deviation`` times ``sizes`` (distances): how
             far each input vertex may end from the output.
         curves: The boundary loops sliding vertices move along (``None`` when
-            ``options.slide_boundary`` is off).
+            none slides: ``options.slide_boundary`` ``"none"``, or ``"straight"``
+            and no straight run).
         options: The remesh's options.
         finishes: Whether :func:`finish` runs its passes (normal constraint,
             projection on, ``options.finish``; triangles and quadrilaterals).
@@ -163,6 +176,8 @@ class RemeshInput:
             without creases): their corners, branch and boundary vertices stay.
         crease_edges: ``(k, 2)`` the crease edges (rows; of this rank's part with a
             halo).
+        centre: ``(3,)`` the centre of the input's bounding box (every rank's).
+        input_points: ``(n, 3)`` the input positions as given (:meth:`absolute`).
         near_crossing_cells: Global indices of the cells next to them, on every rank.
             No walk over the input's neighbouring triangles settles a point on one
             of their triangles (:attr:`qcfem.geometry.projection.CentroidTree.settles`
@@ -191,6 +206,15 @@ class RemeshInput:
     creases: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
     crease_curves: BoundaryCurves | PartCurves | None = None
     crease_edges: np.ndarray = field(default_factory=lambda: np.empty((0, 2), dtype=np.int64))
+    centre: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    input_points: np.ndarray | None = None
+
+    def absolute(self, image: np.ndarray) -> np.ndarray:
+        """``image`` (relative to :attr:`centre`) as given positions: a vertex where the
+        input has it is the input's, bit for bit."""
+        given = self.points + self.centre if self.input_points is None else self.input_points
+        same = np.all(image == self.points, axis=1)
+        return np.where(same[:, None], given, image + self.centre)
 
     @property
     def sliding(self) -> np.ndarray:
@@ -221,7 +245,9 @@ class RemeshInput:
     def distribute(cls, surface: SurfaceMesh, options: RemeshOptions) -> RemeshInput:
         """This rank's part of ``surface``'s input (:func:`qcfem.remeshing.halo.distribute`;
         collective): nothing of the input's length is held."""
-        halo, points, cells = distribute(surface)
+        halo, given, cells = distribute(surface)
+        centre = _centre(given, surface.comm)
+        points = given - centre
         n = points.shape[0]
         edges = np.stack([cells, np.roll(cells, -1, axis=1)], axis=2).reshape(-1, 2)
         key = edges.min(axis=1).astype(np.int64) * n + edges.max(axis=1)
@@ -260,10 +286,16 @@ class RemeshInput:
             sizes=sizes,
             components=components,
             limit=options.max_deviation * sizes,
-            curves=(
-                PartCurves(halo, points, boundary_edges, single_cell_vertices(cells, n) | on_crease)
-                if options.slide_boundary
-                else None
+            curves=_sliding(
+                options,
+                lambda angle, pieces: PartCurves(
+                    halo,
+                    points,
+                    boundary_edges,
+                    single_cell_vertices(cells, n) | on_crease,
+                    pieces=pieces,
+                    corner_angle=angle,
+                ),
             ),
             options=options,
             finishes=options.finish and options.constraint == "normal" and options.project,
@@ -275,6 +307,8 @@ class RemeshInput:
             creases=creases,
             crease_curves=crease_curves,
             crease_edges=local_edges,
+            centre=centre,
+            input_points=given,
         )
 
     @classmethod
@@ -296,7 +330,9 @@ class RemeshInput:
         if surface.has_input:
             fields = comm.bcast(fields, root=0)
         assert fields is not None  # broadcast, or gathered here
-        points, cells, used, boundary_vertices, boundary_edges = fields
+        given, cells, used, boundary_vertices, boundary_edges = fields
+        centre = _centre(given[used])
+        points = given - centre
         sizes, components = component_sizes(None, points, cells, used)
         edges_found = crease_edges(points, cells, sizes, options.crease_angle)
         creases = np.unique(edges_found)
@@ -307,10 +343,13 @@ class RemeshInput:
             crease_curves = BoundaryCurves(
                 points, edges_found, pinned=boundary_vertices, pieces=True
             )
-        curves = None
-        if options.slide_boundary:
-            pinned = single_cell_vertices(cells, points.shape[0]) | on_crease
-            curves = BoundaryCurves(points, boundary_edges, pinned=pinned)
+        pinned = single_cell_vertices(cells, points.shape[0]) | on_crease
+        curves = _sliding(
+            options,
+            lambda angle, pieces: BoundaryCurves(
+                points, boundary_edges, corner_angle=angle, pinned=pinned, pieces=pieces
+            ),
+        )
         finishes = options.finish and options.constraint == "normal" and options.project
         tree = centroid_tree(points, triangulate(cells))
         crossings, near_cells = input_crossings(None, points, cells, tree)
@@ -335,7 +374,35 @@ class RemeshInput:
             creases=creases,
             crease_curves=crease_curves,
             crease_edges=edges_found,
+            centre=centre,
+            input_points=given,
         )
+
+
+def _centre(points: np.ndarray, comm: MPI.Comm | None = None) -> np.ndarray:
+    """``(3,)`` the centre of the bounding box of ``points`` (of every rank's, with
+    ``comm``): the same bits on any number of ranks."""
+    lo = np.asarray(points.min(axis=0, initial=np.inf), dtype=np.float64)
+    hi = np.asarray(points.max(axis=0, initial=-np.inf), dtype=np.float64)
+    if comm is not None:
+        comm.Allreduce(MPI.IN_PLACE, lo, op=MPI.MIN)
+        comm.Allreduce(MPI.IN_PLACE, hi, op=MPI.MAX)
+    return np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), 0.0)
+
+
+def _sliding(
+    options: RemeshOptions, curves: Callable[[float, bool], BoundaryCurves | PartCurves]
+) -> BoundaryCurves | PartCurves | None:
+    """The boundary curves of ``options.slide_boundary`` (``curves(corner_angle,
+    pieces)``; :func:`qcfem.remeshing.sliding.slide_corner_angle`; a vertex of a
+    straight run stays on its own run, ``pieces``), or ``None`` when no vertex slides:
+    ``"none"``, the area constraint, or no straight run (the same on every rank: the
+    curves hold the whole boundary)."""
+    angle = slide_corner_angle(options.slide_boundary)
+    if angle is None or options.constraint != "normal":
+        return None
+    found = curves(angle, options.slide_boundary == "straight")
+    return found if found.num_sliding > 0 or options.slide_boundary == "all" else None
 
 
 def _local_edges(vertices: np.ndarray, edges: np.ndarray) -> np.ndarray:
@@ -854,7 +921,7 @@ class Finished:
     seconds: float
 
 
-def finish(src: RemeshInput, image: np.ndarray) -> Finished:
+def finish(src: RemeshInput, image: np.ndarray, slide: bool = True) -> Finished:
     """The finishing passes on a repaired result, when ``src.finishes``.
 
     Smoothing (:func:`qcfem.remeshing.polish.best_smoothing`) then polishing
@@ -865,7 +932,9 @@ def finish(src: RemeshInput, image: np.ndarray) -> Finished:
     A pass that betters neither is not taken: its moves only trade one cell's
     angles for another's (a square graded towards a corner, whose smallest angle
     is a boundary cell's: 62 vertices polished, the largest angle 90 -> 149
-    degrees), and the input then comes back as it was.
+    degrees), and the input then comes back as it was.  The sliding boundary vertices
+    are smoothed and polished along their curves, unless not ``slide`` (a run with the
+    boundary kept fixed).
     """
     halo = src.halo
     angles = angle_statistics(halo, image, src.cells)
@@ -879,21 +948,20 @@ def finish(src: RemeshInput, image: np.ndarray) -> Finished:
     quads = tri.shape[1] == 4  # corner angles of quadrilaterals (qcfem.remeshing.quads)
     smoothing = best_quad_smoothing if quads else best_smoothing
     polishing = polish_quad_angles if quads else polish_angles
+    slides = None  # the sliding boundary vertices smoothed along their curves too
+    if src.curves is not None and slide:
+        slides = Slides(src.curves, crease_neighbours(src.boundary_edges, pts.shape[0]))
     for smooth in (True, False):
         trial, sweeps = image, 0
         if smooth:
-            trial, sweeps = smoothing(trial, pts, tri, movable, src.limit, tree=tree, halo=halo)
+            trial, sweeps = smoothing(
+                trial, pts, tri, movable, src.limit, tree=tree, halo=halo, slides=slides
+            )
         trial, polished = polishing(trial, pts, tri, movable, tree=tree, limit=src.limit, halo=halo)
-        if src.crease_curves is not None:  # then along the creases, and around them again
+        # then along the creases and the sliding boundary, and around them again
+        for curves, edges in _slides(src, slide):
             trial, slid = polish_creases(
-                trial,
-                pts,
-                tri,
-                src.crease_curves,
-                src.crease_edges,
-                tree=tree,
-                limit=src.limit,
-                halo=halo,
+                trial, pts, tri, curves, edges, tree=tree, limit=src.limit, halo=halo
             )
             if anywhere(halo, slid > 0):
                 trial, again = polishing(
@@ -913,6 +981,19 @@ def finish(src: RemeshInput, image: np.ndarray) -> Finished:
             figures = FinishFigures(low, share, sweeps, polished, kept)
             break
     return Finished(out, figures, time.perf_counter() - t0)
+
+
+def _slides(
+    src: RemeshInput, boundary: bool = True
+) -> list[tuple[BoundaryCurves | PartCurves, np.ndarray]]:
+    """The curves whose sliding vertices the finishing passes move along them, with
+    their edges: the creases', then the sliding boundary's (if ``boundary``)."""
+    out = []
+    if src.crease_curves is not None:
+        out.append((src.crease_curves, src.crease_edges))
+    if src.curves is not None and boundary:
+        out.append((src.curves, src.boundary_edges))
+    return out
 
 
 def uncross(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int, int]:

@@ -37,6 +37,8 @@ their ghosts follow, and each owned row is that of one process.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse
@@ -61,7 +63,16 @@ from qcfem.remeshing.halo import (
     update,
 )
 
-__all__ = ["best_smoothing", "polish_angles", "tangential_smoothing", "vertex_normals"]
+if TYPE_CHECKING:  # pragma: no cover
+    from qcfem.remeshing.sliding import BoundaryCurves, PartCurves
+
+__all__ = [
+    "Slides",
+    "best_smoothing",
+    "polish_angles",
+    "tangential_smoothing",
+    "vertex_normals",
+]
 
 #: Steps towards the neighbours' centroid that :func:`polish_angles` tries.
 STEPS = (1.0, 0.5, 0.25)
@@ -177,12 +188,15 @@ def tangential_smoothing(
     tree: cKDTree | None = None,
     feet: np.ndarray | None = None,
     halo: Halo | None = None,
+    slides: Slides | None = None,
 ) -> np.ndarray:
     """``sweeps`` tangential Laplacian sweeps (half-way), projected onto the input.
 
     The vertices move half-way to the mean of their edge neighbours (the cells'
     sides), within the plane of their area-weighted normal, then onto the input
-    surface (quadrilaterals split into triangles along 0-2).
+    surface (quadrilaterals split into triangles along 0-2).  The sliding vertices of
+    ``slides`` move half-way to the mean of their two neighbours along their curve,
+    then back onto it: the one-dimensional sweep of a curve.
 
     Args:
         points: ``(n, 3)`` start positions.
@@ -199,6 +213,7 @@ def tangential_smoothing(
             that passing the same array again continues the sweeps.
         halo: The arrays are this rank's part (:mod:`qcfem.remeshing.halo`;
             collective): each rank moves its own vertices.
+        slides: Curves whose sliding vertices move along them (a sliding boundary).
     """
     reference = points if reference is None else reference
     triangles = triangulate(cells)  # the cells themselves, or quads split along 0-2
@@ -216,7 +231,33 @@ def tangential_smoothing(
         x[rows] = q
         feet[rows] = t
         x = update(halo, x)
+        if slides is not None:
+            x = slides.sweep(x)
     return x
+
+
+@dataclass(frozen=True)
+class Slides:
+    """Curves whose sliding vertices the smoothing moves along them.
+
+    Attributes:
+        curves: The curves (:class:`qcfem.remeshing.sliding.BoundaryCurves`, or
+            :class:`qcfem.remeshing.sliding.PartCurves` of a rank's part).
+        neighbours: ``(n, 2)`` each vertex's two neighbours along them
+            (:func:`qcfem.remeshing.crease_sliding.crease_neighbours`).
+    """
+
+    curves: BoundaryCurves | PartCurves
+    neighbours: np.ndarray
+
+    def sweep(self, x: np.ndarray) -> np.ndarray:
+        """One sweep of the sliding vertices: half-way to their neighbours' mean, then
+        onto their curve (collective with a halo, whose curves update the ghosts)."""
+        moving = np.flatnonzero(self.curves.sliding)
+        trial = x.copy()
+        mean = 0.5 * (x[self.neighbours[moving, 0]] + x[self.neighbours[moving, 1]])
+        trial[moving] = x[moving] + 0.5 * (mean - x[moving])
+        return self.curves.project(trial)
 
 
 def _key(image: np.ndarray, cells: np.ndarray, halo: Halo | None = None) -> tuple[float, float]:
@@ -236,6 +277,7 @@ def best_smoothing(
     sweeps: tuple[int, ...] = SWEEPS,
     halo: Halo | None = None,
     sound: Callable[[np.ndarray], bool] | None = None,
+    slides: Slides | None = None,
 ) -> tuple[np.ndarray, int]:
     """:func:`tangential_smoothing` from ``image`` with the best admissible sweep count.
 
@@ -246,7 +288,7 @@ def best_smoothing(
     the arrays are this rank's part, as in :func:`tangential_smoothing`.
     ``sound`` adds a test of admissibility (for quadrilaterals: none made
     non-convex or reversed, :func:`qcfem.remeshing.quads.best_quad_smoothing`;
-    collective with a halo).
+    collective with a halo).  ``slides``: as :func:`tangential_smoothing`'s.
 
     Returns:
         The positions and the sweep count taken.
@@ -261,7 +303,15 @@ def best_smoothing(
         if worse == PATIENCE:
             break
         x = tangential_smoothing(
-            x, cells, movable, count - done, reference=source, tree=tree, feet=feet, halo=halo
+            x,
+            cells,
+            movable,
+            count - done,
+            reference=source,
+            tree=tree,
+            feet=feet,
+            halo=halo,
+            slides=slides,
         )
         done = count
         low, share = _key(x, cells, halo)

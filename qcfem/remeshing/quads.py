@@ -56,6 +56,7 @@ from qcfem.remeshing.halo import Halo, angle_statistics, closest_on_input, fold_
 from qcfem.remeshing.polish import (
     STEPS,
     SWEEPS,
+    Slides,
     _Polish,
     _StarFidelity,
     _Stars,
@@ -158,9 +159,10 @@ def best_quad_smoothing(
     tree: cKDTree | None = None,
     sweeps: tuple[int, ...] = SWEEPS,
     halo: Halo | None = None,
+    slides: Slides | None = None,
 ) -> tuple[np.ndarray, int]:
     """:func:`qcfem.remeshing.polish.tangential_smoothing` of a quad mesh from ``image``
-    with the best admissible sweep count.
+    with the best admissible sweep count (``slides``: as its).
 
     Admissible: no folded quad (:func:`qcfem.geometry.metrics.folds`) and no
     quad unsound (non-convex or reversed) that is sound in ``image``, every
@@ -182,6 +184,7 @@ def best_quad_smoothing(
         sweeps=sweeps,
         halo=halo,
         sound=lambda x: not _new_unsound(source, image, x, cells, halo),
+        slides=slides,
     )
 
 

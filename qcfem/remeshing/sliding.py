@@ -1,14 +1,21 @@
 """Boundary vertices that slide along their boundary curve (``qcfem remesh --slide-boundary``).
 
-By default remeshing keeps every boundary vertex where it is, so badly spaced
-boundary vertices keep their bad cells.  With sliding, a boundary vertex is
-free in the QC Iteration (the normal constraint keeps it near the surface)
-and is then put back onto the input's boundary polyline, at its closest point
-on the same boundary loop.  Corners stay fixed: the vertices where the
-boundary turns by more than :data:`CORNER_ANGLE`, so that the outline keeps
-its shape; a loop with fewer than two corners keeps two of its vertices
-fixed (its first and the one half-way round), which takes away the
-rotation a smooth loop would otherwise be free to make.
+A fixed boundary vertex keeps its cells: a square graded towards its sides has
+its worst cells there.  A sliding boundary vertex is free in the QC Iteration
+(the normal constraint keeps it near the surface, a penalty on the tangent line
+of the boundary keeps it near the boundary) and is then put back onto the
+input's boundary polyline, at its closest point on the same boundary loop.
+Corners stay fixed: the vertices where the boundary turns by more than the
+corner angle, so that the outline keeps its shape; a loop with fewer than two
+corners keeps two of its vertices fixed (its first and the one half-way round),
+which takes away the rotation a smooth loop would otherwise be free to make.
+
+By default (``slide_boundary="straight"``) the corner angle is
+:data:`STRAIGHT_ANGLE`: only the vertices of straight runs of the boundary
+slide, along the straight lines they are on, and the outline is the input's
+exactly.  With ``"all"`` it is :data:`CORNER_ANGLE`: curved boundaries slide
+too, along their polylines (their outline then cuts the input's corners below
+30 degrees, within the deviation limit).
 
 Nothing here needs dolfinx.  Under MPI every rank holds the whole boundary (not
 the whole input): :class:`PartCurves` gathers the loops and answers for the rank's
@@ -26,19 +33,26 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from qcfem.options import CORNER_ANGLE, STRAIGHT_ANGLE
+
 if TYPE_CHECKING:  # pragma: no cover
     from qcfem.remeshing.halo import Halo
 
 __all__ = [
     "CORNER_ANGLE",
+    "STRAIGHT_ANGLE",
     "BoundaryCurves",
     "PartCurves",
     "position_marker",
     "single_cell_vertices",
+    "slide_corner_angle",
 ]
 
-#: A boundary vertex where the boundary turns by more than this (degrees) is a corner.
-CORNER_ANGLE = 30.0
+
+def slide_corner_angle(mode: str) -> float | None:
+    """The corner angle (degrees) of a ``slide_boundary`` mode (``None``: no vertex
+    slides)."""
+    return {"straight": STRAIGHT_ANGLE, "all": CORNER_ANGLE}.get(mode)
 
 
 class BoundaryCurves:
@@ -235,6 +249,7 @@ class PartCurves:
         pinned: ``(n_local,)`` bool, as :class:`BoundaryCurves`' (right on the owned
             vertices, whose stars are complete).
         pieces: As :class:`BoundaryCurves`'.
+        corner_angle: As :class:`BoundaryCurves`'.
 
     Attributes:
         fixed, sliding: ``(n_local,)`` bool, as :class:`BoundaryCurves`'.
@@ -249,13 +264,15 @@ class PartCurves:
         boundary_edges: np.ndarray,
         pinned: np.ndarray | None = None,
         pieces: bool = False,
+        corner_angle: float = CORNER_ANGLE,
     ) -> None:
         comm = halo.comm
         pinned = np.zeros(points.shape[0], dtype=bool) if pinned is None else pinned
         mine = halo.vertices[boundary_edges]  # input indices
         edges = np.unique(np.concatenate(comm.allgather(mine)).reshape(-1, 2), axis=0)
         own = np.flatnonzero(halo.owned)
-        on = own[np.isin(halo.vertices[own], edges)]
+        # by sorting: isin's default table spans the ids' range, the input's length
+        on = own[np.isin(halo.vertices[own], edges, kind="sort")]
         triples = comm.allgather((halo.vertices[on], points[on], pinned[on]))
         ids = np.concatenate([i for i, _, _ in triples])
         order = np.argsort(ids)
@@ -263,7 +280,11 @@ class PartCurves:
         compact = np.concatenate([p for _, p, _ in triples])[order]
         pins = np.concatenate([q for _, _, q in triples])[order]
         self.curves = BoundaryCurves(
-            compact, np.searchsorted(self.vertices, edges), pinned=pins, pieces=pieces
+            compact,
+            np.searchsorted(self.vertices, edges),
+            corner_angle=corner_angle,
+            pinned=pins,
+            pieces=pieces,
         )
         self.halo = halo
         self.num_fixed = int(self.curves.fixed.sum())

@@ -85,6 +85,34 @@ def test_sliding_remesh_equals_serial():
         assert par.points is None and par.mu is None
 
 
+def test_straight_sides_slide_by_default_as_in_one_process():
+    """The default slides the boundary vertices of straight sides only: a square graded
+    towards a corner (its worst cell has three boundary vertices), from arrays and from
+    a distributed dolfinx mesh, equal to the serial remesh, every boundary vertex on
+    its side and the corners where they were."""
+    from qcfem.mesh.surface import create_surface_mesh
+
+    points, cells = diagonal_grid(20)
+    points[:, :2] **= 3.0
+    ser = remesh(points, cells, comm=MPI.COMM_SELF)
+    assert ser.report["slide_boundary"] == "straight"
+    assert ser.report["boundary_vertices_sliding"] == 4 * 19
+    assert ser.report["output_min_angle_deg"] > 30.0  # the input's 0.0078 (measured 43.74)
+    out = ser.points
+    side = np.min(np.abs(np.stack([out[:, 0], out[:, 0] - 1, out[:, 1], out[:, 1] - 1])), axis=0)
+    on_boundary = np.isin(points[:, :2], (0.0, 1.0)).any(axis=1)
+    assert side[on_boundary].max() == 0.0  # on the sides exactly (they are x or y = 0, 1)
+    corners = np.isin(points[:, :2], (0.0, 1.0)).all(axis=1)
+    assert np.array_equal(out[corners], points[corners])
+    par = remesh(points, cells, comm=WORLD)
+    dist = remesh(create_surface_mesh(points, cells, WORLD).mesh, gather=True)
+    for result in (par, dist):
+        for key in ("weight", "iterations", "folds", "boundary_vertices_sliding"):
+            assert result.report[key] == ser.report[key], key
+        if WORLD.rank == 0:
+            assert np.abs(result.points - out).max() < 1e-8
+
+
 def test_sliding_remesh_of_a_distributed_mesh():
     """A dolfinx mesh (no rank holds its vertex order): the fixed boundary vertices go
     to the map by position (FunctionBoundary), and the remesh is the numpy one's."""
@@ -228,8 +256,10 @@ def test_the_fixed_cells_smallest_angle_is_the_serial_one():
 
     points, cells = diagonal_grid(20)
     points[:, :2] **= 3.0
-    ser = remesh(points, cells, comm=MPI.COMM_SELF).report
-    dist = remesh(create_surface_mesh(points, cells, WORLD).mesh, gather=True).report
+    ser = remesh(points, cells, comm=MPI.COMM_SELF, slide_boundary="none").report
+    dist = remesh(
+        create_surface_mesh(points, cells, WORLD).mesh, gather=True, slide_boundary="none"
+    ).report
     assert ser["fixed_min_angle_deg"] == pytest.approx(ser["input_min_angle_deg"], rel=1e-12)
     assert dist["fixed_min_angle_deg"] == pytest.approx(ser["fixed_min_angle_deg"], rel=1e-12)
     assert "no vertex free to move" in dist.summary("graded", "out")
@@ -269,8 +299,8 @@ def test_a_mesh_no_remesh_can_better_comes_back_at_once_in_parallel():
 
     points, cells = diagonal_grid(12)
     for result in (
-        remesh(points, cells, comm=WORLD),
-        remesh(create_surface_mesh(points, cells, WORLD).mesh, gather=True),
+        remesh(points, cells, comm=WORLD, slide_boundary="none"),
+        remesh(create_surface_mesh(points, cells, WORLD).mesh, gather=True, slide_boundary="none"),
     ):
         assert [t.run.stop_reason for t in result.report.tried] == ["native"]
         assert result.report.output_equals_input

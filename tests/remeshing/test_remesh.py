@@ -319,7 +319,8 @@ def test_a_vertex_of_no_cell_changes_nothing(where):
 def test_slide_boundary():
     """A square whose grid lines crowd towards two sides: fixed boundary vertices keep
     their slivers (3.1 -> 3.3 deg); sliding along the sides evens them out (-> 33.1 deg),
-    with every boundary vertex on its side and the four corners where they were."""
+    with every boundary vertex on its side and the four corners where they were.  The
+    sides are straight, so the default slides them too, to the same mesh."""
     from qcfem.mesh.validate import validate_surface
     from qcfem.remeshing.sliding import BoundaryCurves
 
@@ -327,10 +328,15 @@ def test_slide_boundary():
     points[:, 0] **= 2.0
     points[:, 1] **= 1.6
     options = RemeshOptions(iteration=REMESH_ITERATION.replace(max_iter=60))
-    fixed = remesh(points, cells, options=options).report
+    fixed = remesh(points, cells, options=options, slide_boundary="none").report
+    assert fixed["slide_boundary"] == "none" and fixed["boundary_vertices_sliding"] is None
     result = remesh(points, cells, options=options, slide_boundary=True)
+    default = remesh(points, cells, options=options)
+    assert default.report["slide_boundary"] == "straight"
+    assert default.report["output_min_angle_deg"] > 30.0
+    assert default.report["boundary_vertices_sliding"] == 44
     r, out = result.report, result.points
-    assert r["folds"] == 0 and r["slide_boundary"]
+    assert r["folds"] == 0 and r["slide_boundary"] == "all"
     assert r["output_min_angle_deg"] > 30.0 > fixed["output_min_angle_deg"]
     assert r["boundary_vertices_fixed"] == 4 and r["boundary_vertices_sliding"] == 44
     side = np.min(np.abs(np.stack([out[:, 0], out[:, 0] - 1, out[:, 1], out[:, 1] - 1])), axis=0)
@@ -548,7 +554,7 @@ def test_a_graded_square_gives_the_input_back_and_says_so():
     way, the polishing lowers the share below 30 degrees (25.2% -> 24.9%)."""
     points, cells = diagonal_grid(20)
     points[:, :2] **= 3.0
-    result = remesh(points, cells)
+    result = remesh(points, cells, slide_boundary="none")
     report = result.report
     assert np.array_equal(result.points, points)
     assert report.unchanged and report.output_equals_input
@@ -563,10 +569,13 @@ def test_a_graded_square_gives_the_input_back_and_says_so():
     assert report["fixed_min_angle_deg"] == pytest.approx(report["input_min_angle_deg"])
     hint = "the smallest angle is in a cell with no vertex free to move (--slide-boundary"
     assert hint in line
-    # sliding, the corner cell's other boundary vertices move: no such cell is left
-    sliding = remesh(points, cells, slide_boundary=True).report
-    assert sliding["fixed_min_angle_deg"] is None
-    assert "no vertex free to move" not in sliding.summary("graded.off", "out.vtu")
+    # sliding, the corner cell's other boundary vertices move: no such cell is left;
+    # the sides are straight, so they slide by default
+    for slide in ("all", "straight"):
+        sliding = remesh(points, cells, slide_boundary=slide).report
+        assert sliding["fixed_min_angle_deg"] is None
+        assert "no vertex free to move" not in sliding.summary("graded.off", "out.vtu")
+        assert sliding["output_min_angle_deg"] > 100 * report["input_min_angle_deg"]
 
 
 def test_a_mesh_no_remesh_can_better_comes_back_at_once():
@@ -579,14 +588,15 @@ def test_a_mesh_no_remesh_can_better_comes_back_at_once():
     rng = np.random.default_rng(2)
     turn, _ = np.linalg.qr(rng.normal(size=(3, 3)))
     for p in (points, 1e3 * points @ turn.T + [5e4, -2e4, 1e4]):
-        result = remesh(p, cells)
+        result = remesh(p, cells, slide_boundary="none")
         report = result.report
         assert np.array_equal(result.points, p) and report.output_equals_input
         assert [t.run.stop_reason for t in report.tried] == ["native"]
         line = report.summary("grid.off", "out.vtu")
         assert "no angle is below 30 deg and the smallest is in a cell with no vertex" in line
-    sliding = remesh(points, cells, slide_boundary=True).report
-    assert any(t.run.mapped for t in sliding.tried)
+    for slide in ("all", "straight"):
+        sliding = remesh(points, cells, slide_boundary=slide).report
+        assert any(t.run.mapped for t in sliding.tried)
 
 
 def test_no_fixed_cell_hint_where_the_smallest_angle_can_rise():
@@ -600,7 +610,7 @@ def test_no_fixed_cell_hint_where_the_smallest_angle_can_rise():
     rng = np.random.default_rng(4)
     inner = ~np.isin(points[:, :2], (0.0, 1.0)).any(axis=1)
     points[inner, :2] += rng.uniform(-0.3, 0.3, (inner.sum(), 2)) / 12
-    report = remesh(points, cells).report
+    report = remesh(points, cells, slide_boundary="none").report
     assert report["fixed_min_angle_deg"] == pytest.approx(45.0, rel=1e-12)  # the corners'
     assert report["fixed_min_angle_deg"] > report["input_min_angle_deg"]
     assert "no vertex free to move" not in report.summary("square.off", "out.vtu")
