@@ -50,6 +50,17 @@ __all__ = ["add_parser", "check", "check_options", "run"]
 log = logging.getLogger("qcfem")
 
 
+def _slide_mode(value: str) -> str:
+    """``--slide-boundary``'s value: one of :data:`qcfem.options.REMESH_SLIDES` (the flag
+    alone, ``all``, takes no value: before INPUT it would take INPUT's name)."""
+    if value not in REMESH_SLIDES:
+        raise argparse.ArgumentTypeError(
+            f"{value!r} is not one of {', '.join(REMESH_SLIDES)} (the flag alone means "
+            "'all': write --slide-boundary all before INPUT, or the flag after it)"
+        )
+    return value
+
+
 def _add_remesh_options(r: argparse.ArgumentParser) -> None:
     """The flags of :class:`~qcfem.options.RemeshOptions` and its QC Iteration."""
     add_option(
@@ -84,7 +95,7 @@ def _add_remesh_options(r: argparse.ArgumentParser) -> None:
         r,
         RemeshOptions,
         "slide_boundary",
-        choices=REMESH_SLIDES,
+        type=_slide_mode,
         nargs="?",
         const="all",
         metavar="WHICH",

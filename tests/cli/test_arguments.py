@@ -57,9 +57,23 @@ def test_flags_reach_the_options():
     assert (options.project, options.finish, options.constraint) == (False, False, "area")
     assert options.iteration == REMESH_ITERATION.replace(max_iter=3)
     options = remesh_command.check_options(parse(*REMESH, "--slide-boundary", "--tol", "0.1"))
-    assert options.slide_boundary and options.iteration.tol == 0.1
+    assert options.slide_boundary == "all" and options.iteration.tol == 0.1
+    assert remesh_command.check_options(parse(*REMESH)).slide_boundary == "straight"
+    for mode in ("straight", "all", "none"):
+        parsed = parse(*REMESH, "--slide-boundary", mode)
+        assert remesh_command.check_options(parsed).slide_boundary == mode
     rtol = remesh_command.check_options(parse(*REMESH, "--krylov-rtol", "1e-7")).solver.reuse
     assert rtol == REMESH_SOLVER.reuse.__class__(rtol=1e-7, refactor_after=12)
+
+
+def test_slide_boundary_before_the_input_says_how_to_write_it(capsys):
+    """``--slide-boundary`` takes an optional value, so before INPUT it takes INPUT's
+    name: the error says to write ``--slide-boundary all`` or put the flag after."""
+    with pytest.raises(SystemExit):
+        parse("remesh", "--slide-boundary", "in.off", "-o", "out.off")
+    err = capsys.readouterr().err
+    assert "'in.off' is not one of straight, all, none" in err
+    assert "write --slide-boundary all before INPUT" in err
 
 
 def test_option_errors_name_the_flag():
