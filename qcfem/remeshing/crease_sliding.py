@@ -23,7 +23,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from qcfem.remeshing.halo import Halo
-from qcfem.remeshing.polish import _Polish, rounds
+from qcfem.remeshing.polish import Slides, _Polish, rounds
 from qcfem.remeshing.quads import _QuadPolish
 from qcfem.remeshing.sliding import BoundaryCurves, PartCurves
 
@@ -91,8 +91,7 @@ def polish_creases(
     image: np.ndarray,
     source: np.ndarray,
     cells: np.ndarray,
-    curves: BoundaryCurves | PartCurves,
-    edges: np.ndarray,
+    slides: Slides,
     *,
     tree: cKDTree,
     limit: float | np.ndarray | None = None,
@@ -105,9 +104,8 @@ def polish_creases(
         image: ``(n, 3)`` positions on the input surface (a finished result).
         source: ``(n, 3)`` input positions.
         cells: ``(m, 3)`` triangles or ``(m, 4)`` quadrilaterals.
-        curves: The creases as curves (``pieces``): their ``sliding`` vertices move.
-        edges: ``(k, 2)`` the crease edges (rows of ``image``), for the neighbours'
-            mean.
+        slides: The creases as curves (``pieces``), whose ``sliding`` vertices move,
+            with each vertex's two neighbours along them (or the sliding boundary's).
         tree: The input's :func:`qcfem.geometry.projection.centroid_tree` (of its
             triangles).
         limit: The deviation limit (a distance), as
@@ -120,7 +118,7 @@ def polish_creases(
         on the input's crease polyline.
     """
     kind = _QuadCreasePolish if cells.shape[1] == 4 else _CreasePolish
-    state = kind(image, source, cells, curves.sliding, tree, halo, limit)
-    state.curves = curves
-    state.neighbours = crease_neighbours(edges, source.shape[0])
+    state = kind(image, source, cells, slides.curves.sliding, tree, halo, limit)
+    state.curves = slides.curves
+    state.neighbours = slides.neighbours
     return rounds(state, max_rounds)

@@ -460,7 +460,7 @@ class MapPass:
         if src.halo is not None:
             mu0 = local_beltrami(surface, None, structure, nodes=surface.mesh.geometry.x)
         else:
-            image = src.absolute(src.points) if src.comm.rank == 0 else None
+            image = src.given if src.comm.rank == 0 else None
             mu0 = local_mu(surface, beltrami_coefficient(surface, image=image, structure=structure))
         if mu0 is not None:
             bound = src.options.iteration.mu_bound
@@ -476,7 +476,7 @@ def _crease_marker(src: RemeshInput) -> Callable[[np.ndarray], np.ndarray]:
     rows = src.crease_rows
     edges = src.cells[np.any(rows[src.cells], axis=1)]
     lengths = np.linalg.norm(src.points[edges] - src.points[np.roll(edges, 1, axis=1)], axis=2)
-    return position_marker(src.absolute(src.points)[rows], float(lengths.min(initial=np.inf)))
+    return position_marker(src.given[rows], float(lengths.min(initial=np.inf)))
 
 
 def _boundary_marker(src: RemeshInput) -> Callable[[np.ndarray], np.ndarray]:
@@ -692,7 +692,7 @@ def _result(
                 source_points = source.points
     else:
         image = output if comm.rank == 0 else None  # as the map's points: rank 0
-        source_points = src.absolute(src.points) if comm.rank == 0 else None
+        source_points = src.given if comm.rank == 0 else None
         input_cells_ = None
         local_points = output[surface.node_input_index]
         local_mu = local_beltrami(surface, image, last.structure)

@@ -209,12 +209,17 @@ class RemeshInput:
     centre: np.ndarray = field(default_factory=lambda: np.zeros(3))
     input_points: np.ndarray | None = None
 
+    @property
+    def given(self) -> np.ndarray:
+        """``(n, 3)`` the input positions as given (:attr:`input_points`)."""
+        assert self.input_points is not None  # set by prepare
+        return self.input_points
+
     def absolute(self, image: np.ndarray) -> np.ndarray:
         """``image`` (relative to :attr:`centre`) as given positions: a vertex where the
         input has it is the input's, bit for bit."""
-        given = self.points + self.centre if self.input_points is None else self.input_points
         same = np.all(image == self.points, axis=1)
-        return np.where(same[:, None], given, image + self.centre)
+        return np.where(same[:, None], self.given, image + self.centre)
 
     @property
     def sliding(self) -> np.ndarray:
@@ -948,20 +953,21 @@ def finish(src: RemeshInput, image: np.ndarray, slide: bool = True) -> Finished:
     quads = tri.shape[1] == 4  # corner angles of quadrilaterals (qcfem.remeshing.quads)
     smoothing = best_quad_smoothing if quads else best_smoothing
     polishing = polish_quad_angles if quads else polish_angles
-    slides = None  # the sliding boundary vertices smoothed along their curves too
-    if src.curves is not None and slide:
-        slides = Slides(src.curves, crease_neighbours(src.boundary_edges, pts.shape[0]))
+    # the sliding boundary vertices are smoothed along their curves too, and polished
+    # along them after the crease vertices
+    boundary = _along(src.curves, src.boundary_edges, pts.shape[0]) if slide else None
+    creases = _along(src.crease_curves, src.crease_edges, pts.shape[0])
+    along = [s for s in (creases, boundary) if s is not None]
     for smooth in (True, False):
         trial, sweeps = image, 0
         if smooth:
             trial, sweeps = smoothing(
-                trial, pts, tri, movable, src.limit, tree=tree, halo=halo, slides=slides
+                trial, pts, tri, movable, src.limit, tree=tree, halo=halo, slides=boundary
             )
         trial, polished = polishing(trial, pts, tri, movable, tree=tree, limit=src.limit, halo=halo)
-        # then along the creases and the sliding boundary, and around them again
-        for curves, edges in _slides(src, slide):
+        for slides in along:  # then along the curves, and around them again
             trial, slid = polish_creases(
-                trial, pts, tri, curves, edges, tree=tree, limit=src.limit, halo=halo
+                trial, pts, tri, slides, tree=tree, limit=src.limit, halo=halo
             )
             if anywhere(halo, slid > 0):
                 trial, again = polishing(
@@ -983,17 +989,10 @@ def finish(src: RemeshInput, image: np.ndarray, slide: bool = True) -> Finished:
     return Finished(out, figures, time.perf_counter() - t0)
 
 
-def _slides(
-    src: RemeshInput, boundary: bool = True
-) -> list[tuple[BoundaryCurves | PartCurves, np.ndarray]]:
-    """The curves whose sliding vertices the finishing passes move along them, with
-    their edges: the creases', then the sliding boundary's (if ``boundary``)."""
-    out = []
-    if src.crease_curves is not None:
-        out.append((src.crease_curves, src.crease_edges))
-    if src.curves is not None and boundary:
-        out.append((src.curves, src.boundary_edges))
-    return out
+def _along(curves: BoundaryCurves | PartCurves | None, edges: np.ndarray, n: int) -> Slides | None:
+    """The sliding vertices of ``curves`` (``None``: none) with their two neighbours
+    along its ``edges`` (rows of the ``n`` vertices)."""
+    return None if curves is None else Slides(curves, crease_neighbours(edges, n))
 
 
 def uncross(src: RemeshInput, image: np.ndarray) -> tuple[np.ndarray, int, int]:
