@@ -81,7 +81,9 @@ from slepc4py import SLEPc
 
 from qcfem.mesh.validate import validate_surface
 from qcfem.options import STRAIGHT_ANGLE
+from qcfem.remeshing.crease_sliding import crease_neighbours
 from qcfem.remeshing.driver import remesh
+from qcfem.remeshing.polish import Slides
 from qcfem.remeshing.sliding import BoundaryCurves, single_cell_vertices
 
 #: Exact nonzero Laplace-Beltrami eigenvalues of the unit sphere, l = 1, 2, 3.
@@ -390,12 +392,17 @@ def run_case(case: Case) -> dict:
             print(f"{case.name}: qcfem remesh failed:\n{traceback.format_exc()}", flush=True)
     positions["smoother"], row["smoother"] = smoothed(case.points, cells, movable)
     if case.kind == "square":  # the smoother given qcfem's sliding of the straight sides
-        pinned = single_cell_vertices(cells, case.points.shape[0])
+        n = case.points.shape[0]
         curves = BoundaryCurves(
-            case.points, surface.boundary_edges, corner_angle=STRAIGHT_ANGLE, pinned=pinned
+            case.points,
+            surface.boundary_edges,
+            corner_angle=STRAIGHT_ANGLE,
+            pinned=single_cell_vertices(cells, n),
+            pieces=True,
         )
+        slides = Slides(curves, crease_neighbours(surface.boundary_edges, n))
         positions["smoother_slide"], row["smoother_slide"] = smoothed(
-            case.points, cells, movable, curves
+            case.points, cells, movable, slides
         )
     for method, x in positions.items():
         t0 = time.perf_counter()

@@ -41,8 +41,7 @@ from qcfem.lsqc.structure import BlendedStructure, ValenceStructure
 from qcfem.mesh.surface import SurfaceMesh, create_surface_mesh
 from qcfem.options import REMESH_SOLVER, RemeshOptions
 from qcfem.remeshing.driver import RemeshResult, remesh
-from qcfem.remeshing.polish import tangential_smoothing
-from qcfem.remeshing.sliding import BoundaryCurves
+from qcfem.remeshing.polish import Slides, tangential_smoothing
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "meshes"
 
@@ -66,21 +65,20 @@ SWEEPS = (1, 2, 4, 8, 16, 32, 64, 128, 256)
 
 
 def smoothed(
-    points: np.ndarray, cells: np.ndarray, movable: np.ndarray, curves: BoundaryCurves | None = None
+    points: np.ndarray, cells: np.ndarray, movable: np.ndarray, slides: Slides | None = None
 ) -> tuple[np.ndarray, dict]:
     """The tangential smoother at its best admissible sweep count: its positions and
-    figures (the input itself, 0 sweeps, when no count is admissible).  With ``curves``,
-    their sliding vertices move too, each sweep then putting them back onto their
-    boundary polyline (as qcfem's ``--slide-boundary``)."""
+    figures (the input itself, 0 sweeps, when no count is admissible).  With ``slides``,
+    their sliding vertices move too, along their curves (the sweep of
+    :class:`qcfem.remeshing.polish.Slides`, as qcfem's finishing moves its sliding
+    boundary vertices)."""
     t0 = time.perf_counter()
     best: tuple[tuple[float, float], np.ndarray, dict] | None = None
     image, done = points.copy(), 0
-    moving = movable if curves is None else movable | curves.sliding
     for sweeps in SWEEPS:  # continue from the previous count
-        if curves is None:
-            image = tangential_smoothing(image, cells, movable, sweeps - done, reference=points)
-        for _ in range(sweeps - done if curves is not None else 0):
-            image = curves.project(tangential_smoothing(image, cells, moving, 1, reference=points))
+        image = tangential_smoothing(
+            image, cells, movable, sweeps - done, reference=points, slides=slides
+        )
         done = sweeps
         f = figures(points, image, cells)
         ok = f["folds"] == 0 and f["deviation_input_to_output"] <= 5e-3
