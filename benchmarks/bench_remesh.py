@@ -122,6 +122,36 @@ def chosen_alone(
     return seconds
 
 
+def repeated(
+    surface: SurfaceMesh,
+    options: RemeshOptions,
+    movable: np.ndarray,
+    row: dict,
+    repeat: int,
+    points: np.ndarray,
+) -> None:
+    """Time ``repeat - 1`` more pairs of runs of the row's mesh, the smoother first in
+    each (the first pair ran qcfem first), and put every time, the medians and the
+    median of the pairs' ratios into ``row``: the host's load moves one run's time by
+    up to 30% (the same remesh of ``gpp-kitten.nf20k`` took 5.5 to 8.5 s in one
+    process), and a ratio of two single runs by as much.  Each qcfem run must give
+    the first run's ``points`` (to 1e-9 of the size: solver round-off)."""
+    q, s = row["qcfem"], row["smoother"]
+    src = surface.source
+    q_times, s_times = [q["seconds"]], [s["seconds"]]
+    for _ in range(repeat - 1):
+        s_times.append(smoothed(src.points, src.cells, movable)[1]["seconds"])
+        t0 = time.perf_counter()
+        again = remesh(surface, options=options)
+        q_times.append(time.perf_counter() - t0)
+        if np.abs(again.points - points).max() > 1e-9 * metrics.extent(points):
+            raise RuntimeError(f"{row['mesh']}: a repeated remesh gave other positions")
+    q["seconds_runs"], s["seconds_runs"] = q_times, s_times
+    q["seconds_median"] = float(np.median(q_times))
+    s["seconds_median"] = float(np.median(s_times))
+    row["time_ratio"] = float(np.median(np.divide(q_times, s_times)))
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--meshes", nargs="+", type=Path, default=None)
@@ -154,6 +184,13 @@ def main() -> None:
         action="store_true",
         help="also time a remesh given the blend weight auto took (no probes of the "
         "others): what auto would take if it knew the weight in advance",
+    )
+    p.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        help="time qcfem and the smoother this many times each, alternating, and "
+        "report the medians and the median of the pairs' ratios (time_ratio)",
     )
     p.add_argument(
         "--cad",
@@ -219,6 +256,10 @@ def main() -> None:
         else:
             image, row["smoother"] = smoothed(src.points, src.cells, movable)
             row["smoother"]["self_intersections"] = crossings(image, src.cells)
+        if args.repeat > 1 and path.name not in earlier:
+            repeated(surface, options, movable, row, args.repeat, result.points)
+        else:
+            row["time_ratio"] = row["qcfem"]["seconds"] / row["smoother"]["seconds"]
         # not timed: where the surface crosses itself (docs/remeshing.md, pass 8)
         row["input"]["self_intersections"] = crossings(src.points, src.cells)
         row["qcfem"]["self_intersections"] = crossings(result.points, src.cells)
@@ -251,6 +292,13 @@ def main() -> None:
             f"{s.get('self_intersections', '-')}  "
             f"{q['seconds']:.1f} s / {s['seconds']:.1f} s ({s['sweeps']} sweeps)"
             + (
+                f", medians of {args.repeat} {q['seconds_median']:.1f} s / "
+                f"{s['seconds_median']:.1f} s"
+                if args.repeat > 1 and "seconds_median" in q
+                else ""
+            )
+            + f", time ratio {row['time_ratio']:.2f}"
+            + (
                 f", its weight alone {q['seconds_chosen_alone']:.1f} s"
                 if q.get("seconds_chosen_alone") is not None
                 else ""
@@ -267,6 +315,8 @@ def main() -> None:
             )
         common.write_json(args.out, {"machine": common.machine_info(), "rows": rows})
     wins = sum(r["qcfem_at_least_as_good"] for r in rows)
+    slow = [f"{r['mesh']} {r['time_ratio']:.2f}" for r in rows if r["time_ratio"] > 1.5]
+    print(f"time ratio above 1.5 on {len(slow)} of {len(rows)}: {', '.join(slow) or '-'}")
     print(f"qcfem at least as good as the smoother (min angle and share < 30): {wins}/{len(rows)}")
     held = [
         r["qcfem_at_least_as_good_as_creases_fixed"] for r in rows if "smoother_creases_fixed" in r

@@ -112,9 +112,16 @@ TIE = 1e-6
 SWEEPS = (1, 2, 4, 8, 16, 32, 64, 128)
 
 #: :func:`best_smoothing` stops after this many sweep counts in a row that did not
-#: better the best (each doubles the sweeps: 8x as many did not help; on
-#: ``intersection`` the smallest angle falls for 1 and 2 sweeps and peaks at 4).
+#: better the best while no count has been taken (each doubles the sweeps: 8x as many
+#: did not help; on the ``gpp-eight`` meshes the smallest angle falls for 1 and 2
+#: sweeps and rises above the map's at 4) ...
 PATIENCE = 3
+
+#: ... and after this many once a count has been taken (4x its sweeps did not help).
+#: On the 18 shared meshes no count was taken later than two doublings after the last
+#: one taken; the doubling that :data:`PATIENCE` would add cost 7/8 of the sweeps
+#: (``gpp-torus``: 16 taken, 128 run before; 25 Dec 2026).
+PATIENCE_TAKEN = 2
 
 
 def _edges(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -284,8 +291,10 @@ def best_smoothing(
     Admissible: no folded cell, every input vertex within ``limit`` (a
     distance, or one per vertex) of the result, and no larger share of angles below 30
     degrees than ``image``'s.  Best: the largest smallest angle, then the
-    smallest share.  Zero sweeps (``image`` itself) compete too.  ``halo``:
-    the arrays are this rank's part, as in :func:`tangential_smoothing`.
+    smallest share.  Zero sweeps (``image`` itself) compete too.  The counts stop
+    after :data:`PATIENCE` in a row without a better one, :data:`PATIENCE_TAKEN` once
+    one has been taken.  ``halo``: the arrays are this rank's part, as in
+    :func:`tangential_smoothing`.
     ``sound`` adds a test of admissibility (for quadrilaterals: none made
     non-convex or reversed, :func:`qcfem.remeshing.quads.best_quad_smoothing`;
     collective with a halo).  ``slides``: as :func:`tangential_smoothing`'s.
@@ -300,7 +309,7 @@ def best_smoothing(
     feet = np.full(image.shape[0], -1, dtype=np.int64)
     worse = 0  # consecutive counts that did not better the best
     for count in sweeps:
-        if worse == PATIENCE:
+        if worse == (PATIENCE if taken == 0 else PATIENCE_TAKEN):
             break
         x = tangential_smoothing(
             x,

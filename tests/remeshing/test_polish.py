@@ -79,6 +79,40 @@ def test_best_smoothing_keeps_a_good_mesh(jittered):
     assert sweeps == 0 and np.array_equal(out, source)
 
 
+@pytest.mark.parametrize(
+    ("lows", "counts", "taken"),
+    [
+        # taken at 2 sweeps, then two doublings without a better one: stop (not 3)
+        ((1.0, 2.0, 3.0, 2.5, 2.9, 9.0), (1, 2, 4, 8), 2),
+        # none taken yet: two counts below the image's, then the rise at 4 is taken
+        # (the gpp-eight meshes), and two doublings after it stop
+        ((1.0, 0.5, 0.6, 4.0, 3.0, 3.5, 9.0), (1, 2, 4, 8, 16), 4),
+        # none taken in three counts: stop
+        ((1.0, 0.5, 0.6, 0.7, 9.0), (1, 2, 4), 0),
+    ],
+)
+def test_best_smoothing_stops_after_its_patience(jittered, monkeypatch, lows, counts, taken):
+    """The sweep counts run and the one taken, for scripted smallest angles (the first
+    the image's): :data:`~qcfem.remeshing.polish.PATIENCE` counts in a row without a
+    better one stop the search while none has been taken, ``PATIENCE_TAKEN`` after."""
+    from qcfem.remeshing import polish
+
+    source, image, cells, movable = jittered
+    script, run = iter(lows), []
+    monkeypatch.setattr(polish, "_key", lambda x, c, halo=None: (next(script), 0.0))
+    sweep = polish.tangential_smoothing
+
+    def counted(x, cells, movable, sweeps, **kw):
+        run.append(sweeps)
+        return sweep(x, cells, movable, sweeps, **kw)
+
+    monkeypatch.setattr(polish, "tangential_smoothing", counted)
+    out, sweeps = best_smoothing(image, source, cells, movable, limit=np.inf)
+    assert tuple(np.cumsum(run)) == counts and sweeps == taken
+    expected = image if taken == 0 else sweep(image, cells, movable, taken, reference=source)
+    assert np.array_equal(out, expected)
+
+
 def test_neighbour_mean_of_an_interior_grid_vertex(jittered):
     source, _, cells, movable = jittered
     mean = neighbour_mean(source, cells)
